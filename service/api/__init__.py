@@ -1,0 +1,1 @@
+"""HTTP and WebSocket surface: thin routes over service.domain."""

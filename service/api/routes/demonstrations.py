@@ -1,0 +1,157 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
+
+from service.api.body import read_limited
+from service.api.deps import AccountDep, ServicesDep
+from service.domain import demo_format, demonstrations, personas
+from service.domain.schemas import (
+    DemonstrationPublic,
+    DemonstrationsPublic,
+    DriverPublic,
+    ImportedDriver,
+    ImportResult,
+    PersonaRecord,
+)
+
+router = APIRouter(prefix="/v1", tags=["demonstrations"])
+
+UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "text/csv": {"schema": {"type": "string"}},
+            "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}},
+            "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+        },
+    }
+}
+Format = Literal["csv", "parquet", "json"]
+
+
+@router.post("/drivers/{driver_id}/demonstrations", status_code=201, openapi_extra=UPLOAD_BODY)
+async def upload_demonstration(
+    driver_id: str,
+    request: Request,
+    account: AccountDep,
+    services: ServicesDep,
+    format: Format | None = Query(None, description="Default: from Content-Type, else csv."),
+    name: str = Query("", max_length=200),
+) -> DemonstrationPublic:
+    """Upload one demonstration as the raw body (CSV, Parquet or JSON records)."""
+    settings = services.settings
+    data = await read_limited(request, settings.max_upload_bytes)
+    fmt = format or demo_format.guess_format(None, request.headers.get("content-type"))
+
+    def store() -> DemonstrationPublic:
+        canonical = demonstrations.prepare_upload(
+            data, fmt=fmt, max_rows=settings.max_demonstration_rows
+        )
+        with services.tx() as db:
+            demo = demonstrations.store(
+                db,
+                services.blobs,
+                account,
+                driver_id,
+                canonical,
+                source="upload",
+                name=name,
+                meta={"format": fmt},
+            )
+            return DemonstrationPublic.model_validate(demo)
+
+    return await run_in_threadpool(store)
+
+
+@router.post("/demonstrations/import", status_code=201, openapi_extra=UPLOAD_BODY)
+async def import_multi_driver(
+    request: Request,
+    account: AccountDep,
+    services: ServicesDep,
+    format: Format | None = Query(None),
+) -> ImportResult:
+    """Import a multi-driver car-following file: one driver per ``driver_id``
+    (reused by name), one demonstration per ``episode_id``. All or nothing."""
+    settings = services.settings
+    data = await read_limited(request, settings.max_upload_bytes)
+    fmt = format or demo_format.guess_format(None, request.headers.get("content-type"))
+
+    def store() -> ImportResult:
+        prepared = demonstrations.prepare_import(
+            data, fmt=fmt, max_rows=settings.max_demonstration_rows
+        )
+        with services.tx() as db:
+            imported = demonstrations.store_import(db, services.blobs, account, prepared, fmt=fmt)
+            items = [
+                ImportedDriver(
+                    driver=DriverPublic.model_validate(driver),
+                    demonstrations=[DemonstrationPublic.model_validate(d) for d in demos],
+                )
+                for driver, demos in imported
+            ]
+            return ImportResult(drivers=items, count=sum(len(i.demonstrations) for i in items))
+
+    return await run_in_threadpool(store)
+
+
+@router.post("/drivers/{driver_id}/demonstrations/persona", status_code=201)
+def record_persona(
+    driver_id: str, body: PersonaRecord, account: AccountDep, services: ServicesDep
+) -> DemonstrationPublic:
+    """Record a synthetic persona: SUMO's own car-following model drives the ego."""
+    return DemonstrationPublic.model_validate(personas.record(services, account, driver_id, body))
+
+
+@router.get("/demonstrations")
+def list_demonstrations(
+    account: AccountDep,
+    services: ServicesDep,
+    driver_id: str | None = None,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=1000),
+) -> DemonstrationsPublic:
+    with services.tx() as db:
+        rows, count = demonstrations.list_(
+            db, account, driver_id=driver_id, offset=offset, limit=limit
+        )
+        return DemonstrationsPublic(
+            data=[DemonstrationPublic.model_validate(r) for r in rows], count=count
+        )
+
+
+@router.get("/demonstrations/{demo_id}")
+def get_demonstration(
+    demo_id: str, account: AccountDep, services: ServicesDep
+) -> DemonstrationPublic:
+    with services.tx() as db:
+        return DemonstrationPublic.model_validate(demonstrations.get(db, account, demo_id))
+
+
+@router.get("/demonstrations/{demo_id}/download")
+def download_demonstration(
+    demo_id: str,
+    account: AccountDep,
+    services: ServicesDep,
+    format: Literal["parquet", "csv"] = "parquet",
+) -> Response:
+    with services.tx() as db:
+        demo = demonstrations.get(db, account, demo_id)
+    data, media_type = demonstrations.export(services.blobs, demo, format)
+    return Response(
+        data,
+        media_type=media_type,
+        headers={
+            "Content-Disposition": f'attachment; filename="{demo.id}.{format}"',
+            "X-Content-SHA256": demo.sha256,
+        },
+    )
+
+
+@router.delete("/demonstrations/{demo_id}", status_code=204)
+def delete_demonstration(demo_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    with services.tx() as db:
+        demonstrations.delete(db, account, demo_id)
+    return Response(status_code=204)

@@ -1,0 +1,40 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Response
+
+from service.api.deps import AccountDep, ServicesDep
+from service.domain import drivers
+from service.domain.schemas import DriverCreate, DriverPublic, DriversPublic
+
+router = APIRouter(prefix="/v1/drivers", tags=["drivers"])
+
+
+@router.post("", status_code=201)
+def create_driver(body: DriverCreate, account: AccountDep, services: ServicesDep) -> DriverPublic:
+    with services.tx() as db:
+        return DriverPublic.model_validate(drivers.create(db, account, body.name, body.description))
+
+
+@router.get("")
+def list_drivers(
+    account: AccountDep,
+    services: ServicesDep,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=1000),
+) -> DriversPublic:
+    with services.tx() as db:
+        rows, count = drivers.list_(db, account, offset=offset, limit=limit)
+        return DriversPublic(data=[DriverPublic.model_validate(r) for r in rows], count=count)
+
+
+@router.get("/{driver_id}")
+def get_driver(driver_id: str, account: AccountDep, services: ServicesDep) -> DriverPublic:
+    with services.tx() as db:
+        return DriverPublic.model_validate(drivers.get(db, account, driver_id))
+
+
+@router.delete("/{driver_id}", status_code=204)
+def delete_driver(driver_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    with services.tx() as db:
+        drivers.delete(db, account, driver_id)
+    return Response(status_code=204)

@@ -1,0 +1,87 @@
+"""Settings: one class, read from the environment with the prefix ``PERSONA_``.
+
+Every field fails fast on a bad value, so a misconfigured service refuses to
+start instead of misbehaving later.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="PERSONA_", extra="ignore")
+
+    data_dir: Path = Field(Path("persona-data"), description="Database, blobs and the local key.")
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL; default: SQLite in WAL mode inside data_dir."
+    )
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    admin_key: str | None = Field(
+        None, description="Admin API key; when unset one is generated into data_dir on first start."
+    )
+
+    # Sessions: each is a SUMO in its own worker process.
+    max_sessions: int = Field(8, ge=1, le=256)
+    session_idle_timeout_s: float = Field(300.0, gt=0)
+    session_startup_timeout_s: float = Field(60.0, gt=0)
+
+    # Demonstrations.
+    max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024)
+    max_demonstration_rows: int = Field(2_000_000, ge=10)
+
+    # Jobs.
+    executor: Literal["local", "ray", "none"] = Field(
+        "local", description="'local' worker processes, 'ray' tasks, or 'none' (API only)."
+    )
+    workers: int = Field(default_factory=_default_workers, ge=1, le=64)
+    ray_address: str | None = None
+    lease_seconds: float = Field(30.0, gt=1)
+    heartbeat_seconds: float = Field(5.0, gt=0)
+    max_attempts: int = Field(3, ge=1, le=20)
+    job_timeout_s: float = Field(3600.0, gt=0)
+    max_queued_jobs_per_account: int = Field(100, ge=1)
+    max_running_jobs_per_account: int = Field(8, ge=1)
+
+    @field_validator("data_dir")
+    @classmethod
+    def _absolute(cls, value: Path) -> Path:
+        return value.expanduser().resolve()
+
+    @model_validator(mode="after")
+    def _check(self) -> Settings:
+        if self.heartbeat_seconds >= self.lease_seconds:
+            raise ValueError("PERSONA_HEARTBEAT_SECONDS must be shorter than PERSONA_LEASE_SECONDS")
+        if self.executor == "ray" and not self.ray_address:
+            raise ValueError("PERSONA_EXECUTOR=ray needs PERSONA_RAY_ADDRESS (e.g. 127.0.0.1:6379)")
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{self.data_dir / 'persona.db'}"
+
+    @property
+    def blob_dir(self) -> Path:
+        return self.data_dir / "blobs"
+
+    @property
+    def admin_key_file(self) -> Path:
+        return self.data_dir / "admin.key"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,192 @@
+"""Wire models: what goes over HTTP. Families per object: ``XCreate`` in,
+``XPublic`` out, ``XsPublic(data, count)`` for lists."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", from_attributes=True)
+
+
+# Accounts and keys -----------------------------------------------------------------------------
+
+
+class AccountCreate(Model):
+    name: str = Field(min_length=1, max_length=200)
+
+
+class AccountPublic(Model):
+    id: str
+    name: str
+    is_admin: bool
+    created_at: datetime
+
+
+class AccountCreated(Model):
+    account: AccountPublic
+    api_key: str = Field(description="Shown once; only its hash is stored.")
+
+
+class ApiKeyCreated(Model):
+    id: str
+    account_id: str
+    api_key: str
+
+
+class WhoAmI(Model):
+    account: AccountPublic
+
+
+# Drivers ---------------------------------------------------------------------------------------
+
+
+class DriverCreate(Model):
+    name: str = Field(min_length=1, max_length=200)
+    description: str = Field("", max_length=2000)
+
+
+class DriverPublic(Model):
+    id: str
+    name: str
+    description: str
+    current_controller_id: str | None
+    created_at: datetime
+
+
+class DriversPublic(Model):
+    data: list[DriverPublic]
+    count: int
+
+
+# Demonstrations --------------------------------------------------------------------------------
+
+
+class DemonstrationPublic(Model):
+    id: str
+    driver_id: str
+    name: str
+    source: Literal["session", "upload", "persona"]
+    sha256: str = Field(description="sha256 of the canonical Parquet bytes.")
+    rows: int
+    dt: float
+    duration_s: float
+    columns: list[str]
+    stats: dict[str, Any]
+    meta: dict[str, Any]
+    created_at: datetime
+
+
+class DemonstrationsPublic(Model):
+    data: list[DemonstrationPublic]
+    count: int
+
+
+class DemonstrationFromSession(Model):
+    driver_id: str
+    name: str = Field("", max_length=200)
+
+
+class ImportedDriver(Model):
+    driver: DriverPublic
+    demonstrations: list[DemonstrationPublic]
+
+
+class ImportResult(Model):
+    drivers: list[ImportedDriver]
+    count: int = Field(description="Number of demonstrations created.")
+
+
+# Scenarios -------------------------------------------------------------------------------------
+
+
+class ScenariosPublic(Model):
+    data: list[dict[str, Any]]
+    count: int
+
+
+# Sessions --------------------------------------------------------------------------------------
+
+
+class EgoOptions(Model):
+    depart_speed: float | None = Field(None, ge=0, le=60)
+    depart_lane: int | None = Field(None, ge=0, le=10)
+    depart_pos: float | None = Field(None, ge=0)
+    controller_id: str | None = Field(None, description="A controller that drives the ego.")
+
+
+class SessionCreate(Model):
+    scenario: str
+    seed: int | None = Field(None, ge=0, le=2**31 - 1)
+    step_length: float | None = Field(None, ge=0.01, le=1.0)
+    ego: EgoOptions = Field(default_factory=EgoOptions)
+    leader_profile: list[float] | None = Field(
+        None, description="leader_replay: leader speed per step [m/s].", max_length=200_000
+    )
+    driver_id: str | None = Field(None, description="Whose driving this session records.")
+
+
+class StepCommand(Model):
+    acceleration: float | None = Field(None, ge=-100, le=100)
+    throttle: float | None = Field(None, ge=0, le=1)
+    brake: float | None = Field(None, ge=0, le=1)
+    lane_change: int | None = Field(None, ge=-1, le=1, description="-1 right, 0 keep, +1 left")
+    steps: int = Field(1, ge=1, le=10_000)
+
+    @model_validator(mode="after")
+    def _one_control(self) -> StepCommand:
+        pedals = self.throttle is not None or self.brake is not None
+        if self.acceleration is not None and pedals:
+            raise ValueError("give either acceleration or throttle/brake, not both")
+        return self
+
+    def to_worker(self) -> dict[str, Any]:
+        return self.model_dump(exclude_none=True)
+
+
+class SessionPublic(Model):
+    id: str
+    scenario: str
+    seed: int | None
+    step_length: float
+    driver_id: str | None
+    created_at: datetime
+    last_used_at: datetime
+    steps: int
+    pid: int | None
+    alive: bool
+    observation: dict[str, Any] | None
+
+
+class SessionsPublic(Model):
+    data: list[SessionPublic]
+    count: int
+
+
+# Errors ----------------------------------------------------------------------------------------
+
+
+class ErrorBody(Model):
+    error: str
+    detail: Any
+
+
+class PersonaRecord(Model):
+    """A synthetic persona: SUMO's own car-following model drives the ego."""
+
+    scenario: str = "leader_replay"
+    model: Literal["IDM", "Krauss", "ACC", "EIDM"] = "IDM"
+    params: dict[str, float] = Field(
+        default_factory=dict,
+        description="vType car-following parameters, e.g. tau (time headway T), accel, decel, "
+        "minGap, maxSpeed, delta.",
+    )
+    duration_s: float = Field(120.0, gt=0, le=7200)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    step_length: float = Field(0.1, ge=0.01, le=1.0)
+    leader_profile: list[float] | None = Field(None, max_length=200_000)
+    name: str = Field("", max_length=200)

@@ -1,0 +1,52 @@
+"""What the running service holds: settings, database, blobs, live sessions, jobs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.config import Settings
+from service.domain.sessions import SessionPool
+from service.storage import db as storage_db
+from service.storage.blobs import BlobStore
+
+
+@dataclass
+class Services:
+    settings: Settings
+    engine: Engine
+    factory: sessionmaker[Session]
+    blobs: BlobStore
+    sessions: SessionPool
+    executor: Any = None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def create(cls, settings: Settings, *, migrate: bool = True) -> Services:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        url = settings.resolved_database_url
+        if migrate:
+            storage_db.migrate(url)
+        engine = storage_db.make_engine(url)
+        return cls(
+            settings=settings,
+            engine=engine,
+            factory=storage_db.make_session_factory(engine),
+            blobs=BlobStore(settings.blob_dir),
+            sessions=SessionPool(
+                max_sessions=settings.max_sessions,
+                idle_timeout_s=settings.session_idle_timeout_s,
+                startup_timeout_s=settings.session_startup_timeout_s,
+            ),
+        )
+
+    @contextmanager
+    def tx(self) -> Iterator[Session]:
+        """One transaction: committed when the block ends, rolled back on an error."""
+        with storage_db.transaction(self.factory) as session:
+            yield session

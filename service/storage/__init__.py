@@ -1,0 +1,1 @@
+"""System of record: SQLAlchemy metadata in a database, bulk data as content-addressed blobs."""
