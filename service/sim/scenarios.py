@@ -1,0 +1,239 @@
+"""Scenario metadata (``sumo_scenarios/<name>/scenario.toml``) and locating SUMO.
+
+No SUMO import here: the API process lists scenarios and checks the SUMO installation at start-up
+with this module, while libsumo itself is only loaded inside worker processes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+from service.errors import NotFound, SumoNotFound
+
+__all__ = [
+    "EgoSpec",
+    "LeaderSpec",
+    "ScenarioInfo",
+    "list_scenarios",
+    "get_scenario",
+    "scenarios_root",
+    "find_sumo_binary",
+    "check_sumo",
+]
+
+SCENARIO_PACKAGE = "sumo_scenarios"
+INSTALL_HINT = (
+    "install Eclipse SUMO with `pip install eclipse-sumo libsumo` (the service's dependencies) "
+    "or set SUMO_HOME to a SUMO installation"
+)
+
+
+@dataclass(frozen=True)
+class EgoSpec:
+    """Where and how the ego enters (scenario.toml ``[ego]``)."""
+
+    route_id: str
+    route: tuple[str, ...]
+    type: str = "ego_type"
+    depart_lane: int = 0
+    depart_pos: float = 0.0
+    depart_speed: float = 0.0
+    gap: float | None = None
+    """Initial bumper-to-bumper gap to the scenario's leader, where there is one."""
+    route_repeat: int = 0
+
+    def to_public(self) -> dict[str, Any]:
+        return {
+            "route": list(self.route),
+            "depart_lane": self.depart_lane,
+            "depart_pos": self.depart_pos,
+            "depart_speed": self.depart_speed,
+            "gap": self.gap,
+        }
+
+
+@dataclass(frozen=True)
+class LeaderSpec:
+    """The replayed leader of a replay scenario (scenario.toml ``[leader]``)."""
+
+    id: str = "leader"
+    route_id: str = "leader_route"
+    type: str = "leader_type"
+    length: float = 4.5
+    default_profile: str = "stop_and_go"
+
+    def to_public(self) -> dict[str, Any]:
+        return {"id": self.id, "length": self.length, "default_profile": self.default_profile}
+
+
+@dataclass(frozen=True)
+class ScenarioInfo:
+    """One scenario's metadata, parsed from its ``scenario.toml``."""
+
+    name: str
+    description: str
+    path: Path
+    net: str
+    routes: tuple[str, ...]
+    ego: EgoSpec
+    step_length: float = 0.1
+    seed: int = 42
+    warmup: float = 0.0
+    end_time: float = 3600.0
+    lanes: int = 1
+    length_m: float | None = None
+    tags: tuple[str, ...] = ()
+    background: dict[str, Any] = field(default_factory=dict)
+    leader: LeaderSpec | None = None
+    additional: tuple[str, ...] = ()
+
+    @property
+    def net_file(self) -> Path:
+        return self.path / self.net
+
+    @property
+    def route_files(self) -> list[Path]:
+        return [self.path / r for r in self.routes]
+
+    @property
+    def additional_files(self) -> list[Path]:
+        return [self.path / a for a in self.additional]
+
+    def to_public(self) -> dict[str, Any]:
+        """JSON-ready listing entry (no file-system paths: they are this machine's business)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "step_length": self.step_length,
+            "seed": self.seed,
+            "warmup": self.warmup,
+            "end_time": self.end_time,
+            "lanes": self.lanes,
+            "length_m": self.length_m,
+            "tags": list(self.tags),
+            "ego": self.ego.to_public(),
+            "leader": self.leader.to_public() if self.leader else None,
+            "background": dict(self.background),
+        }
+
+    @classmethod
+    def from_toml(cls, data: dict[str, Any], path: Path) -> ScenarioInfo:
+        try:
+            ego_raw = dict(data["ego"])
+            ego = EgoSpec(
+                route_id=str(ego_raw["route_id"]),
+                route=tuple(ego_raw["route"]),
+                type=str(ego_raw.get("type", "ego_type")),
+                depart_lane=int(ego_raw.get("depart_lane", 0)),
+                depart_pos=float(ego_raw.get("depart_pos", 0.0)),
+                depart_speed=float(ego_raw.get("depart_speed", 0.0)),
+                gap=float(ego_raw["gap"]) if "gap" in ego_raw else None,
+                route_repeat=int(ego_raw.get("route_repeat", 0)),
+            )
+            leader = None
+            if "leader" in data:
+                lr = dict(data["leader"])
+                leader = LeaderSpec(
+                    id=str(lr.get("id", "leader")),
+                    route_id=str(lr.get("route_id", "leader_route")),
+                    type=str(lr.get("type", "leader_type")),
+                    length=float(lr.get("length", 4.5)),
+                    default_profile=str(lr.get("default_profile", "stop_and_go")),
+                )
+            return cls(
+                name=str(data["name"]),
+                description=str(data.get("description", "")),
+                path=path,
+                net=str(data["net"]),
+                routes=tuple(data.get("routes", ())),
+                additional=tuple(data.get("additional", ())),
+                ego=ego,
+                step_length=float(data.get("step_length", 0.1)),
+                seed=int(data.get("seed", 42)),
+                warmup=float(data.get("warmup", 0.0)),
+                end_time=float(data.get("end_time", 3600.0)),
+                lanes=int(data.get("lanes", 1)),
+                length_m=float(data["length_m"]) if "length_m" in data else None,
+                tags=tuple(data.get("tags", ())),
+                background=dict(data.get("background", {})),
+                leader=leader,
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"bad scenario.toml in {path.name}: {exc!r}") from exc
+
+
+def scenarios_root() -> Path:
+    """Folder of the ``sumo_scenarios`` package (a real directory: it ships as package data)."""
+    return Path(str(files(SCENARIO_PACKAGE)))
+
+
+@lru_cache(maxsize=1)
+def _load_all() -> dict[str, ScenarioInfo]:
+    out: dict[str, ScenarioInfo] = {}
+    root = files(SCENARIO_PACKAGE)
+    for entry in sorted(root.iterdir(), key=lambda e: e.name):
+        toml = entry / "scenario.toml"
+        if not (entry.is_dir() and toml.is_file()):
+            continue
+        data = tomllib.loads(toml.read_text(encoding="utf-8"))
+        info = ScenarioInfo.from_toml(data, Path(str(entry)))
+        out[info.name] = info
+    return out
+
+
+def list_scenarios() -> list[ScenarioInfo]:
+    """All scenarios shipped in ``sumo_scenarios``, sorted by name."""
+    return list(_load_all().values())
+
+
+def get_scenario(name: str) -> ScenarioInfo:
+    """The scenario called ``name``; :class:`~service.errors.NotFound` if there is none."""
+    try:
+        return _load_all()[name]
+    except KeyError:
+        known = ", ".join(sorted(_load_all()))
+        raise NotFound(f"unknown scenario {name!r}; known scenarios: {known}") from None
+
+
+def find_sumo_binary(name: str = "sumo") -> str:
+    """Absolute path of a SUMO executable (``sumo``, ``netconvert``, ...).
+
+    Looks in the eclipse-sumo wheel, then ``$SUMO_HOME/bin``, then next to the Python executable,
+    then ``PATH``. Raises :class:`~service.errors.SumoNotFound` with an install hint.
+    """
+    candidates: list[Path] = []
+    spec = importlib.util.find_spec("sumo")  # the eclipse-sumo wheel; find_spec does not import
+    if spec is not None and spec.submodule_search_locations:
+        for loc in spec.submodule_search_locations:
+            candidates.append(Path(loc) / "bin" / name)
+    if os.environ.get("SUMO_HOME"):
+        candidates.append(Path(os.environ["SUMO_HOME"]) / "bin" / name)
+    candidates.append(Path(sys.executable).parent / name)
+    for c in candidates:
+        if c.is_file() and os.access(c, os.X_OK):
+            return str(c)
+    found = shutil.which(name)
+    if found:
+        return found
+    raise SumoNotFound(f"SUMO executable {name!r} not found: {INSTALL_HINT}")
+
+
+def check_sumo() -> dict[str, Any]:
+    """Start-up check for the API process: SUMO binary present and libsumo importable.
+
+    Uses ``find_spec`` so libsumo is located but *not* imported here. Raises
+    :class:`~service.errors.SumoNotFound`.
+    """
+    sumo = find_sumo_binary("sumo")
+    if importlib.util.find_spec("libsumo") is None:
+        raise SumoNotFound(f"the libsumo Python module is not installed: {INSTALL_HINT}")
+    return {"sumo": sumo, "libsumo": True, "scenarios": [s.name for s in list_scenarios()]}
