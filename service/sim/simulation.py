@@ -31,6 +31,7 @@ satisfy ``speed[k+1] = speed[k] + accel[k]*dt`` -- the (x_k, u_k) pairs the IRL 
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 import shutil
@@ -42,7 +43,13 @@ from service.errors import SimulationError, SumoNotFound
 from service.sim.scenarios import ScenarioInfo, get_scenario
 from service.sim.vehicle import VehicleLimits, clip_accel, pedals_to_accel
 
-__all__ = ["Simulation", "default_leader_profile", "RECORDING_COLUMNS", "EGO_ID"]
+__all__ = [
+    "Simulation",
+    "build_sumo_command",
+    "default_leader_profile",
+    "RECORDING_COLUMNS",
+    "EGO_ID",
+]
 
 EGO_ID = "ego"
 EGO_TYPE = "persona_ego"
@@ -75,7 +82,10 @@ _PARAM_ALIASES = {"T": "tau", "a": "accel", "b": "decel", "s0": "minGap", "v0": 
 
 def _libsumo() -> Any:
     try:
-        import libsumo  # noqa: PLC0415 - deliberately lazy, see module docstring
+        # libsumo prints a pyarrow-version warning on stdout at import; keep stdout clean for
+        # JSON-printing callers. (The worker never imports pyarrow, so the mismatch is moot.)
+        with contextlib.redirect_stdout(io.StringIO()):
+            import libsumo  # noqa: PLC0415 - deliberately lazy, see module docstring
     except ImportError as exc:  # pragma: no cover - depends on the installation
         raise SumoNotFound(
             f"libsumo is not importable ({exc}); install it with `pip install libsumo eclipse-sumo`"
@@ -110,6 +120,41 @@ def default_leader_profile(t: float, kind: str = "stop_and_go") -> float:
         return 0.0
     p -= stand
     return min(vc, acc * p)
+
+
+def build_sumo_command(
+    info: ScenarioInfo,
+    *,
+    step_length: float,
+    seed: int,
+    additional: Sequence[str] = (),
+    binary: str = "sumo",
+) -> list[str]:
+    """The SUMO command line for a scenario (shared by sessions and the benchmarks)."""
+    cmd = [
+        binary,
+        "-n", str(info.net_file),
+        "-r", ",".join(str(p) for p in info.route_files),
+        "--step-length", repr(float(step_length)),
+        "--seed", str(int(seed)),
+        "--step-method.ballistic", "true",
+        # Report collisions but keep simulating: the observation carries collision=true.
+        "--collision.action", "warn",
+        "--collision.check-junctions", "true",
+        # Only physical overlap counts (SUMO's default would flag entering the minGap).
+        "--collision.mingap-factor", "0",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+    ]  # fmt: skip
+    adds = [*(str(p) for p in info.additional_files), *(str(a) for a in additional)]
+    if adds:
+        cmd += ["-a", ",".join(adds)]
+    if info.leader is not None:
+        # Replay harness: the initial gap/speed must be exactly what was asked, even when
+        # SUMO would consider it unsafe (it is the recorded situation).
+        cmd += ["--insertion-checks", "none"]
+    return cmd
 
 
 def _fmt(v: Any) -> str:
@@ -213,27 +258,7 @@ class Simulation:
         add = os.path.join(self._tmpdir, "ego.add.xml")
         with open(add, "w", encoding="utf-8") as fh:
             fh.write(self._ego_vtype_xml())
-        cmd = [
-            "sumo",
-            "-n", str(info.net_file),
-            "-r", ",".join(str(p) for p in info.route_files),
-            "-a", ",".join([*(str(p) for p in info.additional_files), add]),
-            "--step-length", repr(self.dt),
-            "--seed", str(self.seed),
-            "--step-method.ballistic", "true",
-            # Report collisions but keep simulating: the observation carries collision=true.
-            "--collision.action", "warn",
-            "--collision.check-junctions", "true",
-            # Only physical overlap counts (SUMO's default would flag entering the minGap).
-            "--collision.mingap-factor", "0",
-            "--no-step-log", "true",
-            "--no-warnings", "true",
-            "--duration-log.disable", "true",
-        ]  # fmt: skip
-        if info.leader is not None:
-            # Replay harness: the initial gap/speed must be exactly what was asked, even when
-            # SUMO would consider it unsafe (it is the recorded situation).
-            cmd += ["--insertion-checks", "none"]
+        cmd = build_sumo_command(info, step_length=self.dt, seed=self.seed, additional=[add])
         try:
             self.ts.start(cmd)
         except Exception as exc:

@@ -1,0 +1,239 @@
+"""A :class:`~service.sim.simulation.Simulation` in its own process (API-process side).
+
+libsumo holds one simulation per process and is not thread-safe, so every live SUMO gets a
+process of its own, started with the multiprocessing *spawn* context (a fresh interpreter: no
+inherited locks, threads or sockets from the API process) and driven over one ``Pipe``. This
+module never imports libsumo; only the child does, inside :func:`_child_main`.
+
+Protocol: the parent sends ``(method, kwargs)``, the child answers ``("ok", result)`` or
+``("err", error_class_name, message)``. One round trip per call, small dicts, so a step costs a
+few tens of microseconds on top of SUMO's own work.
+
+No SUMO is ever left behind:
+
+- :meth:`SessionProcess.close` asks the child to exit, then terminates, then kills it;
+- a ``weakref.finalize`` (which also runs at interpreter exit) does the same for a handle that
+  is dropped or never closed;
+- the child exits by itself when the parent goes away: ``recv`` raises ``EOFError`` once the
+  parent's pipe end is closed (the parent died), and a watchdog thread checks the parent pid in
+  case the child is busy inside a long call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import threading
+import time
+import weakref
+from collections.abc import Sequence
+from typing import Any
+
+from service.errors import InvalidInput, NotFound, PersonaError, SimulationError, SumoNotFound
+from service.sim.scenarios import get_scenario
+
+__all__ = ["SessionProcess"]
+
+_CTX = mp.get_context("spawn")
+_WATCHDOG_PERIOD = 0.5  # s between parent-pid checks in the child
+
+
+def _watchdog(parent_pid: int) -> None:
+    # Runs in a daemon thread of the child; it never touches libsumo (not thread-safe).
+    while True:
+        time.sleep(_WATCHDOG_PERIOD)
+        if os.getppid() != parent_pid:
+            os._exit(3)
+
+
+def _child_main(conn: Any, parent_pid: int, kwargs: dict[str, Any]) -> None:
+    """Entry point of the worker process: build the Simulation, then serve calls until EOF."""
+    threading.Thread(target=_watchdog, args=(parent_pid,), daemon=True).start()
+    sim = None
+    try:
+        from service.sim.simulation import Simulation  # noqa: PLC0415 - child only
+
+        sim = Simulation(**kwargs)
+        conn.send(("ok", sim.info_dict()))
+    except BaseException as exc:  # noqa: BLE001 - report every start-up failure to the parent
+        with contextlib.suppress(Exception):
+            conn.send(("err", type(exc).__name__, f"{exc}"))
+        if sim is not None:
+            sim.close()
+        conn.close()
+        return
+    try:
+        while True:
+            try:
+                method, kw = conn.recv()
+            except (EOFError, OSError):
+                break  # the parent is gone
+            if method == "close":
+                break
+            try:
+                if method.startswith("_"):
+                    raise SimulationError(f"unknown session method {method!r}")
+                fn = getattr(sim, method, None)
+                if fn is None or not callable(fn):
+                    raise SimulationError(f"unknown session method {method!r}")
+                result = fn(**kw)
+                conn.send(("ok", result))
+            except (EOFError, OSError, BrokenPipeError):
+                break
+            except BaseException as exc:  # noqa: BLE001 - errors go back over the pipe
+                try:
+                    conn.send(("err", type(exc).__name__, f"{exc}"))
+                except (EOFError, OSError):
+                    break
+    finally:
+        sim.close()
+        with contextlib.suppress(Exception):
+            conn.close()
+
+
+def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
+    """Make sure ``proc`` is gone: polite close, then SIGTERM, then SIGKILL."""
+    with contextlib.suppress(Exception):
+        if proc.is_alive():
+            conn.send(("close", {}))
+    with contextlib.suppress(Exception):
+        proc.join(timeout)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(1.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(1.0)
+    with contextlib.suppress(Exception):
+        conn.close()
+
+
+# Error classes re-raised as themselves in the parent; anything else becomes SimulationError.
+_ERRORS: dict[str, type[PersonaError]] = {
+    "NotFound": NotFound,
+    "SumoNotFound": SumoNotFound,
+    "SimulationError": SimulationError,
+    "InvalidInput": InvalidInput,
+}
+
+
+class SessionProcess:
+    """Handle to one worker process running one :class:`Simulation`.
+
+    Not thread-safe (one pipe): serialise calls per handle. Use :meth:`start` to create one.
+    """
+
+    def __init__(self, proc: Any, conn: Any, info: dict[str, Any]) -> None:
+        self._proc = proc
+        self._conn = conn
+        self.info = info
+        self._closed = False
+        self._finalizer = weakref.finalize(self, _shutdown, proc, conn, 1.0)
+
+    @classmethod
+    def start(
+        cls,
+        scenario: str,
+        *,
+        seed: int | None = None,
+        step_length: float | None = None,
+        ego: dict[str, Any] | None = None,
+        leader_profile: Sequence[float] | None = None,
+        startup_timeout: float = 60.0,
+    ) -> SessionProcess:
+        """Start a worker with the scenario loaded and the ego inserted (blocks until ready).
+
+        Raises :class:`~service.errors.NotFound` for an unknown scenario and
+        :class:`~service.errors.SimulationError` (with the worker's message) if SUMO fails.
+        """
+        get_scenario(scenario)  # fail fast, in this process, with NotFound
+        kwargs = {
+            "scenario": scenario,
+            "seed": seed,
+            "step_length": step_length,
+            "ego": ego,
+            "leader_profile": list(leader_profile) if leader_profile is not None else None,
+        }
+        parent_conn, child_conn = _CTX.Pipe(duplex=True)
+        proc = _CTX.Process(
+            target=_child_main,
+            args=(child_conn, os.getpid(), kwargs),
+            name=f"persona-sim-{scenario}",
+            daemon=True,
+        )
+        proc.start()
+        # Only the child may hold its end: then its death shows up here as EOF, and ours there.
+        child_conn.close()
+        try:
+            if not parent_conn.poll(startup_timeout):
+                raise SimulationError(
+                    f"SUMO worker for {scenario!r} not ready within {startup_timeout:.0f} s"
+                )
+            reply = parent_conn.recv()
+        except SimulationError:
+            _shutdown(proc, parent_conn, 0.5)
+            raise
+        except (EOFError, OSError) as exc:
+            _shutdown(proc, parent_conn, 0.5)
+            raise SimulationError(
+                f"SUMO worker for {scenario!r} died during start-up (exit code {proc.exitcode})"
+            ) from exc
+        if reply[0] != "ok":
+            _shutdown(proc, parent_conn, 2.0)
+            raise _ERRORS.get(reply[1], SimulationError)(f"SUMO worker failed: {reply[2]}")
+        return cls(proc, parent_conn, reply[1])
+
+    # ---------------------------------------------------------------- calls
+    def call(self, method: str, **kwargs: Any) -> Any:
+        """Call ``Simulation.<method>(**kwargs)`` in the worker and return its result."""
+        if self._closed:
+            raise SimulationError("the session process is closed")
+        try:
+            self._conn.send((method, kwargs))
+            reply = self._conn.recv()
+        except (EOFError, OSError, BrokenPipeError) as exc:
+            self.close(timeout=0.5)
+            raise SimulationError(
+                f"the SUMO worker died (exit code {self._proc.exitcode})"
+            ) from exc
+        if reply[0] == "ok":
+            return reply[1]
+        raise _ERRORS.get(reply[1], SimulationError)(reply[2])
+
+    def step(self, **command: Any) -> dict[str, Any]:
+        """One (or ``steps``) simulation steps; see :meth:`Simulation.step`."""
+        return self.call("step", **command)
+
+    def observe(self) -> dict[str, Any]:
+        return self.call("observe")
+
+    def recording(self) -> dict[str, list[Any]]:
+        return self.call("recording")
+
+    # ---------------------------------------------------------------- lifecycle
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return (not self._closed) and self._proc.is_alive()
+
+    def close(self, timeout: float = 5.0) -> None:
+        """End the worker (polite, then terminate, then kill). Idempotent, never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        self._finalizer.detach()
+        _shutdown(self._proc, self._conn, timeout)
+
+    def __enter__(self) -> SessionProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "alive" if self.alive else "closed"
+        return f"<SessionProcess {self.info.get('scenario')} pid={self.pid} {state}>"
