@@ -1,0 +1,46 @@
+"""Typed Python client for the Persona service (sync and async, httpx).
+
+>>> from persona_client import Client
+>>> with Client("http://127.0.0.1:8000", api_key="pk_...") as client:
+...     driver = client.create_driver("alice")
+"""
+
+from persona_client._client import (
+    AsyncClient,
+    AsyncSessionStream,
+    Client,
+    SessionStream,
+    default_api_key,
+)
+from persona_client.errors import (
+    APIError,
+    AuthenticationError,
+    BadRequestError,
+    ConflictError,
+    NotFoundError,
+    PayloadTooLargeError,
+    PersonaError,
+    RateLimitError,
+    ServerError,
+    TransportError,
+    ValidationError,
+)
+
+__all__ = [
+    "APIError",
+    "AsyncClient",
+    "AsyncSessionStream",
+    "AuthenticationError",
+    "BadRequestError",
+    "Client",
+    "ConflictError",
+    "NotFoundError",
+    "PayloadTooLargeError",
+    "PersonaError",
+    "RateLimitError",
+    "ServerError",
+    "SessionStream",
+    "TransportError",
+    "ValidationError",
+    "default_api_key",
+]

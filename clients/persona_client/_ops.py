@@ -1,0 +1,195 @@
+"""Every endpoint once: path, method, body and how to read the answer.
+
+Both clients (sync and async) send these; only the I/O differs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from service.domain import schemas as s
+
+CONTENT_TYPES = {
+    "csv": "text/csv",
+    "parquet": "application/vnd.apache.parquet",
+    "json": "application/json",
+}
+
+
+@dataclass(frozen=True)
+class Op:
+    method: str
+    path: str
+    json: Any = None
+    params: dict[str, Any] = field(default_factory=dict)
+    content: bytes | None = None
+    headers: dict[str, str] = field(default_factory=dict)
+    parse: Callable[[Any], Any] | None = None  # None: JSON as is; "bytes" via raw=True
+    raw: bool = False
+
+    def read(self, body: Any) -> Any:
+        return self.parse(body) if self.parse else body
+
+
+def _clean(params: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in params.items() if v is not None}
+
+
+def _file(data: bytes | str | Path, fmt: str | None) -> tuple[bytes, str]:
+    if isinstance(data, str | Path):
+        path = Path(data)
+        fmt = fmt or {".parquet": "parquet", ".json": "json"}.get(path.suffix.lower(), "csv")
+        return path.read_bytes(), fmt
+    return data, fmt or "csv"
+
+
+def health() -> Op:
+    return Op("GET", "/v1/health")
+
+
+def me() -> Op:
+    return Op("GET", "/v1/me", parse=s.WhoAmI.model_validate)
+
+
+def create_account(name: str) -> Op:
+    return Op("POST", "/v1/accounts", json={"name": name}, parse=s.AccountCreated.model_validate)
+
+
+def list_scenarios() -> Op:
+    return Op("GET", "/v1/scenarios", parse=s.ScenariosPublic.model_validate)
+
+
+def create_driver(name: str, description: str = "") -> Op:
+    body = {"name": name, "description": description}
+    return Op("POST", "/v1/drivers", json=body, parse=s.DriverPublic.model_validate)
+
+
+def list_drivers(offset: int = 0, limit: int = 100) -> Op:
+    params = {"offset": offset, "limit": limit}
+    return Op("GET", "/v1/drivers", params=params, parse=s.DriversPublic.model_validate)
+
+
+def get_driver(driver_id: str) -> Op:
+    return Op("GET", f"/v1/drivers/{driver_id}", parse=s.DriverPublic.model_validate)
+
+
+def delete_driver(driver_id: str) -> Op:
+    return Op("DELETE", f"/v1/drivers/{driver_id}")
+
+
+def upload_demonstration(
+    driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
+) -> Op:
+    content, fmt = _file(data, format)
+    return Op(
+        "POST",
+        f"/v1/drivers/{driver_id}/demonstrations",
+        params={"format": fmt, "name": name},
+        content=content,
+        headers={"Content-Type": CONTENT_TYPES[fmt]},
+        parse=s.DemonstrationPublic.model_validate,
+    )
+
+
+def import_demonstrations(data: bytes | str | Path, *, format: str | None = None) -> Op:
+    content, fmt = _file(data, format)
+    return Op(
+        "POST",
+        "/v1/demonstrations/import",
+        params={"format": fmt},
+        content=content,
+        headers={"Content-Type": CONTENT_TYPES[fmt]},
+        parse=s.ImportResult.model_validate,
+    )
+
+
+def record_persona(driver_id: str, **options: Any) -> Op:
+    body = s.PersonaRecord(**options).model_dump(exclude_none=True)
+    return Op(
+        "POST",
+        f"/v1/drivers/{driver_id}/demonstrations/persona",
+        json=body,
+        parse=s.DemonstrationPublic.model_validate,
+    )
+
+
+def list_demonstrations(driver_id: str | None = None, offset: int = 0, limit: int = 100) -> Op:
+    params = _clean({"driver_id": driver_id, "offset": offset, "limit": limit})
+    return Op(
+        "GET", "/v1/demonstrations", params=params, parse=s.DemonstrationsPublic.model_validate
+    )
+
+
+def get_demonstration(demo_id: str) -> Op:
+    return Op("GET", f"/v1/demonstrations/{demo_id}", parse=s.DemonstrationPublic.model_validate)
+
+
+def download_demonstration(demo_id: str, format: str = "parquet") -> Op:
+    return Op("GET", f"/v1/demonstrations/{demo_id}/download", params={"format": format}, raw=True)
+
+
+def delete_demonstration(demo_id: str) -> Op:
+    return Op("DELETE", f"/v1/demonstrations/{demo_id}")
+
+
+def create_session(scenario: str, **options: Any) -> Op:
+    body = s.SessionCreate(scenario=scenario, **options).model_dump(exclude_none=True)
+    return Op("POST", "/v1/sessions", json=body, parse=s.SessionPublic.model_validate)
+
+
+def list_sessions() -> Op:
+    return Op("GET", "/v1/sessions", parse=s.SessionsPublic.model_validate)
+
+
+def get_session(session_id: str) -> Op:
+    return Op("GET", f"/v1/sessions/{session_id}", parse=s.SessionPublic.model_validate)
+
+
+def delete_session(session_id: str) -> Op:
+    return Op("DELETE", f"/v1/sessions/{session_id}")
+
+
+def step(session_id: str, **command: Any) -> Op:
+    body = s.StepCommand(**command).to_worker()
+    return Op("POST", f"/v1/sessions/{session_id}/step", json=body)
+
+
+def save_session_demonstration(session_id: str, driver_id: str, name: str = "") -> Op:
+    return Op(
+        "POST",
+        f"/v1/sessions/{session_id}/demonstration",
+        json={"driver_id": driver_id, "name": name},
+        parse=s.DemonstrationPublic.model_validate,
+    )
+
+
+# Jobs and controllers: JSON as the service sends it (dicts), until their
+# schemas settle.
+
+
+def create_job(body: dict[str, Any], idempotency_key: str | None = None) -> Op:
+    headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
+    return Op("POST", "/v1/jobs", json=body, headers=headers)
+
+
+def get_job(job_id: str) -> Op:
+    return Op("GET", f"/v1/jobs/{job_id}")
+
+
+def list_jobs(**filters: Any) -> Op:
+    return Op("GET", "/v1/jobs", params=_clean(filters))
+
+
+def cancel_job(job_id: str) -> Op:
+    return Op("POST", f"/v1/jobs/{job_id}/cancel")
+
+
+def list_controllers(driver_id: str | None = None) -> Op:
+    return Op("GET", "/v1/controllers", params=_clean({"driver_id": driver_id}))
+
+
+def get_controller(controller_id: str) -> Op:
+    return Op("GET", f"/v1/controllers/{controller_id}")

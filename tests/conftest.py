@@ -1,0 +1,126 @@
+"""Shared fixtures: small synthetic data and a real service on loopback."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pandas as pd
+import pytest
+
+ADMIN_KEY = "pk_test_admin_key"
+
+
+def idm_follower(
+    n: int = 600, dt: float = 0.1, *, T: float = 1.5, a: float = 1.0, b: float = 1.5,
+    s0: float = 2.0, v0: float = 30.0, seed: int = 0,
+) -> pd.DataFrame:
+    """An IDM follower behind a stop-and-go leader, as a demonstration table."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * dt
+    vl = np.clip(8 + 5 * np.sin(2 * np.pi * t / 40) + rng.normal(0, 0.05, n).cumsum() * 0.02, 0, None)
+    v, s = np.empty(n), np.empty(n)
+    v[0], s[0] = vl[0], s0 + T * vl[0]
+    acc = np.zeros(n)
+    for k in range(n - 1):
+        sstar = s0 + max(0.0, v[k] * T + v[k] * (v[k] - vl[k]) / (2 * np.sqrt(a * b)))
+        acc[k] = np.clip(a * (1 - (v[k] / v0) ** 4 - (sstar / max(s[k], 0.1)) ** 2), -9, a)
+        v[k + 1] = max(0.0, v[k] + acc[k] * dt)
+        s[k + 1] = s[k] + (vl[k] - 0.5 * (v[k] + v[k + 1])) * dt
+    acc[-1] = acc[-2]
+    return pd.DataFrame({"t": t, "speed": v, "gap": s, "leader_speed": vl, "accel": acc})
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass
+class RunningService:
+    url: str
+    data_dir: Path
+    process: subprocess.Popen[bytes]
+    log: Path
+    admin_key: str = ADMIN_KEY
+
+    def client(self, api_key: str | None = None):  # type: ignore[no-untyped-def]
+        from persona_client import Client
+
+        return Client(self.url, api_key=api_key or self.admin_key, timeout=120)
+
+    def stop(self, timeout: float = 20) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5)
+
+
+def start_service(
+    data_dir: Path, *, env: dict[str, str] | None = None, port: int | None = None,
+    admin_key: str | None = ADMIN_KEY, timeout: float = 60,
+) -> RunningService:
+    """``persona serve`` in a subprocess, as a user starts it; waits for health."""
+    port = port or free_port()
+    full_env = {**os.environ, "PERSONA_DATA_DIR": str(data_dir), "PERSONA_PORT": str(port),
+                "PERSONA_HOST": "127.0.0.1", **(env or {})}
+    if admin_key:
+        full_env["PERSONA_ADMIN_KEY"] = admin_key
+    else:
+        full_env.pop("PERSONA_ADMIN_KEY", None)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    log = data_dir / f"service-{port}.log"
+    handle = log.open("ab")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve"], env=full_env, stdout=handle,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"service exited early:\n{log.read_text()[-4000:]}")
+        try:
+            if httpx.get(f"{url}/v1/health", timeout=2).status_code == 200:
+                return RunningService(url, data_dir, process, log, admin_key or "")
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    process.kill()
+    raise RuntimeError(f"service did not become healthy:\n{log.read_text()[-4000:]}")
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[RunningService]:
+    running = start_service(tmp_path / "data", env={"PERSONA_EXECUTOR": "none"})
+    try:
+        yield running
+    finally:
+        running.stop()
+
+
+@pytest.fixture
+def app_client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """The app in-process (FastAPI TestClient), no job executor: fast API tests."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.config import Settings
+
+    settings = Settings(data_dir=tmp_path / "data", admin_key=ADMIN_KEY, executor="none",
+                        max_upload_bytes=200_000, max_demonstration_rows=5_000)
+    with TestClient(create_app(settings)) as client:
+        client.headers["Authorization"] = f"Bearer {ADMIN_KEY}"
+        yield client
