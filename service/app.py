@@ -91,11 +91,12 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
     from service.api.routes import (
         demonstrations,
         drivers,
+        jobs,
         scenarios,
         sessions,
     )
 
-    for module in (accounts_routes, scenarios, drivers, demonstrations, sessions):
+    for module in (accounts_routes, scenarios, drivers, demonstrations, sessions, jobs):
         app.include_router(module.router)
 
     if WEB_DIR.is_dir():

@@ -1,0 +1,146 @@
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+from fastapi import APIRouter, Body, Header, Query, Response
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from service.api.deps import AccountDep, ServicesDep
+from service.domain import jobs
+from service.jobs import queue
+from service.jobs.schemas import JobPublic, JobsPublic
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+SUBMIT_EXAMPLES = {
+    "train": {
+        "value": {
+            "kind": "train",
+            "driver_id": "drv_...",
+            "demonstration_ids": ["dem_..."],
+            "algorithm": "gbirl",
+            "config": {},
+        }
+    },
+    "record": {
+        "value": {
+            "kind": "record",
+            "driver_id": "drv_...",
+            "scenario": "leader_replay",
+            "model": "IDM",
+            "params": {"tau": 1.2},
+            "duration_s": 120,
+        }
+    },
+}
+
+
+@router.post("", status_code=202)
+def create_job(
+    account: AccountDep,
+    services: ServicesDep,
+    response: Response,
+    body: dict[str, Any] = Body(..., openapi_examples=SUBMIT_EXAMPLES),  # noqa: B008
+    idempotency_key: str | None = Header(None, alias="Idempotency-Key"),
+) -> JobPublic:
+    """Queue a job (``kind``: train | record). 202 with the new job; 200 with the earlier
+    job when the same Idempotency-Key comes with the same body (409 with another body)."""
+    job, created = jobs.submit(services, account, body, idempotency_key=idempotency_key)
+    response.status_code = 202 if created else 200
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    return jobs.public(job)
+
+
+@router.get("")
+def list_jobs(
+    account: AccountDep,
+    services: ServicesDep,
+    status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
+    kind: str | None = Query(None),
+    driver_id: str | None = Query(None),
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=1000),
+) -> JobsPublic:
+    with services.tx() as db:
+        rows, count = jobs.list_(
+            db, account, status=status, kind=kind, driver_id=driver_id, offset=offset, limit=limit
+        )
+        return JobsPublic(data=[jobs.public(r) for r in rows], count=count)
+
+
+@router.get("/{job_id}")
+def get_job(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
+    with services.tx() as db:
+        return jobs.public(jobs.get(db, account, job_id))
+
+
+@router.post("/{job_id}/cancel")
+def cancel_job(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
+    """Cancel: a queued job at once, a running one within seconds (no retry)."""
+    return jobs.public(jobs.cancel(services, account, job_id))
+
+
+@router.get(
+    "/{job_id}/events",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/event-stream": {}}}},
+)
+async def job_events(
+    job_id: str,
+    account: AccountDep,
+    services: ServicesDep,
+    after: int = Query(0, ge=0, description="Only events with a larger id."),
+    follow: bool = Query(True, description="Keep streaming until the job finishes."),
+    timeout_s: float = Query(600.0, gt=0, le=3600, description="Longest the stream stays open."),
+    last_event_id: str | None = Header(None, alias="Last-Event-ID"),
+) -> StreamingResponse:
+    """Server-sent events (``status``, ``progress``, ``log``), each with its event id;
+    ends with an ``end`` event once the job finished (or when ``timeout_s`` ran out)."""
+
+    def read(since: int) -> tuple[list[Any], str]:
+        with services.tx() as db:
+            job = jobs.get(db, account, job_id)
+            return jobs.events(db, job_id, after=since), job.status
+
+    if last_event_id and last_event_id.isdigit():
+        after = max(after, int(last_event_id))
+    first = await run_in_threadpool(read, after)  # 404 before the stream starts
+
+    async def stream() -> AsyncIterator[bytes]:
+        since = after
+        batch, status = first
+        deadline = time.monotonic() + timeout_s
+        last_sent = time.monotonic()
+        while True:
+            for event in batch:
+                since = event.id
+                yield _sse(event.kind, event.model_dump_json(), event.id)
+            if batch:
+                last_sent = time.monotonic()
+            if len(batch) < 500 and (status in queue.TERMINAL or not follow):
+                break
+            if time.monotonic() > deadline:
+                break
+            if time.monotonic() - last_sent > 15:
+                yield b": keep-alive\n\n"  # proxies close silent connections
+                last_sent = time.monotonic()
+            if len(batch) < 500:
+                await asyncio.sleep(0.5)
+            batch, status = await run_in_threadpool(read, since)
+        yield _sse("end", json.dumps({"job_id": job_id, "status": status}), None)
+
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+def _sse(event: str, data: str, event_id: int | None) -> bytes:
+    head = f"id: {event_id}\n" if event_id is not None else ""
+    return f"{head}event: {event}\ndata: {data}\n\n".encode()

@@ -1,0 +1,98 @@
+"""Controllers: the versioned result of training (what a train job creates).
+
+Only what a job needs lives here for now; the controller routes add reading, listing and
+activation. The blob (``controller.to_bytes()``) is written to the content-addressed store
+before the row is committed, so a row never points at missing bytes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service.errors import NotFound
+from service.storage.models import Account, Artifact, Controller, Driver, new_id
+
+
+def for_job(db: Session, job_id: str) -> Controller | None:
+    return db.scalar(select(Controller).where(Controller.job_id == job_id))
+
+
+def create_for_job(
+    db: Session,
+    *,
+    account_id: str,
+    driver_id: str,
+    job_id: str,
+    algorithm: str,
+    sha256: str,
+    parameters: dict[str, Any],
+    metrics: dict[str, Any],
+    lineage: dict[str, Any],
+) -> Controller:
+    """The job's controller; an existing one is returned, never a second (job_id is unique)."""
+    existing = for_job(db, job_id)
+    if existing is not None:
+        return existing
+    controller = Controller(
+        id=new_id("ctl"),
+        account_id=account_id,
+        driver_id=driver_id,
+        job_id=job_id,
+        algorithm=algorithm,
+        sha256=sha256,
+        parameters=parameters,
+        metrics=metrics,
+        lineage=lineage,
+    )
+    db.add(controller)
+    driver = db.get(Driver, driver_id)
+    # A driver's first controller becomes the one that drives for them; later ones wait
+    # to be activated explicitly, so retraining never silently changes a live persona.
+    if driver is not None and driver.current_controller_id is None:
+        driver.current_controller_id = controller.id
+    db.flush()
+    return controller
+
+
+def add_artifact(
+    db: Session,
+    *,
+    account_id: str,
+    job_id: str,
+    name: str,
+    media_type: str,
+    sha256: str,
+    size: int,
+) -> Artifact:
+    artifact = Artifact(
+        id=new_id("art"),
+        account_id=account_id,
+        job_id=job_id,
+        name=name,
+        media_type=media_type,
+        sha256=sha256,
+        size=size,
+    )
+    db.add(artifact)
+    db.flush()
+    return artifact
+
+
+def result_links(controller: Controller) -> dict[str, Any]:
+    """What a train job's ``result`` says about its controller."""
+    return {
+        "controller_id": controller.id,
+        "controller": f"/v1/controllers/{controller.id}",
+        "algorithm": controller.algorithm,
+        "metrics": controller.metrics,
+    }
+
+
+def get(db: Session, account: Account, controller_id: str) -> Controller:
+    controller = db.get(Controller, controller_id)
+    if controller is None or controller.account_id != account.id:
+        raise NotFound(f"controller {controller_id} not found")
+    return controller

@@ -1,0 +1,234 @@
+"""Jobs: submitting, reading, listing, cancelling, and their event log.
+
+A job row is committed before any executor can see it (executors only claim from the
+database), so accepting a job and losing it are impossible at the same time. Validation
+(request shape, the algorithm's config, ownership, quotas) happens before the row exists.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.errors import Conflict, InvalidInput, NotFound, TooManyRequests
+from service.jobs import queue, tasks
+from service.jobs.schemas import JobEventPublic, JobPublic, JobWorker
+from service.state import Services
+from service.storage.models import Account, Job, JobEvent, new_id
+
+log = logging.getLogger("persona.jobs")
+
+MAX_IDEMPOTENCY_KEY = 200
+
+
+def request_hash(body: dict[str, Any]) -> str:
+    """Canonical JSON of the body as sent: key order and whitespace do not matter."""
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _by_key(db: Session, account: Account, key: str) -> Job | None:
+    return db.scalar(select(Job).where(Job.account_id == account.id, Job.idempotency_key == key))
+
+
+def _replay(job: Job, digest: str, key: str) -> Job:
+    if job.request_hash != digest:
+        raise Conflict(
+            f"Idempotency-Key {key!r} was already used for job {job.id} with a different "
+            "body; use a new key for a new job"
+        )
+    return job
+
+
+def _check_quota(db: Session, services: Services, account: Account) -> None:
+    settings = services.settings
+    counts = dict(
+        db.execute(
+            select(Job.status, func.count())
+            .where(Job.account_id == account.id, Job.status.in_(queue.ACTIVE))
+            .group_by(Job.status)
+        ).all()
+    )
+    queued, running = counts.get(queue.QUEUED, 0), counts.get(queue.RUNNING, 0)
+    queued_limit = settings.max_queued_jobs_per_account
+    running_limit = settings.max_running_jobs_per_account
+    # Running jobs beyond the running quota cannot exist (claims skip such accounts), so the
+    # queued quota is what a submission can exceed.
+    if queued >= queued_limit:
+        raise TooManyRequests(
+            f"this account already has {queued} queued job(s) (limit {queued_limit}) and "
+            f"{running} running (limit {running_limit}); wait for some to finish or cancel them"
+        )
+
+
+def submit(
+    services: Services,
+    account: Account,
+    body: dict[str, Any],
+    *,
+    idempotency_key: str | None = None,
+) -> tuple[Job, bool]:
+    """Validate and queue a job. Returns ``(job, created)``; ``created`` is False when the
+    Idempotency-Key named an earlier job with the same body."""
+    if idempotency_key is not None:
+        idempotency_key = idempotency_key.strip()
+        if not idempotency_key or len(idempotency_key) > MAX_IDEMPOTENCY_KEY:
+            raise InvalidInput(f"Idempotency-Key must be 1..{MAX_IDEMPOTENCY_KEY} characters")
+    digest = request_hash(body)
+    if idempotency_key:
+        with services.tx() as db:
+            earlier = _by_key(db, account, idempotency_key)
+            if earlier is not None:
+                return _replay(earlier, digest, idempotency_key), False
+    # Slow validation (the algorithm's config, scenario files) before the write lock is taken.
+    kind, request = tasks.parse_request(body)
+    try:
+        with services.tx() as db:
+            if idempotency_key:
+                earlier = _by_key(db, account, idempotency_key)
+                if earlier is not None:
+                    return _replay(earlier, digest, idempotency_key), False
+            driver_id = kind.authorize(db, account, request)
+            _check_quota(db, services, account)
+            job = Job(
+                id=new_id("job"),
+                account_id=account.id,
+                kind=kind.name,
+                status=queue.QUEUED,
+                driver_id=driver_id,
+                request=request,
+                idempotency_key=idempotency_key,
+                request_hash=digest,
+                max_attempts=services.settings.max_attempts,
+                progress=0.0,
+                phase="",
+                iteration=0,
+                attempts=0,
+                cancel_requested=False,
+                result={},
+                created_at=queue.now(),
+            )
+            db.add(job)
+            db.flush()
+            queue.add_event(db, job.id, "status", {"status": queue.QUEUED, "attempts": 0})
+    except IntegrityError:
+        # A concurrent request with the same key won the race (PostgreSQL; SQLite serializes).
+        if not idempotency_key:
+            raise
+        with services.tx() as db:
+            earlier = _by_key(db, account, idempotency_key)
+            if earlier is None:
+                raise
+            return _replay(earlier, digest, idempotency_key), False
+    log.info("job.queued id=%s kind=%s account=%s", job.id, job.kind, account.id)
+    executor = services.executor
+    if executor is not None and hasattr(executor, "wake"):
+        executor.wake()
+    return job, True
+
+
+def get(db: Session, account: Account, job_id: str) -> Job:
+    """Another account's job is answered exactly like a missing one."""
+    job = db.get(Job, job_id)
+    if job is None or job.account_id != account.id:
+        raise NotFound(f"job {job_id} not found")
+    return job
+
+
+def list_(
+    db: Session,
+    account: Account,
+    *,
+    status: str | None = None,
+    kind: str | None = None,
+    driver_id: str | None = None,
+    offset: int = 0,
+    limit: int = 100,
+) -> tuple[list[Job], int]:
+    query = select(Job).where(Job.account_id == account.id)
+    if status:
+        if status not in queue.STATUSES:
+            raise InvalidInput(f"unknown status {status!r}; use one of {', '.join(queue.STATUSES)}")
+        query = query.where(Job.status == status)
+    if kind:
+        query = query.where(Job.kind == kind)
+    if driver_id:
+        query = query.where(Job.driver_id == driver_id)
+    count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
+    rows = db.scalars(
+        query.order_by(Job.created_at.desc(), Job.id.desc()).offset(offset).limit(limit)
+    )
+    return list(rows), count
+
+
+def cancel(services: Services, account: Account, job_id: str) -> Job:
+    """A queued job is cancelled at once; a running one is flagged and its executor ends
+    its process (within a few seconds) and marks it cancelled. Cancelling a cancelled job
+    is a no-op; a job that already succeeded or failed cannot be cancelled (409)."""
+    with services.tx() as db:
+        job = get(db, account, job_id)
+        if job.status == queue.CANCELLED:
+            return job
+        if job.status in queue.TERMINAL:
+            raise Conflict(f"job {job_id} already {job.status}; it cannot be cancelled")
+        job.cancel_requested = True
+        if job.status == queue.QUEUED:
+            queue._close(db, job, queue.CANCELLED, error="cancelled by request")
+        else:
+            queue.add_event(db, job.id, "log", {"level": "info", "message": "cancel requested"})
+        db.flush()
+    log.info("job.cancel_requested id=%s status=%s", job.id, job.status)
+    executor = services.executor
+    if executor is not None and hasattr(executor, "wake"):
+        executor.wake()
+    return job
+
+
+def events(db: Session, job_id: str, *, after: int = 0, limit: int = 500) -> list[JobEventPublic]:
+    rows = db.scalars(
+        select(JobEvent)
+        .where(JobEvent.job_id == job_id, JobEvent.id > after)
+        .order_by(JobEvent.id)
+        .limit(limit)
+    )
+    return [JobEventPublic.model_validate(r) for r in rows]
+
+
+def public(job: Job) -> JobPublic:
+    links = {"self": f"/v1/jobs/{job.id}", "events": f"/v1/jobs/{job.id}/events"}
+    for key in ("controller", "demonstration"):
+        value = (job.result or {}).get(key)
+        if isinstance(value, str):
+            links[key] = value
+    worker = (
+        JobWorker(host=job.worker_host, pid=job.worker_pid) if job.worker_pid is not None else None
+    )
+    return JobPublic(
+        id=job.id,
+        kind=job.kind,
+        status=job.status,
+        driver_id=job.driver_id,
+        progress=job.progress,
+        phase=job.phase,
+        iteration=job.iteration,
+        loss=job.loss,
+        attempts=job.attempts,
+        max_attempts=job.max_attempts,
+        cancel_requested=job.cancel_requested,
+        error=job.error,
+        request=job.request,
+        result=job.result or {},
+        worker=worker,
+        links=links,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+        heartbeat_at=job.heartbeat_at,
+        lease_expires_at=job.lease_expires_at,
+    )

@@ -1,0 +1,217 @@
+"""Executors run jobs the database hands them; the database decides everything else.
+
+:class:`SlotExecutor` is the loop both executors share. One supervisor thread, every
+fraction of a second:
+
+1. reaps attempts whose process/task ended; an attempt that ended without writing its
+   final status (killed, crashed) is released: requeued, or failed after ``max_attempts``;
+2. ends attempts whose cancel was requested (status ``cancelled``, no retry) and attempts
+   over the wall-clock limit (``failed``, with the reason);
+3. requeues jobs whose lease expired, whoever held them (another instance that died);
+4. claims queued jobs while it has free slots and launches one attempt per job.
+
+On start, running jobs of a previous life of this service are released at once
+(:func:`service.jobs.queue.recover_orphans`). A graceful stop kills the running attempts
+and puts their jobs back in the queue without using up a retry.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from service.jobs import queue
+from service.jobs.worker import AttemptSpec
+from service.state import Services
+
+log = logging.getLogger("persona.jobs")
+
+TICK_S = 0.2
+CANCEL_POLL_S = 0.5
+
+
+@dataclass
+class RunningAttempt:
+    job_id: str
+    owner: str
+    handle: Any
+    started: float = field(default_factory=time.monotonic)
+
+
+class SlotExecutor:
+    name = "base"
+
+    def __init__(self, services: Services, *, workers: int | None = None) -> None:
+        self.services = services
+        self.settings = services.settings
+        self.workers = workers or self.settings.workers
+        self.prefix = queue.instance_id()
+        self.running: dict[str, RunningAttempt] = {}
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_cancel_poll = 0.0
+        self._last_supervise = 0.0
+
+    # To implement ------------------------------------------------------------------------
+
+    def launch(self, spec: AttemptSpec) -> Any:
+        raise NotImplementedError
+
+    def poll(self, handle: Any) -> str | None:
+        """None while the attempt runs; afterwards a description of how it ended
+        ("" for a normal end)."""
+        raise NotImplementedError
+
+    def kill(self, handle: Any) -> None:
+        """End the attempt and everything it started; return when it is gone."""
+        raise NotImplementedError
+
+    # Life cycle --------------------------------------------------------------------------
+
+    def start(self) -> SlotExecutor:
+        with self.services.tx() as db:
+            for job_id, status in queue.recover_orphans(db):
+                log.warning("job.recovered id=%s status=%s", job_id, status)
+        self._thread = threading.Thread(target=self._loop, name=f"jobs-{self.name}", daemon=True)
+        self._thread.start()
+        log.info("executor.started kind=%s workers=%d", self.name, self.workers)
+        return self
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        log.info("executor.stopped kind=%s", self.name)
+
+    def _loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    self._tick()
+                except Exception:  # keep supervising through a transient DB error
+                    log.exception("executor.tick_failed")
+                self._wake.wait(TICK_S)
+                self._wake.clear()
+        finally:
+            # Stop from this thread: a local attempt dies with the thread that spawned it.
+            self._shutdown_attempts()
+
+    def _shutdown_attempts(self) -> None:
+        for attempt in list(self.running.values()):
+            try:
+                self.kill(attempt.handle)
+                with self.services.tx() as db:
+                    queue.release_owned(
+                        db, attempt.job_id, attempt.owner, "service stopped", count_attempt=False
+                    )
+            except Exception:
+                log.exception("executor.shutdown_failed id=%s", attempt.job_id)
+        self.running.clear()
+
+    # One tick ----------------------------------------------------------------------------
+
+    def _tick(self) -> None:
+        self._reap()
+        clock = time.monotonic()
+        if clock - self._last_cancel_poll >= CANCEL_POLL_S:
+            self._last_cancel_poll = clock
+            self._police()
+        if clock - self._last_supervise >= min(1.0, self.settings.lease_seconds / 4):
+            self._last_supervise = clock
+            with self.services.tx() as db:
+                queue.requeue_expired(db)
+        self._fill()
+
+    def _reap(self) -> None:
+        for job_id, attempt in list(self.running.items()):
+            ended = self.poll(attempt.handle)
+            if ended is None:
+                continue
+            del self.running[job_id]
+            with self.services.tx() as db:
+                # No-op when the attempt wrote its own final status (the lease is gone).
+                status = queue.release_owned(
+                    db, job_id, attempt.owner, ended or "worker ended without a result"
+                )
+            if status is not None:
+                log.warning("job.worker_lost id=%s how=%r now=%s", job_id, ended, status)
+
+    def _police(self) -> None:
+        if not self.running:
+            return
+        with self.services.tx() as db:
+            cancelled = queue.cancel_requested_among(db, list(self.running))
+        limit = self.settings.job_timeout_s
+        for job_id, attempt in list(self.running.items()):
+            overdue = time.monotonic() - attempt.started > limit
+            if job_id not in cancelled and not overdue:
+                continue
+            self.kill(attempt.handle)
+            del self.running[job_id]
+            with self.services.tx() as db:
+                if job_id in cancelled:
+                    queue.finish(db, job_id, attempt.owner, queue.CANCELLED, error="cancelled")
+                else:
+                    queue.finish(
+                        db,
+                        job_id,
+                        attempt.owner,
+                        queue.FAILED,
+                        error=f"timed out after {limit:g} s (PERSONA_JOB_TIMEOUT_S)",
+                    )
+
+    def _fill(self) -> None:
+        settings = self.settings
+        while len(self.running) < self.workers and not self._stop.is_set():
+            with self.services.tx() as db:
+                job = queue.claim(
+                    db,
+                    self.prefix,
+                    lease_seconds=settings.lease_seconds,
+                    max_running_per_account=settings.max_running_jobs_per_account,
+                )
+                if job is None:
+                    return
+                job_id, owner = job.id, job.lease_owner
+            assert owner is not None
+            spec = AttemptSpec(job_id=job_id, owner=owner, settings=_settings_dump(settings))
+            try:
+                handle = self.launch(spec)
+            except Exception as exc:
+                log.exception("executor.launch_failed id=%s", job_id)
+                with self.services.tx() as db:
+                    queue.release_owned(db, job_id, owner, f"could not start a worker: {exc}")
+                return
+            self.running[job_id] = RunningAttempt(job_id=job_id, owner=owner, handle=handle)
+
+
+def _settings_dump(settings: Any) -> dict[str, Any]:
+    data: dict[str, Any] = settings.model_dump(mode="json")
+    # The worker must use the same database even when the URL was derived from data_dir.
+    data["database_url"] = settings.resolved_database_url
+    return data
+
+
+def start_executor(services: Services) -> SlotExecutor:
+    """The executor ``settings.executor`` names, started."""
+    kind = services.settings.executor
+    executor: SlotExecutor
+    if kind == "local":
+        from service.jobs.local import LocalExecutor
+
+        executor = LocalExecutor(services)
+    elif kind == "ray":
+        from service.jobs.ray_executor import RayExecutor
+
+        executor = RayExecutor(services)
+    else:
+        raise ValueError(f"no executor for PERSONA_EXECUTOR={kind!r}")
+    return executor.start()

@@ -1,0 +1,273 @@
+"""One attempt of one job, inside the job's own process (a spawned process or a Ray task).
+
+The attempt talks to the database itself (it is given the settings, hence the DB URL):
+it heartbeats its lease from a background thread, writes throttled progress, and commits
+its results together with the final status. Every write is fenced by the attempt's lease
+owner token (see :mod:`service.jobs.queue`); when the lease is gone the process exits at
+once, because someone else now owns the job.
+
+This module imports nothing heavy at the top: a spawned process starts by importing it,
+and the job kind imports numpy/torch/SUMO only when it needs them.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+log = logging.getLogger("persona.jobs.worker")
+
+# At most ~4 progress writes per second per job: the database is shared by everything.
+PROGRESS_INTERVAL_S = 0.25
+EXIT_LEASE_LOST = 75
+
+
+@dataclass(frozen=True)
+class AttemptSpec:
+    job_id: str
+    owner: str
+    settings: dict[str, Any]  # Settings.model_dump(mode="json"): the worker rebuilds them
+
+
+class LeaseLost(Exception):
+    pass
+
+
+class Attempt:
+    """The :class:`service.jobs.tasks.JobContext` of a running attempt."""
+
+    def __init__(self, spec: AttemptSpec, *, exit_on_lost: bool) -> None:
+        from service.config import Settings
+        from service.storage import db as storage_db
+        from service.storage.blobs import BlobStore
+
+        self.spec = spec
+        self.job_id = spec.job_id
+        self.owner = spec.owner
+        self._settings = Settings(**spec.settings)
+        self.engine = storage_db.make_engine(self._settings.resolved_database_url)
+        self.factory = storage_db.make_session_factory(self.engine)
+        self.blobs = BlobStore(self._settings.blob_dir)
+        self.account_id = ""
+        self.attempt = int(spec.owner.rsplit("/", 1)[-1]) if "/" in spec.owner else 1
+        self.exit_on_lost = exit_on_lost
+        self.cancel_requested = threading.Event()
+        self.lost = threading.Event()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._pending: dict[str, Any] | None = None
+        self._last_write = 0.0
+        self._thread: threading.Thread | None = None
+
+    @property
+    def settings(self) -> Any:
+        return self._settings
+
+    @contextmanager
+    def tx(self) -> Iterator[Any]:
+        from service.storage import db as storage_db
+
+        with storage_db.transaction(self.factory) as session:
+            yield session
+
+    # Lease --------------------------------------------------------------------------------
+
+    def beat(self) -> None:
+        from service.jobs import queue
+
+        with self.tx() as db:
+            owned, cancel = queue.heartbeat(
+                db,
+                self.job_id,
+                self.owner,
+                lease_seconds=self._settings.lease_seconds,
+                worker=(socket.gethostname(), os.getpid()),
+            )
+        if cancel:
+            self.cancel_requested.set()
+        if not owned:
+            self._lose()
+
+    def _lose(self) -> None:
+        self.lost.set()
+        log.warning("job.lease_lost id=%s owner=%s", self.job_id, self.owner)
+        if self.exit_on_lost:
+            # Another attempt owns the job now; stop using CPU (and SUMO) for nothing.
+            os._exit(EXIT_LEASE_LOST)
+
+    def _heartbeat_loop(self) -> None:
+        interval = self._settings.heartbeat_seconds
+        next_beat = time.monotonic() + interval
+        while not self._stop.wait(min(PROGRESS_INTERVAL_S, interval)):
+            try:
+                self._flush(force=False)
+                if time.monotonic() >= next_beat:
+                    self.beat()
+                    next_beat = time.monotonic() + interval
+            except Exception:  # a busy database must not kill the job; the lease has slack
+                log.exception("job.heartbeat_failed id=%s", self.job_id)
+
+    def start_heartbeat(self) -> None:
+        self._thread = threading.Thread(
+            target=self._heartbeat_loop, name=f"heartbeat-{self.job_id}", daemon=True
+        )
+        self._thread.start()
+
+    def stop_heartbeat(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    # Progress -----------------------------------------------------------------------------
+
+    def progress(
+        self,
+        phase: str,
+        fraction: float,
+        iteration: int = 0,
+        loss: float | None = None,
+        message: str = "",
+    ) -> None:
+        from service.jobs.tasks import Cancelled
+
+        if self.cancel_requested.is_set():
+            raise Cancelled("cancelled by request")
+        if self.lost.is_set():
+            raise LeaseLost(self.job_id)
+        if loss is not None:
+            loss = float(loss)
+            if loss != loss or loss in (float("inf"), float("-inf")):
+                loss = None
+        with self._lock:
+            self._pending = {
+                "phase": phase,
+                "fraction": float(fraction),
+                "iteration": int(iteration),
+                "loss": loss,
+                "message": message,
+            }
+        self._flush(force=False)
+
+    def _flush(self, *, force: bool) -> None:
+        from service.jobs import queue
+
+        with self._lock:
+            if self._pending is None:
+                return
+            if not force and time.monotonic() - self._last_write < PROGRESS_INTERVAL_S:
+                return
+            pending, self._pending = self._pending, None
+            self._last_write = time.monotonic()
+            with self.tx() as db:
+                owned = queue.progress(
+                    db,
+                    self.job_id,
+                    self.owner,
+                    lease_seconds=self._settings.lease_seconds,
+                    **pending,
+                )
+        if not owned:
+            self._lose()
+
+    def log(self, message: str, level: str = "info") -> None:
+        from service.jobs import queue
+
+        with self.tx() as db:
+            queue.log_line(db, self.job_id, self.owner, message, level)
+
+
+def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
+    """Run one attempt to its end; returns the final status it wrote (or ``lost``)."""
+    from service.jobs import queue, tasks
+    from service.storage.models import Job
+
+    attempt = Attempt(spec, exit_on_lost=exit_on_lost)
+    try:
+        attempt.beat()  # records host/pid at once, so the job's worker is visible
+        if attempt.lost.is_set():
+            return "lost"
+        with attempt.tx() as db:
+            job = db.get(Job, spec.job_id)
+            assert job is not None
+            attempt.account_id = job.account_id
+            kind_name, request = job.kind, dict(job.request)
+        attempt.start_heartbeat()
+        log.info("job.started id=%s kind=%s pid=%d", spec.job_id, kind_name, os.getpid())
+        status = queue.FAILED
+        error: str | None = None
+        commit: tasks.Commit | None = None
+        try:
+            kind = tasks.get_kind(kind_name)
+            commit = kind.run(attempt, request)
+            attempt._flush(force=True)
+            status = queue.SUCCEEDED
+        except tasks.Cancelled:
+            status, error = queue.CANCELLED, "cancelled by request"
+        except LeaseLost:
+            return "lost"
+        except Exception as exc:
+            from service.errors import PersonaError
+
+            message = exc.message if isinstance(exc, PersonaError) else str(exc)
+            error = f"{type(exc).__name__}: {message}"[:4000]
+            log.error("job.error id=%s %s\n%s", spec.job_id, error, traceback.format_exc())
+        attempt.stop_heartbeat()
+        with attempt.tx() as db:
+            result = commit(db) if commit is not None else None
+            if queue.finish(db, spec.job_id, spec.owner, status, result=result, error=error):
+                return status
+            # Lost the lease while finishing: undo the results with the transaction.
+            db.rollback()
+            return "lost"
+    finally:
+        attempt.stop_heartbeat()
+        attempt.engine.dispose()
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when the thread that spawned it goes away, so a killed
+    service leaves no job processes behind (the restarted service requeues their jobs)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    except OSError:
+        pass
+
+
+def child_main(spec: AttemptSpec, parent_pid: int) -> None:
+    """Entry point of a spawned job process (the local executor)."""
+    # Own process group: cancelling kills the job *and* its SUMO children with one killpg.
+    os.setsid()
+    _die_with_parent()
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+    # One math thread per job: N workers on N cores must not oversubscribe them.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    status = run_attempt(spec)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0 if status != "lost" else EXIT_LEASE_LOST)
+
+
+def ray_main(spec: AttemptSpec) -> str:
+    """Entry point of a Ray task (the Ray executor)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    return run_attempt(spec, exit_on_lost=True)
