@@ -20,7 +20,24 @@ import numpy as np
 from service.errors import InvalidInput
 from service.sim.worker import SessionProcess
 
-__all__ = ["closed_loop_leader_replay", "ActAdapter"]
+__all__ = ["closed_loop_leader_replay", "ActAdapter", "LinearFollower"]
+
+
+class LinearFollower:
+    """A simple picklable baseline: ``a = k_gap*(gap - (s0 + T*v)) + k_rel*(vl - v)``.
+
+    Useful as a smoke-test controller and as a reference for learned ones.
+    """
+
+    def __init__(
+        self, k_gap: float = 0.3, k_rel: float = 0.8, s0: float = 2.0, T: float = 1.2
+    ) -> None:
+        self.k_gap, self.k_rel, self.s0, self.T = k_gap, k_rel, s0, T
+
+    def act(self, gap: float, speed: float, leader_speed: float, prev_accel: float) -> float:
+        if not math.isfinite(gap):
+            return 0.0
+        return self.k_gap * (gap - (self.s0 + self.T * speed)) + self.k_rel * (leader_speed - speed)
 
 
 class ActAdapter:

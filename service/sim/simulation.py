@@ -74,7 +74,7 @@ LEADER_LOOKAHEAD = 250.0
 LANE_CHANGE_DURATION = 3.0  # s a lane-change request stays active (keeps the ego on the target)
 SPEED_MODE_MANUAL = 0  # every SUMO check off: the command is the speed
 SPEED_MODE_SUMO = 31  # SUMO's default: safe speed, accel/decel limits, right of way
-LC_MODE_MANUAL = 257  # strategic changes only if no TraCI request + TraCI requests avoid collisions
+LC_MODE_MANUAL = 1  # requests execute at once (the driver steers); strategic only if none
 LC_MODE_SUMO = 1621  # SUMO default
 # Friendly aliases for car-following parameters (IDM notation) -> SUMO vType attributes.
 _PARAM_ALIASES = {"T": "tau", "a": "accel", "b": "decel", "s0": "minGap", "v0": "maxSpeed"}
@@ -440,7 +440,9 @@ class Simulation:
         if request is not None:
             self._set_manual(True)
             applied = clip_accel(request, v, dt, self.limits)
-            veh.setSpeed(EGO_ID, v + applied * dt)
+            # max(0, .): a negative value (-1e-17 from rounding at a stop) would tell SUMO to
+            # hand the speed back to its car-following model.
+            veh.setSpeed(EGO_ID, max(0.0, v + applied * dt))
         else:
             self._set_manual(False)
             applied = math.nan  # measured after the step
