@@ -157,6 +157,16 @@ def build_sumo_command(
     return cmd
 
 
+def _load_controller(data: bytes) -> Any:
+    # service.irl is pure numpy; imported here so a plain session does not load it.
+    from service.irl.artifact import Controller  # noqa: PLC0415
+
+    try:
+        return Controller.from_bytes(bytes(data))
+    except ValueError as exc:
+        raise SimulationError(f"cannot load the controller: {exc}") from exc
+
+
 def _fmt(v: Any) -> str:
     return repr(float(v)) if isinstance(v, float) else str(v)
 
@@ -176,6 +186,9 @@ class Simulation:
         aliases T, a, b, s0, v0), ``autopilot`` (bool: SUMO drives the ego when no command).
     leader_profile: leader speeds [m/s], one per step from the ego's insertion (replay scenarios
         only); after the end the leader keeps the last speed. Default: the scenario's profile.
+    controller: a serialized controller artifact (:mod:`service.irl.artifact`); when given, a
+        step without acceleration/pedals is driven by it (``u = h(gap, v, v_leader, a_prev)``),
+        and a NaN answer hands that step to SUMO (counted in ``obs["interventions"]``).
     """
 
     def __init__(
@@ -186,14 +199,17 @@ class Simulation:
         step_length: float | None = None,
         ego: dict[str, Any] | None = None,
         leader_profile: Sequence[float] | None = None,
+        controller: bytes | None = None,
     ) -> None:
         self.info: ScenarioInfo = get_scenario(scenario)
+        self.controller = _load_controller(controller) if controller is not None else None
         self.ts = _libsumo()
         self.seed = int(self.info.seed if seed is None else seed)
         self.dt = float(self.info.step_length if step_length is None else step_length)
         if not (0.001 <= self.dt <= 1.0):
             raise SimulationError(f"step_length must be in [0.001, 1] s, got {self.dt}")
-        ego = dict(ego or {})
+        # None means "not given" (wire models send every optional field).
+        ego = {k: v for k, v in (ego or {}).items() if v is not None}
         self.limits = VehicleLimits(**dict(ego.pop("limits", {}) or {}))
         self.model = ego.pop("model", None)
         self.params = dict(ego.pop("params", {}) or {})
@@ -507,6 +523,13 @@ class Simulation:
         self._check_open()
         if lane_change not in (None, -1, 0, 1):
             raise SimulationError(f"lane_change must be -1, 0 or +1, got {lane_change!r}")
+        if (
+            self.controller is not None
+            and acceleration is None
+            and throttle is None
+            and (brake is None)
+        ):
+            return self._controller_steps(max(1, int(steps)), lane_change, target_lane)
         for i in range(max(1, int(steps))):
             if self._done:
                 break
@@ -519,14 +542,45 @@ class Simulation:
             )
         return self._obs
 
+    def _controller_act(self, obs: dict[str, Any]) -> float:
+        assert self.controller is not None
+        return float(
+            self.controller.act(obs["gap"], obs["speed"], obs["leader_speed"], obs["accel"])
+        )
+
+    def _controller_steps(
+        self, steps: int, lane_change: int | None, target_lane: int | None
+    ) -> dict[str, Any]:
+        for i in range(steps):
+            if self._done:
+                break
+            a = self._controller_act(self._obs)
+            if not math.isfinite(a):
+                self.interventions += 1
+                a = None
+            self._one_step(
+                a,
+                None,
+                None,
+                lane_change if i == 0 else None,
+                target_lane if i == 0 else None,
+            )
+        self._obs["interventions"] = self.interventions
+        return self._obs
+
     def step_controlled(
-        self, act_fn: Callable[[dict[str, Any]], float | None], steps: int = 1
+        self, act_fn: Callable[[dict[str, Any]], float | None] | None = None, steps: int = 1
     ) -> dict[str, Any]:
         """Step with ``act_fn(obs) -> accel``; a NaN/None answer lets SUMO drive that step.
 
-        Each such fallback counts as an intervention (``obs["interventions"]``).
+        Each such fallback counts as an intervention (``obs["interventions"]``). Without
+        ``act_fn`` the session's loaded controller acts.
         """
         self._check_open()
+        if act_fn is None:
+            if self.controller is None:
+                raise SimulationError("no act_fn given and no controller loaded in this session")
+            return self._controller_steps(max(1, int(steps)), None, None)
         for _ in range(max(1, int(steps))):
             if self._done:
                 break
@@ -591,6 +645,7 @@ class Simulation:
             "limits": self.limits.to_dict(),
             "model": self.model,
             "leader_id": self.leader_id,
+            "controller": self.controller is not None,
         }
 
     def _check_open(self) -> None:

@@ -140,9 +140,13 @@ class SessionProcess:
         step_length: float | None = None,
         ego: dict[str, Any] | None = None,
         leader_profile: Sequence[float] | None = None,
+        controller: bytes | None = None,
         startup_timeout: float = 60.0,
     ) -> SessionProcess:
         """Start a worker with the scenario loaded and the ego inserted (blocks until ready).
+
+        Arguments are those of :class:`~service.sim.simulation.Simulation` (``controller``: a
+        serialized controller artifact that drives steps given without a command).
 
         Raises :class:`~service.errors.NotFound` for an unknown scenario and
         :class:`~service.errors.SimulationError` (with the worker's message) if SUMO fails.
@@ -154,6 +158,7 @@ class SessionProcess:
             "step_length": step_length,
             "ego": ego,
             "leader_profile": list(leader_profile) if leader_profile is not None else None,
+            "controller": controller,
         }
         parent_conn, child_conn = _CTX.Pipe(duplex=True)
         proc = _CTX.Process(

@@ -170,3 +170,27 @@ def test_closed_loop_leader_replay_matches_numpy_kinematics() -> None:
 
 def _const_accel(gap: float, speed: float, leader_speed: float, prev_accel: float) -> float:
     return 0.2
+
+
+IDM = {"v0": 20.0, "T": 1.2, "s0": 2.0, "a": 1.5, "b": 2.0}
+
+
+def test_session_with_controller_artifact_drives_itself() -> None:
+    artifact = pytest.importorskip("service.irl.artifact")
+    ctrl = artifact.Controller(
+        algorithm="idm",
+        kind="idm",
+        parameters={
+            k: {"value": v}
+            for k, v in {"v0": 20.0, "T": 1.2, "s0": 2.0, "a": 1.5, "b": 2.0}.items()
+        },
+    )
+    # None-valued ego options (as sent by wire models) mean "scenario default".
+    with SessionProcess.start(
+        "leader_replay", controller=ctrl.to_bytes(), ego={"depart_speed": None}
+    ) as sp:
+        obs = sp.step(steps=100)  # no command: the controller drives
+        assert obs["interventions"] == 0 and obs["requested_accel"] is not None
+        assert obs["gap"] > 2.0 and not obs["collision"]
+        obs = sp.step(acceleration=1.0)  # a client command still wins
+        assert obs["accel"] == pytest.approx(1.0)
