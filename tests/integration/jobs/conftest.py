@@ -1,0 +1,84 @@
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.integration.jobs.harness import Service, free_port, wait_until
+
+RAY = shutil.which("ray") or str(Path(os.sys.executable).with_name("ray"))
+
+
+@pytest.fixture(scope="session")
+def ray_address() -> Iterator[str]:
+    """PERSONA_TEST_RAY_ADDRESS, or a local Ray head started (and stopped) here."""
+    address = os.environ.get("PERSONA_TEST_RAY_ADDRESS")
+    if address:
+        yield address
+        return
+    port = free_port()
+    subprocess.run(
+        [
+            RAY,
+            "start",
+            "--head",
+            "--node-ip-address=127.0.0.1",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+
+
+@pytest.fixture(params=["local", pytest.param("ray", marks=pytest.mark.ray)])
+def executor(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
+ServiceFactory = Callable[..., Service]
+
+
+@pytest.fixture
+def make_service(
+    tmp_path: Path, executor: str, request: pytest.FixtureRequest
+) -> Iterator[ServiceFactory]:
+    """Start services on a fresh data directory (the same one for restarts)."""
+    started: list[Service] = []
+    env: dict[str, str] = {"PERSONA_EXECUTOR": executor}
+    if executor == "ray":
+        env["PERSONA_RAY_ADDRESS"] = request.getfixturevalue("ray_address")
+
+    def make(**overrides: str) -> Service:
+        service = Service(tmp_path / "data", **{**env, **overrides}).start()
+        started.append(service)
+        return service
+
+    yield make
+    for service in started:
+        service.stop()
+    _ = wait_until  # re-exported for tests
+
+
+@pytest.fixture
+def api_only(tmp_path: Path) -> Iterator[Service]:
+    """A service that queues but never runs jobs (PERSONA_EXECUTOR=none): deterministic
+    checks of validation, idempotency and quotas."""
+    service = Service(
+        tmp_path / "api-only",
+        PERSONA_EXECUTOR="none",
+        PERSONA_MAX_QUEUED_JOBS_PER_ACCOUNT="3",
+    ).start()
+    yield service
+    service.stop()
