@@ -2,7 +2,7 @@
 
 ``python -m service.bench.sim --json`` prints one JSON object::
 
-    {"scenario": ..., "steps": n,
+    {"scenario": ..., "steps": n, "repeats": r,
      "steps_per_s": {"libsumo": ..., "session": ..., "session_process": ..., "traci": ...},
      "ratios": {"session_vs_libsumo": ..., "session_process_vs_libsumo": ...}}
 
@@ -33,6 +33,13 @@ __all__ = ["run", "bench_libsumo", "bench_session", "bench_session_process", "be
 EGO_SPEED = 15.0
 
 
+def _ego_speed(scenario: str) -> float:
+    """Constant bench speed: 15 m/s, or less where the scenario starts slower (ring: at rest)."""
+    from service.sim.scenarios import get_scenario  # noqa: PLC0415
+
+    return min(EGO_SPEED, get_scenario(scenario).ego.depart_speed)
+
+
 def _bare_loop(ts: Any, scenario: str, steps: int, binary: str) -> float:
     """The per-step SUMO calls of a session on module ``ts`` (libsumo or traci); steps/s."""
     from service.sim.scenarios import get_scenario  # noqa: PLC0415
@@ -53,7 +60,7 @@ def _bare_loop(ts: Any, scenario: str, steps: int, binary: str) -> float:
             typeID=e.type,
             departLane=str(e.depart_lane),
             departPos=str(e.depart_pos),
-            departSpeed=str(EGO_SPEED),
+            departSpeed=str(_ego_speed(scenario)),
         )
         while "ego" not in ts.vehicle.getIDList():
             ts.simulationStep()
@@ -66,9 +73,10 @@ def _bare_loop(ts: Any, scenario: str, steps: int, binary: str) -> float:
             [c.VAR_POSITION, c.VAR_SPEED, c.VAR_LANE_INDEX],
         )
         veh, sim = ts.vehicle, ts.simulation
+        speed = _ego_speed(scenario)
         t0 = time.perf_counter()
         for _ in range(steps):
-            veh.setSpeed("ego", EGO_SPEED)
+            veh.setSpeed("ego", speed)
             ts.simulationStep()
             veh.getSpeed("ego")
             leader = veh.getLeader("ego", 250.0)
@@ -112,10 +120,12 @@ def bench_session(scenario: str = "highway_straight", steps: int = 2000) -> floa
     """Steps per second of a Persona ``Simulation`` stepped in this process."""
     from service.sim.simulation import Simulation  # noqa: PLC0415
 
-    with Simulation(scenario, ego={"depart_speed": EGO_SPEED}) as sim:
+    with Simulation(scenario, ego={"depart_speed": _ego_speed(scenario)}) as sim:
         t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.step(acceleration=0.0)
+        for k in range(steps):
+            if sim.step(acceleration=0.0)["done"]:
+                steps = k + 1  # a finished session steps for free: do not count those
+                break
         return steps / (time.perf_counter() - t0)
 
 
@@ -123,24 +133,35 @@ def bench_session_process(scenario: str = "highway_straight", steps: int = 2000)
     """Steps per second through a ``SessionProcess`` (one pipe round trip per step)."""
     from service.sim.worker import SessionProcess  # noqa: PLC0415
 
-    with SessionProcess.start(scenario, ego={"depart_speed": EGO_SPEED}) as sp:
+    with SessionProcess.start(scenario, ego={"depart_speed": _ego_speed(scenario)}) as sp:
         t0 = time.perf_counter()
-        for _ in range(steps):
-            sp.step(acceleration=0.0)
+        for k in range(steps):
+            if sp.step(acceleration=0.0)["done"]:
+                steps = k + 1
+                break
         return steps / (time.perf_counter() - t0)
 
 
-def run(scenario: str = "highway_straight", steps: int = 2000) -> dict[str, Any]:
-    """All rates for ``scenario``; see the module docstring for the shape."""
-    rates = {
-        "libsumo": bench_libsumo(scenario, steps),
-        "session": bench_session(scenario, steps),
-        "session_process": bench_session_process(scenario, steps),
-        "traci": bench_traci(scenario, steps),
+def run(scenario: str = "highway_straight", steps: int = 2000, repeats: int = 3) -> dict[str, Any]:
+    """All rates for ``scenario``; see the module docstring for the shape.
+
+    Each rate is the best of ``repeats`` runs, interleaved, so a busy machine (other processes
+    on the same cores) disturbs the ratios as little as possible.
+    """
+    benches = {
+        "libsumo": bench_libsumo,
+        "session": bench_session,
+        "session_process": bench_session_process,
+        "traci": bench_traci,
     }
+    rates = dict.fromkeys(benches, 0.0)
+    for _ in range(max(1, repeats)):
+        for name, fn in benches.items():
+            rates[name] = max(rates[name], fn(scenario, steps))
     return {
         "scenario": scenario,
         "steps": steps,
+        "repeats": repeats,
         "steps_per_s": {k: round(v, 1) for k, v in rates.items()},
         "ratios": {
             "session_vs_libsumo": round(rates["session"] / rates["libsumo"], 3),
@@ -154,9 +175,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="SUMO step-rate benchmark")
     parser.add_argument("--scenario", default="highway_straight")
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3, help="best of N runs per rate")
     parser.add_argument("--json", action="store_true", help="print only the JSON result")
     args = parser.parse_args(argv)
-    result = run(args.scenario, args.steps)
+    result = run(args.scenario, args.steps, args.repeats)
     if args.json:
         print(json.dumps(result))
     else:

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.sumo
 
 def test_bench_json_shape() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "service.bench.sim", "--json", "--steps", "200"],
+        [sys.executable, "-m", "service.bench.sim", "--json", "--steps", "200", "--repeats", "1"],
         capture_output=True,
         text=True,
         timeout=120,
