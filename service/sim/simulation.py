@@ -231,7 +231,7 @@ class Simulation:
         self._last_accel = 0.0
         self._last_request: float | None = None
         self._last_pedals: tuple[float | None, float | None] = (None, None)
-        self._manual = None  # current speed-mode state of the ego (None: unknown)
+        self._manual: bool | None = None  # current speed-mode state of the ego (None: unknown)
         self._done = False
         self._collided_ever = False
         try:
@@ -263,7 +263,7 @@ class Simulation:
             if str(self.model) in ("Krauss", "KraussOrig1", "KraussPS", "EIDM", "IDM"):
                 attrs["sigma"] = 0.0  # deterministic personas unless sigma is asked for
         for key, value in self.params.items():
-            attrs[_PARAM_ALIASES.get(key, key)] = value
+            attrs[_PARAM_ALIASES.get(str(key), str(key))] = value
         if float(attrs["decel"]) > float(attrs["emergencyDecel"]):
             attrs["emergencyDecel"] = attrs["decel"]
         body = " ".join(f'{k}="{_fmt(v)}"' for k, v in attrs.items())
@@ -554,8 +554,8 @@ class Simulation:
         for i in range(steps):
             if self._done:
                 break
-            a = self._controller_act(self._obs)
-            if not math.isfinite(a):
+            a: float | None = self._controller_act(self._obs)
+            if a is None or not math.isfinite(a):
                 self.interventions += 1
                 a = None
             self._one_step(
