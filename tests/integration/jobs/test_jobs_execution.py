@@ -163,7 +163,8 @@ def test_killed_worker_is_retried(make_service: ServiceFactory) -> None:
     assert demos["count"] == 2  # the uploaded one + exactly one recording
     events = read_sse(client, f"/v1/jobs/{job['id']}/events", timeout=30)
     messages = [d["data"].get("message", "") for k, d in events if k == "status"]
-    assert any("requeued" in m and "SIGKILL" in m for m in messages), messages
+    # local: "killed by signal SIGKILL"; Ray: "WorkerCrashedError".
+    assert any(m.startswith("requeued: ") for m in messages), messages
 
 
 def test_killed_worker_fails_after_retry_limit(make_service: ServiceFactory) -> None:
