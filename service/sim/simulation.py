@@ -80,6 +80,9 @@ LC_MODE_SUMO = 1621  # SUMO default
 _PARAM_ALIASES = {"T": "tau", "a": "accel", "b": "decel", "s0": "minGap", "v0": "maxSpeed"}
 
 
+_ACTIVE: Simulation | None = None  # the one live Simulation of this process
+
+
 def _libsumo() -> Any:
     try:
         # libsumo prints a pyarrow-version warning on stdout at import; keep stdout clean for
@@ -201,6 +204,14 @@ class Simulation:
         leader_profile: Sequence[float] | None = None,
         controller: bytes | None = None,
     ) -> None:
+        global _ACTIVE
+        if _ACTIVE is not None and not _ACTIVE.closed:
+            # libsumo has one simulation per process; a second start would silently hijack it.
+            raise SimulationError(
+                "a Simulation is already running in this process (libsumo allows one); close it "
+                "or use service.sim.worker.SessionProcess"
+            )
+        self._closed = True  # until started: close() must not touch a SUMO it does not own
         self.info: ScenarioInfo = get_scenario(scenario)
         self.controller = _load_controller(controller) if controller is not None else None
         self.ts = _libsumo()
@@ -225,6 +236,7 @@ class Simulation:
         self._profile_kind = leader.default_profile if leader else "stop_and_go"
         self._tmpdir = tempfile.mkdtemp(prefix="persona-sim-")
         self._closed = False
+        _ACTIVE = self
         self._rec: dict[str, list[Any]] = {c: [] for c in RECORDING_COLUMNS}
         self.interventions = 0
         self.k = 0  # control steps taken since the ego entered
@@ -321,6 +333,13 @@ class Simulation:
             ts.simulationStep()
             if EGO_ID in ts.vehicle.getIDList():
                 break
+            if EGO_ID not in ts.simulation.getPendingVehicles():
+                # SUMO dropped it (e.g. depart speed above the speed limit): say so at once.
+                raise SimulationError(
+                    f"SUMO refused to insert the ego into {info.name!r} (depart_speed "
+                    f"{depart_speed} m/s, depart_pos {depart_pos} m, lane {depart_lane}); the "
+                    "speed may exceed the lane's limit or the position may be off the road"
+                )
         else:
             raise SimulationError(f"the ego could not be inserted into {info.name!r} within 60 s")
         if self.leader_id is not None:
@@ -647,6 +666,10 @@ class Simulation:
             "leader_id": self.leader_id,
             "controller": self.controller is not None,
         }
+
+    @property
+    def closed(self) -> bool:
+        return bool(self._closed)
 
     def _check_open(self) -> None:
         if self._closed:

@@ -150,3 +150,14 @@ def test_ring_road_stop_and_go_emerges() -> None:
     per_car_std = sp.std(axis=0).mean()
     assert per_car_std > 1.0, per_car_std  # waves: each car speeds up and slows down
     assert sp.min() < 1.0  # somebody (nearly) stops in the jam
+
+
+def test_one_simulation_per_process_and_clear_insert_errors() -> None:
+    with Simulation("leader_replay"), pytest.raises(SimulationError, match="already running"):
+        Simulation("ring_road")
+    # Refused insertion is reported at once, not after a minute of waiting.
+    with pytest.raises(SimulationError, match="refused to insert"):
+        Simulation("highway_straight", ego={"depart_pos": 4000.0, "depart_speed": 40.0})
+    # After both, a new simulation starts fine.
+    with Simulation("ring_road") as sim:
+        assert sim.observe()["edge_id"] == "e0"
