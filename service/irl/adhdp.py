@@ -1,0 +1,143 @@
+"""Inner loop: ADHDP value iteration on Q(x, u) = W . phi(x, u) (thesis Eq. 16-18).
+
+    W_{j+1} = argmin_W || Phi W - (c + gamma Phi'(W_j) W_j) ||^2 + ridge ||W||^2
+    Phi = phi(x_k, u_k),  Phi'(W) = phi(x_{k+1}, h_W(x_{k+1})),  h_W = argmin_u W . phi
+
+The patterns (x_k, u_k, x_{k+1}) are fixed for a run, so Phi is factorised once (QR of the
+ridge-augmented matrix: better conditioned than the thesis's normal-equation inverse) and every
+iteration costs one policy evaluation plus a triangular solve, vectorised over all patterns.
+
+Differentiating the fixed point W* = G(W*, c(theta)) gives
+    dW*/dtheta = (I - dG/dW)^-1 dG/dc dc/dtheta,
+which :meth:`ValueIteration.implicit_vjp` applies in adjoint form so the outer loop never
+unrolls the (up to hundreds of) inner iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from .basis import BasisTables, Standardizer, argmin_u, features
+
+DTYPE = torch.float64
+
+
+@dataclass
+class InnerResult:
+    W: torch.Tensor
+    iterations: int
+    converged: bool
+    delta: float
+    history: list[np.ndarray] = field(default_factory=list)
+
+
+class ValueIteration:
+    """Vectorised value iteration over a fixed pattern set (x_k, u_k, x_{k+1})."""
+
+    def __init__(
+        self,
+        tables: BasisTables,
+        std: Standardizer,
+        x: np.ndarray | torch.Tensor,
+        u: np.ndarray | torch.Tensor,
+        x_next: np.ndarray | torch.Tensor,
+        *,
+        u_lo: np.ndarray,
+        u_hi: np.ndarray,
+        gamma: float = 0.95,
+        ridge: float = 1e-8,
+        box: str = "clip",
+    ) -> None:
+        self.tables, self.std, self.gamma, self.box = tables, std, float(gamma), box
+        xt = torch.as_tensor(np.asarray(x, float), dtype=DTYPE)
+        ut = torch.as_tensor(np.asarray(u, float), dtype=DTYPE)
+        xn = torch.as_tensor(np.asarray(x_next, float), dtype=DTYPE)
+        self.n = xt.shape[0]
+        self.Phi = features(tables, std.z(xt), std.v(ut))
+        self.Zn = std.z(xn)
+        self.v_lo = np.asarray(u_lo, float) / std.u_scale
+        self.v_hi = np.asarray(u_hi, float) / std.u_scale
+        p = self.Phi.shape[1]
+        # Ridge scaled by N so its meaning does not change with the number of patterns.
+        aug = torch.cat([self.Phi, np.sqrt(max(ridge, 0.0) * self.n) * torch.eye(p, dtype=DTYPE)])
+        Qm, R = torch.linalg.qr(aug)
+        self._Qt = Qm[: self.n].T.contiguous()  # (p, N)
+        self._R = R
+        cond = torch.linalg.cond(R).item()
+        self.condition_number = cond
+
+    @property
+    def p(self) -> int:
+        return int(self.Phi.shape[1])
+
+    def _lsq(self, y: torch.Tensor) -> torch.Tensor:
+        return torch.linalg.solve_triangular(self._R, (self._Qt @ y)[:, None], upper=True)[:, 0]
+
+    def policy_next(self, W: torch.Tensor) -> torch.Tensor:
+        return argmin_u(self.tables, W, self.Zn, self.v_lo, self.v_hi, box=self.box)
+
+    def G(self, W: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """One value-iteration step (Eq. 16 + 18) for pattern costs c."""
+        vn = self.policy_next(W)
+        q_next = features(self.tables, self.Zn, vn) @ W
+        return self._lsq(c + self.gamma * q_next)
+
+    def solve(
+        self,
+        c: torch.Tensor,
+        W0: torch.Tensor | None = None,
+        *,
+        iterations: int = 200,
+        tol: float = 1e-4,
+        keep_history: bool = False,
+        relative_tol: bool = False,
+    ) -> InnerResult:
+        """Iterate until ||W_{j+1} - W_j|| < tol (absolute, or relative to ||W||) or the cap."""
+        c = c.detach()
+        W = torch.zeros(self.p, dtype=DTYPE) if W0 is None else W0.detach().clone()
+        hist = [W.numpy().copy()] if keep_history else []
+        delta = float("inf")
+        j = 0
+        with torch.no_grad():
+            for j in range(1, iterations + 1):
+                Wn = self.G(W, c)
+                if not torch.isfinite(Wn).all():
+                    break
+                delta = float(torch.linalg.norm(Wn - W))
+                W = Wn
+                if keep_history:
+                    hist.append(W.numpy().copy())
+                scale = float(torch.linalg.norm(W)) + 1e-12 if relative_tol else 1.0
+                if delta < tol * scale:
+                    return InnerResult(W, j, True, delta, hist)
+        return InnerResult(W, j, False, delta, hist)
+
+    def implicit_vjp(
+        self, W_star: torch.Tensor, c: torch.Tensor, grad_W: torch.Tensor
+    ) -> torch.Tensor:
+        """Vector w (N,) with dL/dtheta = w . dc/dtheta, by the implicit function theorem.
+
+        Solves (I - dG/dW)^T lam = dL/dW at the fixed point, then w = (dG/dc)^T lam.
+        The Jacobian is p x p (a few dozen), so forming it explicitly is cheap and exact.
+        """
+        W0 = W_star.detach()
+        c0 = c.detach()
+        JW = torch.autograd.functional.jacobian(lambda w: self.G(w, c0), W0)
+        A = torch.eye(self.p, dtype=DTYPE) - JW
+        lam = torch.linalg.solve(A.T, grad_W.detach())
+        c_req = c0.clone().requires_grad_(True)
+        out = self.G(W0, c_req)
+        (w,) = torch.autograd.grad(out, c_req, grad_outputs=lam)
+        return w
+
+    def spectral_radius(self, W_star: torch.Tensor, c: torch.Tensor) -> float:
+        JW = torch.autograd.functional.jacobian(lambda w: self.G(w, c.detach()), W_star.detach())
+        return float(torch.linalg.eigvals(JW).abs().max())
+
+
+def as_tensor(a: Any) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a, float), dtype=DTYPE)

@@ -1,0 +1,195 @@
+"""The controller artifact: everything needed to compute u = h(x) with numpy alone.
+
+Serialised as an ``.npz`` (a zip of ``.npy`` arrays, loaded with ``allow_pickle=False``) that
+holds a JSON header (format, version, algorithm, theta with names and units, basis spec,
+standardization, dynamics, limits) plus the numeric arrays (W, MLP layers). No pickle anywhere,
+so loading a controller from an untrusted upload cannot execute code. An unknown format or
+version is refused with ValueError.
+
+Controller kinds:
+  * "qpolicy" - GBIRL/ADHDP: u = argmin_u W . phi(z(x), v), a closed-form linear solve.
+  * "idm"     - Intelligent Driver Model with stored parameters.
+  * "mlp"     - behavioural cloning network (tanh MLP) exported as arrays.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
+
+FORMAT = "persona-controller"
+VERSION = 1
+KINDS = ("qpolicy", "idm", "mlp")
+_HEADER_KEY = "__header__"
+
+
+def idm_accel(
+    gap: np.ndarray,
+    speed: np.ndarray,
+    leader_speed: np.ndarray,
+    p: dict[str, float],
+    max_decel: float = 9.0,
+) -> np.ndarray:
+    """IDM acceleration exactly as the reference protocol computes it."""
+    v0, T, smin, a, b = p["v0"], p["T"], p["s0"], p["a"], p["b"]
+    dv = speed - leader_speed
+    sstar = smin + np.maximum(0.0, speed * T + speed * dv / (2 * np.sqrt(a * b)))
+    acc = a * (1 - (speed / v0) ** 4 - (sstar / np.maximum(gap, 0.1)) ** 2)
+    return np.clip(acc, -max_decel, a)
+
+
+@dataclass
+class Controller:
+    """A learned (or baseline) car-following controller; one class for every algorithm."""
+
+    algorithm: str
+    kind: str
+    parameters: dict[str, dict[str, Any]]
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    limits: dict[str, float] = field(default_factory=lambda: {"max_accel": 3.0, "max_decel": 9.0})
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown controller kind {self.kind!r}; expected one of {KINDS}")
+        self._compile()
+
+    # ----------------------------------------------------------------- compile
+    def _compile(self) -> None:
+        self._tables: BasisTables | None = None
+        if self.kind == "qpolicy":
+            self._spec = BasisSpec.from_dict(self.meta["basis"])
+            self._tables = self._spec.tables()
+            self._std = Standardizer.from_dict(self.meta["standardization"])
+            self._W = np.asarray(self.arrays["W"], float)
+            if self._W.shape != (self._spec.size,):
+                raise ValueError("W does not match the basis size")
+            self._v_lo = np.array([-self.limits["max_decel"]]) / self._std.u_scale
+            self._v_hi = np.array([self.limits["max_accel"]]) / self._std.u_scale
+        elif self.kind == "idm":
+            self._idm = {k: float(self.parameters[k]["value"]) for k in ("v0", "T", "s0", "a", "b")}
+        else:
+            n = int(self.meta["layers"])
+            self._layers = [
+                (np.asarray(self.arrays[f"w{i}"], float), np.asarray(self.arrays[f"b{i}"], float))
+                for i in range(n)
+            ]
+            self._in_mean = np.asarray(self.arrays["in_mean"], float)
+            self._in_scale = np.asarray(self.arrays["in_scale"], float)
+            self._out_scale = float(self.meta["out_scale"])
+        free = self.meta.get("free_road", {})
+        self._free_s0 = float(free.get("s0", 2.0))
+        self._free_T = float(free.get("T", 1.5))
+        self._free_v = float(free.get("v_free", 30.0))
+
+    # ----------------------------------------------------------------- act
+    def act_batch(
+        self,
+        gap: Any,
+        speed: Any,
+        leader_speed: Any,
+        prev_accel: Any = 0.0,
+    ) -> np.ndarray:
+        """Vectorised policy; NaN gap (or leader speed) means no leader."""
+        v = np.maximum(np.atleast_1d(np.asarray(speed, float)), 0.0)
+        s = np.broadcast_to(np.atleast_1d(np.asarray(gap, float)), v.shape)
+        vl = np.broadcast_to(np.atleast_1d(np.asarray(leader_speed, float)), v.shape)
+        ap = np.broadcast_to(np.atleast_1d(np.asarray(prev_accel, float)), v.shape)
+        free = ~np.isfinite(s) | ~np.isfinite(vl)
+        if free.any():
+            # No leader: follow a virtual leader at the driver's own desired gap moving at the
+            # driver's free speed, which keeps polynomial / learned policies inside the state
+            # region they were fitted on (a gap of 1e9 would not be).
+            s = np.where(free, self._free_s0 + self._free_T * v, s)
+            vl = np.where(free, self._free_v, vl)
+        if self.kind == "qpolicy":
+            assert self._tables is not None
+            x = np.stack([s, v, vl, ap], axis=-1)
+            z = self._std.z(x)
+            vv = argmin_u(self._tables, self._W, z, self._v_lo, self._v_hi)
+            u = self._std.u(vv)[:, 0]
+        elif self.kind == "idm":
+            u = idm_accel(s, v, vl, self._idm, self.limits["max_decel"])
+        else:
+            h = (np.stack([s, v, vl, ap], axis=-1) - self._in_mean) / self._in_scale
+            for i, (w, b) in enumerate(self._layers):
+                h = h @ w + b
+                if i < len(self._layers) - 1:
+                    h = np.tanh(h)
+            u = h[:, 0] * self._out_scale
+        return np.clip(u, -self.limits["max_decel"], self.limits["max_accel"])
+
+    def act(
+        self,
+        gap: float | None,
+        speed: float,
+        leader_speed: float | None,
+        prev_accel: float = 0.0,
+    ) -> float:
+        g = np.nan if gap is None else gap
+        vl = np.nan if leader_speed is None else leader_speed
+        return float(self.act_batch(g, speed, vl, prev_accel)[0])
+
+    # ----------------------------------------------------------------- io
+    def header(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "algorithm": self.algorithm,
+            "kind": self.kind,
+            "parameters": self.parameters,
+            "meta": self.meta,
+            "limits": self.limits,
+            "arrays": sorted(self.arrays),
+        }
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        head = np.frombuffer(json.dumps(self.header(), sort_keys=True).encode(), dtype=np.uint8)
+        np.savez(buf, **{_HEADER_KEY: head}, **{k: np.asarray(v) for k, v in self.arrays.items()})
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Controller:
+        try:
+            npz = np.load(io.BytesIO(data), allow_pickle=False)
+            files = set(npz.files)
+        except Exception as exc:  # not a zip / npz at all
+            raise ValueError(f"not a {FORMAT} artifact: {exc}") from exc
+        if _HEADER_KEY not in files:
+            raise ValueError(f"not a {FORMAT} artifact (no header)")
+        try:
+            head = json.loads(bytes(npz[_HEADER_KEY]).decode())
+        except Exception as exc:
+            raise ValueError(f"corrupt {FORMAT} header: {exc}") from exc
+        if head.get("format") != FORMAT:
+            raise ValueError(f"unknown controller format {head.get('format')!r}")
+        if head.get("version") != VERSION:
+            raise ValueError(f"unsupported {FORMAT} version {head.get('version')!r}")
+        if head.get("kind") not in KINDS:
+            raise ValueError(f"unknown controller kind {head.get('kind')!r}")
+        arrays = {k: np.array(npz[k]) for k in head.get("arrays", [])}
+        return cls(
+            algorithm=head["algorithm"],
+            kind=head["kind"],
+            parameters=head["parameters"],
+            arrays=arrays,
+            meta=head["meta"],
+            limits=head["limits"],
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        with open(path, "wb") as f:
+            f.write(self.to_bytes())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Controller:
+        with open(path, "rb") as f:
+            return cls.from_bytes(f.read())

@@ -1,0 +1,401 @@
+"""Monomial bases phi(x, u) for the linear-in-parameter Q-function Q(x, u) = W . phi(x, u).
+
+A :class:`BasisSpec` is declarative (degrees and which state monomials carry controls) and
+JSON-serialisable; the term list is derived deterministically from it, so a stored spec always
+rebuilds the same basis. Controls appear at most quadratically, hence
+
+    Q(x, u) = c(x) + g(x) . u + 1/2 u' H(x) u
+
+and argmin_u Q is one linear solve H u = -g for all controls jointly (the thesis's "control
+interdependence" problem disappears because cross terms u_i u_j are simply part of H).
+
+Every function here accepts numpy arrays or torch tensors (the inner loop differentiates through
+them with torch; a deployed controller evaluates them with numpy alone).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+BOX_MODES = ("clip", "projected")
+
+
+def _monomials(n: int, max_degree: int, min_degree: int = 0) -> list[tuple[int, ...]]:
+    out: list[tuple[int, ...]] = []
+    for deg in range(min_degree, max_degree + 1):
+        for combo in itertools.combinations_with_replacement(range(n), deg):
+            ex = [0] * n
+            for i in combo:
+                ex[i] += 1
+            out.append(tuple(ex))
+    return out
+
+
+@dataclass(frozen=True)
+class BasisSpec:
+    """Declarative monomial basis over standardized states z (n_x) and controls v (n_u).
+
+    Terms are: every state monomial of degree 0..state_degree (no control); every state monomial
+    of degree 0..u_linear_degree times each control v_j; every state monomial of degree
+    0..u_quadratic_degree times each product v_i v_j (i <= j). u_linear_min_degree > 0 drops the
+    low-degree control terms (e.g. the lone v for a system symmetric about the origin). With the defaults
+    (2, 1, 0) this is the complete quadratic in (z, v), which is exact for LQ problems.
+    """
+
+    n_x: int
+    n_u: int = 1
+    state_degree: int = 2
+    u_linear_degree: int = 1
+    u_quadratic_degree: int = 0
+    include_constant: bool = False
+    u_linear_min_degree: int = 0
+    state_names: tuple[str, ...] = ()
+    control_names: tuple[str, ...] = ()
+    _terms: tuple[tuple[tuple[int, ...], tuple[int, ...]], ...] = field(
+        default=(), repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        if self.n_x < 1 or self.n_u < 1:
+            raise ValueError("BasisSpec needs n_x >= 1 and n_u >= 1")
+        for name in ("state_degree", "u_linear_degree", "u_quadratic_degree"):
+            if not 0 <= getattr(self, name) <= 6:
+                raise ValueError(f"BasisSpec.{name} must be in 0..6")
+        if self.state_names and len(self.state_names) != self.n_x:
+            raise ValueError("state_names must have n_x entries")
+        if self.control_names and len(self.control_names) != self.n_u:
+            raise ValueError("control_names must have n_u entries")
+        terms: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+        zero_u = (0,) * self.n_u
+        for ex in _monomials(self.n_x, self.state_degree, 0 if self.include_constant else 1):
+            terms.append((ex, zero_u))
+        for j in range(self.n_u):
+            eu = tuple(1 if k == j else 0 for k in range(self.n_u))
+            for ex in _monomials(self.n_x, self.u_linear_degree, self.u_linear_min_degree):
+                terms.append((ex, eu))
+        for i in range(self.n_u):
+            for j in range(i, self.n_u):
+                eu_l = [0] * self.n_u
+                eu_l[i] += 1
+                eu_l[j] += 1
+                for ex in _monomials(self.n_x, self.u_quadratic_degree):
+                    terms.append((ex, tuple(eu_l)))
+        object.__setattr__(self, "_terms", tuple(terms))
+
+    @property
+    def terms(self) -> tuple[tuple[tuple[int, ...], tuple[int, ...]], ...]:
+        return self._terms
+
+    @property
+    def size(self) -> int:
+        return len(self._terms)
+
+    def term_names(self) -> list[str]:
+        xs = self.state_names or tuple(f"x{i}" for i in range(self.n_x))
+        us = self.control_names or tuple(f"u{i}" for i in range(self.n_u))
+        names = []
+        for ex, eu in self._terms:
+            parts = [f"{n}^{e}" if e > 1 else n for n, e in zip(xs, ex, strict=True) if e]
+            parts += [f"{n}^{e}" if e > 1 else n for n, e in zip(us, eu, strict=True) if e]
+            names.append("*".join(parts) or "1")
+        return names
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n_x": self.n_x,
+            "n_u": self.n_u,
+            "state_degree": self.state_degree,
+            "u_linear_degree": self.u_linear_degree,
+            "u_quadratic_degree": self.u_quadratic_degree,
+            "include_constant": self.include_constant,
+            "u_linear_min_degree": self.u_linear_min_degree,
+            "state_names": list(self.state_names),
+            "control_names": list(self.control_names),
+            "terms": [[list(ex), list(eu)] for ex, eu in self._terms],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BasisSpec:
+        known = {
+            "n_x",
+            "n_u",
+            "state_degree",
+            "u_linear_degree",
+            "u_quadratic_degree",
+            "include_constant",
+            "u_linear_min_degree",
+            "state_names",
+            "control_names",
+            "terms",
+        }
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown basis spec keys: {sorted(unknown)}")
+        spec = cls(
+            n_x=int(d["n_x"]),
+            n_u=int(d.get("n_u", 1)),
+            state_degree=int(d.get("state_degree", 2)),
+            u_linear_degree=int(d.get("u_linear_degree", 1)),
+            u_quadratic_degree=int(d.get("u_quadratic_degree", 0)),
+            include_constant=bool(d.get("include_constant", False)),
+            u_linear_min_degree=int(d.get("u_linear_min_degree", 0)),
+            state_names=tuple(d.get("state_names", ())),
+            control_names=tuple(d.get("control_names", ())),
+        )
+        if "terms" in d:
+            stored = [(tuple(a), tuple(b)) for a, b in d["terms"]]
+            if stored != list(spec.terms):
+                raise ValueError("basis spec terms do not match its degrees (corrupt artifact?)")
+        return spec
+
+    # ------------------------------------------------------------------ tables
+    def tables(self) -> BasisTables:
+        return BasisTables.build(self)
+
+
+@dataclass(frozen=True)
+class BasisTables:
+    """Precomputed exponent arrays and selection matrices for fast evaluation."""
+
+    ex_x: np.ndarray  # (p, n_x)
+    ex_u: np.ndarray  # (p, n_u)
+    sel_g: np.ndarray  # (p, n_u): terms linear in v_j
+    sel_h: np.ndarray  # (p, n_u, n_u): contribution of a term to the Hessian H (symmetric)
+    max_x_degree: int
+
+    @classmethod
+    def build(cls, spec: BasisSpec) -> BasisTables:
+        ex_x = np.array([t[0] for t in spec.terms], dtype=np.int64)
+        ex_u = np.array([t[1] for t in spec.terms], dtype=np.int64)
+        p, nu = ex_u.shape
+        sel_g = np.zeros((p, nu))
+        sel_h = np.zeros((p, nu, nu))
+        for k in range(p):
+            deg = int(ex_u[k].sum())
+            if deg == 1:
+                sel_g[k, int(np.argmax(ex_u[k]))] = 1.0
+            elif deg == 2:
+                idx = np.nonzero(ex_u[k])[0]
+                if len(idx) == 1:
+                    sel_h[k, idx[0], idx[0]] = 2.0  # d2(v^2)/dv2
+                else:
+                    sel_h[k, idx[0], idx[1]] = 1.0
+                    sel_h[k, idx[1], idx[0]] = 1.0
+        return cls(ex_x, ex_u, sel_g, sel_h, int(ex_x.sum(1).max(initial=0)))
+
+
+def _is_torch(a: Any) -> bool:
+    return type(a).__module__.startswith("torch")
+
+
+def _powers(a: Any, max_deg: int) -> list[Any]:
+    """[a^0, a^1, ..., a^max_deg] elementwise; integer powers via products (exact, autograd-safe)."""
+    if _is_torch(a):
+        import torch
+
+        pw = [torch.ones_like(a)]
+    else:
+        pw = [np.ones_like(a)]
+    for _ in range(max_deg):
+        pw.append(pw[-1] * a)
+    return pw
+
+
+def _gather_monomial(z: Any, ex: np.ndarray) -> Any:
+    """prod_i z[:, i] ** ex[t, i] for every term t -> (N, p)."""
+    n = z.shape[-1]
+    maxd = int(ex.max(initial=0))
+    out = None
+    for i in range(n):
+        pw = _powers(z[..., i], maxd)
+        if _is_torch(z):
+            import torch
+
+            stack = torch.stack(pw, dim=-1)  # (..., maxd+1)
+            col = stack[..., torch.as_tensor(ex[:, i])]
+        else:
+            stack = np.stack(pw, axis=-1)
+            col = stack[..., ex[:, i]]
+        out = col if out is None else out * col
+    return out
+
+
+def state_monomials(tables: BasisTables, z: Any) -> Any:
+    """State part of each term, (N, p): the coefficient multiplying its control monomial."""
+    return _gather_monomial(z, tables.ex_x)
+
+
+def features(tables: BasisTables, z: Any, v: Any) -> Any:
+    """phi(z, v): (N, p)."""
+    return state_monomials(tables, z) * _gather_monomial(v, tables.ex_u)
+
+
+def grad_u(tables: BasisTables, z: Any, v: Any) -> Any:
+    """Closed-form d phi / d v: (N, p, n_u)."""
+    m = state_monomials(tables, z)
+    nu = tables.ex_u.shape[1]
+    cols = []
+    for j in range(nu):
+        ex = tables.ex_u.copy()
+        coef = ex[:, j].astype(float)
+        ex[:, j] = np.maximum(ex[:, j] - 1, 0)
+        cu = _gather_monomial(v, ex)
+        if _is_torch(v):
+            import torch
+
+            coef_t = torch.as_tensor(coef, dtype=v.dtype)
+            cols.append(m * cu * coef_t)
+        else:
+            cols.append(m * cu * coef)
+    if _is_torch(v):
+        import torch
+
+        return torch.stack(cols, dim=-1)
+    return np.stack(cols, axis=-1)
+
+
+def q_coefficients(tables: BasisTables, W: Any, z: Any) -> tuple[Any, Any]:
+    """g(z) (N, n_u) and H(z) (N, n_u, n_u) of Q = c + g.v + 1/2 v'Hv."""
+    mw = state_monomials(tables, z) * W
+    if _is_torch(z):
+        import torch
+
+        sg = torch.as_tensor(tables.sel_g, dtype=z.dtype)
+        sh = torch.as_tensor(tables.sel_h, dtype=z.dtype)
+        return mw @ sg, torch.einsum("np,pij->nij", mw, sh)
+    return mw @ tables.sel_g, np.einsum("np,pij->nij", mw, tables.sel_h)
+
+
+def argmin_u(
+    tables: BasisTables,
+    W: Any,
+    z: Any,
+    lo: Sequence[float] | np.ndarray,
+    hi: Sequence[float] | np.ndarray,
+    *,
+    box: str = "clip",
+    curvature_floor: float = 1e-6,
+) -> Any:
+    """Minimiser of Q(z, .) over the box [lo, hi] (standardized control units), jointly.
+
+    box="clip": solve H v = -g and clip. Exact for one control (convex parabola) and cheap;
+    for several coupled controls it can be suboptimal on the box boundary.
+    box="projected": active-set refinement; controls that hit a bound are fixed there and the
+    remaining ones are re-solved with the coupling term moved to the right-hand side, which is
+    the exact box-constrained minimiser for n_u <= 2 and a good one beyond.
+    A non-convex H (possible mid-training) is floored to curvature_floor so the solve stays
+    defined; the resulting u is then driven to a bound by the clip.
+    """
+    g, H = q_coefficients(tables, W, z)
+    nu = g.shape[-1]
+    torch_mode = _is_torch(z)
+    if torch_mode:
+        import torch
+
+        lo_t = torch.as_tensor(np.asarray(lo, dtype=float), dtype=z.dtype)
+        hi_t = torch.as_tensor(np.asarray(hi, dtype=float), dtype=z.dtype)
+    if nu == 1:
+        a = H[..., 0, 0]
+        if torch_mode:
+            a = torch.clamp(a, min=curvature_floor)
+            v = -g[..., 0] / a
+            return torch.minimum(torch.maximum(v, lo_t[0]), hi_t[0])[..., None]
+        a = np.maximum(a, curvature_floor)
+        v = -g[..., 0] / a
+        return np.clip(v, lo[0], hi[0])[..., None]
+    if torch_mode:
+        eye = torch.eye(nu, dtype=z.dtype)
+        Hs = 0.5 * (H + H.transpose(-1, -2))
+        evals = torch.linalg.eigvalsh(Hs)
+        shift = torch.clamp(curvature_floor - evals[..., :1], min=0.0)
+        Hs = Hs + shift[..., None] * eye
+        v = torch.linalg.solve(Hs, -g[..., None])[..., 0]
+        vc = torch.minimum(torch.maximum(v, lo_t), hi_t)
+        if box == "projected":
+            for _ in range(nu):
+                fixed = (vc <= lo_t) | (vc >= hi_t)
+                rhs = -g - torch.einsum("nij,nj->ni", Hs, torch.where(fixed, vc, 0.0))
+                Hf = torch.where(
+                    fixed[..., None] | fixed[..., None, :], 0.0, Hs
+                ) + torch.diag_embed(fixed.to(z.dtype))
+                rhs = torch.where(fixed, vc, rhs)
+                vn = torch.linalg.solve(Hf, rhs[..., None])[..., 0]
+                vc = torch.minimum(torch.maximum(vn, lo_t), hi_t)
+        return vc
+    Hs = 0.5 * (H + np.swapaxes(H, -1, -2))
+    evals = np.linalg.eigvalsh(Hs)
+    shift = np.maximum(curvature_floor - evals[..., :1], 0.0)
+    Hs = Hs + shift[..., None] * np.eye(nu)
+    v = np.linalg.solve(Hs, -g[..., None])[..., 0]
+    vc = np.clip(v, lo, hi)
+    if box == "projected":
+        lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
+        for _ in range(nu):
+            fixed = (vc <= lo_a) | (vc >= hi_a)
+            rhs = -g - np.einsum("nij,nj->ni", Hs, np.where(fixed, vc, 0.0))
+            Hf = np.where(fixed[..., None] | fixed[..., None, :], 0.0, Hs)
+            Hf = Hf + fixed[..., None] * np.eye(nu)
+            rhs = np.where(fixed, vc, rhs)
+            vn = np.linalg.solve(Hf, rhs[..., None])[..., 0]
+            vc = np.clip(vn, lo_a, hi_a)
+    return vc
+
+
+@dataclass(frozen=True)
+class Standardizer:
+    """x -> (x - x_mean) / x_scale and u -> u / u_scale, stored with the controller.
+
+    Standardizing keeps monomials O(1) so the least-squares normal matrix is well conditioned
+    (raw gaps of 30 m cubed next to accelerations of 0.1 would not be).
+    """
+
+    x_mean: np.ndarray
+    x_scale: np.ndarray
+    u_scale: np.ndarray
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {
+            "x_mean": [float(a) for a in self.x_mean],
+            "x_scale": [float(a) for a in self.x_scale],
+            "u_scale": [float(a) for a in self.u_scale],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Standardizer:
+        return cls(
+            np.asarray(d["x_mean"], float),
+            np.asarray(d["x_scale"], float),
+            np.asarray(d["u_scale"], float),
+        )
+
+    @classmethod
+    def identity(cls, n_x: int, n_u: int) -> Standardizer:
+        return cls(np.zeros(n_x), np.ones(n_x), np.ones(n_u))
+
+    def z(self, x: Any) -> Any:
+        if _is_torch(x):
+            import torch
+
+            return (x - torch.as_tensor(self.x_mean, dtype=x.dtype)) / torch.as_tensor(
+                self.x_scale, dtype=x.dtype
+            )
+        return (x - self.x_mean) / self.x_scale
+
+    def v(self, u: Any) -> Any:
+        if _is_torch(u):
+            import torch
+
+            return u / torch.as_tensor(self.u_scale, dtype=u.dtype)
+        return u / self.u_scale
+
+    def u(self, v: Any) -> Any:
+        if _is_torch(v):
+            import torch
+
+            return v * torch.as_tensor(self.u_scale, dtype=v.dtype)
+        return v * self.u_scale

@@ -1,0 +1,214 @@
+"""Car-following episodes, the numpy closed loop behind a recorded leader, and the metrics.
+
+The closed loop is the reference protocol's (tools/idm_reference.py): explicit Euler at the
+data rate, acceleration clipped to the vehicle limits, speed floored at 0, gap advanced with
+the trapezoidal ego displacement.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+MAX_ACCEL = 3.0
+MAX_DECEL = 9.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Episode:
+    """One car-following time series in SI units at a fixed step.
+
+    Attributes (all 1-D float arrays of the same length n >= 3):
+        t: time [s], strictly increasing.
+        speed: ego speed [m/s]; small negative noise is clipped to 0.
+        gap: bumper-to-bumper gap to the leader [m], > 0.
+        leader_speed: leader speed [m/s].
+        accel: ego acceleration [m/s^2].
+        dt: sample step [s] (median of diff(t)).
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    gap: np.ndarray
+    leader_speed: np.ndarray
+    accel: np.ndarray
+    dt: float
+    name: str = ""
+    driver: str = ""
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        cols = {}
+        for key in ("t", "speed", "gap", "leader_speed", "accel"):
+            arr = np.asarray(getattr(self, key), dtype=float)
+            if arr.ndim != 1:
+                raise ValueError(f"Episode.{key} must be 1-D; got shape {arr.shape}")
+            if not np.isfinite(arr).all():
+                bad = int(np.argmin(np.isfinite(arr)))
+                raise ValueError(
+                    f"Episode.{key} has a non-finite value at row {bad}; "
+                    "drop or interpolate missing samples before building an Episode"
+                )
+            cols[key] = arr
+        n = len(cols["t"])
+        for key, arr in cols.items():
+            if len(arr) != n:
+                raise ValueError(f"Episode.{key} has length {len(arr)} but t has {n}")
+        if n < 3:
+            raise ValueError("an Episode needs at least 3 samples")
+        if np.any(np.diff(cols["t"]) <= 0):
+            raise ValueError("Episode.t must be strictly increasing; sort by time first")
+        if np.any(cols["gap"] <= 0):
+            bad = int(np.argmax(cols["gap"] <= 0))
+            raise ValueError(
+                f"Episode.gap must be > 0 (row {bad} is {cols['gap'][bad]}); "
+                "split the episode where the leader is lost"
+            )
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError("Episode.dt must be a positive number of seconds")
+        cols["speed"] = np.maximum(cols["speed"], 0.0)
+        for key, arr in cols.items():
+            arr.setflags(write=False)
+            object.__setattr__(self, key, arr)
+        object.__setattr__(self, "dt", float(self.dt))
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @classmethod
+    def from_columns(
+        cls, columns: Mapping[str, Any], *, name: str = "", driver: str = ""
+    ) -> Episode:
+        """Build from columns t, speed, gap, leader_speed[, accel]; accel derived if absent."""
+        missing = [k for k in ("t", "speed", "gap", "leader_speed") if k not in columns]
+        if missing:
+            raise ValueError(f"missing columns {missing}; need t, speed, gap, leader_speed")
+        t = np.asarray(columns["t"], dtype=float)
+        speed = np.maximum(np.asarray(columns["speed"], dtype=float), 0.0)
+        if len(t) < 3:
+            raise ValueError("an Episode needs at least 3 samples")
+        dt = float(np.median(np.diff(t)))
+        if "accel" in columns and columns["accel"] is not None:
+            accel = np.asarray(columns["accel"], dtype=float)
+        else:
+            accel = np.gradient(speed, t)
+        return cls(
+            t=t,
+            speed=speed,
+            gap=np.asarray(columns["gap"], dtype=float),
+            leader_speed=np.asarray(columns["leader_speed"], dtype=float),
+            accel=accel,
+            dt=dt,
+            name=name,
+            driver=driver,
+        )
+
+    def split(self, fraction: float = 0.7) -> tuple[Episode, Episode]:
+        """First int(fraction n) samples and the rest (the protocol's 70/30 split)."""
+        if not 0 < fraction < 1:
+            raise ValueError("fraction must be in (0, 1)")
+        m = int(fraction * len(self))
+        if m < 3 or len(self) - m < 3:
+            raise ValueError("episode too short to split")
+        return self.slice(0, m, "calibration"), self.slice(m, len(self), "validation")
+
+    def slice(self, a: int, b: int, tag: str = "") -> Episode:
+        return Episode(
+            t=self.t[a:b],
+            speed=self.speed[a:b],
+            gap=self.gap[a:b],
+            leader_speed=self.leader_speed[a:b],
+            accel=self.accel[a:b],
+            dt=self.dt,
+            name=f"{self.name}:{tag}" if tag else self.name,
+            driver=self.driver,
+        )
+
+    def kinematic_accel(self) -> np.ndarray:
+        """(v[k+1]-v[k])/dt: the control the Euler closed loop would need to replay the data."""
+        a = np.diff(self.speed) / self.dt
+        return np.append(a, a[-1])
+
+    def prev_accel(self) -> np.ndarray:
+        a = self.kinematic_accel()
+        return np.concatenate([[a[0]], a[:-1]])
+
+
+def spacing_rmspe(sim_gap: Any, obs_gap: Any) -> float:
+    """sqrt(sum (s_sim - s_obs)^2 / sum s_obs^2): the calibration literature's spacing error."""
+    s, o = np.asarray(sim_gap, float), np.asarray(obs_gap, float)
+    return float(np.sqrt(((s - o) ** 2).sum() / (o**2).sum()))
+
+
+def speed_rmse(sim_speed: Any, obs_speed: Any) -> float:
+    s, o = np.asarray(sim_speed, float), np.asarray(obs_speed, float)
+    return float(np.sqrt(((s - o) ** 2).mean()))
+
+
+PolicyFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def simulate(
+    policy: PolicyFn,
+    leader_speed: np.ndarray,
+    *,
+    v0: Any,
+    s0: Any,
+    dt: float,
+    a0: Any = 0.0,
+    max_accel: float = MAX_ACCEL,
+    max_decel: float = MAX_DECEL,
+) -> dict[str, np.ndarray]:
+    """Population closed loop: v0, s0, a0 broadcast to (P,); returns arrays (P, n)."""
+    vl = np.asarray(leader_speed, float)
+    v = np.atleast_1d(np.asarray(v0, float)).copy()
+    s = np.broadcast_to(np.atleast_1d(np.asarray(s0, float)), v.shape).copy()
+    ap = np.broadcast_to(np.atleast_1d(np.asarray(a0, float)), v.shape).copy()
+    n = len(vl)
+    out_s = np.empty((len(v), n))
+    out_v = np.empty((len(v), n))
+    out_a = np.empty((len(v), n))
+    for k in range(n):
+        out_s[:, k] = s
+        out_v[:, k] = v
+        acc = np.clip(policy(s, v, np.full_like(v, vl[k]), ap), -max_decel, max_accel)
+        acc = np.where(np.isfinite(acc), acc, -max_decel)
+        vn = np.maximum(0.0, v + acc * dt)
+        acc = (vn - v) / dt
+        out_a[:, k] = acc
+        s = s + (vl[k] - 0.5 * (v + vn)) * dt
+        v = vn
+        ap = acc
+    return {"gap": out_s, "speed": out_v, "accel": out_a}
+
+
+def closed_loop(
+    controller: Any,
+    leader_speed: np.ndarray,
+    *,
+    v0: float,
+    s0: float,
+    dt: float,
+    a0: float = 0.0,
+) -> dict[str, np.ndarray]:
+    """Drive ``controller`` behind a recorded leader from (v0, s0); keys speed, gap, accel.
+
+    a0 is the acceleration the ego had just before the start (state of controllers that model
+    the driver's response lag); 0 by default, as the reference protocol only restarts v and s.
+    """
+    max_a = float(getattr(controller, "limits", {}).get("max_accel", MAX_ACCEL))
+    max_b = float(getattr(controller, "limits", {}).get("max_decel", MAX_DECEL))
+    res = simulate(
+        controller.act_batch,
+        leader_speed,
+        v0=v0,
+        s0=s0,
+        dt=dt,
+        a0=a0,
+        max_accel=max_a,
+        max_decel=max_b,
+    )
+    return {k: v[0] for k, v in res.items()}

@@ -1,0 +1,473 @@
+"""Outer loop: gradient-based IRL (thesis Eq. 19-32) around the ADHDP inner loop.
+
+For reward parameters theta the inner loop returns the fixed point W*(theta); the policy is
+h(x) = argmin_u W*(theta) . phi(x, u). The outer loss compares that policy with the driver:
+
+* closed-loop spacing loss -- the policy is unrolled in torch through the exact kinematics
+  behind the recorded leader on multiple-shooting windows (each restarted from the observed
+  state, so one early mistake does not dominate and gradients stay bounded), scored with the
+  protocol's squared spacing RMSPE;
+* open-loop policy error e = u* - u_expert at the expert states (MSE or MAE, Eq. 19), the
+  thesis's loss, kept as a regulariser.
+
+dL/dtheta flows through the inner fixed point by implicit differentiation
+(:meth:`ValueIteration.implicit_vjp`), never through unrolled value iterations. The inner loop
+is warm-started from the previous W between outer steps. Several random thetas are screened and
+the best are refined; the winner is picked on the calibration data alone.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from .adhdp import DTYPE, ValueIteration
+from .artifact import Controller
+from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
+from .config import GBIRLConfig
+from .dynamics import CAR_STATES, make_car_dynamics
+from .episode import Episode, simulate, spacing_rmspe
+from .rewards import CarTrackingReward, Reward
+
+
+@dataclass
+class ProgressEvent:
+    phase: str
+    fraction: float
+    iteration: int
+    loss: float | None
+    message: str = ""
+
+
+@dataclass
+class FitResult:
+    controller: Controller
+    metrics: dict[str, float]
+    history: dict[str, list[Any]] = field(default_factory=dict)
+
+
+ProgressFn = Callable[[ProgressEvent], None]
+
+
+class _Throttle:
+    """Calls progress at most ``rate`` times per second (plus the final event)."""
+
+    def __init__(self, fn: ProgressFn | None, rate: float = 4.0) -> None:
+        self.fn, self.min_gap, self.last = fn, 1.0 / rate, 0.0
+
+    def __call__(self, ev: ProgressEvent, force: bool = False) -> None:
+        if self.fn is None:
+            return
+        now = time.monotonic()
+        if force or now - self.last >= self.min_gap:
+            self.last = now
+            self.fn(ev)
+
+
+OPTIMIZERS: dict[str, Callable[[list[torch.Tensor], float], torch.optim.Optimizer]] = {
+    # Eq. 23-32 of the thesis: plain gradient descent, momentum, Nesterov, Adagrad, RMSprop, Adam.
+    "sgd": lambda p, lr: torch.optim.SGD(p, lr=lr),
+    "momentum": lambda p, lr: torch.optim.SGD(p, lr=lr, momentum=0.9),
+    "nesterov": lambda p, lr: torch.optim.SGD(p, lr=lr, momentum=0.9, nesterov=True),
+    "adagrad": lambda p, lr: torch.optim.Adagrad(p, lr=lr),
+    "rmsprop": lambda p, lr: torch.optim.RMSprop(p, lr=lr),
+    "adam": lambda p, lr: torch.optim.Adam(p, lr=lr),
+}
+
+
+def implicit_grad(
+    vi: ValueIteration,
+    reward_cost: Callable[[torch.Tensor], torch.Tensor],
+    raw: torch.Tensor,
+    W_star: torch.Tensor,
+    loss_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+) -> tuple[float, torch.Tensor]:
+    """Loss and dL/draw through the fixed point W*(raw) (implicit function theorem)."""
+    W = W_star.detach().clone().requires_grad_(True)
+    r = raw.detach().clone().requires_grad_(True)
+    loss = loss_fn(W, r)
+    gW, gr_direct = torch.autograd.grad(loss, (W, r), allow_unused=True)
+    r2 = raw.detach().clone().requires_grad_(True)
+    c = reward_cost(r2)
+    w = vi.implicit_vjp(W_star, c.detach(), gW)
+    (gr,) = torch.autograd.grad(c, r2, grad_outputs=w)
+    if gr_direct is not None:
+        gr = gr + gr_direct
+    return float(loss.detach()), gr
+
+
+# ---------------------------------------------------------------------------- car helpers
+def expert_arrays(episodes: Sequence[Episode]) -> tuple[np.ndarray, np.ndarray]:
+    """States (gap, speed, leader_speed, prev_accel) and kinematic accelerations, stacked."""
+    xs, us = [], []
+    for ep in episodes:
+        xs.append(np.stack([ep.gap, ep.speed, ep.leader_speed, ep.prev_accel()], axis=1))
+        us.append(ep.kinematic_accel()[:, None])
+    return np.concatenate(xs), np.concatenate(us)
+
+
+def sample_patterns(
+    X: np.ndarray,
+    U: np.ndarray,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    noise: float,
+    uniform_fraction: float,
+    max_accel: float,
+    max_decel: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Patterns around the states the demonstration visits (not a uniform box).
+
+    A uniform box over (gap, speed, leader speed, accel) would spend most patterns on states a
+    follower never reaches (40 m gaps at standstill), where the polynomial Q need not be right.
+    """
+    idx = rng.integers(0, len(X), size=n)
+    sd = X.std(0) + np.array([0.5, 0.2, 0.2, 0.1])
+    x = X[idx].copy()
+    x[:, 0] = np.maximum(x[:, 0] * np.exp(0.3 * noise * rng.standard_normal(n)), 0.5)
+    x[:, 1] = np.maximum(x[:, 1] + noise * sd[1] * rng.standard_normal(n), 0.0)
+    x[:, 2] = np.maximum(x[:, 2] + noise * sd[2] * rng.standard_normal(n), 0.0)
+    x[:, 3] = np.clip(x[:, 3] + noise * sd[3] * rng.standard_normal(n), -max_decel, max_accel)
+    usd = U.std() + 0.1
+    u = U[idx, 0] + usd * rng.standard_normal(n)
+    uni = rng.random(n) < uniform_fraction
+    u[uni] = rng.uniform(-min(max_decel, 4.0), max_accel, size=int(uni.sum()))
+    u = np.clip(u, -max_decel, max_accel)
+    return x, u[:, None]
+
+
+def make_windows(
+    episodes: Sequence[Episode], length: int, stride: int, max_windows: int
+) -> dict[str, np.ndarray]:
+    """Multiple-shooting windows (B, L): initial state and the leader/observed gap sequences."""
+    rows: dict[str, list[Any]] = {k: [] for k in ("s0", "v0", "a0", "vl", "obs")}
+    for ep in episodes:
+        n = len(ep)
+        L = min(length, n - 1)
+        pa = ep.prev_accel()
+        for a in range(0, max(n - L, 0) + 1, max(stride, 1)):
+            rows["s0"].append(ep.gap[a])
+            rows["v0"].append(ep.speed[a])
+            rows["a0"].append(pa[a])
+            rows["vl"].append(ep.leader_speed[a : a + L])
+            rows["obs"].append(ep.gap[a : a + L])
+    L = min(len(v) for v in rows["vl"])
+    out = {
+        "s0": np.array(rows["s0"]),
+        "v0": np.array(rows["v0"]),
+        "a0": np.array(rows["a0"]),
+        "vl": np.stack([v[:L] for v in rows["vl"]]),
+        "obs": np.stack([v[:L] for v in rows["obs"]]),
+    }
+    if len(out["s0"]) > max_windows:
+        keep = np.linspace(0, len(out["s0"]) - 1, max_windows).round().astype(int)
+        out = {k: v[keep] for k, v in out.items()}
+    return out
+
+
+def torch_rollout(
+    tables: BasisTables,
+    std: Standardizer,
+    W: torch.Tensor,
+    win: dict[str, torch.Tensor],
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+) -> torch.Tensor:
+    """Differentiable closed loop (same Euler update as the numpy one), gaps (B, L)."""
+    v_lo = np.array([-max_decel]) / std.u_scale
+    v_hi = np.array([max_accel]) / std.u_scale
+    s, v, ap = win["s0"], win["v0"], win["a0"]
+    vl_all = win["vl"]
+    out = []
+    for k in range(vl_all.shape[1]):
+        out.append(s)
+        vl = vl_all[:, k]
+        z = std.z(torch.stack([s, v, vl, ap], dim=-1))
+        u = std.u(argmin_u(tables, W, z, v_lo, v_hi))[:, 0]
+        vn = torch.clamp(v + u * dt, min=0.0)
+        acc = (vn - v) / dt
+        s = s + (vl - 0.5 * (v + vn)) * dt
+        v, ap = vn, acc
+    return torch.stack(out, dim=1)
+
+
+def qpolicy_batch(
+    tables: BasisTables, std: Standardizer, Ws: np.ndarray, max_accel: float, max_decel: float
+) -> Callable[..., np.ndarray]:
+    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane."""
+    v_lo = np.array([-max_decel]) / std.u_scale
+    v_hi = np.array([max_accel]) / std.u_scale
+
+    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+        z = std.z(np.stack([s, v, vl, ap], axis=-1))
+        return std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+
+    return pol
+
+
+def calibration_score(
+    tables: BasisTables,
+    std: Standardizer,
+    Ws: np.ndarray,
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+) -> np.ndarray:
+    """Mean full-length closed-loop spacing RMSPE from each episode's start, per candidate."""
+    Ws = np.atleast_2d(Ws)
+    tot = np.zeros(len(Ws))
+    with np.errstate(all="ignore"):
+        for ep in episodes:
+            pol = qpolicy_batch(tables, std, Ws, cfg.max_accel, cfg.max_decel)
+            sim = simulate(
+                pol,
+                ep.leader_speed,
+                v0=np.full(len(Ws), ep.speed[0]),
+                s0=ep.gap[0],
+                dt=ep.dt,
+                a0=ep.prev_accel()[0],
+                max_accel=cfg.max_accel,
+                max_decel=cfg.max_decel,
+            )["gap"]
+            err = np.sqrt(((sim - ep.gap) ** 2).sum(1) / (ep.gap**2).sum())
+            tot += np.where(np.isfinite(err), err, 1e3)
+    return tot / len(episodes)
+
+
+def _draw_raw(reward: CarTrackingReward, rng: np.random.Generator, vmax: float) -> torch.Tensor:
+    vals = {
+        "s0": rng.uniform(0.5, 5.0),
+        "T": rng.uniform(0.4, 2.5),
+        "v_free": vmax * rng.uniform(1.0, 1.6) + 1.0,
+        "w_gap": float(np.exp(rng.uniform(np.log(1e-3), np.log(1.0)))),
+        "w_dv": float(np.exp(rng.uniform(np.log(1e-2), np.log(10.0)))),
+        "w_v": float(np.exp(rng.uniform(np.log(1e-4), np.log(1e-1)))),
+        "w_jerk": float(np.exp(rng.uniform(np.log(1e-2), np.log(30.0)))),
+    }
+    return reward.raw_from_values(vals)
+
+
+def fit_gbirl(
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig | None = None,
+    *,
+    progress: ProgressFn | None = None,
+    reward: Reward | None = None,
+) -> FitResult:
+    """Fit a personal car-following controller by GBIRL on the given (calibration) episodes."""
+    cfg = cfg or GBIRLConfig()
+    t_start = time.perf_counter()
+    notify = _Throttle(progress)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    dt = float(episodes[0].dt)
+    plan_dt = cfg.plan_dt or dt
+    X, U = expert_arrays(episodes)
+    vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
+    reward = reward or CarTrackingReward(gap_form=cfg.gap_form, v_free_default=1.3 * vmax)
+    assert isinstance(reward, CarTrackingReward) or hasattr(reward, "cost")
+
+    spec = BasisSpec(
+        n_x=4,
+        n_u=1,
+        state_degree=cfg.state_degree,
+        u_linear_degree=cfg.u_linear_degree,
+        u_quadratic_degree=cfg.u_quadratic_degree,
+        state_names=CAR_STATES,
+        control_names=("accel",),
+    )
+    tables = spec.tables()
+    std = Standardizer(
+        x_mean=X.mean(0), x_scale=X.std(0) + np.array([0.5, 0.2, 0.2, 0.1]), u_scale=np.array([1.0])
+    )
+    xp, up = sample_patterns(
+        X,
+        U,
+        cfg.n_patterns,
+        rng,
+        noise=cfg.pattern_noise,
+        uniform_fraction=cfg.pattern_uniform_fraction,
+        max_accel=cfg.max_accel,
+        max_decel=cfg.max_decel,
+    )
+    transitions = None
+    if cfg.dynamics == "learned":
+        ex = [ep for ep in episodes]
+        xs = np.concatenate(
+            [np.stack([e.gap, e.speed, e.leader_speed, e.prev_accel()], 1)[:-1] for e in ex]
+        )
+        us = np.concatenate([e.kinematic_accel()[:-1, None] for e in ex])
+        xn = np.concatenate(
+            [np.stack([e.gap, e.speed, e.leader_speed, e.prev_accel()], 1)[1:] for e in ex]
+        )
+        transitions = (xs, us, xn)
+    dyn = make_car_dynamics(
+        cfg.dynamics,
+        plan_dt,
+        max_accel=cfg.max_accel,
+        max_decel=cfg.max_decel,
+        transitions=transitions,
+        seed=cfg.seed,
+    )
+    xn = np.asarray(dyn.step(xp, up))
+    vi = ValueIteration(
+        tables,
+        std,
+        xp,
+        up,
+        xn,
+        u_lo=np.array([-cfg.max_decel]),
+        u_hi=np.array([cfg.max_accel]),
+        gamma=cfg.gamma,
+        ridge=cfg.ridge,
+    )
+    xp_t = torch.as_tensor(xp, dtype=DTYPE)
+    up_t = torch.as_tensor(up, dtype=DTYPE)
+
+    def cost(raw: torch.Tensor) -> torch.Tensor:
+        # Normalised so Q-values stay O(1..100) whatever the driver's speed range.
+        return reward.cost(xp_t, up_t, raw)
+
+    L = max(int(round(cfg.window_s / dt)), 5)
+    win_np = make_windows(
+        episodes, L, max(int(round(cfg.window_stride_s / dt)), 1), cfg.max_windows
+    )
+    win = {k: torch.as_tensor(v, dtype=DTYPE) for k, v in win_np.items()}
+    obs_sq = float((win_np["obs"] ** 2).sum())
+    xe_t = torch.as_tensor(X, dtype=DTYPE)
+    ue_t = torch.as_tensor(U[:, 0], dtype=DTYPE)
+    u_var = float(U.var()) + 1e-3
+    v_lo = np.array([-cfg.max_decel]) / std.u_scale
+    v_hi = np.array([cfg.max_accel]) / std.u_scale
+
+    def loss_fn(W: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
+        total = torch.zeros((), dtype=DTYPE)
+        if cfg.loss in ("closed_loop", "both"):
+            sim = torch_rollout(tables, std, W, win, dt, cfg.max_accel, cfg.max_decel)
+            total = total + ((sim - win["obs"]) ** 2).sum() / obs_sq
+        if cfg.loss in ("policy", "both"):
+            u = std.u(argmin_u(tables, W, std.z(xe_t), v_lo, v_hi))[:, 0]
+            e = u - ue_t
+            pe = (e**2).mean() / u_var if cfg.policy_loss == "mse" else e.abs().mean() / u_var**0.5
+            total = total + (cfg.policy_weight if cfg.loss == "both" else 1.0) * pe
+        return total
+
+    # ---- screening of random restarts (one full inner solve each)
+    cands: list[tuple[torch.Tensor, torch.Tensor]] = []
+    history: dict[str, list[Any]] = {"loss": [], "theta": [], "W": [], "screen": []}
+    for i in range(cfg.restarts):
+        raw0 = reward.raw_from_values() if i == 0 else _draw_raw(reward, rng, vmax)
+        res = vi.solve(
+            cost(raw0), iterations=cfg.inner_iterations, tol=cfg.inner_tol, relative_tol=True
+        )
+        cands.append((raw0, res.W))
+        notify(ProgressEvent("screen", 0.3 * (i + 1) / cfg.restarts, i, None, "screening thetas"))
+    Ws = np.stack([w.numpy() for _, w in cands])
+    scores = calibration_score(tables, std, Ws, episodes, cfg)
+    history["screen"] = [float(s) for s in scores]
+    order = np.argsort(scores)[: cfg.refine]
+
+    # ---- gradient refinement (Adam by default) through the inner fixed point
+    best = (float(scores[order[0]]), cands[order[0]][0], cands[order[0]][1])
+    total_steps = max(cfg.refine * cfg.outer_steps, 1)
+    step_no = 0
+    for ci in order:
+        raw = cands[ci][0].clone().requires_grad_(True)
+        W = cands[ci][1]
+        opt = OPTIMIZERS[cfg.optimizer]([raw], cfg.lr)
+        iterates = [(raw.detach().clone(), W.clone())]
+        for _ in range(cfg.outer_steps):
+            loss, g = implicit_grad(vi, cost, raw.detach(), W, loss_fn)
+            if not np.isfinite(loss) or not torch.isfinite(g).all():
+                break
+            history["loss"].append(loss)
+            history["theta"].append({k: v["value"] for k, v in reward.named(raw).items()})
+            history["W"].append(W.numpy().tolist())
+            opt.zero_grad()
+            raw.grad = g
+            opt.step()
+            with torch.no_grad():
+                raw.clamp_(-12.0, 12.0)
+            res = vi.solve(
+                cost(raw.detach()),
+                W,
+                iterations=cfg.warm_iterations,
+                tol=cfg.inner_tol,
+                relative_tol=True,
+            )
+            if not torch.isfinite(res.W).all():
+                break
+            W = res.W
+            iterates.append((raw.detach().clone(), W.clone()))
+            step_no += 1
+            notify(
+                ProgressEvent(
+                    "refine", 0.3 + 0.7 * step_no / total_steps, step_no, loss, "Adam on theta"
+                )
+            )
+        sc = calibration_score(
+            tables, std, np.stack([w.numpy() for _, w in iterates]), episodes, cfg
+        )
+        j = int(np.argmin(sc))
+        if sc[j] < best[0]:
+            best = (float(sc[j]), iterates[j][0], iterates[j][1])
+
+    score, raw_best, W_best = best
+    # Final converged inner solve for the chosen theta, so the artifact is a true fixed point.
+    final = vi.solve(
+        cost(raw_best),
+        W_best,
+        iterations=cfg.inner_iterations,
+        tol=cfg.inner_tol,
+        relative_tol=True,
+    )
+    W_fin = final.W if torch.isfinite(final.W).all() else W_best
+    sc_fin = float(calibration_score(tables, std, W_fin.numpy()[None], episodes, cfg)[0])
+    if sc_fin > score:
+        W_fin = W_best
+        sc_fin = score
+    named = reward.named(raw_best)
+    free = {
+        "s0": named.get("s0", {}).get("value", 2.0),
+        "T": named.get("T", {}).get("value", 1.5),
+        "v_free": named.get("v_free", {}).get("value", 1.3 * vmax),
+    }
+    ctrl = Controller(
+        algorithm="gbirl",
+        kind="qpolicy",
+        parameters=named,
+        arrays={"W": W_fin.numpy().copy()},
+        meta={
+            "basis": spec.to_dict(),
+            "standardization": std.to_dict(),
+            "dynamics": dyn.to_dict(),
+            "reward": {"kind": "car_tracking", "gap_form": getattr(reward, "gap_form", "")},
+            "gamma": cfg.gamma,
+            "plan_dt": plan_dt,
+            "free_road": free,
+            "config": cfg.model_dump(),
+        },
+        limits={"max_accel": cfg.max_accel, "max_decel": cfg.max_decel},
+    )
+    notify(ProgressEvent("done", 1.0, step_no, sc_fin, "finished"), force=True)
+    metrics = {
+        "calibration_spacing_rmspe": sc_fin,
+        "inner_iterations": float(final.iterations),
+        "inner_converged": float(final.converged),
+        "lsq_condition_number": float(vi.condition_number),
+        "seconds": time.perf_counter() - t_start,
+    }
+    return FitResult(controller=ctrl, metrics=metrics, history=history)
+
+
+def spacing_of(controller: Controller, ep: Episode) -> float:
+    from .episode import closed_loop
+
+    sim = closed_loop(controller, ep.leader_speed, v0=ep.speed[0], s0=ep.gap[0], dt=ep.dt)
+    return spacing_rmspe(sim["gap"], ep.gap)
