@@ -20,13 +20,22 @@ ADMIN_KEY = "pk_test_admin_key"
 
 
 def idm_follower(
-    n: int = 600, dt: float = 0.1, *, T: float = 1.5, a: float = 1.0, b: float = 1.5,
-    s0: float = 2.0, v0: float = 30.0, seed: int = 0,
+    n: int = 600,
+    dt: float = 0.1,
+    *,
+    T: float = 1.5,
+    a: float = 1.0,
+    b: float = 1.5,
+    s0: float = 2.0,
+    v0: float = 30.0,
+    seed: int = 0,
 ) -> pd.DataFrame:
     """An IDM follower behind a stop-and-go leader, as a demonstration table."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * dt
-    vl = np.clip(8 + 5 * np.sin(2 * np.pi * t / 40) + rng.normal(0, 0.05, n).cumsum() * 0.02, 0, None)
+    vl = np.clip(
+        8 + 5 * np.sin(2 * np.pi * t / 40) + rng.normal(0, 0.05, n).cumsum() * 0.02, 0, None
+    )
     v, s = np.empty(n), np.empty(n)
     v[0], s[0] = vl[0], s0 + T * vl[0]
     acc = np.zeros(n)
@@ -69,13 +78,22 @@ class RunningService:
 
 
 def start_service(
-    data_dir: Path, *, env: dict[str, str] | None = None, port: int | None = None,
-    admin_key: str | None = ADMIN_KEY, timeout: float = 60,
+    data_dir: Path,
+    *,
+    env: dict[str, str] | None = None,
+    port: int | None = None,
+    admin_key: str | None = ADMIN_KEY,
+    timeout: float = 60,
 ) -> RunningService:
     """``persona serve`` in a subprocess, as a user starts it; waits for health."""
     port = port or free_port()
-    full_env = {**os.environ, "PERSONA_DATA_DIR": str(data_dir), "PERSONA_PORT": str(port),
-                "PERSONA_HOST": "127.0.0.1", **(env or {})}
+    full_env = {
+        **os.environ,
+        "PERSONA_DATA_DIR": str(data_dir),
+        "PERSONA_PORT": str(port),
+        "PERSONA_HOST": "127.0.0.1",
+        **(env or {}),
+    }
     if admin_key:
         full_env["PERSONA_ADMIN_KEY"] = admin_key
     else:
@@ -84,7 +102,9 @@ def start_service(
     log = data_dir / f"service-{port}.log"
     handle = log.open("ab")
     process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve"], env=full_env, stdout=handle,
+        [sys.executable, "-m", "service.cli", "serve"],
+        env=full_env,
+        stdout=handle,
         stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
@@ -119,8 +139,13 @@ def app_client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore
     from service.app import create_app
     from service.config import Settings
 
-    settings = Settings(data_dir=tmp_path / "data", admin_key=ADMIN_KEY, executor="none",
-                        max_upload_bytes=200_000, max_demonstration_rows=5_000)
+    settings = Settings(
+        data_dir=tmp_path / "data",
+        admin_key=ADMIN_KEY,
+        executor="none",
+        max_upload_bytes=200_000,
+        max_demonstration_rows=5_000,
+    )
     with TestClient(create_app(settings)) as client:
         client.headers["Authorization"] = f"Bearer {ADMIN_KEY}"
         yield client

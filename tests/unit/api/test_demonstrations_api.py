@@ -31,8 +31,11 @@ def store_state(app_client) -> tuple[int, int]:  # type: ignore[no-untyped-def]
 
 
 def upload(app_client, driver: str, data: bytes, fmt: str = "csv"):  # type: ignore[no-untyped-def]
-    ctype = {"csv": "text/csv", "parquet": "application/vnd.apache.parquet",
-             "json": "application/json"}[fmt]
+    ctype = {
+        "csv": "text/csv",
+        "parquet": "application/vnd.apache.parquet",
+        "json": "application/json",
+    }[fmt]
     return app_client.post(
         f"/v1/drivers/{driver}/demonstrations", content=data, headers={"Content-Type": ctype}
     )
@@ -66,8 +69,9 @@ def test_upload_round_trip_in_every_format(app_client, driver) -> None:  # type:
 def test_accel_is_derived_when_absent(app_client, driver) -> None:  # type: ignore[no-untyped-def]
     frame = idm_follower(100).drop(columns=["accel"])
     demo = upload(app_client, driver, csv_bytes(frame)).json()
-    data = pq.read_table(io.BytesIO(app_client.get(f"/v1/demonstrations/{demo['id']}/download")
-                                    .content)).to_pandas()
+    data = pq.read_table(
+        io.BytesIO(app_client.get(f"/v1/demonstrations/{demo['id']}/download").content)
+    ).to_pandas()
     v = data.speed.to_numpy()
     np.testing.assert_allclose(v[:-1] + data.accel.to_numpy()[:-1] * 0.1, v[1:], atol=1e-9)
 
@@ -106,8 +110,9 @@ def _bad(kind: str) -> tuple[pd.DataFrame | bytes, str]:
         frame["leader_speed"] *= 3.6 * 3
         return frame, "km/h"
     if kind == "text":
-        return frame.astype({"gap": object}).assign(gap=lambda f: f.gap.where(f.index != 3, "x")), \
-            "'gap', row 3"
+        return frame.astype({"gap": object}).assign(
+            gap=lambda f: f.gap.where(f.index != 3, "x")
+        ), "'gap', row 3"
     if kind == "garbage":
         return b"\x00\x01 not a table", "could not read"
     raise AssertionError(kind)
@@ -115,8 +120,17 @@ def _bad(kind: str) -> tuple[pd.DataFrame | bytes, str]:
 
 @pytest.mark.parametrize(
     "kind",
-    ["missing", "nan", "inf", "non_monotonic", "irregular", "negative_gap", "impossible_speed",
-     "kmh", "text"],
+    [
+        "missing",
+        "nan",
+        "inf",
+        "non_monotonic",
+        "irregular",
+        "negative_gap",
+        "impossible_speed",
+        "kmh",
+        "text",
+    ],
 )
 def test_bad_files_are_refused_whole(app_client, driver, kind: str) -> None:  # type: ignore[no-untyped-def]
     before = store_state(app_client)
@@ -139,8 +153,9 @@ def test_garbage_parquet_is_refused(app_client, driver) -> None:  # type: ignore
 def test_too_many_rows_and_bytes_answer_413(app_client, driver) -> None:  # type: ignore[no-untyped-def]
     before = store_state(app_client)
     # Limit in the fixture: 5000 rows. Constant columns keep the Parquet small.
-    many = pd.DataFrame({"t": np.arange(6000) * 0.1, "speed": 0.0, "gap": 10.0,
-                         "leader_speed": 0.0})
+    many = pd.DataFrame(
+        {"t": np.arange(6000) * 0.1, "speed": 0.0, "gap": 10.0, "leader_speed": 0.0}
+    )
     response = upload(app_client, driver, demo_format.to_parquet(many), "parquet")
     assert response.status_code == 413 and "rows" in response.json()["detail"]
     big = csv_bytes(idm_follower(5000))  # > 200 kB limit of the fixture
@@ -161,22 +176,25 @@ def test_multi_driver_import_is_all_or_nothing(app_client) -> None:  # type: ign
     bad = good.copy()
     bad.iloc[200, bad.columns.get_loc("gap")] = -3.0  # episode e2, row 40 of it
     before = store_state(app_client)
-    response = app_client.post("/v1/demonstrations/import", content=csv_bytes(bad),
-                               headers={"Content-Type": "text/csv"})
+    response = app_client.post(
+        "/v1/demonstrations/import", content=csv_bytes(bad), headers={"Content-Type": "text/csv"}
+    )
     assert response.status_code == 422
     assert "'d2'" in response.json()["detail"] and "row 40" in response.json()["detail"]
     assert store_state(app_client) == before
     assert app_client.get("/v1/drivers").json()["count"] == 0
 
-    response = app_client.post("/v1/demonstrations/import", content=csv_bytes(good),
-                               headers={"Content-Type": "text/csv"})
+    response = app_client.post(
+        "/v1/demonstrations/import", content=csv_bytes(good), headers={"Content-Type": "text/csv"}
+    )
     assert response.status_code == 201, response.text
     result = response.json()
     assert result["count"] == 3
     assert sorted(d["driver"]["name"] for d in result["drivers"]) == ["d1", "d2"]
     # Importing again reuses the drivers by name.
-    app_client.post("/v1/demonstrations/import", content=csv_bytes(good),
-                    headers={"Content-Type": "text/csv"})
+    app_client.post(
+        "/v1/demonstrations/import", content=csv_bytes(good), headers={"Content-Type": "text/csv"}
+    )
     assert app_client.get("/v1/drivers").json()["count"] == 2
 
 
