@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import orjson
 
 from persona_client import _ops as ops
 from persona_client.errors import PersonaError, TransportError, error_for
@@ -248,8 +249,8 @@ class SessionStream:
         self._receive = receive
 
     def step(self, **command: Any) -> dict[str, Any]:
-        self._send(json.dumps(command))
-        message = json.loads(self._receive())
+        self._send(orjson.dumps(command).decode())
+        message = orjson.loads(self._receive())
         if isinstance(message, dict) and "error" in message and "t" not in message:
             raise error_for(422, message)
         return message  # type: ignore[no-any-return]

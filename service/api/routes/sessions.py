@@ -5,6 +5,7 @@ import contextlib
 import time
 from typing import Any
 
+import orjson
 from fastapi import APIRouter, Response, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
@@ -132,22 +133,45 @@ async def stream_session(websocket: WebSocket, session_id: str) -> None:
     pool = services.sessions
     try:
         while True:
-            message = await websocket.receive_json()
+            try:
+                message = orjson.loads(await websocket.receive_text())
+            except orjson.JSONDecodeError as exc:
+                await _send(websocket, _error(BadRequest(f"not JSON: {exc}")))
+                continue
             if isinstance(message, dict) and "realtime" in message:
                 if message["realtime"]:
                     await _realtime(websocket, pool, session, message["realtime"])
                 continue
             try:
-                command = StepCommand.model_validate(message)
-                # The pipe round trip is tens of microseconds: cheaper inline
+                # A pipe round trip is tens of microseconds: cheaper inline
                 # than a hop through the thread pool.
-                observation = pool.step(session, command.to_worker())
+                observation = pool.step(session, _command(message))
             except (PersonaError, ValidationError, ValueError) as exc:
-                await websocket.send_json(_error(exc))
+                await _send(websocket, _error(exc))
                 continue
-            await websocket.send_json(observation)
+            await _send(websocket, observation)
     except WebSocketDisconnect:
         return
+
+
+_FAST_KEYS = frozenset({"acceleration", "throttle", "brake"})
+
+
+def _command(message: Any) -> dict[str, Any]:
+    """The step command of a message. The common case, one number for one control,
+    skips the model; anything else gets the full validation and its error messages."""
+    if isinstance(message, dict) and len(message) == 1:
+        ((key, value),) = message.items()
+        if key in _FAST_KEYS and type(value) in (int, float):
+            limit = 100.0 if key == "acceleration" else 1.0
+            low = -limit if key == "acceleration" else 0.0
+            if low <= value <= limit:
+                return {key: float(value)}
+    return StepCommand.model_validate(message).to_worker()
+
+
+async def _send(websocket: WebSocket, data: dict[str, Any]) -> None:
+    await websocket.send_text(orjson.dumps(data).decode())
 
 
 async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict[str, Any]) -> None:
@@ -169,7 +193,7 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict
                 stop.set()
                 return
             try:
-                latest = StepCommand.model_validate(message).to_worker()
+                latest = _command(message)
             except ValidationError as exc:
                 await websocket.send_json(_error(exc))
 
@@ -183,7 +207,7 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict
             except PersonaError as exc:
                 await websocket.send_json(_error(exc))
                 break
-            await websocket.send_json(observation)
+            await _send(websocket, observation)
             if observation.get("done"):
                 break
             next_tick += period
