@@ -70,6 +70,11 @@ class SlotExecutor:
         """End the attempt and everything it started; return when it is gone."""
         raise NotImplementedError
 
+    def idle(self, timeout: float) -> None:
+        """Wait until there is something to do (a wake-up, or at most ``timeout``)."""
+        self._wake.wait(timeout)
+        self._wake.clear()
+
     # Life cycle --------------------------------------------------------------------------
 
     def start(self) -> SlotExecutor:
@@ -98,8 +103,7 @@ class SlotExecutor:
                     self._tick()
                 except Exception:  # keep supervising through a transient DB error
                     log.exception("executor.tick_failed")
-                self._wake.wait(TICK_S)
-                self._wake.clear()
+                self.idle(TICK_S)
         finally:
             # Stop from this thread: a local attempt dies with the thread that spawned it.
             self._shutdown_attempts()
@@ -188,7 +192,10 @@ class SlotExecutor:
             except Exception as exc:
                 log.exception("executor.launch_failed id=%s", job_id)
                 with self.services.tx() as db:
-                    queue.release_owned(db, job_id, owner, f"could not start a worker: {exc}")
+                    first_line = (str(exc).strip().splitlines() or [""])[0][:300]
+                    queue.release_owned(
+                        db, job_id, owner, f"could not start a worker: {first_line}"
+                    )
                 return
             self.running[job_id] = RunningAttempt(job_id=job_id, owner=owner, handle=handle)
 

@@ -13,6 +13,7 @@ import logging
 import multiprocessing
 import os
 import signal
+from multiprocessing.connection import wait
 from multiprocessing.process import BaseProcess
 from typing import Any
 
@@ -53,6 +54,14 @@ class LocalExecutor(SlotExecutor):
         if code is not None and code < 0:
             return f"worker process killed by signal {signal.Signals(-code).name}"
         return f"worker process exited with code {code}"
+
+    def idle(self, timeout: float) -> None:
+        if not self.running or len(self.running) < self.workers:
+            # A free slot: a submission (wake) is what we wait for.
+            super().idle(timeout)
+            return
+        # All slots busy: wake the moment a job process ends, so the next job starts at once.
+        wait([a.handle.sentinel for a in self.running.values()], timeout)
 
     def kill(self, handle: Any) -> None:
         process: BaseProcess = handle

@@ -54,7 +54,7 @@ class Attempt:
         self.spec = spec
         self.job_id = spec.job_id
         self.owner = spec.owner
-        self._settings = Settings(**spec.settings)
+        self._settings = Settings.model_validate(spec.settings)
         self.engine = storage_db.make_engine(self._settings.resolved_database_url)
         self.factory = storage_db.make_session_factory(self.engine)
         self.blobs = BlobStore(self._settings.blob_dir)

@@ -7,6 +7,7 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 from fastapi import APIRouter, Body, Header, Query, Response
+from fastapi.openapi.models import Example
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -17,7 +18,7 @@ from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
-SUBMIT_EXAMPLES = {
+SUBMIT_EXAMPLES: dict[str, Example] = {
     "train": {
         "value": {
             "kind": "train",

@@ -1,0 +1,210 @@
+"""Job throughput: N identical short jobs on 1 worker vs 2 workers.
+
+    python -m service.bench.jobs --json                      # embedded executor
+    python -m service.bench.jobs --executor ray --ray-address 127.0.0.1:6379 --json
+
+Each configuration gets a fresh data directory (SQLite), one account, one driver and one
+synthetic demonstration; the N jobs are queued first, then the executor starts and the
+clock runs until the last job has finished. One untimed job warms the page cache first.
+The job is a real one: ``train`` with the ``idm`` baseline when the IRL library is
+installed, else ``record`` (a short SUMO persona recording).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _demo_csv(seconds: float = 60.0, dt: float = 0.1) -> bytes:
+    """An IDM follower behind a sinusoidal leader, simulated in numpy."""
+    n = int(round(seconds / dt))
+    t = np.arange(n) * dt
+    leader = 15.0 + 4.0 * np.sin(2 * np.pi * t / 25.0)
+    speed, gap = np.empty(n), np.empty(n)
+    speed[0], gap[0] = 15.0, 25.0
+    for k in range(n - 1):
+        s_star = 2.0 + max(0.0, speed[k] * 1.4 + speed[k] * (speed[k] - leader[k]) / 3.1)
+        accel = float(np.clip(1.2 * (1 - (speed[k] / 30.0) ** 4 - (s_star / gap[k]) ** 2), -9, 3))
+        speed[k + 1] = max(0.0, speed[k] + accel * dt)
+        gap[k + 1] = gap[k] + (leader[k] - (speed[k] + speed[k + 1]) / 2) * dt
+    out = io.StringIO()
+    out.write("t,speed,gap,leader_speed\n")
+    for row in zip(t, speed, gap, leader, strict=True):
+        out.write(",".join(f"{x:.4f}" for x in row) + "\n")
+    return out.getvalue().encode()
+
+
+def _spin(_: int) -> float:
+    started = time.perf_counter()
+    x = 0
+    for i in range(8_000_000):
+        x += i
+    return time.perf_counter() - started
+
+
+def machine_parallel_ratio() -> float:
+    """What 2 processes get over 1 on this machine right now (pure CPU work): the ceiling
+    for the jobs ratio. A busy shared machine shows well under 2."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(2) as pool:
+        pool.map(_spin, [0, 0])  # start both workers before timing
+        started = time.perf_counter()
+        pool.map(_spin, [0])
+        one = time.perf_counter() - started
+        started = time.perf_counter()
+        pool.map(_spin, [0, 1], chunksize=1)
+        two = time.perf_counter() - started
+    return round(2 * one / two, 3)
+
+
+def _default_kind() -> str:
+    try:
+        from service.irl import ALGORITHMS
+
+        return "train" if "idm" in ALGORITHMS else "record"
+    except ImportError:
+        return "record"
+
+
+def _one(
+    n: int, workers: int, executor: str, kind: str, ray_address: str | None, warmup: bool
+) -> dict[str, Any]:
+    from service.config import Settings
+    from service.domain import accounts, demonstrations, drivers
+    from service.domain import jobs as jobs_domain
+    from service.jobs.executors import start_executor
+    from service.state import Services
+    from service.storage.models import Job
+
+    with tempfile.TemporaryDirectory(prefix="persona-bench-") as tmp:
+        settings = Settings.model_validate(
+            {
+                "data_dir": Path(tmp),
+                "executor": executor,
+                "workers": workers,
+                "ray_address": ray_address,
+                "admin_key": "bench-admin-key",
+                "max_queued_jobs_per_account": 10_000,
+                "max_running_jobs_per_account": 64,
+            }
+        )
+        services = Services.create(settings)
+        canonical = demonstrations.prepare_upload(_demo_csv(), fmt="csv", max_rows=10**6)
+        with services.tx() as db:
+            account, _ = accounts.create_account(db, "bench")
+            driver = drivers.create(db, account, "bench driver")
+            demo = demonstrations.store(
+                db, services.blobs, account, driver.id, canonical, source="upload"
+            )
+        if kind == "train":
+            body: dict[str, Any] = {
+                "kind": "train",
+                "driver_id": driver.id,
+                "demonstration_ids": [demo.id],
+                "algorithm": "idm",
+                "config": {},
+            }
+        else:
+            body = {"kind": "record", "driver_id": driver.id, "duration_s": 60.0}
+
+        def wait(ids: list[str], timeout: float = 1800) -> list[str]:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                with services.tx() as db:
+                    statuses = [db.get(Job, i).status for i in ids]  # type: ignore[union-attr]
+                if all(s in ("succeeded", "failed", "cancelled") for s in statuses):
+                    return statuses
+                time.sleep(0.05)
+            raise TimeoutError("bench jobs did not finish")
+
+        executor_obj = None
+        try:
+            if warmup:
+                executor_obj = start_executor(services)
+                services.executor = executor_obj
+                warm, _ = jobs_domain.submit(services, account, body)
+                wait([warm.id])
+                executor_obj.stop()
+                services.executor = executor_obj = None
+            ids = [jobs_domain.submit(services, account, body)[0].id for _ in range(n)]
+            started = time.monotonic()
+            executor_obj = start_executor(services)
+            services.executor = executor_obj
+            statuses = wait(ids)
+            elapsed = time.monotonic() - started
+        finally:
+            if executor_obj is not None:
+                executor_obj.stop()
+            services.engine.dispose()
+    failed = [s for s in statuses if s != "succeeded"]
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {n} bench jobs did not succeed: {failed}")
+    return {"workers": workers, "seconds": round(elapsed, 3), "jobs_per_s": round(n / elapsed, 3)}
+
+
+def run(
+    n: int = 8,
+    executor: str = "local",
+    *,
+    kind: str | None = None,
+    ray_address: str | None = None,
+) -> dict[str, Any]:
+    """Throughput of ``n`` identical jobs on 1 and on 2 workers; ``ratio`` = 2-worker / 1."""
+    kind = kind or _default_kind()
+    if executor == "ray":
+        ray_address = ray_address or os.environ.get("PERSONA_RAY_ADDRESS")
+        if not ray_address:
+            raise ValueError("the Ray bench needs --ray-address or PERSONA_RAY_ADDRESS")
+    machine = machine_parallel_ratio()
+    one = _one(n, 1, executor, kind, ray_address, warmup=True)
+    two = _one(n, 2, executor, kind, ray_address, warmup=False)
+    return {
+        "machine_parallel_ratio": machine,
+        "loadavg_1m": round(os.getloadavg()[0], 2),
+        "bench": "jobs",
+        "executor": executor,
+        "kind": kind,
+        "n": n,
+        "cpus": os.cpu_count(),
+        "one_worker": one,
+        "two_workers": two,
+        "jobs_per_s_1": one["jobs_per_s"],
+        "jobs_per_s_2": two["jobs_per_s"],
+        "ratio": round(two["jobs_per_s"] / one["jobs_per_s"], 3),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-n", type=int, default=8, help="jobs per configuration")
+    parser.add_argument("--executor", choices=["local", "ray"], default="local")
+    parser.add_argument("--kind", choices=["train", "record"], default=None)
+    parser.add_argument("--ray-address", default=None)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    result = run(args.n, args.executor, kind=args.kind, ray_address=args.ray_address)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{result['executor']} {result['kind']} x{result['n']}: "
+            f"1 worker {result['jobs_per_s_1']} jobs/s, 2 workers {result['jobs_per_s_2']} "
+            f"jobs/s, ratio {result['ratio']}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""The database queue: claims, leases, fencing, requeues, recovery, one controller per job."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from service.config import Settings
+from service.domain import accounts, controllers, drivers
+from service.domain.jobs import request_hash
+from service.errors import InvalidInput
+from service.jobs import queue, tasks
+from service.jobs.worker import AttemptSpec, run_attempt
+from service.state import Services
+from service.storage.models import Controller, Job, JobEvent, new_id
+
+
+@pytest.fixture
+def services(tmp_path: Path) -> Iterator[Services]:
+    settings = Settings(data_dir=tmp_path, executor="none", admin_key="admin-key-for-tests")
+    services = Services.create(settings)
+    yield services
+    services.engine.dispose()
+
+
+def add_job(services: Services, account_id: str | None = None, **fields: object) -> str:
+    with services.tx() as db:
+        if account_id is None:
+            account_id = accounts.create_account(db, new_id("acct"))[0].id
+        job = Job(
+            id=new_id("job"),
+            account_id=account_id,
+            kind="record",
+            status="queued",
+            request={"kind": "record"},
+            request_hash="x",
+            created_at=queue.now(),
+            max_attempts=fields.pop("max_attempts", 3),
+            attempts=0,
+            progress=0.0,
+            phase="",
+            iteration=0,
+            cancel_requested=False,
+            result={},
+            **fields,
+        )
+        db.add(job)
+        db.flush()
+        return job.id
+
+
+def expire(services: Services, job_id: str) -> None:
+    with services.tx() as db:
+        job = db.get(Job, job_id)
+        assert job is not None
+        job.lease_expires_at = queue.now() - timedelta(seconds=1)
+
+
+def test_claim_takes_the_oldest_and_leases_it(services: Services) -> None:
+    first, second = add_job(services), add_job(services)
+    with services.tx() as db:
+        job = queue.claim(db, "me", lease_seconds=10)
+        assert job is not None and job.id == first
+        assert job.status == "running" and job.attempts == 1
+        assert job.lease_owner == f"me/{first}/1"
+        assert job.lease_expires_at is not None
+    with services.tx() as db:
+        assert queue.claim(db, "me", lease_seconds=10).id == second  # type: ignore[union-attr]
+        assert queue.claim(db, "me", lease_seconds=10) is None
+
+
+def test_claim_respects_running_quota_per_account(services: Services) -> None:
+    a = add_job(services)
+    with services.tx() as db:
+        account_id = db.get(Job, a).account_id  # type: ignore[union-attr]
+    b = add_job(services, account_id)
+    c = add_job(services)  # another account
+    with services.tx() as db:
+        assert queue.claim(db, "w", lease_seconds=10, max_running_per_account=1).id == a  # type: ignore[union-attr]
+        # The same account is at its limit: the other account's job goes first.
+        assert queue.claim(db, "w", lease_seconds=10, max_running_per_account=1).id == c  # type: ignore[union-attr]
+        assert queue.claim(db, "w", lease_seconds=10, max_running_per_account=1) is None
+    assert b
+
+
+def test_lost_lease_fences_the_old_attempt(services: Services) -> None:
+    job_id = add_job(services)
+    with services.tx() as db:
+        owner = queue.claim(db, "w", lease_seconds=10).lease_owner  # type: ignore[union-attr]
+    with services.tx() as db:
+        assert queue.heartbeat(db, job_id, owner, lease_seconds=10) == (True, False)
+    expire(services, job_id)
+    with services.tx() as db:
+        assert queue.requeue_expired(db) == [(job_id, "queued")]
+    with services.tx() as db:
+        new_owner = queue.claim(db, "w2", lease_seconds=10).lease_owner  # type: ignore[union-attr]
+    assert new_owner != owner
+    with services.tx() as db:
+        assert queue.heartbeat(db, job_id, owner, lease_seconds=10) == (False, False)
+        assert not queue.progress(
+            db, job_id, owner, lease_seconds=10, phase="x", fraction=0.5, iteration=1, loss=None
+        )
+        assert queue.finish(db, job_id, owner, "succeeded", result={}) is None
+    with services.tx() as db:
+        job = queue.finish(db, job_id, new_owner, "succeeded", result={"ok": 1})
+        assert job is not None and job.status == "succeeded" and job.attempts == 2
+
+
+def test_expired_lease_fails_after_max_attempts(services: Services) -> None:
+    job_id = add_job(services, max_attempts=2)
+    for attempt in (1, 2):
+        with services.tx() as db:
+            assert queue.claim(db, "w", lease_seconds=10).attempts == attempt  # type: ignore[union-attr]
+        expire(services, job_id)
+        with services.tx() as db:
+            queue.requeue_expired(db)
+    with services.tx() as db:
+        job = db.get(Job, job_id)
+        assert job is not None and job.status == "failed"
+        assert "lease expired" in (job.error or "") and "after 2 attempts" in (job.error or "")
+        kinds = db.scalars(select(JobEvent.kind).where(JobEvent.job_id == job_id)).all()
+        assert kinds.count("status") == 4  # running, queued, running, failed
+
+
+def test_cancel_requested_expired_job_ends_cancelled(services: Services) -> None:
+    job_id = add_job(services)
+    with services.tx() as db:
+        queue.claim(db, "w", lease_seconds=10)
+        db.get(Job, job_id).cancel_requested = True  # type: ignore[union-attr]
+    expire(services, job_id)
+    with services.tx() as db:
+        assert queue.requeue_expired(db) == [(job_id, "cancelled")]
+
+
+def test_graceful_release_keeps_the_retry(services: Services) -> None:
+    job_id = add_job(services, max_attempts=1)
+    with services.tx() as db:
+        owner = queue.claim(db, "w", lease_seconds=10).lease_owner  # type: ignore[union-attr]
+    with services.tx() as db:
+        assert queue.release_owned(db, job_id, owner, "stop", count_attempt=False) == "queued"
+        assert db.get(Job, job_id).attempts == 0  # type: ignore[union-attr]
+
+
+def test_recover_orphans_only_takes_dead_owners(services: Services) -> None:
+    host = socket.gethostname()
+    dead = add_job(services)
+    alive = add_job(services)
+    elsewhere = add_job(services)
+    dead_pid = 2**22 + 12345  # above any pid_max default: never a live process
+    owners = {
+        dead: f"{host}/{dead_pid}/{dead}/1",
+        alive: f"{host}/1/{alive}/1",  # pid 1 is always alive
+        elsewhere: f"another-host/{dead_pid}/{elsewhere}/1",
+    }
+    with services.tx() as db:
+        for job_id, owner in owners.items():
+            job = db.get(Job, job_id)
+            assert job is not None
+            job.status, job.lease_owner, job.attempts = "running", owner, 1
+            job.lease_expires_at = queue.now() + timedelta(seconds=60)
+    with services.tx() as db:
+        assert queue.recover_orphans(db) == [(dead, "queued")]
+
+
+def test_one_controller_per_job(services: Services) -> None:
+    with services.tx() as db:
+        account, _ = accounts.create_account(db, "owner")
+        driver = drivers.create(db, account, "d")
+        ids = {
+            controllers.create_for_job(
+                db,
+                account_id=account.id,
+                driver_id=driver.id,
+                job_id="job_x",
+                algorithm="idm",
+                sha256="0" * 64,
+                parameters={},
+                metrics={},
+                lineage={},
+            ).id
+            for _ in range(2)
+        }
+        assert len(ids) == 1
+        assert db.scalar(select(func.count()).select_from(Controller)) == 1
+        assert driver.current_controller_id in ids
+
+
+def test_run_attempt_without_the_lease_writes_nothing(services: Services) -> None:
+    job_id = add_job(services)
+    with services.tx() as db:
+        queue.claim(db, "w", lease_seconds=10)
+    spec = AttemptSpec(
+        job_id=job_id,
+        owner="someone-else/1/x/1",
+        settings={
+            **services.settings.model_dump(mode="json"),
+            "database_url": services.settings.resolved_database_url,
+        },
+    )
+    assert run_attempt(spec, exit_on_lost=False) == "lost"
+    with services.tx() as db:
+        assert db.get(Job, job_id).status == "running"  # type: ignore[union-attr]
+
+
+def test_request_hash_ignores_key_order() -> None:
+    assert request_hash({"a": 1, "b": [1, 2]}) == request_hash({"b": [1, 2], "a": 1})
+    assert request_hash({"a": 1}) != request_hash({"a": 2})
+
+
+def test_unknown_kind_is_invalid_input() -> None:
+    with pytest.raises(InvalidInput, match="unknown job kind"):
+        tasks.parse_request({"kind": "nope"})
+    assert {"train", "record"} <= set(tasks.kinds())
