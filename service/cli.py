@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -141,11 +142,7 @@ def serve(
     from service.app import create_app
     from service.config import Settings
 
-    try:
-        settings = Settings()
-    except Exception as exc:  # pydantic's ValidationError, with the variable named
-        err.print(f"[red]configuration error:[/red] {exc}")
-        raise typer.Exit(2) from exc
+    settings = _settings_or_exit(Settings)
     err.print(
         f"persona: serving on http://{settings.host}:{settings.port} "
         f"(data in {settings.data_dir}, executor {settings.executor})"
@@ -157,6 +154,49 @@ def serve(
         log_level="info",
         ws_max_size=2**24,
     )
+
+
+@app.command()
+def worker(
+    data_dir: Annotated[Path | None, typer.Option(help="Data directory (blobs).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Job slots.")] = None,
+    executor: Annotated[str | None, typer.Option(help="local | ray")] = None,
+) -> None:
+    """Run the job executor without the API, against the same database (scale-out)."""
+    import signal
+    import threading
+
+    for name, value in (("DATA_DIR", data_dir), ("WORKERS", workers), ("EXECUTOR", executor)):
+        if value is not None:
+            os.environ[f"PERSONA_{name}"] = str(value)
+    from service.config import Settings
+    from service.jobs.executors import start_executor
+    from service.state import Services
+
+    settings = _settings_or_exit(Settings)
+    if settings.executor == "none":
+        err.print("[red]error:[/red] PERSONA_EXECUTOR=none runs no jobs; use local or ray")
+        raise typer.Exit(2)
+    services = Services.create(settings)
+    running = start_executor(services)
+    err.print(
+        f"persona: worker with {running.workers} slot(s), executor {settings.executor}, "
+        f"database {settings.resolved_database_url.split('@')[-1]}"
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait()
+    running.stop()
+    services.engine.dispose()
+
+
+def _settings_or_exit(factory: Any) -> Any:
+    try:
+        return factory()
+    except Exception as exc:  # pydantic's ValidationError names the variable
+        err.print(f"[red]configuration error:[/red] {exc}")
+        raise typer.Exit(2) from exc
 
 
 @app.command()
@@ -341,6 +381,118 @@ def sessions_step(
 @sessions_app.command("close")
 def sessions_close(session_id: str) -> None:
     run_client(lambda: client().delete_session(session_id))
+
+
+# Jobs ------------------------------------------------------------------------------------------
+
+
+def _job_table(jobs: list[dict[str, Any]]) -> Table:
+    table = Table("id", "kind", "status", "progress", "phase", "loss", "attempts", "created")
+    for j in jobs:
+        loss = "" if j.get("loss") is None else f"{j['loss']:.4g}"
+        table.add_row(
+            j["id"],
+            j["kind"],
+            j["status"],
+            f"{100 * j.get('progress', 0):.0f} %",
+            j.get("phase", ""),
+            loss,
+            str(j.get("attempts", 0)),
+            str(j["created_at"])[:19],
+        )
+    return table
+
+
+def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
+    """Follow a job with a progress bar (phase and live loss) until it ends."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    if quiet:
+        return dict(c.wait_job(job_id))
+    columns = (
+        TextColumn("[bold]{task.fields[phase]}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f} %"),
+        TextColumn("loss {task.fields[loss]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=err, transient=False) as progress:
+        task = progress.add_task(job_id, total=1.0, phase="queued", loss="–")
+        while True:
+            job = c.get_job(job_id)
+            loss = "–" if job.get("loss") is None else f"{job['loss']:.4g}"
+            progress.update(
+                task,
+                completed=job.get("progress", 0),
+                phase=job.get("phase") or job["status"],
+                loss=loss,
+            )
+            if job["status"] in ("succeeded", "failed", "cancelled"):
+                return dict(job)
+            time.sleep(0.5)
+
+
+@app.command()
+def train(
+    driver: str,
+    demo: Annotated[list[str], typer.Option("--demo", help="Demonstration id (repeat).")],
+    algorithm: Annotated[str, typer.Option(help="gbirl | idm | idm_default | bc")] = "gbirl",
+    config: Annotated[str | None, typer.Option(help="Algorithm config as JSON.")] = None,
+    wait: Annotated[bool, typer.Option("--wait", help="Follow the job to its end.")] = False,
+    idempotency_key: Annotated[str | None, typer.Option(help="Idempotency-Key header.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train a personal controller for DRIVER from demonstrations (a background job)."""
+    c = client()
+    body = {
+        "kind": "train",
+        "driver_id": resolve_driver(c, driver),
+        "demonstration_ids": demo,
+        "algorithm": algorithm,
+        "config": json.loads(config) if config else {},
+    }
+    job = run_client(lambda: c.create_job(body, idempotency_key))
+    if not wait:
+        emit(job, as_json, text=job["id"])
+        return
+    job = run_client(lambda: watch_job(c, job["id"], quiet=as_json))
+    if as_json:
+        emit(job, True)
+    elif job["status"] == "succeeded":
+        console.print(f"controller {job['result'].get('controller_id')}")
+    else:
+        err.print(f"[red]job {job['id']} {job['status']}:[/red] {job.get('error') or ''}")
+    if job["status"] != "succeeded":
+        raise typer.Exit(1)
+
+
+@jobs_app.command("list")
+def jobs_list(
+    status: str | None = None, kind: str | None = None, limit: int = 50, as_json: JsonOpt = False
+) -> None:
+    result = run_client(lambda: client().list_jobs(status=status, kind=kind, limit=limit))
+    emit(result, as_json, _job_table(result["data"]))
+
+
+@jobs_app.command("show")
+def jobs_show(job_id: str, as_json: JsonOpt = False) -> None:
+    emit(run_client(lambda: client().get_job(job_id)), as_json)
+
+
+@jobs_app.command("watch")
+def jobs_watch(job_id: str, as_json: JsonOpt = False) -> None:
+    """Follow a job until it ends; exit code 1 unless it succeeded."""
+    c = client()
+    job = run_client(lambda: watch_job(c, job_id, quiet=as_json))
+    emit(job, as_json, text=f"{job['id']} {job['status']} {job.get('error') or ''}")
+    if job["status"] != "succeeded":
+        raise typer.Exit(1)
+
+
+@jobs_app.command("cancel")
+def jobs_cancel(job_id: str, as_json: JsonOpt = False) -> None:
+    job = run_client(lambda: client().cancel_job(job_id))
+    emit(job, as_json, text=f"{job['id']} {job['status']}")
 
 
 # Benchmarks ------------------------------------------------------------------------------------
