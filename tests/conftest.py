@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +19,53 @@ import pandas as pd
 import pytest
 
 ADMIN_KEY = "pk_test_admin_key"
+POSTGRES_URL = os.environ.get("PERSONA_TEST_POSTGRES_URL")
+REQUIRE_ALL = bool(os.environ.get("PERSONA_TEST_REQUIRE_ALL"))
+
+
+def require(what: str, hint: str) -> None:
+    """Skip a test whose server is missing; in CI (everything expected) fail instead."""
+    if REQUIRE_ALL:
+        pytest.fail(f"{what} is required here: {hint}")
+    pytest.skip(f"{what} not available: {hint}")
+
+
+@contextlib.contextmanager
+def fresh_postgres_database() -> Iterator[str]:
+    """A new, empty PostgreSQL database for one test, dropped afterwards."""
+    import sqlalchemy as sa
+
+    if not POSTGRES_URL:
+        require("PostgreSQL", "set PERSONA_TEST_POSTGRES_URL=postgresql+psycopg://user:pw@host/db")
+    assert POSTGRES_URL
+    name = f"persona_t_{uuid.uuid4().hex[:12]}"
+    admin = sa.create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    url = sa.engine.make_url(POSTGRES_URL).set(database=name)
+    try:
+        yield url.render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as conn:
+            conn.execute(
+                sa.text(
+                    "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = :n"
+                ),
+                {"n": name},
+            )
+            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}"'))
+        admin.dispose()
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def database_url(request: pytest.FixtureRequest) -> Iterator[str | None]:
+    """Each storage-backed suite runs on the embedded SQLite (None: the default URL in
+    the data directory) and on PostgreSQL."""
+    if request.param == "sqlite":
+        yield None
+        return
+    with fresh_postgres_database() as url:
+        yield url
 
 
 def idm_follower(
@@ -122,9 +171,15 @@ def start_service(
     raise RuntimeError(f"service did not become healthy:\n{log.read_text()[-4000:]}")
 
 
+def db_env(database_url: str | None) -> dict[str, str]:
+    return {"PERSONA_DATABASE_URL": database_url} if database_url else {}
+
+
 @pytest.fixture
-def service(tmp_path: Path) -> Iterator[RunningService]:
-    running = start_service(tmp_path / "data", env={"PERSONA_EXECUTOR": "none"})
+def service(tmp_path: Path, database_url: str | None) -> Iterator[RunningService]:
+    running = start_service(
+        tmp_path / "data", env={"PERSONA_EXECUTOR": "none", **db_env(database_url)}
+    )
     try:
         yield running
     finally:
@@ -132,7 +187,7 @@ def service(tmp_path: Path) -> Iterator[RunningService]:
 
 
 @pytest.fixture
-def app_client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+def app_client(tmp_path: Path, database_url: str | None):  # type: ignore[no-untyped-def]
     """The app in-process (FastAPI TestClient), no job executor: fast API tests."""
     from fastapi.testclient import TestClient
 
@@ -143,6 +198,7 @@ def app_client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore
         data_dir=tmp_path / "data",
         admin_key=ADMIN_KEY,
         executor="none",
+        database_url=database_url,
         max_upload_bytes=200_000,
         max_demonstration_rows=5_000,
     )
