@@ -5,8 +5,9 @@ fraction of a second:
 
 1. reaps attempts whose process/task ended; an attempt that ended without writing its
    final status (killed, crashed) is released: requeued, or failed after ``max_attempts``;
-2. ends attempts whose cancel was requested (status ``cancelled``, no retry) and attempts
-   over the wall-clock limit (``failed``, with the reason);
+2. ends attempts whose cancel was requested (status ``cancelled``, no retry), attempts
+   over the wall-clock limit (``failed``, with the reason) and attempts that lost their
+   lease (hung workers whose job was already requeued);
 3. requeues jobs whose lease expired, whoever held them (another instance that died);
 4. claims queued jobs while it has free slots and launches one attempt per job.
 
@@ -152,16 +153,26 @@ class SlotExecutor:
         if not self.running:
             return
         with self.services.tx() as db:
-            cancelled = queue.cancel_requested_among(db, list(self.running))
+            leases = queue.leases_of(db, list(self.running))
         limit = self.settings.job_timeout_s
         for job_id, attempt in list(self.running.items()):
+            status, owner, cancel = leases.get(job_id, (queue.QUEUED, None, False))
+            if status in queue.TERMINAL:
+                continue  # it wrote its own end; its process is exiting (see _reap)
+            if owner != attempt.owner:
+                # The lease was taken away (expired and requeued, or the job was deleted):
+                # this attempt is a zombie (hung, stopped); free its slot.
+                log.warning("job.attempt_superseded id=%s owner=%s", job_id, attempt.owner)
+                self.kill(attempt.handle)
+                del self.running[job_id]
+                continue
             overdue = time.monotonic() - attempt.started > limit
-            if job_id not in cancelled and not overdue:
+            if not cancel and not overdue:
                 continue
             self.kill(attempt.handle)
             del self.running[job_id]
             with self.services.tx() as db:
-                if job_id in cancelled:
+                if cancel:
                     queue.finish(db, job_id, attempt.owner, queue.CANCELLED, error="cancelled")
                 else:
                     queue.finish(
@@ -186,6 +197,12 @@ class SlotExecutor:
                     return
                 job_id, owner = job.id, job.lease_owner
             assert owner is not None
+            stale = self.running.pop(job_id, None)
+            if stale is not None:
+                # Our own earlier attempt of this job lost its lease (hung) and the job came
+                # straight back to us: end the old process before the new one starts.
+                log.warning("job.attempt_superseded id=%s owner=%s", job_id, stale.owner)
+                self.kill(stale.handle)
             spec = AttemptSpec(job_id=job_id, owner=owner, settings=_settings_dump(settings))
             try:
                 handle = self.launch(spec)

@@ -333,10 +333,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def cancel_requested_among(db: Session, job_ids: Sequence[str]) -> set[str]:
+def leases_of(db: Session, job_ids: Sequence[str]) -> dict[str, tuple[str, str | None, bool]]:
+    """``{job_id: (status, lease_owner, cancel_requested)}`` for the executor's attempts."""
     if not job_ids:
-        return set()
-    rows = db.scalars(
-        select(Job.id).where(Job.id.in_(list(job_ids)), Job.cancel_requested.is_(True))
+        return {}
+    rows = db.execute(
+        select(Job.id, Job.status, Job.lease_owner, Job.cancel_requested).where(
+            Job.id.in_(list(job_ids))
+        )
     )
-    return set(rows)
+    return {job_id: (status, owner, bool(cancel)) for job_id, status, owner, cancel in rows}

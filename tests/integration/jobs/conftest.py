@@ -1,7 +1,9 @@
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -14,32 +16,55 @@ RAY = shutil.which("ray") or str(Path(os.sys.executable).with_name("ray"))
 
 
 @pytest.fixture(scope="session")
-def ray_address() -> Iterator[str]:
-    """PERSONA_TEST_RAY_ADDRESS, or a local Ray head started (and stopped) here."""
+def ray_address(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """PERSONA_TEST_RAY_ADDRESS, or a local Ray head started (and stopped) here.
+
+    The head runs with ``--block`` in its own process group, so stopping it ends exactly
+    the processes it started (``ray stop --force`` would end every Ray on the machine)."""
     address = os.environ.get("PERSONA_TEST_RAY_ADDRESS")
     if address:
         yield address
         return
     port = free_port()
-    subprocess.run(
+    log = (tmp_path_factory.mktemp("ray") / "head.log").open("wb")
+    head = subprocess.Popen(
         [
             RAY,
             "start",
             "--head",
+            "--block",
             "--node-ip-address=127.0.0.1",
             f"--port={port}",
             "--num-cpus=2",
             "--include-dashboard=false",
             "--disable-usage-stats",
         ],
-        check=True,
-        capture_output=True,
-        timeout=120,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
     )
+    address = f"127.0.0.1:{port}"
+
+    def up() -> bool:
+        if head.poll() is not None:
+            raise RuntimeError("ray start --head exited early")
+        probe = subprocess.run(
+            [RAY, "status", f"--address={address}"], capture_output=True, timeout=60
+        )
+        return probe.returncode == 0
+
     try:
-        yield f"127.0.0.1:{port}"
+        wait_until(up, 120, every=1.0)
+        yield address
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(head.pid, signal.SIGKILL)
+            head.wait(timeout=10)
 
 
 @pytest.fixture(params=["local", pytest.param("ray", marks=pytest.mark.ray)])
@@ -68,7 +93,6 @@ def make_service(
     yield make
     for service in started:
         service.stop()
-    _ = wait_until  # re-exported for tests
 
 
 @pytest.fixture

@@ -214,3 +214,34 @@ def test_restart_loses_no_job(make_service: ServiceFactory, how: str) -> None:
     assert finals[0]["attempts"] == (2 if how == "SIGKILL" else 1)
     demos = client.get("/v1/demonstrations", params={"driver_id": driver_id}).json()
     assert demos["count"] == 4
+
+
+def test_hung_worker_loses_its_lease(make_service: ServiceFactory, executor: str) -> None:
+    """A worker that stops heartbeating (SIGSTOP: alive but frozen) is found by its lease
+    alone: requeued within 2x the lease, the frozen process is killed, a new attempt runs."""
+    service = make_service()
+    client = new_account(service, "hung")
+    driver_id, _ = new_driver_with_demo(client, seconds=20)
+    job = record(client, driver_id, LONG)
+    running = wait_worker(client, job["id"])
+    pid = running["worker"]["pid"]
+    os.kill(pid, signal.SIGSTOP)
+    stopped = time.monotonic()
+    lease = 4.0
+    try:
+        moved = wait_until(
+            lambda: (j := client.get(f"/v1/jobs/{job['id']}").json())["attempts"] >= 2 and j,
+            2 * lease + 1,
+        )
+        assert time.monotonic() - stopped < 2 * lease + 1
+        assert moved["status"] in ("queued", "running", "succeeded"), moved
+        if executor == "local":
+            # Ray cannot force-cancel a frozen worker until it runs again (SIGCONT below);
+            # it is fenced off by its lost lease either way.
+            wait_until(lambda: not pid_alive(pid), 5.0)
+    finally:
+        if pid_alive(pid):
+            os.kill(pid, signal.SIGCONT)
+    final = wait_job(client, job["id"], 120)
+    assert final["status"] == "succeeded", (final["error"], final["attempts"])
+    assert final["attempts"] == 2
