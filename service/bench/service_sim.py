@@ -40,9 +40,15 @@ class LocalService:
     def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.env = {**os.environ, "PERSONA_DATA_DIR": str(data_dir),
-                    "PERSONA_PORT": str(self.port), "PERSONA_HOST": "127.0.0.1",
-                    "PERSONA_ADMIN_KEY": BENCH_KEY, "PERSONA_EXECUTOR": "none", **(env or {})}
+        self.env = {
+            **os.environ,
+            "PERSONA_DATA_DIR": str(data_dir),
+            "PERSONA_PORT": str(self.port),
+            "PERSONA_HOST": "127.0.0.1",
+            "PERSONA_ADMIN_KEY": BENCH_KEY,
+            "PERSONA_EXECUTOR": "none",
+            **(env or {}),
+        }
         self.log = data_dir / "service.log"
         data_dir.mkdir(parents=True, exist_ok=True)
 
@@ -50,8 +56,10 @@ class LocalService:
         import httpx
 
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve"], env=self.env,
-            stdout=self.log.open("ab"), stderr=subprocess.STDOUT,
+            [sys.executable, "-m", "service.cli", "serve"],
+            env=self.env,
+            stdout=self.log.open("ab"),
+            stderr=subprocess.STDOUT,
         )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -120,8 +128,11 @@ def run(scenario: str = "highway_straight", steps: int = 2000) -> dict[str, Any]
     return {
         "scenario": scenario,
         "steps": steps,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "processor": platform.machine()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "processor": platform.machine(),
+        },
         "steps_per_s": {k: round(v, 1) for k, v in rates.items()},
         "ratios": {
             "session_vs_libsumo": round(rates["session"] / rates["libsumo"], 3),

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .basis import BasisTables, Standardizer, argmin_u, features
+from .basis import BasisTables, Standardizer, argmin_u, control_monomials, features, state_monomials
 
 DTYPE = torch.float64
 
@@ -59,6 +59,8 @@ class ValueIteration:
         self.n = xt.shape[0]
         self.Phi = features(tables, std.z(xt), std.v(ut))
         self.Zn = std.z(xn)
+        # The next states never change within a run: their monomials are computed once.
+        self.Mn = state_monomials(tables, self.Zn)
         self.v_lo = np.asarray(u_lo, float) / std.u_scale
         self.v_hi = np.asarray(u_hi, float) / std.u_scale
         p = self.Phi.shape[1]
@@ -78,12 +80,12 @@ class ValueIteration:
         return torch.linalg.solve_triangular(self._R, (self._Qt @ y)[:, None], upper=True)[:, 0]
 
     def policy_next(self, W: torch.Tensor) -> torch.Tensor:
-        return argmin_u(self.tables, W, self.Zn, self.v_lo, self.v_hi, box=self.box)
+        return argmin_u(self.tables, W, self.Zn, self.v_lo, self.v_hi, box=self.box, m=self.Mn)
 
     def G(self, W: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """One value-iteration step (Eq. 16 + 18) for pattern costs c."""
         vn = self.policy_next(W)
-        q_next = features(self.tables, self.Zn, vn) @ W
+        q_next = (self.Mn * control_monomials(self.tables, vn)) @ W
         return self._lsq(c + self.gamma * q_next)
 
     def solve(

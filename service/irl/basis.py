@@ -167,6 +167,8 @@ class BasisTables:
     sel_g: np.ndarray  # (p, n_u): terms linear in v_j
     sel_h: np.ndarray  # (p, n_u, n_u): contribution of a term to the Hessian H (symmetric)
     max_x_degree: int
+    idx_x: np.ndarray  # (p, D) factor indices into [1, z]
+    idx_u: np.ndarray
 
     @classmethod
     def build(cls, spec: BasisSpec) -> BasisTables:
@@ -186,53 +188,59 @@ class BasisTables:
                 else:
                     sel_h[k, idx[0], idx[1]] = 1.0
                     sel_h[k, idx[1], idx[0]] = 1.0
-        return cls(ex_x, ex_u, sel_g, sel_h, int(ex_x.sum(1).max(initial=0)))
+        return cls(
+            ex_x,
+            ex_u,
+            sel_g,
+            sel_h,
+            int(ex_x.sum(1).max(initial=0)),
+            _factor_index(ex_x),
+            _factor_index(ex_u),
+        )
 
 
 def _is_torch(a: Any) -> bool:
     return type(a).__module__.startswith("torch")
 
 
-def _powers(a: Any, max_deg: int) -> list[Any]:
-    """[a^0, a^1, ..., a^max_deg] elementwise; integer powers via products (exact, autograd-safe)."""
-    if _is_torch(a):
+def _factor_index(ex: np.ndarray) -> np.ndarray:
+    """Each monomial as a product of D factors taken from [1, z_0, ..., z_{n-1}]: (p, D)."""
+    D = max(int(ex.sum(1).max(initial=0)), 1)
+    idx = np.zeros((len(ex), D), dtype=np.int64)
+    for t, row in enumerate(ex):
+        f = [i + 1 for i, e in enumerate(row) for _ in range(int(e))]
+        idx[t, : len(f)] = f
+    return idx
+
+
+def _gather_monomial(z: Any, ex: np.ndarray, idx: np.ndarray | None = None) -> Any:
+    """prod_i z[:, i] ** ex[t, i] for every term t -> (N, p).
+
+    One gather and one product over a (N, p, D) factor tensor: integer powers by
+    multiplication, exact, vectorised, and autograd-safe in torch.
+    """
+    idx = _factor_index(ex) if idx is None else idx
+    if _is_torch(z):
         import torch
 
-        pw = [torch.ones_like(a)]
-    else:
-        pw = [np.ones_like(a)]
-    for _ in range(max_deg):
-        pw.append(pw[-1] * a)
-    return pw
-
-
-def _gather_monomial(z: Any, ex: np.ndarray) -> Any:
-    """prod_i z[:, i] ** ex[t, i] for every term t -> (N, p)."""
-    n = z.shape[-1]
-    maxd = int(ex.max(initial=0))
-    out = None
-    for i in range(n):
-        pw = _powers(z[..., i], maxd)
-        if _is_torch(z):
-            import torch
-
-            stack = torch.stack(pw, dim=-1)  # (..., maxd+1)
-            col = stack[..., torch.as_tensor(ex[:, i])]
-        else:
-            stack = np.stack(pw, axis=-1)
-            col = stack[..., ex[:, i]]
-        out = col if out is None else out * col
-    return out
+        za = torch.cat([torch.ones_like(z[..., :1]), z], dim=-1)
+        return za[..., torch.as_tensor(idx)].prod(-1)
+    za = np.concatenate([np.ones_like(z[..., :1]), z], axis=-1)
+    return za[..., idx].prod(-1)
 
 
 def state_monomials(tables: BasisTables, z: Any) -> Any:
     """State part of each term, (N, p): the coefficient multiplying its control monomial."""
-    return _gather_monomial(z, tables.ex_x)
+    return _gather_monomial(z, tables.ex_x, tables.idx_x)
+
+
+def control_monomials(tables: BasisTables, v: Any) -> Any:
+    return _gather_monomial(v, tables.ex_u, tables.idx_u)
 
 
 def features(tables: BasisTables, z: Any, v: Any) -> Any:
     """phi(z, v): (N, p)."""
-    return state_monomials(tables, z) * _gather_monomial(v, tables.ex_u)
+    return state_monomials(tables, z) * control_monomials(tables, v)
 
 
 def grad_u(tables: BasisTables, z: Any, v: Any) -> Any:
@@ -259,16 +267,22 @@ def grad_u(tables: BasisTables, z: Any, v: Any) -> Any:
     return np.stack(cols, axis=-1)
 
 
-def q_coefficients(tables: BasisTables, W: Any, z: Any) -> tuple[Any, Any]:
-    """g(z) (N, n_u) and H(z) (N, n_u, n_u) of Q = c + g.v + 1/2 v'Hv."""
-    mw = state_monomials(tables, z) * W
-    if _is_torch(z):
+def q_coefficients(tables: BasisTables, W: Any, z: Any, m: Any = None) -> tuple[Any, Any]:
+    """g(z) (N, n_u) and H(z) (N, n_u, n_u) of Q = c + g.v + 1/2 v'Hv.
+
+    ``m`` may pass precomputed state monomials (the inner loop's next states never change).
+    """
+    mw = (state_monomials(tables, z) if m is None else m) * W
+    nu = tables.sel_g.shape[1]
+    if _is_torch(mw):
         import torch
 
-        sg = torch.as_tensor(tables.sel_g, dtype=z.dtype)
-        sh = torch.as_tensor(tables.sel_h, dtype=z.dtype)
-        return mw @ sg, torch.einsum("np,pij->nij", mw, sh)
-    return mw @ tables.sel_g, np.einsum("np,pij->nij", mw, tables.sel_h)
+        sg = torch.as_tensor(tables.sel_g, dtype=mw.dtype)
+        sh = torch.as_tensor(tables.sel_h.reshape(len(tables.sel_h), -1), dtype=mw.dtype)
+    else:
+        sg, sh = tables.sel_g, tables.sel_h.reshape(len(tables.sel_h), -1)
+    H = mw @ sh
+    return mw @ sg, H.reshape(*H.shape[:-1], nu, nu)
 
 
 def argmin_u(
@@ -280,6 +294,7 @@ def argmin_u(
     *,
     box: str = "clip",
     curvature_floor: float = 1e-6,
+    m: Any = None,
 ) -> Any:
     """Minimiser of Q(z, .) over the box [lo, hi] (standardized control units), jointly.
 
@@ -291,14 +306,16 @@ def argmin_u(
     A non-convex H (possible mid-training) is floored to curvature_floor so the solve stays
     defined; the resulting u is then driven to a bound by the clip.
     """
-    g, H = q_coefficients(tables, W, z)
+    if box not in BOX_MODES:
+        raise ValueError(f"box must be one of {BOX_MODES}")
+    g, H = q_coefficients(tables, W, z, m)
     nu = g.shape[-1]
-    torch_mode = _is_torch(z)
+    torch_mode = _is_torch(g)
     if torch_mode:
         import torch
 
-        lo_t = torch.as_tensor(np.asarray(lo, dtype=float), dtype=z.dtype)
-        hi_t = torch.as_tensor(np.asarray(hi, dtype=float), dtype=z.dtype)
+        lo_t = torch.as_tensor(np.asarray(lo, dtype=float), dtype=g.dtype)
+        hi_t = torch.as_tensor(np.asarray(hi, dtype=float), dtype=g.dtype)
     if nu == 1:
         a = H[..., 0, 0]
         if torch_mode:
@@ -309,7 +326,7 @@ def argmin_u(
         v = -g[..., 0] / a
         return np.clip(v, lo[0], hi[0])[..., None]
     if torch_mode:
-        eye = torch.eye(nu, dtype=z.dtype)
+        eye = torch.eye(nu, dtype=g.dtype)
         Hs = 0.5 * (H + H.transpose(-1, -2))
         evals = torch.linalg.eigvalsh(Hs)
         shift = torch.clamp(curvature_floor - evals[..., :1], min=0.0)
@@ -320,9 +337,8 @@ def argmin_u(
             for _ in range(nu):
                 fixed = (vc <= lo_t) | (vc >= hi_t)
                 rhs = -g - torch.einsum("nij,nj->ni", Hs, torch.where(fixed, vc, 0.0))
-                Hf = torch.where(
-                    fixed[..., None] | fixed[..., None, :], 0.0, Hs
-                ) + torch.diag_embed(fixed.to(z.dtype))
+                Hf = torch.where(fixed[..., None] | fixed[..., None, :], 0.0, Hs)
+                Hf = Hf + torch.diag_embed(fixed.to(g.dtype))
                 rhs = torch.where(fixed, vc, rhs)
                 vn = torch.linalg.solve(Hf, rhs[..., None])[..., 0]
                 vc = torch.minimum(torch.maximum(vn, lo_t), hi_t)

@@ -134,7 +134,7 @@ class VDPConfig(BaseModel):
     tol: float = Field(1e-4, gt=0, description="Convergence threshold on ||dW|| (Table 4).")
     dt: float = Field(0.01, gt=0, description="Euler step [s].")
     mu: float = Field(1.0, ge=0, description="Van der Pol nonlinearity.")
-    gamma: float = Field(0.99, gt=0, le=1, description="Discount (the thesis leaves it open).")
+    gamma: float = Field(0.95, gt=0, lt=1, description="Discount (the thesis leaves it open).")
     q: tuple[float, float] = Field((5000.0, 2500.0), description="Expert state weights.")
     r: float = Field(100.0, gt=0, description="Control weight (fixed: fixes the scale).")
     q_init: tuple[float, float] = Field((500.0, 8000.0), description="IRL initial state weights.")

@@ -262,6 +262,22 @@ def fit_gbirl(
 ) -> FitResult:
     """Fit a personal car-following controller by GBIRL on the given (calibration) episodes."""
     cfg = cfg or GBIRLConfig()
+    # The tensors are small (thousands x dozens): intra-op threading only adds overhead, and
+    # workers run one fit per core anyway.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _fit_gbirl(episodes, cfg, progress, reward)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _fit_gbirl(
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    progress: ProgressFn | None,
+    reward: Reward | None,
+) -> FitResult:
     t_start = time.perf_counter()
     notify = _Throttle(progress)
     rng = np.random.default_rng(cfg.seed)

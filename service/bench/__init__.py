@@ -1,0 +1,1 @@
+"""Benchmarks: each module exposes ``run(**options) -> dict`` (JSON-able)."""
