@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -93,7 +94,12 @@ def test_train_succeeds_with_progress_and_one_controller(make_service: ServiceFa
     assert job["result"]["controller"] == f"/v1/controllers/{job['result']['controller_id']}"
     statuses = [data["data"]["status"] for kind, data in events if kind == "status"]
     assert statuses == ["queued", "running", "succeeded"]
-    assert any(kind == "progress" for kind, _ in events)
+    progress_times = [
+        datetime.fromisoformat(d["at"]).timestamp() for kind, d in events if kind == "progress"
+    ]
+    assert progress_times
+    # Throttled: at most ~4 progress writes per second (5 in any 1 s window, edges included).
+    assert max(sum(1 for u in progress_times if t <= u < t + 1) for t in progress_times) <= 5
     assert events[-1][0] == "end"
     assert controllers_of(service.data_dir, job_id) == 1
     # The driver's first controller became the current one.

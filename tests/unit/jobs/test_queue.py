@@ -216,3 +216,65 @@ def test_unknown_kind_is_invalid_input() -> None:
     with pytest.raises(InvalidInput, match="unknown job kind"):
         tasks.parse_request({"kind": "nope"})
     assert {"train", "record"} <= set(tasks.kinds())
+
+
+def test_retried_train_job_reuses_its_controller(services: Services) -> None:
+    """An attempt that finds the job's controller already committed adds no second one."""
+    import numpy as np
+
+    from service.domain import demonstrations
+    from service.domain import jobs as jobs_domain
+
+    t = np.arange(300) * 0.1
+    leader = 15 + 3 * np.sin(t / 4)
+    speed = leader - 0.5
+    gap = 20 + 2 * np.cos(t / 4)
+    csv = "t,speed,gap,leader_speed\n" + "".join(
+        f"{a:.2f},{b:.4f},{c:.4f},{d:.4f}\n"
+        for a, b, c, d in zip(t, speed, gap, leader, strict=True)
+    )
+    canonical = demonstrations.prepare_upload(csv.encode(), fmt="csv", max_rows=10_000)
+    with services.tx() as db:
+        account, _ = accounts.create_account(db, "trainer")
+        driver = drivers.create(db, account, "d")
+        demo = demonstrations.store(
+            db, services.blobs, account, driver.id, canonical, source="upload"
+        )
+    body = {
+        "kind": "train",
+        "driver_id": driver.id,
+        "demonstration_ids": [demo.id],
+        "algorithm": "idm_default",
+        "config": {},
+    }
+    job, created = jobs_domain.submit(services, account, body)
+    assert created
+    with services.tx() as db:
+        owner = queue.claim(db, "w", lease_seconds=30).lease_owner  # type: ignore[union-attr]
+        earlier = controllers.create_for_job(
+            db,
+            account_id=account.id,
+            driver_id=driver.id,
+            job_id=job.id,
+            algorithm="idm_default",
+            sha256="0" * 64,
+            parameters={},
+            metrics={},
+            lineage={},
+        )
+    spec = AttemptSpec(
+        job_id=job.id,
+        owner=owner,
+        settings={
+            **services.settings.model_dump(mode="json"),
+            "database_url": services.settings.resolved_database_url,
+        },
+    )
+    assert run_attempt(spec, exit_on_lost=False) == "succeeded"
+    with services.tx() as db:
+        finished = db.get(Job, job.id)
+        assert finished is not None and finished.result["controller_id"] == earlier.id
+        count = db.scalar(
+            select(func.count()).select_from(Controller).where(Controller.job_id == job.id)
+        )
+        assert count == 1
