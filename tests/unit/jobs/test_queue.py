@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import secrets
 import socket
 from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
 
 import pytest
+import sqlalchemy as sa
 from sqlalchemy import func, select
 
 from service.config import Settings
@@ -20,12 +23,35 @@ from service.state import Services
 from service.storage.models import Controller, Job, JobEvent, new_id
 
 
-@pytest.fixture
-def services(tmp_path: Path) -> Iterator[Services]:
-    settings = Settings(data_dir=tmp_path, executor="none", admin_key="admin-key-for-tests")
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def services(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[Services]:
+    """SQLite always; PostgreSQL (a fresh database per test) with PERSONA_TEST_POSTGRES_URL."""
+    database_url = None
+    admin = None
+    if request.param == "postgres":
+        base = os.environ.get("PERSONA_TEST_POSTGRES_URL")
+        if not base:
+            pytest.skip("PERSONA_TEST_POSTGRES_URL is not set")
+        name = f"persona_jobs_{secrets.token_hex(4)}"
+        admin = sa.create_engine(base, isolation_level="AUTOCOMMIT")
+        with admin.connect() as conn:
+            conn.execute(sa.text(f"CREATE DATABASE {name}"))
+        database_url = sa.make_url(base).set(database=name).render_as_string(hide_password=False)
+    settings = Settings.model_validate(
+        {
+            "data_dir": tmp_path,
+            "executor": "none",
+            "admin_key": "admin-key-for-tests",
+            "database_url": database_url,
+        }
+    )
     services = Services.create(settings)
     yield services
     services.engine.dispose()
+    if admin is not None:
+        with admin.connect() as conn:
+            conn.execute(sa.text(f"DROP DATABASE {name} WITH (FORCE)"))
+        admin.dispose()
 
 
 def add_job(services: Services, account_id: str | None = None, **fields: object) -> str:
@@ -278,3 +304,23 @@ def test_retried_train_job_reuses_its_controller(services: Services) -> None:
             select(func.count()).select_from(Controller).where(Controller.job_id == job.id)
         )
         assert count == 1
+
+
+def test_concurrent_claims_never_share_a_job(services: Services) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    job_ids = {add_job(services) for _ in range(20)}
+
+    def claimer(n: int) -> list[str]:
+        taken = []
+        while True:
+            with services.tx() as db:
+                job = queue.claim(db, f"w{n}", lease_seconds=30)
+                if job is None:
+                    return taken
+                taken.append(job.id)
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(claimer, range(4)))
+    claimed = [job_id for taken in results for job_id in taken]
+    assert sorted(claimed) == sorted(job_ids)  # each exactly once
