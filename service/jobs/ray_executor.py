@@ -74,6 +74,14 @@ class RayExecutor(SlotExecutor):
             return f"ray task failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
         return ""
 
+    def idle(self, timeout: float) -> None:
+        if not self.running or len(self.running) < self.workers:
+            super().idle(timeout)
+            return
+        # All slots busy: return as soon as one task ends, so the next job starts at once.
+        handles = [a.handle for a in self.running.values()]
+        self._ray.wait(handles, num_returns=1, timeout=timeout)
+
     def kill(self, handle: Any) -> None:
         ray = self._ray
         try:

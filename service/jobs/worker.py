@@ -211,6 +211,10 @@ def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
             commit = kind.run(attempt, request)
             attempt._flush(force=True)
             status = queue.SUCCEEDED
+            if attempt.cancel_requested.is_set():
+                # Cancelled while the last stretch ran without progress calls: the user asked
+                # for no result, so none is committed.
+                commit, status, error = None, queue.CANCELLED, "cancelled by request"
         except tasks.Cancelled:
             status, error = queue.CANCELLED, "cancelled by request"
         except LeaseLost:
