@@ -261,7 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res, indent=2))
     else:
         print(
-            f"RL: {res['rl']['iterations']} iterations, final |x| {res['rl']['final_state_norm']:.2e}"
+            f"RL: {res['rl']['iterations']} iterations,"
+            f" final |x| {res['rl']['final_state_norm']:.2e}"
             f"; IRL worst state RMSE {res['irl']['state_rmse']:.2e},"
             f" control RMSE {res['irl']['control_rmse']:.2e}"
         )

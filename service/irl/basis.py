@@ -42,9 +42,9 @@ class BasisSpec:
 
     Terms are: every state monomial of degree 0..state_degree (no control); every state monomial
     of degree 0..u_linear_degree times each control v_j; every state monomial of degree
-    0..u_quadratic_degree times each product v_i v_j (i <= j). u_linear_min_degree > 0 drops the
-    low-degree control terms (e.g. the lone v for a system symmetric about the origin). With the defaults
-    (2, 1, 0) this is the complete quadratic in (z, v), which is exact for LQ problems.
+    0..u_quadratic_degree times each product v_i v_j (i <= j). u_linear_min_degree > 0 drops
+    the low-degree control terms (e.g. the lone v for a system symmetric about the origin).
+    With the defaults (2, 1, 0) this is the complete quadratic in (z, v): exact for LQ problems.
     """
 
     n_x: int
@@ -300,9 +300,8 @@ def argmin_u(
 
     box="clip": solve H v = -g and clip. Exact for one control (convex parabola) and cheap;
     for several coupled controls it can be suboptimal on the box boundary.
-    box="projected": active-set refinement; controls that hit a bound are fixed there and the
-    remaining ones are re-solved with the coupling term moved to the right-hand side, which is
-    the exact box-constrained minimiser for n_u <= 2 and a good one beyond.
+    box="projected": the exact box-constrained minimiser of the (convex) quadratic, by
+    enumerating the 3^n_u active sets; for coupled controls it can differ from the clip.
     A non-convex H (possible mid-training) is floored to curvature_floor so the solve stays
     defined; the resulting u is then driven to a bound by the clip.
     """
@@ -317,90 +316,153 @@ def argmin_u(
         lo_t = torch.as_tensor(np.asarray(lo, dtype=float), dtype=g.dtype)
         hi_t = torch.as_tensor(np.asarray(hi, dtype=float), dtype=g.dtype)
     if nu == 1:
-        a = H[..., 0, 0]
+        # A concave or flat parabola (possible while W is far from converged) has its minimum
+        # on the box boundary: take whichever bound has the lower Q.
+        a0, g0 = H[..., 0, 0], g[..., 0]
         if torch_mode:
-            a = torch.clamp(a, min=curvature_floor)
-            v = -g[..., 0] / a
-            return torch.minimum(torch.maximum(v, lo_t[0]), hi_t[0])[..., None]
-        a = np.maximum(a, curvature_floor)
-        v = -g[..., 0] / a
-        return np.clip(v, lo[0], hi[0])[..., None]
+            a = torch.clamp(a0, min=curvature_floor)
+            v = torch.minimum(torch.maximum(-g0 / a, lo_t[0]), hi_t[0])
+            q_lo = g0 * lo_t[0] + 0.5 * a0 * lo_t[0] ** 2
+            q_hi = g0 * hi_t[0] + 0.5 * a0 * hi_t[0] ** 2
+            edge = torch.where(q_lo <= q_hi, lo_t[0].expand_as(v), hi_t[0].expand_as(v))
+            return torch.where(a0 >= -curvature_floor, v, edge)[..., None]
+        lo0, hi0 = float(np.asarray(lo)[0]), float(np.asarray(hi)[0])
+        a = np.maximum(a0, curvature_floor)
+        v = np.clip(-g0 / a, lo0, hi0)
+        q_lo = g0 * lo0 + 0.5 * a0 * lo0**2
+        q_hi = g0 * hi0 + 0.5 * a0 * hi0**2
+        return np.where(a0 >= -curvature_floor, v, np.where(q_lo <= q_hi, lo0, hi0))[..., None]
+    xp: Any
     if torch_mode:
-        eye = torch.eye(nu, dtype=g.dtype)
+        xp = torch
         Hs = 0.5 * (H + H.transpose(-1, -2))
         evals = torch.linalg.eigvalsh(Hs)
         shift = torch.clamp(curvature_floor - evals[..., :1], min=0.0)
-        Hs = Hs + shift[..., None] * eye
+        Hs = Hs + shift[..., None] * torch.eye(nu, dtype=g.dtype)
         v = torch.linalg.solve(Hs, -g[..., None])[..., 0]
         vc = torch.minimum(torch.maximum(v, lo_t), hi_t)
-        if box == "projected":
-            for _ in range(nu):
-                fixed = (vc <= lo_t) | (vc >= hi_t)
-                rhs = -g - torch.einsum("nij,nj->ni", Hs, torch.where(fixed, vc, 0.0))
-                Hf = torch.where(fixed[..., None] | fixed[..., None, :], 0.0, Hs)
-                Hf = Hf + torch.diag_embed(fixed.to(g.dtype))
-                rhs = torch.where(fixed, vc, rhs)
-                vn = torch.linalg.solve(Hf, rhs[..., None])[..., 0]
-                vc = torch.minimum(torch.maximum(vn, lo_t), hi_t)
-        return vc
-    Hs = 0.5 * (H + np.swapaxes(H, -1, -2))
-    evals = np.linalg.eigvalsh(Hs)
-    shift = np.maximum(curvature_floor - evals[..., :1], 0.0)
-    Hs = Hs + shift[..., None] * np.eye(nu)
-    v = np.linalg.solve(Hs, -g[..., None])[..., 0]
-    vc = np.clip(v, lo, hi)
-    if box == "projected":
+        lo_a, hi_a = lo_t, hi_t
+    else:
+        xp = np
+        Hs = 0.5 * (H + np.swapaxes(H, -1, -2))
+        evals = np.linalg.eigvalsh(Hs)
+        shift = np.maximum(curvature_floor - evals[..., :1], 0.0)
+        Hs = Hs + shift[..., None] * np.eye(nu)
+        v = np.linalg.solve(Hs, -g[..., None])[..., 0]
         lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
-        for _ in range(nu):
-            fixed = (vc <= lo_a) | (vc >= hi_a)
-            rhs = -g - np.einsum("nij,nj->ni", Hs, np.where(fixed, vc, 0.0))
-            Hf = np.where(fixed[..., None] | fixed[..., None, :], 0.0, Hs)
-            Hf = Hf + fixed[..., None] * np.eye(nu)
-            rhs = np.where(fixed, vc, rhs)
-            vn = np.linalg.solve(Hf, rhs[..., None])[..., 0]
-            vc = np.clip(vn, lo_a, hi_a)
-    return vc
+        vc = np.clip(v, lo_a, hi_a)
+    if box == "clip":
+        return vc
+    # Exact box-constrained minimiser of the convex quadratic: enumerate the 3^n_u active sets
+    # (each control free, at its lower or at its upper bound), solve the reduced system, keep
+    # the feasible candidate of lowest Q. Cheap for the few controls a vehicle has.
+    best_q, best_v = None, None
+    for combo in itertools.product((0, 1, 2), repeat=nu):
+        free = np.array([c == 0 for c in combo])
+        bvals = [0.0 if c == 0 else (lo_a[i] if c == 1 else hi_a[i]) for i, c in enumerate(combo)]
+        if torch_mode:
+            bfull = torch.stack([torch.as_tensor(b, dtype=g.dtype) for b in bvals])
+            fr = torch.as_tensor(free)
+            mask2 = fr[:, None] & fr[None, :]
+            Hm = torch.where(mask2, Hs, 0.0) + torch.diag((~fr).to(g.dtype))
+            rhs = torch.where(fr, -(g + Hs @ bfull), bfull)
+            cand = torch.linalg.solve(Hm, rhs[..., None])[..., 0]
+            ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
+            q = (g * cand).sum(-1) + 0.5 * torch.einsum("ni,nij,nj->n", cand, Hs, cand)
+            q = torch.where(ok, q, torch.full_like(q, float("inf")))
+        else:
+            bfull = np.array(bvals)
+            mask2 = free[:, None] & free[None, :]
+            Hm = np.where(mask2, Hs, 0.0) + np.diag((~free).astype(float))
+            rhs = np.where(free, -(g + Hs @ bfull), bfull)
+            cand = np.linalg.solve(Hm, rhs[..., None])[..., 0]
+            ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
+            q = (g * cand).sum(-1) + 0.5 * np.einsum("ni,nij,nj->n", cand, Hs, cand)
+            q = np.where(ok, q, np.inf)
+        if best_q is None:
+            best_q, best_v = q, cand
+        else:
+            better = q < best_q
+            best_v = xp.where(better[..., None], cand, best_v)
+            best_q = xp.where(better, q, best_q)
+    return xp.minimum(xp.maximum(best_v, lo_a), hi_a)
+
+
+TRANSFORMS = ("identity", "car_inv_gap")
+
+
+def state_transform(name: str, x: Any) -> Any:
+    """Feature map applied before standardizing.
+
+    "car_inv_gap" maps car states (gap, speed, leader_speed, prev_accel) to
+    (gap, 1/gap, speed, leader_speed - speed, prev_accel): with 1/gap in the basis the
+    argmin policy can brake ever harder as the gap closes (the nonlinearity IDM gets from its
+    (s*/s)^2 term), which a policy linear in the raw gap cannot.
+    """
+    if name == "identity":
+        return x
+    if name == "car_inv_gap":
+        s, v, vl, ap = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        if _is_torch(x):
+            import torch
+
+            return torch.stack([s, 1.0 / torch.clamp(s, min=0.5), v, vl - v, ap], dim=-1)
+        return np.stack([s, 1.0 / np.maximum(s, 0.5), v, vl - v, ap], axis=-1)
+    raise ValueError(f"unknown state transform {name!r}; expected one of {TRANSFORMS}")
 
 
 @dataclass(frozen=True)
 class Standardizer:
-    """x -> (x - x_mean) / x_scale and u -> u / u_scale, stored with the controller.
+    """x -> (f(x) - x_mean) / x_scale and u -> u / u_scale, stored with the controller.
 
     Standardizing keeps monomials O(1) so the least-squares normal matrix is well conditioned
-    (raw gaps of 30 m cubed next to accelerations of 0.1 would not be).
+    (raw gaps of 30 m cubed next to accelerations of 0.1 would not be). ``transform`` names an
+    optional feature map f applied first (see :func:`state_transform`).
     """
 
     x_mean: np.ndarray
     x_scale: np.ndarray
     u_scale: np.ndarray
+    transform: str = "identity"
 
-    def to_dict(self) -> dict[str, list[float]]:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "x_mean": [float(a) for a in self.x_mean],
             "x_scale": [float(a) for a in self.x_scale],
             "u_scale": [float(a) for a in self.u_scale],
+            "transform": self.transform,
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Standardizer:
+        tr = str(d.get("transform", "identity"))
+        if tr not in TRANSFORMS:
+            raise ValueError(f"unknown state transform {tr!r}")
         return cls(
             np.asarray(d["x_mean"], float),
             np.asarray(d["x_scale"], float),
             np.asarray(d["u_scale"], float),
+            tr,
         )
 
     @classmethod
     def identity(cls, n_x: int, n_u: int) -> Standardizer:
         return cls(np.zeros(n_x), np.ones(n_x), np.ones(n_u))
 
+    @classmethod
+    def fit(cls, x: np.ndarray, u_scale: np.ndarray, transform: str = "identity") -> Standardizer:
+        f = np.asarray(state_transform(transform, x))
+        return cls(f.mean(0), f.std(0) + 0.05 * np.abs(f).mean(0) + 1e-3, u_scale, transform)
+
     def z(self, x: Any) -> Any:
-        if _is_torch(x):
+        f = state_transform(self.transform, x)
+        if _is_torch(f):
             import torch
 
-            return (x - torch.as_tensor(self.x_mean, dtype=x.dtype)) / torch.as_tensor(
-                self.x_scale, dtype=x.dtype
+            return (f - torch.as_tensor(self.x_mean, dtype=f.dtype)) / torch.as_tensor(
+                self.x_scale, dtype=f.dtype
             )
-        return (x - self.x_mean) / self.x_scale
+        return (f - self.x_mean) / self.x_scale
 
     def v(self, u: Any) -> Any:
         if _is_torch(u):

@@ -43,6 +43,10 @@ class GBIRLConfig(_Base):
     dynamics: Literal["kinematics", "learned"] = Field(
         "kinematics", description="Next-state model: exact kinematics or a learned MLP."
     )
+    state_features: Literal["raw", "inv_gap"] = Field(
+        "raw",
+        description="Basis coordinates: raw (gap, v, vl, a_prev) or with 1/gap and vl - v added.",
+    )
     state_degree: int = Field(2, ge=1, le=4, description="Max degree of state-only monomials.")
     u_linear_degree: int = Field(
         1, ge=0, le=3, description="Max degree of state monomials multiplying u (policy degree)."
@@ -79,6 +83,13 @@ class GBIRLConfig(_Base):
     )
     window_stride_s: float = Field(12.5, gt=0, description="Stride between window starts [s].")
     max_windows: int = Field(40, ge=1, description="Cap on windows per outer step.")
+    tail_fraction: float = Field(
+        0.3,
+        ge=0,
+        lt=1,
+        description="Candidates are selected on the full calibration run plus a restart at this "
+        "fraction from the end (the protocol's restart, rehearsed on calibration data); 0 = off.",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> GBIRLConfig:

@@ -34,6 +34,8 @@ from .dynamics import CAR_STATES, make_car_dynamics
 from .episode import Episode, simulate, spacing_rmspe
 from .rewards import CarTrackingReward, Reward
 
+CAR_FEATURES_INV = ("gap", "inv_gap", "speed", "rel_speed", "prev_accel")
+
 
 @dataclass
 class ProgressEvent:
@@ -237,10 +239,32 @@ def calibration_score(
             )["gap"]
             err = np.sqrt(((sim - ep.gap) ** 2).sum(1) / (ep.gap**2).sum())
             tot += np.where(np.isfinite(err), err, 1e3)
-    return tot / len(episodes)
+            m = int((1 - cfg.tail_fraction) * len(ep))
+            if cfg.tail_fraction > 0 and len(ep) - m > 10:
+                # Rehearse the evaluation protocol inside the calibration data: restart from
+                # the observed state near the end. Prefers candidates that recover from a
+                # fresh start over ones that only fit the single long run.
+                pa = ep.prev_accel()
+                sim = simulate(
+                    pol,
+                    ep.leader_speed[m:],
+                    v0=np.full(len(Ws), ep.speed[m]),
+                    s0=ep.gap[m],
+                    dt=ep.dt,
+                    a0=pa[m],
+                    max_accel=cfg.max_accel,
+                    max_decel=cfg.max_decel,
+                )["gap"]
+                obs = ep.gap[m:]
+                err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+                tot += np.where(np.isfinite(err), err, 1e3)
+    return tot / (len(episodes) * (2 if cfg.tail_fraction > 0 else 1))
 
 
-def _draw_raw(reward: CarTrackingReward, rng: np.random.Generator, vmax: float) -> torch.Tensor:
+def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Tensor:
+    if not isinstance(reward, CarTrackingReward):
+        base = reward.raw_from_values()
+        return base + torch.as_tensor(rng.normal(0.0, 1.5, size=len(base)), dtype=DTYPE)
     vals = {
         "s0": rng.uniform(0.5, 5.0),
         "T": rng.uniform(0.4, 2.5),
@@ -287,20 +311,20 @@ def _fit_gbirl(
     X, U = expert_arrays(episodes)
     vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
     reward = reward or CarTrackingReward(gap_form=cfg.gap_form, v_free_default=1.3 * vmax)
-    assert isinstance(reward, CarTrackingReward) or hasattr(reward, "cost")
 
+    feat_names = CAR_STATES if cfg.state_features == "raw" else CAR_FEATURES_INV
     spec = BasisSpec(
-        n_x=4,
+        n_x=len(feat_names),
         n_u=1,
         state_degree=cfg.state_degree,
         u_linear_degree=cfg.u_linear_degree,
         u_quadratic_degree=cfg.u_quadratic_degree,
-        state_names=CAR_STATES,
+        state_names=feat_names,
         control_names=("accel",),
     )
     tables = spec.tables()
-    std = Standardizer(
-        x_mean=X.mean(0), x_scale=X.std(0) + np.array([0.5, 0.2, 0.2, 0.1]), u_scale=np.array([1.0])
+    std = Standardizer.fit(
+        X, np.array([1.0]), "identity" if cfg.state_features == "raw" else "car_inv_gap"
     )
     xp, up = sample_patterns(
         X,

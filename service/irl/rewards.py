@@ -128,10 +128,23 @@ class CarTrackingReward(Reward):
         return wg * eg**2 + wdv * (vl - v) ** 2 + wv * (v - vf) ** 2 + a**2 + wj * (a - ap) ** 2
 
 
-def regulation_car_cost(x: torch.Tensor, u: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
-    """The thesis's car cost (regulation to the origin) used to reproduce its failure."""
-    q = torch.exp(raw)
-    return q[0] * x[..., 1] ** 2 + q[1] * x[..., 3] ** 2 + (u[..., 0]) ** 2
+class CarRegulationCost(Reward):
+    """The thesis's car cost: regulate the states to the origin, c = q_v v^2 + q_a a_prev^2 + u^2.
+
+    Kept to reproduce the thesis's failure: its minimum is standing still, so the learned
+    policy brakes to zero speed whatever the driver did (tests/unit/irl/test_failure_mode.py).
+    """
+
+    def __init__(self) -> None:
+        self.params = (
+            ParamSpec("q_v", "1/s^2", "exp", 1.0, "weight of the speed"),
+            ParamSpec("q_a", "1", "exp", 1.0, "weight of the previous acceleration"),
+        )
+        self.fixed = {"w_accel": {"value": 1.0, "unit": "1", "fixed": True}}
+
+    def cost(self, x: torch.Tensor, u: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
+        qv, qa = self.values(raw)
+        return qv * x[..., 1] ** 2 + qa * x[..., 3] ** 2 + u[..., 0] ** 2
 
 
 def as_numpy(t: torch.Tensor) -> np.ndarray:

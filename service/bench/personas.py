@@ -1,0 +1,177 @@
+"""Synthetic personas benchmark: can each learned controller tell three driving styles apart?
+
+    python -m service.bench.personas [--json] [--seed S]
+
+Three IDM personas (aggressive T=0.8 s a=2.5; normal T=1.5 s; cautious T=2.2 s b=1.0) are each
+"recorded" for 5 min behind a stop-and-go leader. Every algorithm is fitted on each recording
+and scored in closed loop behind a HELD-OUT stop-and-go leader against the persona's own
+behaviour there (spacing RMSPE). Personalisation: for every ordered pair (A, B), A != B, the
+controller learned from A must reproduce A's held-out behaviour better than B's controller.
+``record_fn(params, leader_speed, dt, seed) -> columns`` can be replaced by a SUMO recorder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
+from service.irl.artifact import idm_accel
+from service.irl.episode import simulate
+
+PERSONAS: dict[str, dict[str, float]] = {
+    "aggressive": {"v0": 30.0, "T": 0.8, "s0": 2.0, "a": 2.5, "b": 1.5},
+    "normal": {"v0": 30.0, "T": 1.5, "s0": 2.0, "a": 1.0, "b": 1.5},
+    "cautious": {"v0": 30.0, "T": 2.2, "s0": 2.0, "a": 1.0, "b": 1.0},
+}
+DEFAULT_ALGORITHMS = ("gbirl", "idm", "bc")
+REPORT_NAME = {"idm": "idm_calibrated"}
+
+
+def stop_and_go(duration_s: float, dt: float, seed: int, v_max: float = 16.0) -> np.ndarray:
+    """Leader speed: random cruise levels (incl. full stops) joined by bounded accelerations."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration_s / dt))
+    v = np.empty(n)
+    cur, target, hold = 8.0, 8.0, 0.0
+    for k in range(n):
+        if hold <= 0:
+            target = 0.0 if rng.random() < 0.25 else rng.uniform(3.0, v_max)
+            hold = rng.uniform(8.0, 25.0)
+        acc = np.clip(target - cur, -1.8 * dt, 1.2 * dt)
+        cur = max(cur + acc, 0.0)
+        v[k] = cur
+        hold -= dt
+    return v
+
+
+def idm_record(
+    params: Mapping[str, float], leader_speed: np.ndarray, dt: float, seed: int
+) -> dict[str, np.ndarray]:
+    """Numpy IDM follower behind ``leader_speed`` from its equilibrium gap (default recorder)."""
+    p = {k: np.array([float(v)]) for k, v in params.items()}
+    v0 = float(leader_speed[0])
+    s_eq = (p["s0"][0] + v0 * p["T"][0]) / np.sqrt(max(1 - (v0 / p["v0"][0]) ** 4, 1e-3))
+    sim = simulate(
+        lambda s, v, vl, ap: idm_accel(s, v, vl, p),
+        leader_speed,
+        v0=v0,
+        s0=s_eq,
+        dt=dt,
+    )
+    n = len(leader_speed)
+    return {
+        "t": np.arange(n) * dt,
+        "speed": sim["speed"][0],
+        "gap": sim["gap"][0],
+        "leader_speed": leader_speed,
+        "accel": sim["accel"][0],
+    }
+
+
+RecordFn = Callable[[Mapping[str, float], np.ndarray, float, int], Mapping[str, Any]]
+
+
+def run(
+    seed: int = 0,
+    duration_s: float = 300.0,
+    dt: float = 0.1,
+    algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
+    configs: dict[str, dict[str, Any]] | None = None,
+    record_fn: RecordFn | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    configs = configs or {}
+    rec = record_fn or idm_record
+    train_leader = stop_and_go(duration_s, dt, seed)
+    test_leader = stop_and_go(duration_s, dt, seed + 1000)
+    train = {
+        n: Episode.from_columns(rec(p, train_leader, dt, seed), name=f"{n}-train", driver=n)
+        for n, p in PERSONAS.items()
+    }
+    test = {
+        n: Episode.from_columns(rec(p, test_leader, dt, seed + 1), name=f"{n}-test", driver=n)
+        for n, p in PERSONAS.items()
+    }
+    names = list(PERSONAS)
+    out_alg: dict[str, Any] = {}
+    for alg in algorithms:
+        ctrls, secs, params = {}, {}, {}
+        for n in names:
+            t0 = time.perf_counter()
+            res = fit(alg, [train[n]], {"seed": seed, **configs.get(alg, {})})
+            secs[n] = time.perf_counter() - t0
+            ctrls[n] = res.controller
+            params[n] = {k: v["value"] for k, v in res.controller.parameters.items()}
+        # matrix[i][j]: controller of persona i scored against persona j's held-out behaviour
+        mat = np.zeros((len(names), len(names)))
+        own = {}
+        for i, a in enumerate(names):
+            for j, b in enumerate(names):
+                ep = test[b]
+                sim = closed_loop(ctrls[a], ep.leader_speed, v0=ep.speed[0], s0=ep.gap[0], dt=dt)
+                mat[i, j] = spacing_rmspe(sim["gap"], ep.gap)
+                if i == j:
+                    own[a] = {
+                        "spacing_rmspe": mat[i, j],
+                        "speed_rmse": speed_rmse(sim["speed"], ep.speed),
+                    }
+        wins = [
+            mat[j, j] < mat[i, j] for j in range(len(names)) for i in range(len(names)) if i != j
+        ]
+        name = REPORT_NAME.get(alg, alg)
+        out_alg[name] = {
+            "median_spacing_rmspe": float(np.median([own[n]["spacing_rmspe"] for n in names])),
+            "seconds_per_driver": float(np.mean(list(secs.values()))),
+            "per_persona": own,
+            "parameters": params,
+            "matrix": mat.tolist(),
+            "personalisation_win_rate": float(np.mean(wins)),
+        }
+        if progress:
+            progress(f"{name}: {out_alg[name]['median_spacing_rmspe']:.3f}")
+    head = out_alg.get("gbirl", next(iter(out_alg.values())))
+    return {
+        "recorder": "numpy" if record_fn is None else getattr(rec, "__name__", "custom"),
+        "personas": PERSONAS,
+        "duration_s": duration_s,
+        "dt": dt,
+        "matrix_rows": "controller learned from persona",
+        "matrix_cols": "persona whose held-out behaviour is scored",
+        "order": names,
+        "algorithms": out_alg,
+        "personalisation_win_rate": head["personalisation_win_rate"],
+        "targets": {"gbirl_spacing_rmspe": 0.10, "personalisation_win_rate": 0.9},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Synthetic personas benchmark")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--algorithms", default=",".join(DEFAULT_ALGORITHMS))
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    res = run(
+        seed=a.seed,
+        algorithms=tuple(a.algorithms.split(",")),
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res["algorithms"].items():
+            print(
+                f"{k:15s} median spacing RMSPE {v['median_spacing_rmspe']:.3f}"
+                f"  win rate {v['personalisation_win_rate']:.2f}  {v['seconds_per_driver']:.1f} s"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""Real-data benchmark: GBIRL vs calibrated IDM, default IDM and behavioural cloning.
+
+    python -m service.bench.realdata --data FILE.csv [--limit N] [--seed S] [--json]
+
+Protocol of the reference script (tools/idm_reference.py): every episode is split at
+m = int(0.7 n); each algorithm is fitted on the first part; on the second part the follower is
+simulated in closed loop behind the recorded leader from the observed (v[m], s[m]); score =
+spacing RMSPE, plus speed RMSE. All algorithms run in the same process on the same episodes.
+``closed_loop_fn(controller, leader_speed, v0=, s0=, dt=) -> {"gap", "speed", ...}`` can be
+swapped for a SUMO-backed closed loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
+
+DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
+REPORT_NAME = {"idm": "idm_calibrated"}
+
+
+def load_episodes(path: str) -> list[Episode]:
+    """Episodes of a multi-driver car-following CSV (driver_id, episode_id, t, speed, gap, ...)."""
+    import pandas as pd
+
+    df = pd.read_csv(path)
+    need = {"driver_id", "episode_id", "t", "speed", "gap", "leader_speed"}
+    missing = need - set(df.columns)
+    if missing:
+        raise ValueError(f"{path}: missing columns {sorted(missing)}")
+    eps = []
+    for (drv, epi), g in df.groupby(["driver_id", "episode_id"], sort=False):
+        cols = {c: g[c].to_numpy() for c in ("t", "speed", "gap", "leader_speed")}
+        if "accel" in g:
+            cols["accel"] = g["accel"].to_numpy()
+        eps.append(Episode.from_columns(cols, name=str(epi), driver=str(drv)))
+    return eps
+
+
+def select(episodes: Sequence[Episode], limit: int | None, seed: int) -> list[Episode]:
+    """All episodes in file order, or a reproducible random subset of ``limit`` (file order)."""
+    if limit is None or limit >= len(episodes):
+        return list(episodes)
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(episodes), size=limit, replace=False))
+    return [episodes[i] for i in idx]
+
+
+def run(
+    data: str,
+    limit: int | None = None,
+    seed: int = 0,
+    algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
+    configs: dict[str, dict[str, Any]] | None = None,
+    closed_loop_fn: Callable[..., dict[str, np.ndarray]] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    configs = configs or {}
+    cl = closed_loop_fn or closed_loop
+    eps = select(load_episodes(data), limit, seed)
+    per: list[dict[str, Any]] = []
+    secs: dict[str, list[float]] = {a: [] for a in algorithms}
+    for i, ep in enumerate(eps):
+        cal, val = ep.split(0.7)
+        row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver, "n": len(ep)}
+        for alg in algorithms:
+            cfg = {"seed": seed, **configs.get(alg, {})}
+            t0 = time.perf_counter()
+            res = fit(alg, [cal], cfg)
+            secs[alg].append(time.perf_counter() - t0)
+            sim = cl(res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
+            name = REPORT_NAME.get(alg, alg)
+            row[name] = {
+                "spacing_rmspe": spacing_rmspe(sim["gap"], val.gap),
+                "speed_rmse": speed_rmse(sim["speed"], val.speed),
+                "calibration_spacing_rmspe": res.metrics.get("calibration_spacing_rmspe"),
+                "seconds": secs[alg][-1],
+            }
+        per.append(row)
+        if progress:
+            progress(
+                f"[{i + 1}/{len(eps)}] {ep.name}: "
+                + ", ".join(
+                    f"{REPORT_NAME.get(a, a)} {row[REPORT_NAME.get(a, a)]['spacing_rmspe']:.3f}"
+                    for a in algorithms
+                )
+            )
+    summary = {}
+    for alg in algorithms:
+        name = REPORT_NAME.get(alg, alg)
+        sp = [r[name]["spacing_rmspe"] for r in per]
+        summary[name] = {
+            "median_spacing_rmspe": float(np.median(sp)),
+            "mean_spacing_rmspe": float(np.mean(sp)),
+            "median_speed_rmse": float(np.median([r[name]["speed_rmse"] for r in per])),
+            "seconds_per_episode": float(np.mean(secs[alg])),
+        }
+    out: dict[str, Any] = {
+        "data": data.replace("\\", "/").rsplit("/", 1)[-1],
+        "episodes": len(eps),
+        "closed_loop": "numpy" if closed_loop_fn is None else getattr(cl, "__name__", "custom"),
+        "protocol": "fit on first 70 %, closed loop on last 30 % from observed (v, s)",
+        "seed": seed,
+        "algorithms": summary,
+        "per_episode": per,
+    }
+    if "gbirl" in algorithms and "idm" in algorithms:
+        g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
+        d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
+        out["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="GBIRL and baselines on real car-following data")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--algorithms", default=",".join(DEFAULT_ALGORITHMS))
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    res = run(
+        a.data,
+        limit=a.limit,
+        seed=a.seed,
+        algorithms=tuple(a.algorithms.split(",")),
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res["algorithms"].items():
+            print(
+                f"{k:15s} median spacing RMSPE {v['median_spacing_rmspe']:.3f}"
+                f"  speed RMSE {v['median_speed_rmse']:.3f}  {v['seconds_per_episode']:.1f} s/ep"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+import numpy as np
+import scipy.linalg
+import torch
+
+from service.irl.adhdp import DTYPE, ValueIteration
+from service.irl.basis import BasisSpec, Standardizer, argmin_u
+from service.irl.dynamics import VanDerPol
+from service.irl.rewards import RegulationCost
+
+
+def test_lqr_matches_discounted_riccati():
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.005], [0.1]])
+    Q, R, gamma = np.diag([1.0, 0.5]), np.array([[0.2]]), 0.9
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, (400, 2))
+    u = rng.uniform(-3, 3, (400, 1))
+    xn = x @ A.T + u @ B.T
+    spec = BasisSpec(n_x=2, state_degree=2, u_linear_degree=1, u_linear_min_degree=1)
+    vi = ValueIteration(
+        spec.tables(),
+        Standardizer.identity(2, 1),
+        x,
+        u,
+        xn,
+        u_lo=np.array([-1e6]),
+        u_hi=np.array([1e6]),
+        gamma=gamma,
+        ridge=0.0,
+    )
+    c = torch.as_tensor(
+        0.5 * (np.einsum("ni,ij,nj->n", x, Q, x) + R[0, 0] * u[:, 0] ** 2), dtype=DTYPE
+    )
+    res = vi.solve(c, iterations=2000, tol=1e-12)
+    assert res.converged
+    # discounted LQR == undiscounted with sqrt(gamma) A, sqrt(gamma) B
+    P = scipy.linalg.solve_discrete_are(np.sqrt(gamma) * A, np.sqrt(gamma) * B, Q / 2, R / 2)
+    K = np.linalg.solve(R / 2 + gamma * B.T @ P @ B, gamma * B.T @ P @ A)
+    xs = rng.uniform(-1, 1, (10, 2))
+    u_vi = argmin_u(spec.tables(), res.W.numpy(), xs, np.array([-1e6]), np.array([1e6]))[:, 0]
+    np.testing.assert_allclose(u_vi, -(xs @ K.T)[:, 0], atol=1e-8)
+
+
+def test_van_der_pol_converges_and_regulates():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, (500, 2))
+    u = rng.uniform(-10, 10, (500, 1))
+    dyn = VanDerPol()
+    spec = BasisSpec(n_x=2, state_degree=4, u_linear_degree=1, u_linear_min_degree=1)
+    vi = ValueIteration(
+        spec.tables(),
+        Standardizer.identity(2, 1),
+        x,
+        u,
+        dyn.step(x, u),
+        u_lo=np.array([-10.0]),
+        u_hi=np.array([10.0]),
+        gamma=0.95,
+    )
+    cost = RegulationCost(2, r=100.0)
+    raw = cost.raw_from_values({"q1": 5000.0, "q2": 2500.0})
+    res = vi.solve(
+        cost.cost(torch.as_tensor(x), torch.as_tensor(u), raw),
+        iterations=200,
+        tol=1e-4,
+        relative_tol=True,
+        keep_history=True,
+    )
+    assert res.converged and res.iterations < 200 and len(res.history) == res.iterations + 1
+    xs = np.array([[1.0, 1.0]])
+    for _ in range(1000):
+        us = argmin_u(spec.tables(), res.W.numpy(), xs, np.array([-10.0]), np.array([10.0]))
+        xs = dyn.step(xs, us)
+    assert np.linalg.norm(xs) < 1e-2

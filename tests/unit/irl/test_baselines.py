@@ -1,0 +1,36 @@
+import numpy as np
+import pytest
+
+from service.irl import ALGORITHMS, closed_loop, fit, spacing_rmspe
+from service.irl.baselines.idm import IDM_DEFAULT, idm_spacing_errors
+
+
+@pytest.mark.parametrize(
+    "alg,cfg",
+    [
+        ("idm", {"iterations": 5, "population": 48, "search_restarts": 1}),
+        ("idm_default", {}),
+        ("bc", {"epochs": 50}),
+        ("gbirl", {"n_patterns": 200, "restarts": 2, "refine": 1, "outer_steps": 1}),
+    ],
+)
+def test_smoke_same_interface(episode, alg, cfg):
+    assert alg in ALGORITHMS
+    cal, val = episode.split()
+    res = fit(alg, [cal], cfg)
+    assert res.controller.algorithm == alg
+    sim = closed_loop(res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
+    assert set(sim) >= {"gap", "speed", "accel"}
+    assert np.isfinite(spacing_rmspe(sim["gap"], val.gap))
+
+
+def test_idm_calibration_recovers_persona():
+    from .conftest import make_episode
+
+    # Data from the aggressive IDM persona (T = 0.8 s): calibration must beat the defaults.
+    episode = make_episode("aggressive", 60.0)
+    res = fit("idm", [episode], {"iterations": 15, "population": 96, "search_restarts": 1})
+    p = np.array([[IDM_DEFAULT[k] for k in ("v0", "T", "s0", "a", "b")]])
+    default_err = idm_spacing_errors(p, [episode], 3.0, 9.0)[0]
+    assert res.metrics["calibration_spacing_rmspe"] < min(default_err / 3, 0.05)
+    assert res.controller.parameters["T"]["value"] == pytest.approx(0.8, abs=0.3)

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+import torch
+
+from service.irl import closed_loop, fit, make_config, spacing_rmspe
+from service.irl.adhdp import DTYPE, ValueIteration
+from service.irl.basis import BasisSpec, Standardizer, argmin_u
+from service.irl.dynamics import CarKinematics
+from service.irl.gbirl import expert_arrays, implicit_grad, sample_patterns, torch_rollout
+from service.irl.rewards import CarTrackingReward
+
+
+def _problem(episode):
+    X, U = expert_arrays([episode])
+    rng = np.random.default_rng(0)
+    xp, up = sample_patterns(
+        X, U, 300, rng, noise=0.5, uniform_fraction=0.3, max_accel=3, max_decel=9
+    )
+    std = Standardizer(X.mean(0), X.std(0) + 0.5, np.array([1.0]))
+    spec = BasisSpec(n_x=4, state_degree=2)
+    tab = spec.tables()
+    vi = ValueIteration(
+        tab,
+        std,
+        xp,
+        up,
+        CarKinematics(dt=0.1).step(xp, up),
+        u_lo=np.array([-9.0]),
+        u_hi=np.array([3.0]),
+        gamma=0.9,
+    )
+    reward = CarTrackingReward()
+    xt, ut = torch.as_tensor(xp, dtype=DTYPE), torch.as_tensor(up, dtype=DTYPE)
+    win = {
+        "s0": torch.tensor([episode.gap[0], episode.gap[200]], dtype=DTYPE),
+        "v0": torch.tensor([episode.speed[0], episode.speed[200]], dtype=DTYPE),
+        "a0": torch.zeros(2, dtype=DTYPE),
+        "vl": torch.as_tensor(np.stack([episode.leader_speed[:60], episode.leader_speed[200:260]])),
+        "obs": torch.as_tensor(np.stack([episode.gap[:60], episode.gap[200:260]])),
+    }
+    xe, ue = torch.as_tensor(X, dtype=DTYPE), torch.as_tensor(U[:, 0], dtype=DTYPE)
+
+    def cost(raw):
+        return reward.cost(xt, ut, raw)
+
+    def loss(W, raw):
+        sim = torch_rollout(tab, std, W, win, 0.1, 3.0, 9.0)
+        u = std.u(argmin_u(tab, W, std.z(xe), np.array([-9.0]), np.array([3.0])))[:, 0]
+        return ((sim - win["obs"]) ** 2).sum() / (win["obs"] ** 2).sum() + 0.1 * (
+            (u - ue) ** 2
+        ).mean()
+
+    return vi, reward, cost, loss
+
+
+def test_implicit_gradient_matches_finite_differences(episode):
+    vi, reward, cost, loss = _problem(episode)
+    raw = reward.raw_from_values({"w_gap": 0.3, "w_dv": 1.0, "w_jerk": 0.5})
+
+    def total(r):
+        W = vi.solve(cost(r), iterations=3000, tol=1e-13).W
+        return float(loss(W, r))
+
+    W = vi.solve(cost(raw), iterations=3000, tol=1e-13).W
+    val, g = implicit_grad(vi, cost, raw, W, loss)
+    assert val == pytest.approx(total(raw), rel=1e-9)
+    eps = 1e-5
+    for i in range(len(raw)):
+        d = torch.zeros_like(raw)
+        d[i] = eps
+        fd = (total(raw + d) - total(raw - d)) / (2 * eps)
+        assert g[i].item() == pytest.approx(fd, rel=2e-3, abs=1e-7), reward.params[i].name
+
+
+def test_gbirl_smoke_fits_and_tracks(episode):
+    cal, val = episode.split(0.7)
+    cfg = make_config("gbirl", {"n_patterns": 400, "restarts": 3, "refine": 1, "outer_steps": 3})
+    events = []
+    res = fit("gbirl", [cal], cfg, progress=events.append)
+    assert events and events[-1].fraction == 1.0
+    assert set(res.history) >= {"loss", "theta", "W"}
+    assert set(res.controller.parameters) >= {"s0", "T", "v_free", "w_gap", "w_dv", "w_jerk"}
+    assert all(v["value"] > 0 for v in res.controller.parameters.values())
+    sim = closed_loop(res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
+    assert spacing_rmspe(sim["gap"], val.gap) < 0.3
+    assert np.all(sim["speed"] >= 0)
+
+
+def test_configs_validate():
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"no_such_key": 1})
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"gamma": 1.5})
+    with pytest.raises(ValueError):
+        make_config("nope", {})
+    for alg in ("gbirl", "idm", "idm_default", "bc"):
+        assert make_config(alg, None).seed == 0
