@@ -89,6 +89,7 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         accounts as accounts_routes,
     )
     from service.api.routes import (
+        controllers,
         demonstrations,
         drivers,
         jobs,
@@ -96,7 +97,15 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         sessions,
     )
 
-    for module in (accounts_routes, scenarios, drivers, demonstrations, sessions, jobs):
+    for module in (
+        accounts_routes,
+        scenarios,
+        drivers,
+        demonstrations,
+        sessions,
+        jobs,
+        controllers,
+    ):
         app.include_router(module.router)
 
     if WEB_DIR.is_dir():

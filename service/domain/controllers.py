@@ -96,3 +96,73 @@ def get(db: Session, account: Account, controller_id: str) -> Controller:
     if controller is None or controller.account_id != account.id:
         raise NotFound(f"controller {controller_id} not found")
     return controller
+
+
+def list_(
+    db: Session,
+    account: Account,
+    *,
+    driver_id: str | None = None,
+    offset: int = 0,
+    limit: int = 100,
+) -> tuple[list[Controller], int]:
+    from sqlalchemy import func
+
+    query = select(Controller).where(Controller.account_id == account.id)
+    if driver_id:
+        from service.domain import drivers
+
+        drivers.get(db, account, driver_id)
+        query = query.where(Controller.driver_id == driver_id)
+    count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
+    rows = db.scalars(query.order_by(Controller.created_at).offset(offset).limit(limit))
+    return list(rows), count
+
+
+def activate(db: Session, account: Account, controller_id: str) -> Controller:
+    """Make this controller the one that drives for its driver."""
+    controller = get(db, account, controller_id)
+    driver = db.get(Driver, controller.driver_id)
+    assert driver is not None
+    driver.current_controller_id = controller.id
+    return controller
+
+
+def delete(db: Session, account: Account, controller_id: str) -> None:
+    controller = get(db, account, controller_id)
+    driver = db.get(Driver, controller.driver_id)
+    if driver is not None and driver.current_controller_id == controller.id:
+        # The newest remaining controller takes over, or none.
+        newer = db.scalar(
+            select(Controller)
+            .where(Controller.driver_id == driver.id, Controller.id != controller.id)
+            .order_by(Controller.created_at.desc())
+            .limit(1)
+        )
+        driver.current_controller_id = newer.id if newer else None
+    db.delete(controller)
+
+
+def is_current(db: Session, controller: Controller) -> bool:
+    driver = db.get(Driver, controller.driver_id)
+    return driver is not None and driver.current_controller_id == controller.id
+
+
+def load_bytes(blobs: Any, controller: Controller) -> bytes:
+    return blobs.get(controller.sha256)  # type: ignore[no-any-return]
+
+
+def get_artifact(db: Session, account: Account, artifact_id: str) -> Artifact:
+    artifact = db.get(Artifact, artifact_id)
+    if artifact is None or artifact.account_id != account.id:
+        raise NotFound(f"artifact {artifact_id} not found")
+    return artifact
+
+
+def artifacts_of_job(db: Session, account: Account, job_id: str) -> list[Artifact]:
+    rows = db.scalars(
+        select(Artifact)
+        .where(Artifact.job_id == job_id, Artifact.account_id == account.id)
+        .order_by(Artifact.created_at)
+    )
+    return list(rows)

@@ -157,6 +157,7 @@ class SessionPublic(Model):
     created_at: datetime
     last_used_at: datetime
     steps: int
+    controller_id: str | None = None
     pid: int | None
     alive: bool
     observation: dict[str, Any] | None
@@ -190,3 +191,42 @@ class PersonaRecord(Model):
     step_length: float = Field(0.1, ge=0.01, le=1.0)
     leader_profile: list[float] | None = Field(None, max_length=200_000)
     name: str = Field("", max_length=200)
+
+
+# Controllers and artifacts -----------------------------------------------------------------------
+
+
+class ControllerPublic(Model):
+    id: str
+    driver_id: str
+    job_id: str | None
+    algorithm: str
+    sha256: str
+    current: bool = Field(description="Whether this is the controller that drives for its driver.")
+    parameters: dict[str, Any] = Field(description="θ by name: {value, unit}.")
+    metrics: dict[str, Any]
+    lineage: dict[str, Any] = Field(
+        description="job, demonstrations, algorithm and config, scenario, SUMO version."
+    )
+    created_at: datetime
+
+
+class ControllersPublic(Model):
+    data: list[ControllerPublic]
+    count: int
+
+
+class ArtifactPublic(Model):
+    id: str
+    job_id: str
+    name: str
+    media_type: str
+    sha256: str
+    size: int
+    created_at: datetime
+    download: str
+
+
+class ArtifactsPublic(Model):
+    data: list[ArtifactPublic]
+    count: int

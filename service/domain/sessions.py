@@ -35,6 +35,7 @@ class LiveSession:
     last_used: float = field(default_factory=time.monotonic)
     last_used_at: datetime = field(default_factory=lambda: datetime.now(UTC))
     steps: int = 0
+    controller_id: str | None = None
     observation: dict[str, Any] | None = None
     # One request at a time talks to a worker: its pipe is a strict request/reply channel.
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -53,6 +54,7 @@ class LiveSession:
             "created_at": self.created_at,
             "last_used_at": self.last_used_at,
             "steps": self.steps,
+            "controller_id": self.controller_id,
             "pid": getattr(self.handle, "pid", None),
             "alive": bool(getattr(self.handle, "alive", False)),
             "observation": self.observation,
@@ -84,6 +86,7 @@ class SessionPool:
         leader_profile: list[float] | None,
         driver_id: str | None,
         controller: bytes | None = None,
+        controller_id: str | None = None,
     ) -> LiveSession:
         from service.sim.scenarios import get_scenario
         from service.sim.worker import SessionProcess
@@ -118,6 +121,7 @@ class SessionPool:
             step_length=step_length or getattr(info, "step_length", 0.1),
             driver_id=driver_id,
             handle=handle,
+            controller_id=controller_id,
         )
         try:
             session.observation = handle.observe()

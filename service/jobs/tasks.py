@@ -34,7 +34,7 @@ from service.storage.models import Account, Demonstration
 Commit = Callable[[Session], dict[str, Any]]
 
 # Modules that register further kinds (imported lazily, so a missing one never breaks the rest).
-KIND_MODULES: list[str] = []
+KIND_MODULES: list[str] = ["service.domain.evaluations", "service.domain.runs"]
 
 
 class Cancelled(Exception):

@@ -83,6 +83,11 @@ _PARAM_ALIASES = {"T": "tau", "a": "accel", "b": "decel", "s0": "minGap", "v0": 
 _ACTIVE: Simulation | None = None  # the one live Simulation of this process
 
 
+# Safety envelope of controller-driven steps (see Simulation._would_collide).
+TTC_THRESHOLD_S = 1.0
+MIN_SAFE_GAP_M = 0.5
+
+
 def _libsumo() -> Any:
     try:
         # libsumo prints a pyarrow-version warning on stdout at import; keep stdout clean for
@@ -567,6 +572,21 @@ class Simulation:
             self.controller.act(obs["gap"], obs["speed"], obs["leader_speed"], obs["accel"])
         )
 
+    def _would_collide(self, obs: dict[str, Any], accel: float) -> bool:
+        """The safety envelope: after this step, would the time to collision with the
+        leader fall below ``TTC_THRESHOLD_S`` (or the gap below ``MIN_SAFE_GAP_M``)? Then
+        SUMO's own car-following drives the step instead (an intervention)."""
+        gap, leader_speed = obs.get("gap"), obs.get("leader_speed")
+        if gap is None or leader_speed is None:
+            return False
+        speed = float(obs["speed"])
+        next_speed = max(0.0, speed + accel * self.dt)
+        next_gap = gap + (leader_speed - 0.5 * (speed + next_speed)) * self.dt
+        if next_gap < MIN_SAFE_GAP_M:
+            return True
+        closing = next_speed - leader_speed
+        return closing > 0 and next_gap / closing < TTC_THRESHOLD_S
+
     def _controller_steps(
         self, steps: int, lane_change: int | None, target_lane: int | None
     ) -> dict[str, Any]:
@@ -574,7 +594,7 @@ class Simulation:
             if self._done:
                 break
             a: float | None = self._controller_act(self._obs)
-            if a is None or not math.isfinite(a):
+            if a is None or not math.isfinite(a) or self._would_collide(self._obs, a):
                 self.interventions += 1
                 a = None
             self._one_step(

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import AccountDep, ServicesDep, websocket_account
-from service.domain import demo_format, demonstrations, drivers
+from service.domain import controllers, demo_format, demonstrations, drivers
 from service.domain.personas import recording_frame
 from service.domain.schemas import (
     DemonstrationFromSession,
@@ -31,17 +31,23 @@ def create_session(
     body: SessionCreate, account: AccountDep, services: ServicesDep
 ) -> SessionPublic:
     """Start a scenario in its own SUMO worker process."""
-    if body.driver_id:
-        with services.tx() as db:
+    controller = None
+    with services.tx() as db:
+        if body.driver_id:
             drivers.get(db, account, body.driver_id)
+        if body.ego.controller_id:
+            row = controllers.get(db, account, body.ego.controller_id)
+            controller = controllers.load_bytes(services.blobs, row)
     session = services.sessions.open(
         account.id,
         scenario=body.scenario,
         seed=body.seed,
         step_length=body.step_length,
-        ego=body.ego.model_dump(exclude_none=True),
+        ego=body.ego.model_dump(exclude_none=True, exclude={"controller_id"}),
         leader_profile=body.leader_profile,
         driver_id=body.driver_id,
+        controller=controller,
+        controller_id=body.ego.controller_id,
     )
     return SessionPublic.model_validate(session.public())
 
@@ -67,7 +73,10 @@ def delete_session(session_id: str, account: AccountDep, services: ServicesDep) 
 def step_session(
     session_id: str, command: StepCommand, account: AccountDep, services: ServicesDep
 ) -> dict[str, Any]:
-    """Advance the simulation; the observation reports requested and applied acceleration."""
+    """Advance the simulation; the observation reports requested and applied acceleration.
+
+    In a session whose ego has a controller, a step without a control lets the controller
+    drive; a step with one is the human taking over for that step."""
     session = services.sessions.get(account.id, session_id)
     return services.sessions.step(session, command.to_worker())
 

@@ -1,0 +1,101 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Response
+
+from service.api.deps import AccountDep, ServicesDep
+from service.domain import controllers
+from service.domain.schemas import (
+    ArtifactPublic,
+    ArtifactsPublic,
+    ControllerPublic,
+    ControllersPublic,
+)
+from service.storage.models import Artifact, Controller
+
+router = APIRouter(prefix="/v1", tags=["controllers"])
+
+
+def _public(db, controller: Controller) -> ControllerPublic:  # type: ignore[no-untyped-def]
+    data = {c: getattr(controller, c) for c in ControllerPublic.model_fields if c != "current"}
+    return ControllerPublic(**data, current=controllers.is_current(db, controller))
+
+
+def _artifact(artifact: Artifact) -> ArtifactPublic:
+    data = {c: getattr(artifact, c) for c in ArtifactPublic.model_fields if c != "download"}
+    return ArtifactPublic(**data, download=f"/v1/artifacts/{artifact.id}/download")
+
+
+@router.get("/controllers")
+def list_controllers(
+    account: AccountDep,
+    services: ServicesDep,
+    driver_id: str | None = None,
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=1000),
+) -> ControllersPublic:
+    with services.tx() as db:
+        rows, count = controllers.list_(
+            db, account, driver_id=driver_id, offset=offset, limit=limit
+        )
+        return ControllersPublic(data=[_public(db, r) for r in rows], count=count)
+
+
+@router.get("/controllers/{controller_id}")
+def get_controller(
+    controller_id: str, account: AccountDep, services: ServicesDep
+) -> ControllerPublic:
+    with services.tx() as db:
+        return _public(db, controllers.get(db, account, controller_id))
+
+
+@router.get("/controllers/{controller_id}/download")
+def download_controller(controller_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    """The artifact: an ``.npz`` holding a JSON header and arrays (no pickle)."""
+    with services.tx() as db:
+        controller = controllers.get(db, account, controller_id)
+    return Response(
+        controllers.load_bytes(services.blobs, controller),
+        media_type="application/octet-stream",
+        headers={
+            "Content-Disposition": f'attachment; filename="{controller.id}.npz"',
+            "X-Content-SHA256": controller.sha256,
+        },
+    )
+
+
+@router.post("/controllers/{controller_id}/activate")
+def activate_controller(
+    controller_id: str, account: AccountDep, services: ServicesDep
+) -> ControllerPublic:
+    """Mark this controller as the one that drives for its driver."""
+    with services.tx() as db:
+        return _public(db, controllers.activate(db, account, controller_id))
+
+
+@router.delete("/controllers/{controller_id}", status_code=204)
+def delete_controller(controller_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    with services.tx() as db:
+        controllers.delete(db, account, controller_id)
+    return Response(status_code=204)
+
+
+@router.get("/jobs/{job_id}/artifacts", tags=["jobs"])
+def list_job_artifacts(job_id: str, account: AccountDep, services: ServicesDep) -> ArtifactsPublic:
+    """Files a job produced: plots (PNG), FCD output, metrics, histories."""
+    from service.domain import jobs
+
+    with services.tx() as db:
+        jobs.get(db, account, job_id)
+        rows = controllers.artifacts_of_job(db, account, job_id)
+        return ArtifactsPublic(data=[_artifact(a) for a in rows], count=len(rows))
+
+
+@router.get("/artifacts/{artifact_id}/download", tags=["jobs"])
+def download_artifact(artifact_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    with services.tx() as db:
+        artifact = controllers.get_artifact(db, account, artifact_id)
+    return Response(
+        services.blobs.get(artifact.sha256),
+        media_type=artifact.media_type,
+        headers={"Content-Disposition": f'attachment; filename="{artifact.name}"'},
+    )
