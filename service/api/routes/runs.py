@@ -1,0 +1,80 @@
+"""Runs: controllers driving vehicles among SUMO traffic. A run is a job of kind ``run``; these
+routes are its own door (same queue, same Idempotency-Key semantics as ``POST /v1/jobs``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Body, Header, Query, Response
+from fastapi.openapi.models import Example
+
+from service.api.deps import AccountDep, ServicesDep
+from service.domain import jobs
+from service.errors import InvalidInput, NotFound
+from service.jobs.schemas import JobPublic, JobsPublic
+
+router = APIRouter(prefix="/v1/runs", tags=["runs"])
+
+RUN_EXAMPLES: dict[str, Example] = {
+    "ring_road": {
+        "value": {
+            "scenario": "ring_road",
+            "controller_ids": ["ctl_..."],
+            "count": 5,
+            "duration_s": 300,
+            "seed": 0,
+        }
+    },
+    "highway_share": {
+        "value": {
+            "scenario": "highway_straight",
+            "controller_ids": ["ctl_...", "ctl_..."],
+            "share": 0.2,
+            "duration_s": 600,
+        }
+    },
+}
+
+
+@router.post("", status_code=202)
+def create_run(
+    account: AccountDep,
+    services: ServicesDep,
+    response: Response,
+    body: dict[str, Any] = Body(..., openapi_examples=RUN_EXAMPLES),  # noqa: B008
+    idempotency_key: str | None = Header(None, alias="Idempotency-Key"),
+) -> JobPublic:
+    """Queue a run: ``count`` vehicles (or a ``share`` of the flow) driven by the controllers
+    for ``duration_s``. The finished job's ``result`` holds ``metrics``, ``vehicles``, the
+    ``artifacts`` ids and ``fcd`` (download link of SUMO's FCD output)."""
+    if not isinstance(body, dict):
+        raise InvalidInput("the body must be a JSON object")
+    if body.get("kind", "run") != "run":
+        raise InvalidInput("kind: this endpoint only takes runs (omit kind or send 'run')")
+    body = {**body, "kind": "run"}
+    job, created = jobs.submit(services, account, body, idempotency_key=idempotency_key)
+    response.status_code = 202 if created else 200
+    response.headers["Location"] = f"/v1/runs/{job.id}"
+    return jobs.public(job)
+
+
+@router.get("")
+def list_runs(
+    account: AccountDep,
+    services: ServicesDep,
+    status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
+    offset: int = Query(0, ge=0),
+    limit: int = Query(100, ge=1, le=1000),
+) -> JobsPublic:
+    with services.tx() as db:
+        rows, count = jobs.list_(db, account, status=status, kind="run", offset=offset, limit=limit)
+        return JobsPublic(data=[jobs.public(r) for r in rows], count=count)
+
+
+@router.get("/{job_id}")
+def get_run(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
+    with services.tx() as db:
+        job = jobs.get(db, account, job_id)
+        if job.kind != "run":
+            raise NotFound(f"run {job_id} not found")
+        return jobs.public(job)

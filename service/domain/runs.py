@@ -1,0 +1,162 @@
+"""Runs: controllers driving chosen vehicles among SUMO traffic (the ``run`` job kind).
+
+A run is a job: the API validates and queues it (``POST /v1/runs`` or ``POST /v1/jobs`` with
+``kind: "run"``), a job process simulates it with :func:`service.sim.traffic.run_traffic`
+(libsumo only ever loads there), and the commit stores two artifacts -- SUMO's FCD output
+(``fcd.xml``, replayable in sumo-gui and SUMO's tools) and ``metrics.json`` (aggregate and every
+controlled vehicle) -- together with the job's result, in one transaction.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field, model_validator
+from sqlalchemy.orm import Session
+
+from service.domain.schemas import Model
+from service.errors import InvalidInput, PersonaError
+from service.jobs.tasks import Commit, JobContext, JobKind, jsonable, register
+from service.storage.models import Account
+
+__all__ = ["RunRequest", "MAX_DURATION_S", "VEHICLES_IN_RESULT"]
+
+MAX_DURATION_S = 3600.0
+VEHICLES_IN_RESULT = 200  # the job row stays small; metrics.json holds every vehicle
+
+
+class RunRequest(Model):
+    """``POST /v1/runs``: which controllers drive which vehicles, where, for how long."""
+
+    kind: Literal["run"] = "run"
+    scenario: str = Field(min_length=1, max_length=100, examples=["ring_road"])
+    controller_ids: list[str] = Field(
+        min_length=1,
+        max_length=10,
+        description="Controllers assigned round robin to the controlled vehicles.",
+    )
+    count: int | None = Field(
+        None, ge=1, le=1000, description="Drive the first `count` vehicles that appear."
+    )
+    share: float | None = Field(
+        None, gt=0, le=1, description="Drive each appearing vehicle with this probability."
+    )
+    duration_s: float = Field(gt=0, le=MAX_DURATION_S, description="Measured time [s].")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    step_length: float | None = Field(None, ge=0.01, le=1.0, description="dt [s]")
+    fcd_period_s: float | None = Field(
+        None,
+        ge=0.01,
+        le=60.0,
+        description="FCD output period (default: every step up to 10 min of run, then 1 s).",
+    )
+
+    @model_validator(mode="after")
+    def _one_selection(self) -> RunRequest:
+        if (self.count is None) == (self.share is None):
+            raise ValueError("give exactly one of count (vehicles) or share (0..1 of the flow)")
+        return self
+
+
+def _normalize(model: BaseModel) -> dict[str, Any]:
+    assert isinstance(model, RunRequest)
+    from service.sim.scenarios import get_scenario
+
+    try:
+        get_scenario(model.scenario)
+    except PersonaError as exc:
+        raise InvalidInput(exc.message) from exc
+    request = model.model_dump(mode="json")
+    # The same controller twice is a legitimate (weighted) assignment: keep the list as given.
+    return request
+
+
+def _authorize(db: Session, account: Account, request: dict[str, Any]) -> str | None:
+    from service.domain import controllers
+
+    rows = [controllers.get(db, account, cid) for cid in request["controller_ids"]]
+    return rows[0].driver_id
+
+
+def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    from service.domain import controllers
+    from service.storage.models import Controller
+
+    with ctx.tx() as db:
+        blobs: list[bytes] = []
+        for cid in request["controller_ids"]:
+            row = db.get(Controller, cid)
+            if row is None or row.account_id != ctx.account_id:
+                raise InvalidInput(f"controller {cid} was deleted before the run started")
+            blobs.append(controllers.load_bytes(ctx.blobs, row))
+
+    from service.sim.traffic import run_traffic  # the job process is the SUMO process
+
+    ctx.progress("simulating", 0.0, message=f"{request['scenario']} for {request['duration_s']} s")
+    with tempfile.TemporaryDirectory(prefix="persona-run-") as tmp:
+        fcd_path = os.path.join(tmp, "fcd.xml")
+        out = run_traffic(
+            request["scenario"],
+            controllers=blobs,
+            count=request.get("count"),
+            share=request.get("share"),
+            duration_s=float(request["duration_s"]),
+            seed=int(request.get("seed") or 0),
+            step_length=request.get("step_length"),
+            fcd_path=fcd_path,
+            fcd_period_s=request.get("fcd_period_s"),
+            progress=lambda f: ctx.progress("simulating", f),
+        )
+        with open(fcd_path, "rb") as fh:
+            fcd = fh.read()
+    ctx.progress("storing", 1.0, message=f"FCD {len(fcd)} bytes")
+    metrics = jsonable(out["metrics"])
+    vehicles = jsonable(out["vehicles"])
+    metrics["controller_ids"] = list(request["controller_ids"])
+    fcd_sha = ctx.blobs.put(fcd)
+    doc = json.dumps({"metrics": metrics, "vehicles": vehicles}, indent=1).encode()
+    doc_sha = ctx.blobs.put(doc)
+
+    def commit(db: Session) -> dict[str, Any]:
+        fcd_row = controllers.add_artifact(
+            db,
+            account_id=ctx.account_id,
+            job_id=ctx.job_id,
+            name="fcd.xml",
+            media_type="application/xml",
+            sha256=fcd_sha,
+            size=len(fcd),
+        )
+        doc_row = controllers.add_artifact(
+            db,
+            account_id=ctx.account_id,
+            job_id=ctx.job_id,
+            name="metrics.json",
+            media_type="application/json",
+            sha256=doc_sha,
+            size=len(doc),
+        )
+        return {
+            "metrics": metrics,
+            "vehicles": vehicles[:VEHICLES_IN_RESULT],
+            "vehicles_truncated": len(vehicles) > VEHICLES_IN_RESULT,
+            "artifacts": [fcd_row.id, doc_row.id],
+            "fcd": f"/v1/artifacts/{fcd_row.id}/download",
+            "metrics_json": f"/v1/artifacts/{doc_row.id}/download",
+        }
+
+    return commit
+
+
+register(
+    JobKind(
+        name="run",
+        request_model=RunRequest,
+        normalize=_normalize,
+        authorize=_authorize,
+        run=_run,
+    )
+)
