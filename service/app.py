@@ -92,7 +92,9 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         controllers,
         demonstrations,
         drivers,
+        evaluations,
         jobs,
+        runs,
         scenarios,
         sessions,
     )
@@ -105,6 +107,8 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         sessions,
         jobs,
         controllers,
+        evaluations,
+        runs,
     ):
         app.include_router(module.router)
 

@@ -1,0 +1,301 @@
+"""Evaluations: controllers against demonstrations of their drivers, in closed loop.
+
+An evaluation is a job (kind ``evaluate``). For every pair (controller, demonstration)
+the controller drives behind the recorded leader from the recorded initial state, in
+SUMO's ``leader_replay`` scenario (or the same kinematics in numpy), and is compared with
+what the driver did: spacing RMSPE, speed RMSE, Kolmogorov–Smirnov distances of the
+acceleration and jerk distributions, minimum time to collision. Several controllers at
+once make the answer a comparison; the personalisation matrix puts every controller on
+every driver's data.
+
+Personalisation win rate: for every pair of drivers (A, B) that both have a controller of
+the same algorithm, on A's data A's controller must score better than B's controller.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from service.domain.schemas import Model
+from service.errors import InvalidInput
+from service.jobs.tasks import Commit, JobContext, JobKind, jsonable, register
+from service.storage.models import Account, Artifact, Controller, Demonstration, Driver
+
+DEFAULT_SPLIT = 0.7
+
+
+class EvaluationRequest(Model):
+    kind: Literal["evaluate"] = "evaluate"
+    controller_ids: list[str] = Field(min_length=1, max_length=20)
+    demonstration_ids: list[str] = Field(min_length=1, max_length=200)
+    split: float | None = Field(
+        DEFAULT_SPLIT,
+        gt=0,
+        lt=1,
+        description="Score on the part of each demonstration after this fraction (the "
+        "70/30 protocol); null scores whole demonstrations (held-out ones).",
+    )
+    closed_loop: Literal["sumo", "numpy"] = "sumo"
+    plots: bool = True
+
+
+def _normalize(model: BaseModel) -> dict[str, Any]:
+    assert isinstance(model, EvaluationRequest)
+    data = model.model_dump(mode="json")
+    data["controller_ids"] = list(dict.fromkeys(model.controller_ids))
+    data["demonstration_ids"] = list(dict.fromkeys(model.demonstration_ids))
+    return data
+
+
+def _authorize(db: Session, account: Account, request: dict[str, Any]) -> str | None:
+    from service.domain import controllers, demonstrations
+
+    rows = [controllers.get(db, account, c) for c in request["controller_ids"]]
+    for demo_id in request["demonstration_ids"]:
+        demonstrations.get(db, account, demo_id)
+    return rows[0].driver_id
+
+
+def _label(controller: Controller, driver_names: dict[str, str]) -> str:
+    return f"{controller.algorithm}:{driver_names.get(controller.driver_id, controller.driver_id)}"
+
+
+def _rollout(
+    mode: str,
+    controller: Any,
+    leader: np.ndarray,
+    v0: float,
+    s0: float,
+    dt: float,
+) -> dict[str, np.ndarray]:
+    if mode == "sumo":
+        from service.sim.rollout import closed_loop_leader_replay
+
+        run = closed_loop_leader_replay(controller, leader, v0=v0, s0=s0, dt=dt)
+        return {k: run[k] for k in ("speed", "gap", "accel")} | {
+            "interventions": run["interventions"]
+        }
+    from service.irl import closed_loop
+
+    return closed_loop(controller, leader, v0=v0, s0=s0, dt=dt)
+
+
+def personalisation(
+    scores: dict[tuple[str, str], list[float]],
+    controller_driver: dict[str, str],
+    controller_algorithm: dict[str, str],
+    drivers: list[str],
+) -> dict[str, Any]:
+    """The matrix of median spacing RMSPE (controller × driver) and the own-controller wins."""
+    controllers = list(controller_driver)
+    matrix = np.full((len(controllers), len(drivers)), np.nan)
+    for i, c in enumerate(controllers):
+        for j, d in enumerate(drivers):
+            if scores.get((c, d)):
+                matrix[i, j] = float(np.median(scores[(c, d)]))
+    wins = pairs = 0
+    by_algorithm: dict[str, dict[str, int]] = defaultdict(dict)
+    for i, c in enumerate(controllers):
+        by_algorithm[controller_algorithm[c]].setdefault(controller_driver[c], i)
+    for rows in by_algorithm.values():
+        for a, row_a in rows.items():
+            if a not in drivers:
+                continue
+            col = drivers.index(a)
+            for b, row_b in rows.items():
+                if b == a or np.isnan(matrix[row_a, col]) or np.isnan(matrix[row_b, col]):
+                    continue
+                pairs += 1
+                wins += int(matrix[row_a, col] < matrix[row_b, col])
+    return {
+        "controllers": controllers,
+        "drivers": drivers,
+        "spacing_rmspe": matrix.tolist(),
+        "pairs": pairs,
+        "own_controller_win_rate": wins / pairs if pairs else None,
+    }
+
+
+def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    from service.domain.demonstrations import read_frame
+    from service.irl.artifact import Controller as Artifact_
+    from service.sim import metrics
+
+    with ctx.tx() as db:
+        rows = [db.get(Controller, c) for c in request["controller_ids"]]
+        demos = [db.get(Demonstration, d) for d in request["demonstration_ids"]]
+        if any(r is None for r in rows) or any(d is None for d in demos):
+            raise InvalidInput("a controller or demonstration was deleted before the evaluation")
+        driver_ids = {r.driver_id for r in rows} | {d.driver_id for d in demos}  # type: ignore[union-attr]
+        driver_names = {
+            d.id: d.name for d in db.scalars(select(Driver).where(Driver.id.in_(driver_ids)))
+        }
+        histories = {}
+        for row in rows:
+            artifact = db.scalar(
+                select(Artifact).where(
+                    Artifact.job_id == row.job_id, Artifact.name == "history.json"
+                )
+            )  # type: ignore[union-attr]
+            if artifact is not None:
+                histories[row.id] = artifact.sha256  # type: ignore[union-attr]
+    loaded = {r.id: Artifact_.from_bytes(ctx.blobs.get(r.sha256)) for r in rows}  # type: ignore[union-attr]
+    labels = {r.id: _label(r, driver_names) for r in rows}  # type: ignore[arg-type, union-attr]
+    split = request["split"]
+    mode = request["closed_loop"]
+    pairs: list[dict[str, Any]] = []
+    scores: dict[tuple[str, str], list[float]] = defaultdict(list)
+    figures: dict[str, bytes] = {}
+    total = len(rows) * len(demos)
+    done = 0
+    from service import plots
+
+    for demo in demos:
+        assert demo is not None
+        frame = read_frame(ctx.blobs, demo)
+        if frame["gap"].isna().any():
+            raise InvalidInput(
+                f"demonstration {demo.id} has rows without a leader; "
+                "closed-loop evaluation needs a leader throughout"
+            )
+        start = int(split * len(frame)) if split else 0
+        part = frame.iloc[start:].reset_index(drop=True)
+        obs = {k: part[k].to_numpy(float) for k in ("speed", "gap", "leader_speed", "accel")}
+        obs["speed"] = np.maximum(obs["speed"], 0.0)
+        runs: dict[str, dict[str, np.ndarray]] = {}
+        for row in rows:
+            assert row is not None
+            ctx.progress(
+                "closed loop",
+                done / max(total, 1),
+                done,
+                message=f"{labels[row.id]} on {demo.name or demo.id}",
+            )
+            run = _rollout(
+                mode,
+                loaded[row.id],
+                obs["leader_speed"],
+                float(obs["speed"][0]),
+                float(obs["gap"][0]),
+                demo.dt,
+            )
+            runs[labels[row.id]] = run
+            result = metrics.compare(dt=demo.dt, obs=obs, sim=run)
+            result["interventions"] = int(np.asarray(run.get("interventions", 0)))
+            pairs.append(
+                {
+                    "controller_id": row.id,
+                    "label": labels[row.id],
+                    "demonstration_id": demo.id,
+                    "driver_id": demo.driver_id,
+                    **result,
+                }
+            )
+            scores[(row.id, demo.driver_id)].append(result["spacing_rmspe"])
+            done += 1
+        if request["plots"]:
+            t = np.arange(len(part)) * demo.dt
+            figures[f"trajectories_{demo.id}.png"] = plots.trajectories(
+                t,
+                obs,
+                runs,
+                title=f"{driver_names.get(demo.driver_id, '')} — {demo.name or demo.id}",
+            )
+
+    drivers = list(dict.fromkeys(d.driver_id for d in demos if d is not None))
+    matrix = personalisation(
+        scores,
+        {r.id: r.driver_id for r in rows if r},
+        {r.id: r.algorithm for r in rows if r},
+        drivers,
+    )
+    summary = {}
+    for row in rows:
+        assert row is not None
+        own = [p for p in pairs if p["controller_id"] == row.id and p["driver_id"] == row.driver_id]
+        mine = own or [p for p in pairs if p["controller_id"] == row.id]
+        summary[row.id] = {
+            "label": labels[row.id],
+            "median_spacing_rmspe": float(np.median([p["spacing_rmspe"] for p in mine])),
+            "median_speed_rmse": float(np.median([p["speed_rmse"] for p in mine])),
+            "median_accel_ks": float(np.median([p["accel_ks"] for p in mine])),
+            "median_jerk_ks": float(np.median([p["jerk_ks"] for p in mine])),
+            "min_ttc_s": float(min(p["min_ttc_s"] for p in mine)),
+            "collisions": int(sum(p["collision"] for p in mine)),
+            "scored_on": "own driver" if own else "other drivers",
+        }
+    if request["plots"]:
+        names = [driver_names.get(d, d) for d in drivers]
+        figures["personalisation_matrix.png"] = plots.personalisation_matrix(
+            np.asarray(matrix["spacing_rmspe"]),
+            [labels[c] for c in matrix["controllers"]],
+            names,
+            metric="spacing RMSPE",
+        )
+        for controller_id, sha in histories.items():
+            history = json.loads(ctx.blobs.get(sha))
+            if history.get("loss"):
+                figures[f"training_{controller_id}.png"] = plots.training_history(
+                    history["loss"], history.get("theta", []), title=labels[controller_id]
+                )
+            if history.get("W"):
+                figures[f"weights_{controller_id}.png"] = plots.weight_history(
+                    history["W"], title=f"inner-loop weights — {labels[controller_id]}"
+                )
+    stored = {name: (ctx.blobs.put(data), len(data)) for name, data in figures.items()}
+    report = jsonable(
+        {
+            "closed_loop": mode,
+            "split": split,
+            "summary": summary,
+            "personalisation": matrix,
+            "pairs": pairs,
+        }
+    )
+    report_bytes = json.dumps(report).encode()
+    report_sha = ctx.blobs.put(report_bytes)
+    ctx.progress("storing", 1.0, done, message=f"{len(figures)} plots")
+
+    def commit(db: Session) -> dict[str, Any]:
+        from service.domain import controllers as controllers_domain
+
+        artifacts = {}
+        for name, (sha, size) in [
+            *stored.items(),
+            ("evaluation.json", (report_sha, len(report_bytes))),
+        ]:
+            row = controllers_domain.add_artifact(
+                db,
+                account_id=ctx.account_id,
+                job_id=ctx.job_id,
+                name=name,
+                media_type="image/png" if name.endswith(".png") else "application/json",
+                sha256=sha,
+                size=size,
+            )
+            artifacts[name] = f"/v1/artifacts/{row.id}/download"
+        return {
+            **{k: report[k] for k in ("closed_loop", "split", "summary", "personalisation")},
+            "pairs": report["pairs"][:500],
+            "artifacts": artifacts,
+        }
+
+    return commit
+
+
+register(
+    JobKind(
+        name="evaluate",
+        request_model=EvaluationRequest,
+        normalize=_normalize,
+        authorize=_authorize,
+        run=_run,
+    )
+)

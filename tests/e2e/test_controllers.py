@@ -1,0 +1,140 @@
+"""Controllers end to end: train per driver, drive sessions with them, evaluate them.
+
+Through ``persona serve`` on loopback with the embedded job workers, real SUMO, real SQLite.
+"""
+
+from __future__ import annotations
+
+import httpx
+import numpy as np
+import pytest
+
+from service.irl.artifact import Controller
+from tests.conftest import start_service
+
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]
+
+PERSONAS = {
+    "aggressive": {"tau": 0.8, "accel": 2.5, "decel": 3.0, "minGap": 1.5},
+    "normal": {"tau": 1.5, "accel": 1.5, "decel": 2.5, "minGap": 2.5},
+    "cautious": {"tau": 2.2, "accel": 1.0, "decel": 1.0, "minGap": 4.0},
+}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """Three synthetic personas, each with a calibrated-IDM and a GBIRL controller."""
+    running = start_service(
+        tmp_path_factory.mktemp("ctl") / "data",
+        env={"PERSONA_EXECUTOR": "local", "PERSONA_WORKERS": "2"},
+    )
+    client = running.client()
+    drivers, demos, jobs = {}, {}, []
+    for name, params in PERSONAS.items():
+        driver = client.create_driver(name)
+        drivers[name] = driver.id
+        demos[name] = client.record_persona(
+            driver.id, model="IDM", params=params, duration_s=300, seed=1
+        ).id
+        for algorithm, config in (("idm", {}), ("gbirl", {})):
+            jobs.append(
+                client.create_job(
+                    {
+                        "kind": "train",
+                        "driver_id": driver.id,
+                        "demonstration_ids": [demos[name]],
+                        "algorithm": algorithm,
+                        "config": config,
+                    }
+                )
+            )
+    finished = [client.wait_job(j["id"], timeout=900) for j in jobs]
+    try:
+        yield running, client, drivers, demos, finished
+    finally:
+        running.stop()
+
+
+def test_each_train_job_makes_exactly_one_controller(trained) -> None:  # type: ignore[no-untyped-def]
+    running, client, drivers, _, jobs = trained
+    assert all(j["status"] == "succeeded" for j in jobs), [j.get("error") for j in jobs]
+    listed = client.list_controllers()
+    assert listed["count"] == len(jobs)
+    assert sorted(c["job_id"] for c in listed["data"]) == sorted(j["id"] for j in jobs)
+    for driver_id in drivers.values():
+        mine = client.list_controllers(driver_id)["data"]
+        assert len(mine) == 2 and sum(c["current"] for c in mine) == 1
+        gbirl = next(c for c in mine if c["algorithm"] == "gbirl")
+        assert gbirl["lineage"]["demonstration_ids"] and gbirl["parameters"]
+        assert all({"value", "unit"} <= set(p) for p in gbirl["parameters"].values())
+        # Activate the GBIRL one; the driver now points at it.
+        client._http.post(f"/v1/controllers/{gbirl['id']}/activate").raise_for_status()
+        assert client.get_driver(driver_id).current_controller_id == gbirl["id"]
+        # The artifact loads with numpy alone and acts.
+        data = client._http.get(f"/v1/controllers/{gbirl['id']}/download").content
+        controller = Controller.from_bytes(data)
+        a = controller.act(gap=10.0, speed=8.0, leader_speed=8.0, prev_accel=0.0)
+        assert np.isfinite(a) and -9 <= a <= 3
+    other = running.client(running.client().create_account("other").api_key)
+    assert other.list_controllers()["count"] == 0
+    with pytest.raises(Exception, match="404"):
+        other.get_controller(listed["data"][0]["id"])
+
+
+@pytest.mark.parametrize("scenario", ["ring_road", "highway_straight"])
+def test_controller_drives_other_scenarios(trained, scenario) -> None:  # type: ignore[no-untyped-def]
+    _, client, drivers, _, _ = trained
+    controller_id = client.get_driver(drivers["normal"]).current_controller_id
+    session = client.create_session(
+        scenario, seed=2, ego={"controller_id": controller_id, "depart_speed": 5.0}
+    )
+    try:
+        assert session.controller_id == controller_id
+        with client.stream(session.id) as stream:
+            speeds = []
+            for k in range(600):
+                # A human takes over for a few steps (braking), then gives back.
+                obs = stream.step(acceleration=-1.0) if 200 <= k < 210 else stream.step()
+                assert not obs["collision"], obs
+                speeds.append(obs["speed"])
+        assert max(speeds) > 3.0, "the controller drove"
+        assert not obs["done"]
+        assert "interventions" in obs
+    finally:
+        client.delete_session(session.id)
+
+
+def test_evaluation_metrics_plots_and_personalisation(trained) -> None:  # type: ignore[no-untyped-def]
+    running, client, drivers, demos, _ = trained
+    controllers = [c for c in client.list_controllers()["data"] if c["algorithm"] == "gbirl"]
+    response = client._http.post(
+        "/v1/evaluations",
+        json={
+            "controller_ids": [c["id"] for c in controllers],
+            "demonstration_ids": list(demos.values()),
+            "split": 0.7,
+            "closed_loop": "sumo",
+        },
+    )
+    assert response.status_code == 202, response.text
+    job = client.wait_job(response.json()["id"], timeout=600)
+    assert job["status"] == "succeeded", job.get("error")
+    result = job["result"]
+    assert result["closed_loop"] == "sumo" and len(result["pairs"]) == 9
+    for pair in result["pairs"]:
+        assert {"spacing_rmspe", "speed_rmse", "accel_ks", "jerk_ks", "min_ttc_s"} <= set(pair)
+    matrix = result["personalisation"]
+    assert matrix["pairs"] == 6
+    assert matrix["own_controller_win_rate"] == 1.0, matrix
+    names = set(result["artifacts"])
+    assert "personalisation_matrix.png" in names and "evaluation.json" in names
+    assert sum(n.startswith("trajectories_") for n in names) == 3
+    assert sum(n.startswith("training_") for n in names) == 3
+    assert sum(n.startswith("weights_") for n in names) == 3
+    png = httpx.get(
+        running.url + result["artifacts"]["personalisation_matrix.png"],
+        headers={"Authorization": f"Bearer {running.admin_key}"},
+    )
+    assert png.content.startswith(b"\x89PNG")
+    listed = client._http.get(f"/v1/jobs/{job['id']}/artifacts").json()
+    assert listed["count"] == len(names)
