@@ -79,12 +79,20 @@ def _rollout(
         from service.sim.rollout import closed_loop_leader_replay
 
         run = closed_loop_leader_replay(controller, leader, v0=v0, s0=s0, dt=dt)
-        return {k: run[k] for k in ("speed", "gap", "accel")} | {
-            "interventions": run["interventions"]
-        }
-    from service.irl import closed_loop
+        run = {k: run[k] for k in ("speed", "gap", "accel", "interventions")}
+    else:
+        from service.irl import closed_loop
 
-    return closed_loop(controller, leader, v0=v0, s0=s0, dt=dt)
+        run = closed_loop(controller, leader, v0=v0, s0=s0, dt=dt)
+    n, ended = len(leader), len(run["gap"])
+    if ended < n or np.min(run["gap"]) <= 0:
+        # A crash ends SUMO's run early (the ego is removed); the crashed car stays where it
+        # hit, so the rest of the comparison sees a zero gap and a standing car.
+        first = ended if ended < n else int(np.argmax(run["gap"] <= 0))
+        for key in ("gap", "speed", "accel"):
+            run[key] = np.concatenate([run[key][:first], np.zeros(n - first)])
+        run["ended_at_step"] = np.array(first)
+    return run
 
 
 def personalisation(
@@ -189,6 +197,9 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             runs[labels[row.id]] = run
             result = metrics.compare(dt=demo.dt, obs=obs, sim=run)
             result["interventions"] = int(np.asarray(run.get("interventions", 0)))
+            if "ended_at_step" in run:
+                result["collision"] = True
+                result["collision_at_s"] = float(run["ended_at_step"]) * demo.dt
             pairs.append(
                 {
                     "controller_id": row.id,
