@@ -417,9 +417,9 @@ def _loop(
                 seen.add(vid)
                 pending.append(vid)
         for vid in sim.getArrivedIDList():
-            c = controlled.get(vid)
-            if c is not None:
-                c.active = False
+            gone = controlled.get(vid)
+            if gone is not None:
+                gone.active = False
         for vid, v0 in speeds_before.items():
             c = controlled[vid]
             if c.active and math.isnan(c.prev_accel):
@@ -429,9 +429,9 @@ def _loop(
             collisions_total += 1
             hit = False
             for vid in (collider, victim):
-                c = controlled.get(vid)
-                if c is not None:
-                    c.collisions += 1
+                party = controlled.get(vid)
+                if party is not None:
+                    party.collisions += 1
                     hit = True
             collisions_controlled += int(hit)
         colliding_pairs = pairs
