@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from typing import Any, Literal
 
@@ -59,6 +60,21 @@ class RunRequest(Model):
         if (self.count is None) == (self.share is None):
             raise ValueError("give exactly one of count (vehicles) or share (0..1 of the flow)")
         return self
+
+
+# SUMO opens its output with a comment holding the full configuration, i.e. this machine's
+# absolute paths; users get the FCD without it (file-system paths are the server's business).
+_CONFIG_COMMENT = re.compile(rb"<!--\s*generated on.*?-->", re.DOTALL)
+
+
+def strip_config_comment(xml: bytes) -> bytes:
+    """SUMO output without its leading configuration comment (the rest is byte-identical)."""
+    head = xml[:65536]
+    match = _CONFIG_COMMENT.search(head)
+    if match is None:
+        return xml
+    note = b"<!-- SUMO FCD output of a Persona run (the job's request holds its configuration) -->"
+    return xml[: match.start()] + note + xml[match.end() :]
 
 
 def _normalize(model: BaseModel) -> dict[str, Any]:
@@ -111,7 +127,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             progress=lambda f: ctx.progress("simulating", f),
         )
         with open(fcd_path, "rb") as fh:
-            fcd = fh.read()
+            fcd = strip_config_comment(fh.read())
     ctx.progress("storing", 1.0, message=f"FCD {len(fcd)} bytes")
     metrics = jsonable(out["metrics"])
     vehicles = jsonable(out["vehicles"])

@@ -78,6 +78,7 @@ def test_run_on_ring_road_end_to_end(service: Service) -> None:
     fcd = client.get(result["fcd"])
     assert fcd.status_code == 200, fcd.text
     assert fcd.headers["content-type"].startswith("application/xml")
+    assert b"<libsumoConfiguration" not in fcd.content  # no server paths in the download
     root = ET.fromstring(fcd.content)
     assert root.tag == "fcd-export" and len(root.findall("timestep")) >= 590
     listed = client.get(f"/v1/jobs/{job['id']}/artifacts").json()
