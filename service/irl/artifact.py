@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
+from .episode import safety_cap
 
 FORMAT = "persona-controller"
 VERSION = 1
@@ -71,8 +72,13 @@ class Controller:
             self._W = np.asarray(self.arrays["W"], float)
             if self._W.shape != (self._spec.size,):
                 raise ValueError("W does not match the basis size")
-            self._v_lo = np.array([-self.limits["max_decel"]]) / self._std.u_scale
-            self._v_hi = np.array([self.limits["max_accel"]]) / self._std.u_scale
+            pb = self.meta.get("policy_box", {})
+            lo = max(
+                float(pb.get("min_accel", -self.limits["max_decel"])), -self.limits["max_decel"]
+            )
+            hi = min(float(pb.get("max_accel", self.limits["max_accel"])), self.limits["max_accel"])
+            self._v_lo = np.array([lo]) / self._std.u_scale
+            self._v_hi = np.array([hi]) / self._std.u_scale
         elif self.kind == "idm":
             self._idm = {k: float(self.parameters[k]["value"]) for k in ("v0", "T", "s0", "a", "b")}
         else:
@@ -84,6 +90,12 @@ class Controller:
             self._in_mean = np.asarray(self.arrays["in_mean"], float)
             self._in_scale = np.asarray(self.arrays["in_scale"], float)
             self._out_scale = float(self.meta["out_scale"])
+        saf = self.meta.get("safety")
+        self._safety = (
+            None
+            if not saf
+            else {"min_gap": float(saf["min_gap"]), "urgent_decel": float(saf["urgent_decel"])}
+        )
         free = self.meta.get("free_road", {})
         self._free_s0 = float(free.get("s0", 2.0))
         self._free_T = float(free.get("T", 1.5))
@@ -124,6 +136,8 @@ class Controller:
                 if i < len(self._layers) - 1:
                     h = np.tanh(h)
             u = h[:, 0] * self._out_scale
+        if self._safety is not None:
+            u = safety_cap(s, v, vl, u, **self._safety)
         return np.clip(u, -self.limits["max_decel"], self.limits["max_accel"])
 
     def act(

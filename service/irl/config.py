@@ -63,13 +63,22 @@ class GBIRLConfig(_Base):
     gap_form: Literal["linear", "ratio"] = Field(
         "linear", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )
+    free_speed_term: bool = Field(
+        True, description="Learn a desired free speed v_free and its weight w_v in the reward."
+    )
+    safety_filter: bool = Field(
+        True, description="Collision filter after the policy (trained with it, stored with it)."
+    )
+    safety_urgent_decel: float = Field(
+        2.0, gt=0, le=9, description="Braking need [m/s^2] above which the filter takes over."
+    )
     # outer loop (thesis Eq. 19-32)
     optimizer: Literal["adam", "sgd", "momentum", "nesterov", "adagrad", "rmsprop"] = Field(
         "adam", description="Outer optimiser on the raw reward parameters."
     )
     lr: float = Field(0.05, gt=0, le=10, description="Outer learning rate (raw parameter units).")
-    outer_steps: int = Field(30, ge=0, le=10_000, description="Outer steps per refined restart.")
-    restarts: int = Field(16, ge=1, le=1000, description="Random initial thetas screened.")
+    outer_steps: int = Field(15, ge=0, le=10_000, description="Outer steps per refined restart.")
+    restarts: int = Field(12, ge=1, le=1000, description="Random initial thetas screened.")
     refine: int = Field(2, ge=1, le=100, description="Best restarts refined by gradient steps.")
     loss: Literal["closed_loop", "policy", "both"] = Field(
         "both", description="Outer loss: closed-loop spacing, open-loop policy error, or sum."
@@ -83,6 +92,19 @@ class GBIRLConfig(_Base):
     )
     window_stride_s: float = Field(12.5, gt=0, description="Stride between window starts [s].")
     max_windows: int = Field(40, ge=1, description="Cap on windows per outer step.")
+    comfort_limits: Literal["data", "vehicle"] = Field(
+        "vehicle", description="Policy box: the driver's observed acceleration range or the car's."
+    )
+    comfort_quantile: float = Field(
+        0.995, gt=0.5, le=1, description="Quantile of the driver's accelerations used as box."
+    )
+    comfort_margin: float = Field(1.1, ge=1, le=5, description="Factor widening that box.")
+    prior_weight: float = Field(
+        0.01,
+        ge=0,
+        description="Weight of a weak prior pulling s0 to 2 m and T to 1.4 s (in the loss and the "
+        "selection); decides the references when the data span too few speeds to identify them.",
+    )
     tail_fraction: float = Field(
         0.3,
         ge=0,

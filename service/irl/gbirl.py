@@ -31,9 +31,11 @@ from .artifact import Controller
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .config import GBIRLConfig
 from .dynamics import CAR_STATES, make_car_dynamics
-from .episode import Episode, simulate, spacing_rmspe
+from .episode import Episode, safety_cap, simulate, spacing_rmspe
 from .rewards import CarTrackingReward, Reward
 
+# Weak prior (mean, std) on the references; typical human values (Treiber & Kesting).
+PRIOR = {"s0": (2.0, 2.0), "T": (1.4, 0.8)}
 CAR_FEATURES_INV = ("gap", "inv_gap", "speed", "rel_speed", "prev_accel")
 
 
@@ -181,6 +183,7 @@ def torch_rollout(
     dt: float,
     max_accel: float,
     max_decel: float,
+    safety: dict[str, float] | None = None,
 ) -> torch.Tensor:
     """Differentiable closed loop (same Euler update as the numpy one), gaps (B, L)."""
     v_lo = np.array([-max_decel]) / std.u_scale
@@ -193,6 +196,9 @@ def torch_rollout(
         vl = vl_all[:, k]
         z = std.z(torch.stack([s, v, vl, ap], dim=-1))
         u = std.u(argmin_u(tables, W, z, v_lo, v_hi))[:, 0]
+        if safety:
+            u = safety_cap(s, v, vl, u, **safety)
+        u = torch.clamp(u, min=-max_decel, max=max_accel)
         vn = torch.clamp(v + u * dt, min=0.0)
         acc = (vn - v) / dt
         s = s + (vl - 0.5 * (v + vn)) * dt
@@ -201,7 +207,12 @@ def torch_rollout(
 
 
 def qpolicy_batch(
-    tables: BasisTables, std: Standardizer, Ws: np.ndarray, max_accel: float, max_decel: float
+    tables: BasisTables,
+    std: Standardizer,
+    Ws: np.ndarray,
+    max_accel: float,
+    max_decel: float,
+    safety: dict[str, float] | None = None,
 ) -> Callable[..., np.ndarray]:
     """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane."""
     v_lo = np.array([-max_decel]) / std.u_scale
@@ -209,7 +220,8 @@ def qpolicy_batch(
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
-        return std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+        return u if not safety else safety_cap(s, v, vl, u, **safety)
 
     return pol
 
@@ -220,13 +232,16 @@ def calibration_score(
     Ws: np.ndarray,
     episodes: Sequence[Episode],
     cfg: GBIRLConfig,
+    box: tuple[float, float] | None = None,
+    safety: dict[str, float] | None = None,
 ) -> np.ndarray:
     """Mean full-length closed-loop spacing RMSPE from each episode's start, per candidate."""
+    b_lo, b_hi = box or (-cfg.max_decel, cfg.max_accel)
     Ws = np.atleast_2d(Ws)
     tot = np.zeros(len(Ws))
     with np.errstate(all="ignore"):
         for ep in episodes:
-            pol = qpolicy_batch(tables, std, Ws, cfg.max_accel, cfg.max_decel)
+            pol = qpolicy_batch(tables, std, Ws, b_hi, -b_lo, safety)
             sim = simulate(
                 pol,
                 ep.leader_speed,
@@ -261,6 +276,21 @@ def calibration_score(
     return tot / (len(episodes) * (2 if cfg.tail_fraction > 0 else 1))
 
 
+def comfort_box(u: np.ndarray, cfg: GBIRLConfig) -> tuple[float, float]:
+    """Box for argmin_u: the vehicle limits, or the driver's own observed acceleration range.
+
+    A human rarely uses the car's 3 m/s^2 / 9 m/s^2; IDM encodes that as its a and b
+    parameters. A quadratic-Q policy is affine in the state inside the box, so this box is
+    what bounds its response to a large gap error (a leader pulling away, a cut-in).
+    """
+    lo, hi = -cfg.max_decel, cfg.max_accel
+    if cfg.comfort_limits == "data" and len(u) > 10:
+        q = cfg.comfort_quantile
+        hi = float(np.clip(np.quantile(u, q) * cfg.comfort_margin, 0.3, cfg.max_accel))
+        lo = float(np.clip(np.quantile(u, 1 - q) * cfg.comfort_margin, -cfg.max_decel, -0.3))
+    return lo, hi
+
+
 def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Tensor:
     if not isinstance(reward, CarTrackingReward):
         base = reward.raw_from_values()
@@ -274,6 +304,8 @@ def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Te
         "w_v": float(np.exp(rng.uniform(np.log(1e-4), np.log(1e-1)))),
         "w_jerk": float(np.exp(rng.uniform(np.log(1e-2), np.log(30.0)))),
     }
+    names = {p.name for p in reward.params}
+    vals = {k: v for k, v in vals.items() if k in names}
     return reward.raw_from_values(vals)
 
 
@@ -310,7 +342,9 @@ def _fit_gbirl(
     plan_dt = cfg.plan_dt or dt
     X, U = expert_arrays(episodes)
     vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
-    reward = reward or CarTrackingReward(gap_form=cfg.gap_form, v_free_default=1.3 * vmax)
+    reward = reward or CarTrackingReward(
+        gap_form=cfg.gap_form, v_free_default=1.3 * vmax, free_speed=cfg.free_speed_term
+    )
 
     feat_names = CAR_STATES if cfg.state_features == "raw" else CAR_FEATURES_INV
     spec = BasisSpec(
@@ -356,14 +390,23 @@ def _fit_gbirl(
         seed=cfg.seed,
     )
     xn = np.asarray(dyn.step(xp, up))
+    box = comfort_box(U[:, 0], cfg)
+    safety = (
+        {
+            "min_gap": float(np.clip(0.5 * X[:, 0].min(), 0.3, 2.0)),
+            "urgent_decel": cfg.safety_urgent_decel,
+        }
+        if cfg.safety_filter
+        else None
+    )
     vi = ValueIteration(
         tables,
         std,
         xp,
         up,
         xn,
-        u_lo=np.array([-cfg.max_decel]),
-        u_hi=np.array([cfg.max_accel]),
+        u_lo=np.array([box[0]]),
+        u_hi=np.array([box[1]]),
         gamma=cfg.gamma,
         ridge=cfg.ridge,
     )
@@ -383,13 +426,27 @@ def _fit_gbirl(
     xe_t = torch.as_tensor(X, dtype=DTYPE)
     ue_t = torch.as_tensor(U[:, 0], dtype=DTYPE)
     u_var = float(U.var()) + 1e-3
-    v_lo = np.array([-cfg.max_decel]) / std.u_scale
-    v_hi = np.array([cfg.max_accel]) / std.u_scale
+    v_lo = np.array([box[0]]) / std.u_scale
+    v_hi = np.array([box[1]]) / std.u_scale
+
+    prior_idx = [i for i, p in enumerate(reward.params) if p.name in PRIOR]
+
+    def prior(raw: torch.Tensor) -> torch.Tensor:
+        vals = reward.values(raw)
+        out = torch.zeros((), dtype=DTYPE)
+        for i in prior_idx:
+            mu, sd = PRIOR[reward.params[i].name]
+            out = out + ((vals[i] - mu) / sd) ** 2
+        return out
+
+    def prior_np(raw: torch.Tensor) -> float:
+        return cfg.prior_weight * float(prior(raw.detach()))
 
     def loss_fn(W: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
-        total = torch.zeros((), dtype=DTYPE)
+        # squared-RMSPE scale of the loss is ~0.01, hence the prior's smaller weight here
+        total = 0.1 * cfg.prior_weight * prior(raw)
         if cfg.loss in ("closed_loop", "both"):
-            sim = torch_rollout(tables, std, W, win, dt, cfg.max_accel, cfg.max_decel)
+            sim = torch_rollout(tables, std, W, win, dt, box[1], -box[0], safety)
             total = total + ((sim - win["obs"]) ** 2).sum() / obs_sq
         if cfg.loss in ("policy", "both"):
             u = std.u(argmin_u(tables, W, std.z(xe_t), v_lo, v_hi))[:, 0]
@@ -409,7 +466,8 @@ def _fit_gbirl(
         cands.append((raw0, res.W))
         notify(ProgressEvent("screen", 0.3 * (i + 1) / cfg.restarts, i, None, "screening thetas"))
     Ws = np.stack([w.numpy() for _, w in cands])
-    scores = calibration_score(tables, std, Ws, episodes, cfg)
+    scores = calibration_score(tables, std, Ws, episodes, cfg, box, safety)
+    scores = scores + np.array([prior_np(r) for r, _ in cands])
     history["screen"] = [float(s) for s in scores]
     order = np.argsort(scores)[: cfg.refine]
 
@@ -452,8 +510,8 @@ def _fit_gbirl(
                 )
             )
         sc = calibration_score(
-            tables, std, np.stack([w.numpy() for _, w in iterates]), episodes, cfg
-        )
+            tables, std, np.stack([w.numpy() for _, w in iterates]), episodes, cfg, box, safety
+        ) + np.array([prior_np(r) for r, _ in iterates])
         j = int(np.argmin(sc))
         if sc[j] < best[0]:
             best = (float(sc[j]), iterates[j][0], iterates[j][1])
@@ -468,7 +526,10 @@ def _fit_gbirl(
         relative_tol=True,
     )
     W_fin = final.W if torch.isfinite(final.W).all() else W_best
-    sc_fin = float(calibration_score(tables, std, W_fin.numpy()[None], episodes, cfg)[0])
+    sc_fin = float(
+        calibration_score(tables, std, W_fin.numpy()[None], episodes, cfg, box, safety)[0]
+    )
+    sc_fin += prior_np(raw_best)
     if sc_fin > score:
         W_fin = W_best
         sc_fin = score
@@ -491,6 +552,8 @@ def _fit_gbirl(
             "gamma": cfg.gamma,
             "plan_dt": plan_dt,
             "free_road": free,
+            "policy_box": {"min_accel": box[0], "max_accel": box[1]},
+            "safety": safety,
             "config": cfg.model_dump(),
         },
         limits={"max_accel": cfg.max_accel, "max_decel": cfg.max_decel},

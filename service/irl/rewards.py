@@ -101,10 +101,13 @@ class CarTrackingReward(Reward):
     the car's speed to zero; every term here is zero at a steady following state instead.
     """
 
-    def __init__(self, gap_form: str = "linear", v_free_default: float = 20.0) -> None:
+    def __init__(
+        self, gap_form: str = "linear", v_free_default: float = 20.0, free_speed: bool = True
+    ) -> None:
         if gap_form not in ("linear", "ratio"):
             raise ValueError("gap_form must be 'linear' or 'ratio'")
         self.gap_form = gap_form
+        self.free_speed = free_speed
         self.params = (
             ParamSpec("s0", "m", "softplus", 2.0, "standstill gap"),
             ParamSpec("T", "s", "softplus", 1.2, "desired time headway"),
@@ -115,9 +118,19 @@ class CarTrackingReward(Reward):
             ParamSpec("w_jerk", "1", "exp", 1.0, "weight of the acceleration change per step"),
         )
         self.fixed = {"w_accel": {"value": 1.0, "unit": "1", "fixed": True}}
+        if not free_speed:
+            # Without a free-speed term nothing pulls a follower towards a set speed while it
+            # is queued behind a slow or stopped leader (the term acts like a constant force
+            # at low speed, and a linear policy then creeps into the leader).
+            self.params = tuple(p for p in self.params if p.name not in ("v_free", "w_v"))
+            self.fixed = {**self.fixed, "w_v": {"value": 0.0, "unit": "1/s^2", "fixed": True}}
 
     def cost(self, x: torch.Tensor, u: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
-        s0, T, vf, wg, wdv, wv, wj = self.values(raw)
+        if self.free_speed:
+            s0, T, vf, wg, wdv, wv, wj = self.values(raw)
+        else:
+            s0, T, wg, wdv, wj = self.values(raw)
+            vf = wv = torch.zeros((), dtype=raw.dtype)
         s, v, vl, ap = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
         a = u[..., 0]
         sdes = s0 + T * v
