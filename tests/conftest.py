@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,8 @@ import httpx
 import numpy as np
 import pandas as pd
 import pytest
+
+from tests.support import free_port
 
 ADMIN_KEY = "pk_test_admin_key"
 POSTGRES_URL = os.environ.get("PERSONA_TEST_POSTGRES_URL")
@@ -95,12 +96,6 @@ def idm_follower(
         s[k + 1] = s[k] + (vl[k] - 0.5 * (v[k] + v[k + 1])) * dt
     acc[-1] = acc[-2]
     return pd.DataFrame({"t": t, "speed": v, "gap": s, "leader_speed": vl, "accel": acc})
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 @dataclass

@@ -12,7 +12,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.errors import NotFound
+from service.domain.ownership import get_owned, page
 from service.storage.models import Account, Artifact, Controller, Driver, new_id
 
 
@@ -92,10 +92,7 @@ def result_links(controller: Controller) -> dict[str, Any]:
 
 
 def get(db: Session, account: Account, controller_id: str) -> Controller:
-    controller = db.get(Controller, controller_id)
-    if controller is None or controller.account_id != account.id:
-        raise NotFound(f"controller {controller_id} not found")
-    return controller
+    return get_owned(db, Controller, account, controller_id, "controller")
 
 
 def list_(
@@ -106,17 +103,13 @@ def list_(
     offset: int = 0,
     limit: int = 100,
 ) -> tuple[list[Controller], int]:
-    from sqlalchemy import func
-
     query = select(Controller).where(Controller.account_id == account.id)
     if driver_id:
         from service.domain import drivers
 
         drivers.get(db, account, driver_id)
         query = query.where(Controller.driver_id == driver_id)
-    count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = db.scalars(query.order_by(Controller.created_at).offset(offset).limit(limit))
-    return list(rows), count
+    return page(db, query, Controller.created_at, offset=offset, limit=limit)
 
 
 def activate(db: Session, account: Account, controller_id: str) -> Controller:
@@ -153,10 +146,7 @@ def load_bytes(blobs: Any, controller: Controller) -> bytes:
 
 
 def get_artifact(db: Session, account: Account, artifact_id: str) -> Artifact:
-    artifact = db.get(Artifact, artifact_id)
-    if artifact is None or artifact.account_id != account.id:
-        raise NotFound(f"artifact {artifact_id} not found")
-    return artifact
+    return get_owned(db, Artifact, account, artifact_id, "artifact")
 
 
 def artifacts_of_job(db: Session, account: Account, job_id: str) -> list[Artifact]:

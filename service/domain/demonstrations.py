@@ -12,11 +12,12 @@ import io
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.domain import demo_format, drivers
-from service.errors import InvalidDemonstration, NotFound
+from service.domain.ownership import get_owned, page
+from service.errors import InvalidDemonstration
 from service.storage.blobs import BlobStore
 from service.storage.models import Account, Demonstration, Driver, new_id
 
@@ -118,10 +119,7 @@ def store_import(
 
 
 def get(db: Session, account: Account, demo_id: str) -> Demonstration:
-    demo = db.get(Demonstration, demo_id)
-    if demo is None or demo.account_id != account.id:
-        raise NotFound(f"demonstration {demo_id} not found")
-    return demo
+    return get_owned(db, Demonstration, account, demo_id, "demonstration")
 
 
 def list_(
@@ -136,9 +134,7 @@ def list_(
     if driver_id:
         drivers.get(db, account, driver_id)
         query = query.where(Demonstration.driver_id == driver_id)
-    count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = db.scalars(query.order_by(Demonstration.created_at).offset(offset).limit(limit))
-    return list(rows), count
+    return page(db, query, Demonstration.created_at, offset=offset, limit=limit)
 
 
 def delete(db: Session, account: Account, demo_id: str) -> None:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.errors import NotFound
+from service.domain.ownership import get_owned, page
 from service.storage.models import Account, Driver, new_id
 
 
@@ -17,11 +17,7 @@ def create(db: Session, account: Account, name: str, description: str = "") -> D
 
 
 def get(db: Session, account: Account, driver_id: str) -> Driver:
-    """Another account's driver is answered exactly like a missing one."""
-    driver = db.get(Driver, driver_id)
-    if driver is None or driver.account_id != account.id:
-        raise NotFound(f"driver {driver_id} not found")
-    return driver
+    return get_owned(db, Driver, account, driver_id, "driver")
 
 
 def find_by_name(db: Session, account: Account, name: str) -> Driver | None:
@@ -33,12 +29,8 @@ def find_by_name(db: Session, account: Account, name: str) -> Driver | None:
 def list_(
     db: Session, account: Account, *, offset: int = 0, limit: int = 100
 ) -> tuple[list[Driver], int]:
-    where = Driver.account_id == account.id
-    count = db.scalar(select(func.count()).select_from(Driver).where(where)) or 0
-    rows = db.scalars(
-        select(Driver).where(where).order_by(Driver.created_at).offset(offset).limit(limit)
-    )
-    return list(rows), count
+    query = select(Driver).where(Driver.account_id == account.id)
+    return page(db, query, Driver.created_at, offset=offset, limit=limit)
 
 
 def delete(db: Session, account: Account, driver_id: str) -> None:

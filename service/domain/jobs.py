@@ -16,6 +16,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.domain.ownership import get_owned, page
 from service.errors import Conflict, InvalidInput, NotFound, TooManyRequests
 from service.jobs import queue, tasks
 from service.jobs.schemas import JobEventPublic, JobPublic, JobWorker
@@ -134,11 +135,7 @@ def submit(
 
 
 def get(db: Session, account: Account, job_id: str) -> Job:
-    """Another account's job is answered exactly like a missing one."""
-    job = db.get(Job, job_id)
-    if job is None or job.account_id != account.id:
-        raise NotFound(f"job {job_id} not found")
-    return job
+    return get_owned(db, Job, account, job_id, "job")
 
 
 def list_(
@@ -160,11 +157,7 @@ def list_(
         query = query.where(Job.kind == kind)
     if driver_id:
         query = query.where(Job.driver_id == driver_id)
-    count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
-    rows = db.scalars(
-        query.order_by(Job.created_at.desc(), Job.id.desc()).offset(offset).limit(limit)
-    )
-    return list(rows), count
+    return page(db, query, Job.created_at.desc(), Job.id.desc(), offset=offset, limit=limit)
 
 
 def cancel(services: Services, account: Account, job_id: str) -> Job:
@@ -232,3 +225,27 @@ def public(job: Job) -> JobPublic:
         heartbeat_at=job.heartbeat_at,
         lease_expires_at=job.lease_expires_at,
     )
+
+
+def submit_as(
+    services: Services,
+    account: Account,
+    body: Any,
+    kind: str,
+    *,
+    idempotency_key: str | None = None,
+) -> tuple[Job, bool]:
+    """Submit through a per-kind endpoint (``/v1/runs``, ``/v1/evaluations``): the body may
+    omit ``kind``, and must not name another one."""
+    if not isinstance(body, dict):
+        raise InvalidInput("the body must be a JSON object")
+    if body.get("kind", kind) != kind:
+        raise InvalidInput(f"kind: this endpoint only takes {kind!r} jobs (omit kind)")
+    return submit(services, account, {**body, "kind": kind}, idempotency_key=idempotency_key)
+
+
+def get_of_kind(db: Session, account: Account, job_id: str, kind: str, what: str) -> Job:
+    job = get(db, account, job_id)
+    if job.kind != kind:
+        raise NotFound(f"{what} {job_id} not found")
+    return job

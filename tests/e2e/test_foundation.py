@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 import signal
 import time
 
@@ -15,30 +14,9 @@ from persona_client import AuthenticationError, NotFoundError, RateLimitError
 
 from service.domain import demo_format
 from tests.conftest import idm_follower, start_service
+from tests.support import wait_gone
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A zombie (exited, not yet reaped) counts as gone.
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().split()[2] != "Z"
-    except FileNotFoundError:
-        return False
-
-
-def wait_gone(pid: int, timeout: float = 10) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not pid_alive(pid):
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def multi_driver_csv() -> bytes:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 
 import pytest
 
-from tests.conftest import ADMIN_KEY
+from tests.conftest import ADMIN_KEY, require
 
 pytestmark = [pytest.mark.browser, pytest.mark.sumo, pytest.mark.slow]
 
@@ -17,9 +16,8 @@ def chromium() -> tuple[str, str]:
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     driver = shutil.which("chromedriver")
     if not (browser and driver):
-        if os.environ.get("PERSONA_TEST_REQUIRE_ALL"):
-            pytest.fail("chromium and chromedriver are required (apt-get install chromium chromium-driver)")
-        pytest.skip("chromium/chromedriver not installed")
+        require("chromium and chromedriver", "apt-get install chromium chromium-driver")
+    assert browser and driver
     return browser, driver
 
 
@@ -31,10 +29,18 @@ def browser(tmp_path):  # type: ignore[no-untyped-def]
     binary, driver = chromium()
     options = webdriver.ChromeOptions()
     options.binary_location = binary
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                 "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--window-size=1280,900",
-                 f"--user-data-dir={tmp_path / 'chrome'}"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1280,900",
+        f"--user-data-dir={tmp_path / 'chrome'}",
+    ):
         options.add_argument(flag)
     web = webdriver.Chrome(service=Service(driver), options=options)
     web.set_page_load_timeout(30)

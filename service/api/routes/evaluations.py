@@ -5,8 +5,8 @@ from typing import Any
 from fastapi import APIRouter, Body, Header, Response
 
 from service.api.deps import AccountDep, ServicesDep
+from service.api.routes.jobs import accepted
 from service.domain import jobs
-from service.errors import NotFound
 from service.jobs.schemas import JobPublic
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
@@ -32,18 +32,13 @@ def create_evaluation(
 ) -> JobPublic:
     """Evaluate controllers against demonstrations in closed loop (a job of kind
     ``evaluate``); its result holds the metrics, and its artifacts the plots."""
-    job, created = jobs.submit(
-        services, account, {**body, "kind": "evaluate"}, idempotency_key=idempotency_key
+    job, created = jobs.submit_as(
+        services, account, body, "evaluate", idempotency_key=idempotency_key
     )
-    response.status_code = 202 if created else 200
-    response.headers["Location"] = f"/v1/evaluations/{job.id}"
-    return jobs.public(job)
+    return accepted(response, job, created, f"/v1/evaluations/{job.id}")
 
 
 @router.get("/{job_id}")
 def get_evaluation(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
     with services.tx() as db:
-        job = jobs.get(db, account, job_id)
-        if job.kind != "evaluate":
-            raise NotFound(f"evaluation {job_id} not found")
-        return jobs.public(job)
+        return jobs.public(jobs.get_of_kind(db, account, job_id, "evaluate", "evaluation"))

@@ -52,8 +52,13 @@ def create_job(
     """Queue a job (``kind``: train | record). 202 with the new job; 200 with the earlier
     job when the same Idempotency-Key comes with the same body (409 with another body)."""
     job, created = jobs.submit(services, account, body, idempotency_key=idempotency_key)
+    return accepted(response, job, created, f"/v1/jobs/{job.id}")
+
+
+def accepted(response: Response, job: Any, created: bool, location: str) -> JobPublic:
+    """202 for a new job, 200 for the earlier one an Idempotency-Key names again."""
     response.status_code = 202 if created else 200
-    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    response.headers["Location"] = location
     return jobs.public(job)
 
 

@@ -9,8 +9,8 @@ from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
 
 from service.api.deps import AccountDep, ServicesDep
+from service.api.routes.jobs import accepted
 from service.domain import jobs
-from service.errors import InvalidInput, NotFound
 from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/runs", tags=["runs"])
@@ -47,15 +47,8 @@ def create_run(
     """Queue a run: ``count`` vehicles (or a ``share`` of the flow) driven by the controllers
     for ``duration_s``. The finished job's ``result`` holds ``metrics``, ``vehicles``, the
     ``artifacts`` ids and ``fcd`` (download link of SUMO's FCD output)."""
-    if not isinstance(body, dict):
-        raise InvalidInput("the body must be a JSON object")
-    if body.get("kind", "run") != "run":
-        raise InvalidInput("kind: this endpoint only takes runs (omit kind or send 'run')")
-    body = {**body, "kind": "run"}
-    job, created = jobs.submit(services, account, body, idempotency_key=idempotency_key)
-    response.status_code = 202 if created else 200
-    response.headers["Location"] = f"/v1/runs/{job.id}"
-    return jobs.public(job)
+    job, created = jobs.submit_as(services, account, body, "run", idempotency_key=idempotency_key)
+    return accepted(response, job, created, f"/v1/runs/{job.id}")
 
 
 @router.get("")
@@ -74,7 +67,4 @@ def list_runs(
 @router.get("/{job_id}")
 def get_run(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
     with services.tx() as db:
-        job = jobs.get(db, account, job_id)
-        if job.kind != "run":
-            raise NotFound(f"run {job_id} not found")
-        return jobs.public(job)
+        return jobs.public(jobs.get_of_kind(db, account, job_id, "run", "run"))

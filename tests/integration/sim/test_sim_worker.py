@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
@@ -18,30 +17,9 @@ from service.sim.persona import record_persona
 from service.sim.rollout import LinearFollower, closed_loop_leader_replay
 from service.sim.vehicle import DEFAULT_LIMITS, clip_accel
 from service.sim.worker import SessionProcess
+from tests.support import wait_gone as wait_dead
 
 pytestmark = pytest.mark.sumo
-
-
-def pid_alive(pid: int) -> bool:
-    """True while ``pid`` exists and is not a zombie (psutil-free)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
-def wait_dead(pid: int, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not pid_alive(pid):
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def test_start_step_close_leaves_no_process() -> None:

@@ -17,7 +17,7 @@ def make_episode(persona: str = "normal", seconds: float = 80.0, seed: int = 0) 
 
 @pytest.fixture(scope="session")
 def episode() -> Episode:
-    return make_episode()
+    return make_episode(seed=2)
 
 
 @pytest.fixture(scope="session")

@@ -83,6 +83,7 @@ def test_gbirl_smoke_fits_and_tracks(episode):
     assert all(v["value"] > 0 for v in res.controller.parameters.values())
     sim = closed_loop(res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
     assert spacing_rmspe(sim["gap"], val.gap) < 0.3
+    assert sim["gap"].min() > 0  # the safety filter prevents collisions
     assert np.all(sim["speed"] >= 0)
 
 
