@@ -556,6 +556,44 @@ def bench_sim(
     _bench_output(service_sim.run(scenario=scenario, steps=steps), as_json, out)
 
 
+@bench_app.command("jobs")
+def bench_jobs(
+    n: Annotated[int, typer.Option("-n", help="Jobs per configuration.")] = 8,
+    executor: Annotated[str, typer.Option(help="local | ray")] = "local",
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Throughput of N identical short jobs on 1 vs 2 workers."""
+    from service.bench import jobs
+
+    _bench_output(jobs.run(n, executor, ray_address=ray_address), as_json, out)
+
+
+@bench_app.command("all")
+def bench_all(
+    real_data: Annotated[
+        list[Path] | None, typer.Option("--real-data", help="Multi-driver CSV (repeat).")
+    ] = None,
+    out_dir: Annotated[Path, typer.Option(help="Where each benchmark's JSON goes.")] = Path(
+        "bench/out"
+    ),
+    markdown: Annotated[Path | None, typer.Option(help="Regenerate this Markdown record.")] = None,
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Every benchmark, each in its own process; optionally rewrite docs/benchmarks.md."""
+    from service.bench import record
+
+    results = record.run_all(
+        out_dir, real_data=[str(p) for p in real_data or []], ray_address=ray_address
+    )
+    if markdown:
+        markdown.write_text(record.markdown(results))
+        err.print(f"wrote {markdown}")
+    _bench_output(results, as_json, None)
+
+
 def main() -> None:
     app()
 
