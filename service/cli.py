@@ -523,13 +523,36 @@ def bench_realdata(
     data: Annotated[Path, typer.Option(help="Multi-driver car-following CSV.")],
     limit: int | None = None,
     seed: int = 0,
+    via_service: Annotated[
+        bool, typer.Option("--via-service", help="Through jobs and SUMO's closed loop.")
+    ] = False,
+    executor: Annotated[str, typer.Option(help="With --via-service: local | ray")] = "local",
+    workers: Annotated[int | None, typer.Option(help="With --via-service: job slots.")] = None,
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    cross_episode: Annotated[
+        bool, typer.Option("--cross-episode", help="Also fit on other runs, score on one.")
+    ] = False,
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
 ) -> None:
     """Fit on 70 %, score closed-loop on 30 % of every episode: GBIRL vs baselines."""
-    from service.bench import realdata
+    if via_service:
+        from service.bench import realdata_service
 
-    _bench_output(realdata.run(data=str(data), limit=limit, seed=seed), as_json, out)
+        result = realdata_service.run(
+            str(data),
+            limit=limit,
+            seed=seed,
+            executor=executor,
+            workers=workers,
+            ray_address=ray_address,
+            cross_episode=cross_episode,
+        )
+    else:
+        from service.bench import realdata
+
+        result = realdata.run(data=str(data), limit=limit, seed=seed)
+    _bench_output(result, as_json, out)
 
 
 @bench_app.command("personas")

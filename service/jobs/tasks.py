@@ -149,6 +149,13 @@ class TrainRequest(Model):
     demonstration_ids: list[str] = Field(min_length=1, max_length=1000)
     algorithm: str = Field("gbirl", min_length=1, max_length=40)
     config: dict[str, Any] = Field(default_factory=dict)
+    train_fraction: float | None = Field(
+        None,
+        gt=0,
+        lt=1,
+        description="Train on the first fraction of each demonstration only (the 70/30 "
+        "protocol: evaluate the rest with an evaluation of split 0.7).",
+    )
 
 
 def _train_normalize(model: BaseModel) -> dict[str, Any]:
@@ -191,6 +198,15 @@ def _train_authorize(db: Session, account: Account, request: dict[str, Any]) -> 
 EPISODE_COLUMNS = ("t", "speed", "gap", "leader_speed", "accel")
 
 
+def _sumo_version() -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("eclipse-sumo")
+    except PackageNotFoundError:
+        return None
+
+
 def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     from service.domain import controllers
     from service.domain.demonstrations import read_frame
@@ -220,6 +236,8 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     episodes = []
     for demo in demos:
         frame = read_frame(ctx.blobs, demo)
+        if request.get("train_fraction"):
+            frame = frame.iloc[: int(request["train_fraction"] * len(frame))]
         columns = {c: frame[c].to_numpy(dtype=float) for c in EPISODE_COLUMNS if c in frame}
         episodes.append(Episode.from_columns(columns, name=demo.id, driver=driver_id))
     config = make_config(algorithm, dict(request["config"]))
@@ -260,6 +278,13 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 "demonstration_ids": request["demonstration_ids"],
                 "algorithm": algorithm,
                 "config": request["config"],
+                "train_fraction": request.get("train_fraction"),
+                # Where the demonstrations were driven, and with which SUMO: a controller
+                # learned from simulated driving is only comparable under the same engine.
+                "scenarios": sorted(
+                    {str(d.meta.get("scenario")) for d in demos if d.meta.get("scenario")}
+                ),
+                "sumo_version": _sumo_version(),
             },
         )
         artifact = controllers.add_artifact(

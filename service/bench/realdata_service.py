@@ -1,0 +1,245 @@
+"""``persona bench realdata --via-service``: the real-data protocol through the product.
+
+The multi-driver CSV is imported into a ``persona serve`` on loopback (one driver per
+``driver_id``, one demonstration per episode). Every (episode, algorithm) becomes a
+``train`` job on the first 70 % of the episode (``train_fraction``), and every episode an
+``evaluate`` job that drives all its controllers in SUMO's ``leader_replay`` behind the
+recorded leader on the last 30 %, from the observed state. The jobs fan out over the
+service's executor: local worker processes, or Ray with ``--executor ray``.
+
+``--cross-episode`` adds the protocol for drivers recorded in several runs (OpenACC): for
+each run of a driver, train on the driver's episodes of the other runs and score on the
+held-out run's episodes.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.bench.local_service import LocalService
+from service.bench.realdata import DEFAULT_ALGORITHMS, REPORT_NAME
+
+SPLIT = 0.7
+
+
+def _run_of(episode_id: str) -> str:
+    # OpenACC episode ids are "<run>-<vehicle>-<piece>", e.g. handling_part22-3-0.
+    return episode_id.split("-", 1)[0]
+
+
+def _wait_all(client: Any, jobs: list[dict[str, Any]], timeout: float) -> list[dict[str, Any]]:
+    done = [client.wait_job(j["id"], timeout=timeout) for j in jobs]
+    failed = [j for j in done if j["status"] != "succeeded"]
+    if failed:
+        raise RuntimeError(f"{len(failed)} job(s) failed, first: {failed[0].get('error')}")
+    return done
+
+
+def _summary(per: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    out = {}
+    for name in names:
+        rows = [r[name] for r in per if name in r]
+        out[name] = {
+            "median_spacing_rmspe": float(np.median([r["spacing_rmspe"] for r in rows])),
+            "mean_spacing_rmspe": float(np.mean([r["spacing_rmspe"] for r in rows])),
+            "median_speed_rmse": float(np.median([r["speed_rmse"] for r in rows])),
+            "collisions": int(sum(r["collision"] for r in rows)),
+        }
+    return out
+
+
+def run(
+    data: str,
+    *,
+    limit: int | None = None,
+    seed: int = 0,
+    algorithms: tuple[str, ...] = DEFAULT_ALGORITHMS,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    cross_episode: bool = False,
+    closed_loop: str = "sumo",
+    timeout: float = 7200.0,
+) -> dict[str, Any]:
+    env = {
+        "PERSONA_EXECUTOR": executor,
+        "PERSONA_MAX_QUEUED_JOBS_PER_ACCOUNT": "100000",
+        "PERSONA_MAX_RUNNING_JOBS_PER_ACCOUNT": "64",
+        "PERSONA_JOB_TIMEOUT_S": str(timeout),
+    }
+    if workers:
+        env["PERSONA_WORKERS"] = str(workers)
+    if executor == "ray":
+        if not ray_address:
+            raise ValueError("--executor ray needs --ray-address (or PERSONA_RAY_ADDRESS)")
+        env["PERSONA_RAY_ADDRESS"] = ray_address
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp, LocalService(Path(tmp), env) as service:
+        client = service.client()
+        imported = client.import_demonstrations(data)
+        episodes = [
+            (item.driver, demo) for item in imported.drivers for demo in item.demonstrations
+        ]
+        if limit is not None and limit < len(episodes):
+            rng = np.random.default_rng(seed)
+            keep = np.sort(rng.choice(len(episodes), size=limit, replace=False))
+            episodes = [episodes[i] for i in keep]
+        names = [REPORT_NAME.get(a, a) for a in algorithms]
+        train = []
+        for driver, demo in episodes:
+            for algorithm in algorithms:
+                train.append(
+                    (
+                        (demo.id, algorithm),
+                        client.create_job(
+                            {
+                                "kind": "train",
+                                "driver_id": driver.id,
+                                "demonstration_ids": [demo.id],
+                                "algorithm": algorithm,
+                                "config": {"seed": seed},
+                                "train_fraction": SPLIT,
+                            }
+                        ),
+                    )
+                )
+        trained = _wait_all(client, [j for _, j in train], timeout)
+        controller_of = {
+            key: job["result"]["controller_id"]
+            for (key, _), job in zip(train, trained, strict=True)
+        }
+        evaluations = [
+            client.create_job(
+                {
+                    "kind": "evaluate",
+                    "demonstration_ids": [demo.id],
+                    "split": SPLIT,
+                    "closed_loop": closed_loop,
+                    "plots": False,
+                    "controller_ids": [controller_of[(demo.id, a)] for a in algorithms],
+                }
+            )
+            for _, demo in episodes
+        ]
+        scored = _wait_all(client, evaluations, timeout)
+        per = []
+        for (driver, demo), job in zip(episodes, scored, strict=True):
+            row: dict[str, Any] = {"episode": demo.name, "driver": driver.name}
+            for algorithm, name in zip(algorithms, names, strict=True):
+                pair = next(
+                    p
+                    for p in job["result"]["pairs"]
+                    if p["controller_id"] == controller_of[(demo.id, algorithm)]
+                )
+                row[name] = {
+                    k: pair[k]
+                    for k in (
+                        "spacing_rmspe",
+                        "speed_rmse",
+                        "accel_ks",
+                        "jerk_ks",
+                        "min_ttc_s",
+                        "collision",
+                    )
+                }
+            per.append(row)
+        result: dict[str, Any] = {
+            "data": Path(data).name,
+            "episodes": len(per),
+            "closed_loop": closed_loop,
+            "via": f"service jobs ({executor} executor)",
+            "protocol": "train on first 70 % (train_fraction), evaluate in closed loop on the "
+            "last 30 % from the observed state",
+            "seed": seed,
+            "algorithms": _summary(per, names),
+            "per_episode": per,
+        }
+        if "gbirl" in algorithms and "idm" in algorithms:
+            g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
+            d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
+            result["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+        if cross_episode:
+            result["cross_episode"] = _cross_episode(
+                client, imported, algorithms, names, seed, closed_loop, timeout
+            )
+    result["wall_seconds"] = round(time.monotonic() - started, 1)
+    return result
+
+
+def _cross_episode(
+    client: Any,
+    imported: Any,
+    algorithms: tuple[str, ...],
+    names: list[str],
+    seed: int,
+    closed_loop: str,
+    timeout: float,
+) -> dict[str, Any]:
+    """Fit on a driver's other runs, score on a held-out run (whole episodes)."""
+    folds = []
+    for item in imported.drivers:
+        runs: dict[str, list[Any]] = defaultdict(list)
+        for demo in item.demonstrations:
+            runs[_run_of(demo.name)].append(demo)
+        if len(runs) < 2:
+            continue
+        for held_out, test_demos in runs.items():
+            train_ids = [d.id for r, ds in runs.items() if r != held_out for d in ds]
+            jobs = [
+                client.create_job(
+                    {
+                        "kind": "train",
+                        "driver_id": item.driver.id,
+                        "demonstration_ids": train_ids,
+                        "algorithm": a,
+                        "config": {"seed": seed},
+                    }
+                )
+                for a in algorithms
+            ]
+            folds.append((item.driver.name, held_out, test_demos, jobs))
+    per = []
+    for driver, held_out, test_demos, jobs in folds:
+        trained = _wait_all(client, jobs, timeout)
+        ids = [j["result"]["controller_id"] for j in trained]
+        job = client.wait_job(
+            client.create_job(
+                {
+                    "kind": "evaluate",
+                    "controller_ids": ids,
+                    "split": None,
+                    "plots": False,
+                    "demonstration_ids": [d.id for d in test_demos],
+                    "closed_loop": closed_loop,
+                }
+            )["id"],
+            timeout=timeout,
+        )
+        if job["status"] != "succeeded":
+            raise RuntimeError(f"cross-episode evaluation failed: {job.get('error')}")
+        for pair in job["result"]["pairs"]:
+            name = names[ids.index(pair["controller_id"])]
+            per.append(
+                {
+                    "driver": driver,
+                    "held_out_run": held_out,
+                    "algorithm": name,
+                    **{k: pair[k] for k in ("spacing_rmspe", "speed_rmse", "collision")},
+                }
+            )
+    summary = {}
+    for name in names:
+        rows = [p for p in per if p["algorithm"] == name]
+        if rows:
+            summary[name] = {
+                "median_spacing_rmspe": float(np.median([p["spacing_rmspe"] for p in rows])),
+                "median_speed_rmse": float(np.median([p["speed_rmse"] for p in rows])),
+                "episodes": len(rows),
+            }
+    return {"folds": len(folds), "algorithms": summary, "per_episode": per}
