@@ -406,8 +406,8 @@ def state_transform(name: str, x: Any) -> Any:
         if _is_torch(x):
             import torch
 
-            return torch.stack([s, 1.0 / torch.clamp(s, min=0.5), v, vl - v, ap], dim=-1)
-        return np.stack([s, 1.0 / np.maximum(s, 0.5), v, vl - v, ap], axis=-1)
+            return torch.stack([s, 1.0 / torch.clamp(s, min=1.5), v, vl - v, ap], dim=-1)
+        return np.stack([s, 1.0 / np.maximum(s, 1.5), v, vl - v, ap], axis=-1)
     raise ValueError(f"unknown state transform {name!r}; expected one of {TRANSFORMS}")
 
 

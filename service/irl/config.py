@@ -44,7 +44,7 @@ class GBIRLConfig(_Base):
         "kinematics", description="Next-state model: exact kinematics or a learned MLP."
     )
     state_features: Literal["raw", "inv_gap"] = Field(
-        "raw",
+        "inv_gap",
         description="Basis coordinates: raw (gap, v, vl, a_prev) or with 1/gap and vl - v added.",
     )
     state_degree: int = Field(2, ge=1, le=4, description="Max degree of state-only monomials.")
@@ -61,7 +61,7 @@ class GBIRLConfig(_Base):
         0.3, ge=0, le=1, description="Share of pattern controls drawn uniformly in the limits."
     )
     gap_form: Literal["linear", "ratio"] = Field(
-        "linear", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
+        "ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )
     free_speed_term: bool = Field(
         True, description="Learn a desired free speed v_free and its weight w_v in the reward."
@@ -77,8 +77,8 @@ class GBIRLConfig(_Base):
         "adam", description="Outer optimiser on the raw reward parameters."
     )
     lr: float = Field(0.05, gt=0, le=10, description="Outer learning rate (raw parameter units).")
-    outer_steps: int = Field(15, ge=0, le=10_000, description="Outer steps per refined restart.")
-    restarts: int = Field(12, ge=1, le=1000, description="Random initial thetas screened.")
+    outer_steps: int = Field(10, ge=0, le=10_000, description="Outer steps per refined restart.")
+    restarts: int = Field(8, ge=1, le=1000, description="Random initial thetas screened.")
     refine: int = Field(2, ge=1, le=100, description="Best restarts refined by gradient steps.")
     loss: Literal["closed_loop", "policy", "both"] = Field(
         "both", description="Outer loss: closed-loop spacing, open-loop policy error, or sum."
