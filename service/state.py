@@ -50,3 +50,9 @@ class Services:
         """One transaction: committed when the block ends, rolled back on an error."""
         with storage_db.transaction(self.factory) as session:
             yield session
+
+    @contextmanager
+    def read(self) -> Iterator[Session]:
+        """A read-only transaction (polling, listing): never waits for SQLite's writer."""
+        with storage_db.read_only(self.factory) as session:
+            yield session

@@ -27,7 +27,7 @@ def get_account(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Account:
     key = credentials.credentials if credentials else None
-    with services.tx() as db:
+    with services.read() as db:
         return accounts.authenticate(db, key)
 
 
@@ -49,5 +49,5 @@ def websocket_account(websocket: WebSocket) -> Account:
     services: Services = websocket.app.state.services
     header = websocket.headers.get("authorization", "")
     key = header[7:] if header.lower().startswith("bearer ") else websocket.query_params.get("key")
-    with services.tx() as db:
+    with services.read() as db:
         return accounts.authenticate(db, key)

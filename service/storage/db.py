@@ -15,6 +15,7 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
+READ_ONLY = "persona_read_only"
 
 
 def make_engine(url: str) -> Engine:
@@ -32,13 +33,15 @@ def make_engine(url: str) -> Engine:
             # Let SQLAlchemy, not pysqlite, decide when a transaction begins.
             dbapi_connection.isolation_level = None
 
-        # Every transaction takes the write lock up front. A deferred BEGIN that
-        # reads and then writes can fail with SQLITE_BUSY when another process
-        # wrote in between (the busy timeout does not help there); IMMEDIATE
-        # waits its turn instead. In WAL mode readers are never blocked.
+        # A transaction that may write takes the write lock up front. A deferred
+        # BEGIN that reads and then writes can fail with SQLITE_BUSY when another
+        # process wrote in between (the busy timeout does not help there);
+        # IMMEDIATE waits its turn instead. Read-only transactions (see
+        # ``read_only``) begin deferred: in WAL mode they never wait for a writer.
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn):  # type: ignore[no-untyped-def]
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            readonly = conn.get_execution_options().get(READ_ONLY)
+            conn.exec_driver_sql("BEGIN" if readonly else "BEGIN IMMEDIATE")
 
         return engine
     return create_engine(url, pool_pre_ping=True)
@@ -62,4 +65,13 @@ def migrate(url: str) -> None:
 @contextmanager
 def transaction(factory: sessionmaker[Session]) -> Iterator[Session]:
     with factory() as session, session.begin():
+        yield session
+
+
+@contextmanager
+def read_only(factory: sessionmaker[Session]) -> Iterator[Session]:
+    """A transaction that only reads: on SQLite it takes no write lock. Closing the session
+    ends it (the pool rolls the connection back) and keeps the loaded objects readable."""
+    with factory() as session:
+        session.connection(execution_options={READ_ONLY: True})
         yield session

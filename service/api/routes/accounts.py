@@ -20,7 +20,7 @@ router = APIRouter(prefix="/v1")
 @router.get("/health", tags=["meta"])
 def health(services: ServicesDep) -> dict[str, object]:
     """Liveness and readiness; needs no key."""
-    with services.tx() as db:
+    with services.read() as db:
         db.execute(text("SELECT 1"))
     executor = services.executor
     return {
@@ -46,7 +46,7 @@ def create_account(body: AccountCreate, _: AdminDep, services: ServicesDep) -> A
 
 @router.get("/accounts", tags=["accounts"])
 def list_accounts(_: AdminDep, services: ServicesDep) -> list[AccountPublic]:
-    with services.tx() as db:
+    with services.read() as db:
         return [AccountPublic.model_validate(a) for a in accounts.list_accounts(db)]
 
 

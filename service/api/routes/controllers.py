@@ -33,7 +33,7 @@ def list_controllers(
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=1000),
 ) -> ControllersPublic:
-    with services.tx() as db:
+    with services.read() as db:
         rows, count = controllers.list_(
             db, account, driver_id=driver_id, offset=offset, limit=limit
         )
@@ -44,14 +44,14 @@ def list_controllers(
 def get_controller(
     controller_id: str, account: AccountDep, services: ServicesDep
 ) -> ControllerPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return _public(db, controllers.get(db, account, controller_id))
 
 
 @router.get("/controllers/{controller_id}/download")
 def download_controller(controller_id: str, account: AccountDep, services: ServicesDep) -> Response:
     """The artifact: an ``.npz`` holding a JSON header and arrays (no pickle)."""
-    with services.tx() as db:
+    with services.read() as db:
         controller = controllers.get(db, account, controller_id)
     return Response(
         controllers.load_bytes(services.blobs, controller),
@@ -84,7 +84,7 @@ def list_job_artifacts(job_id: str, account: AccountDep, services: ServicesDep) 
     """Files a job produced: plots (PNG), FCD output, metrics, histories."""
     from service.domain import jobs
 
-    with services.tx() as db:
+    with services.read() as db:
         jobs.get(db, account, job_id)
         rows = controllers.artifacts_of_job(db, account, job_id)
         return ArtifactsPublic(data=[_artifact(a) for a in rows], count=len(rows))
@@ -92,7 +92,7 @@ def list_job_artifacts(job_id: str, account: AccountDep, services: ServicesDep) 
 
 @router.get("/artifacts/{artifact_id}/download", tags=["jobs"])
 def download_artifact(artifact_id: str, account: AccountDep, services: ServicesDep) -> Response:
-    with services.tx() as db:
+    with services.read() as db:
         artifact = controllers.get_artifact(db, account, artifact_id)
     return Response(
         services.blobs.get(artifact.sha256),

@@ -113,7 +113,7 @@ def list_demonstrations(
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=1000),
 ) -> DemonstrationsPublic:
-    with services.tx() as db:
+    with services.read() as db:
         rows, count = demonstrations.list_(
             db, account, driver_id=driver_id, offset=offset, limit=limit
         )
@@ -126,7 +126,7 @@ def list_demonstrations(
 def get_demonstration(
     demo_id: str, account: AccountDep, services: ServicesDep
 ) -> DemonstrationPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return DemonstrationPublic.model_validate(demonstrations.get(db, account, demo_id))
 
 
@@ -137,7 +137,7 @@ def download_demonstration(
     services: ServicesDep,
     format: Literal["parquet", "csv"] = "parquet",
 ) -> Response:
-    with services.tx() as db:
+    with services.read() as db:
         demo = demonstrations.get(db, account, demo_id)
     data, media_type = demonstrations.export(services.blobs, demo, format)
     return Response(

@@ -22,14 +22,14 @@ def list_drivers(
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=1000),
 ) -> DriversPublic:
-    with services.tx() as db:
+    with services.read() as db:
         rows, count = drivers.list_(db, account, offset=offset, limit=limit)
         return DriversPublic(data=[DriverPublic.model_validate(r) for r in rows], count=count)
 
 
 @router.get("/{driver_id}")
 def get_driver(driver_id: str, account: AccountDep, services: ServicesDep) -> DriverPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return DriverPublic.model_validate(drivers.get(db, account, driver_id))
 
 

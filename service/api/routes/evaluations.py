@@ -40,5 +40,5 @@ def create_evaluation(
 
 @router.get("/{job_id}")
 def get_evaluation(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return jobs.public(jobs.get_of_kind(db, account, job_id, "evaluate", "evaluation"))

@@ -72,7 +72,7 @@ def list_jobs(
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=1000),
 ) -> JobsPublic:
-    with services.tx() as db:
+    with services.read() as db:
         rows, count = jobs.list_(
             db, account, status=status, kind=kind, driver_id=driver_id, offset=offset, limit=limit
         )
@@ -81,7 +81,7 @@ def list_jobs(
 
 @router.get("/{job_id}")
 def get_job(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return jobs.public(jobs.get(db, account, job_id))
 
 
@@ -109,7 +109,7 @@ async def job_events(
     ends with an ``end`` event once the job finished (or when ``timeout_s`` ran out)."""
 
     def read(since: int) -> tuple[list[Any], str]:
-        with services.tx() as db:
+        with services.read() as db:
             job = jobs.get(db, account, job_id)
             return jobs.events(db, job_id, after=since), job.status
 

@@ -59,12 +59,12 @@ def list_runs(
     offset: int = Query(0, ge=0),
     limit: int = Query(100, ge=1, le=1000),
 ) -> JobsPublic:
-    with services.tx() as db:
+    with services.read() as db:
         rows, count = jobs.list_(db, account, status=status, kind="run", offset=offset, limit=limit)
         return JobsPublic(data=[jobs.public(r) for r in rows], count=count)
 
 
 @router.get("/{job_id}")
 def get_run(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
-    with services.tx() as db:
+    with services.read() as db:
         return jobs.public(jobs.get_of_kind(db, account, job_id, "run", "run"))

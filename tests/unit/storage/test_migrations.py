@@ -32,3 +32,26 @@ def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     engine.dispose()
+
+
+def test_sqlite_reads_do_not_wait_for_a_writer(tmp_path: Path) -> None:
+    import time
+
+    from sqlalchemy import text
+
+    url = f"sqlite:///{tmp_path / 'r.db'}"
+    db.migrate(url)
+    factory = db.make_session_factory(db.make_engine(url))
+    with db.transaction(factory) as writer:
+        writer.execute(
+            text(
+                "INSERT INTO accounts (id, name, is_admin, created_at) "
+                "VALUES ('a', 'a', 0, '2026-01-01')"
+            )
+        )
+        started = time.monotonic()
+        with db.read_only(factory) as reader:  # the writer holds the lock right now
+            assert reader.execute(text("SELECT count(*) FROM accounts")).scalar() == 0
+        assert time.monotonic() - started < 1.0
+    with db.read_only(factory) as reader:
+        assert reader.execute(text("SELECT count(*) FROM accounts")).scalar() == 1
