@@ -593,6 +593,19 @@ def bench_jobs(
     _bench_output(jobs.run(n, executor, ray_address=ray_address), as_json, out)
 
 
+@bench_app.command("api")
+def bench_api(
+    concurrency: int = 16,
+    seconds: float = 8.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Request rate and latency under concurrent clients (loopback, bounded)."""
+    from service.bench import api_load
+
+    _bench_output(api_load.run(concurrency, seconds), as_json, out)
+
+
 @bench_app.command("all")
 def bench_all(
     real_data: Annotated[

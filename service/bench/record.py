@@ -67,6 +67,7 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["personas"] = _bench("personas", [], out_dir)
     for path in real_data:
         runs[f"realdata:{Path(path).name}"] = _bench("realdata", ["--data", path], out_dir)
+    runs["api"] = _bench("api", [], out_dir)
     runs["jobs:local"] = _bench("jobs", ["--executor", "local"], out_dir)
     if ray_address:
         runs["jobs:ray"] = _bench(
@@ -149,6 +150,22 @@ def markdown(results: dict[str, Any]) -> str:
             lines += [f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}.", ""]
             lines += _algorithms(
                 r, ["median_spacing_rmspe", "median_speed_rmse", "seconds_per_episode"]
+            )
+        elif name == "api":
+            lines += [f"{r['concurrency']} concurrent clients, {r['server']}.", ""]
+            lines += _table(
+                ["endpoint", "requests/s", "p50 ms", "p95 ms", "p99 ms", "errors"],
+                [
+                    [
+                        k,
+                        v["requests_per_s"],
+                        v["latency_ms"]["p50"],
+                        v["latency_ms"]["p95"],
+                        v["latency_ms"]["p99"],
+                        v["errors"],
+                    ]
+                    for k, v in r["endpoints"].items()
+                ],
             )
         elif name.startswith("jobs"):
             lines += _table(["workers", "jobs/s"], [[1, r["jobs_per_s_1"]], [2, r["jobs_per_s_2"]]])
