@@ -163,8 +163,8 @@ def run(**options: Any) -> dict[str, Any]:
             "theta_learned": {"q1": theta_hist[-1][0], "q2": theta_hist[-1][1], "r": cfg.r},
             "theta_expert": {"q1": cfg.q[0], "q2": cfg.q[1], "r": cfg.r},
             "final_policy_loss": loss_hist[-1] if loss_hist else None,
-            "state_rmse": max(c["state_rmse"] for c in cases),
-            "control_rmse": max(c["control_rmse"] for c in cases),
+            "state_rmse": max(float(c["state_rmse"]) for c in cases),  # type: ignore[arg-type]
+            "control_rmse": max(float(c["control_rmse"]) for c in cases),  # type: ignore[arg-type]
             "cases": cases,
         },
         "seconds": time.perf_counter() - t0,

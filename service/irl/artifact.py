@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +36,7 @@ def idm_accel(
     gap: np.ndarray,
     speed: np.ndarray,
     leader_speed: np.ndarray,
-    p: dict[str, float],
+    p: Mapping[str, Any],
     max_decel: float = 9.0,
 ) -> np.ndarray:
     """IDM acceleration exactly as the reference protocol computes it."""
@@ -167,7 +168,9 @@ class Controller:
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()
         head = np.frombuffer(json.dumps(self.header(), sort_keys=True).encode(), dtype=np.uint8)
-        np.savez(buf, **{_HEADER_KEY: head}, **{k: np.asarray(v) for k, v in self.arrays.items()})
+        payload: dict[str, Any] = {_HEADER_KEY: head}
+        payload.update({k: np.asarray(v) for k, v in self.arrays.items()})
+        np.savez(buf, **payload)
         return buf.getvalue()
 
     @classmethod

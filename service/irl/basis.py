@@ -220,6 +220,7 @@ def _gather_monomial(z: Any, ex: np.ndarray, idx: np.ndarray | None = None) -> A
     multiplication, exact, vectorised, and autograd-safe in torch.
     """
     idx = _factor_index(ex) if idx is None else idx
+    za: Any
     if _is_torch(z):
         import torch
 
@@ -274,6 +275,8 @@ def q_coefficients(tables: BasisTables, W: Any, z: Any, m: Any = None) -> tuple[
     """
     mw = (state_monomials(tables, z) if m is None else m) * W
     nu = tables.sel_g.shape[1]
+    sg: Any
+    sh: Any
     if _is_torch(mw):
         import torch
 
@@ -310,6 +313,8 @@ def argmin_u(
     g, H = q_coefficients(tables, W, z, m)
     nu = g.shape[-1]
     torch_mode = _is_torch(g)
+    v: Any
+    a: Any
     if torch_mode:
         import torch
 
@@ -333,6 +338,12 @@ def argmin_u(
         q_hi = g0 * hi0 + 0.5 * a0 * hi0**2
         return np.where(a0 >= -curvature_floor, v, np.where(q_lo <= q_hi, lo0, hi0))[..., None]
     xp: Any
+    Hs: Any
+    vc: Any
+    lo_a: Any
+    hi_a: Any
+    evals: Any
+    shift: Any
     if torch_mode:
         xp = torch
         Hs = 0.5 * (H + H.transpose(-1, -2))
@@ -357,6 +368,11 @@ def argmin_u(
     # (each control free, at its lower or at its upper bound), solve the reduced system, keep
     # the feasible candidate of lowest Q. Cheap for the few controls a vehicle has.
     best_q, best_v = None, None
+    bfull: Any
+    Hm: Any
+    rhs: Any
+    cand: Any
+    q: Any
     for combo in itertools.product((0, 1, 2), repeat=nu):
         free = np.array([c == 0 for c in combo])
         bvals = [0.0 if c == 0 else (lo_a[i] if c == 1 else hi_a[i]) for i, c in enumerate(combo)]

@@ -14,9 +14,13 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 class _Base(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    seed: int = Field(0, ge=0, description="Seed of every random draw of the algorithm.")
-    max_accel: float = Field(3.0, gt=0, le=10, description="Vehicle acceleration limit [m/s^2].")
-    max_decel: float = Field(9.0, gt=0, le=15, description="Vehicle braking limit [m/s^2] (>0).")
+    seed: int = Field(default=0, ge=0, description="Seed of every random draw of the algorithm.")
+    max_accel: float = Field(
+        default=3.0, gt=0, le=10, description="Vehicle acceleration limit [m/s^2]."
+    )
+    max_decel: float = Field(
+        default=9.0, gt=0, le=15, description="Vehicle braking limit [m/s^2] (>0)."
+    )
 
 
 class GBIRLConfig(_Base):
@@ -24,89 +28,125 @@ class GBIRLConfig(_Base):
 
     # inner loop (thesis Eq. 16-18)
     n_patterns: int = Field(
-        2000, ge=50, le=100_000, description="Random (x, u) patterns per value iteration."
+        default=2000, ge=50, le=100_000, description="Random (x, u) patterns per value iteration."
     )
     inner_iterations: int = Field(
-        200, ge=1, le=5000, description="Cap on value iterations per inner solve."
+        default=200, ge=1, le=5000, description="Cap on value iterations per inner solve."
     )
     inner_tol: float = Field(
-        1e-5, gt=0, description="Stop when ||W_{j+1}-W_j|| < inner_tol * ||W|| (relative)."
+        default=1e-5, gt=0, description="Stop when ||W_{j+1}-W_j|| < inner_tol * ||W|| (relative)."
     )
     warm_iterations: int = Field(
-        60, ge=1, le=5000, description="Cap on value iterations after a warm start."
+        default=60, ge=1, le=5000, description="Cap on value iterations after a warm start."
     )
-    gamma: float = Field(0.95, gt=0, lt=1, description="Discount per planning step.")
-    ridge: float = Field(1e-7, ge=0, description="Ridge on the least-squares weight update.")
+    gamma: float = Field(default=0.95, gt=0, lt=1, description="Discount per planning step.")
+    ridge: float = Field(
+        default=1e-7, ge=0, description="Ridge on the least-squares weight update."
+    )
     plan_dt: float | None = Field(
-        None, gt=0, le=2.0, description="Step of the inner dynamics model [s]; None = data dt."
+        default=None,
+        gt=0,
+        le=2.0,
+        description="Step of the inner dynamics model [s]; None = data dt.",
     )
     dynamics: Literal["kinematics", "learned"] = Field(
-        "kinematics", description="Next-state model: exact kinematics or a learned MLP."
+        default="kinematics", description="Next-state model: exact kinematics or a learned MLP."
     )
     state_features: Literal["raw", "inv_gap"] = Field(
-        "inv_gap",
+        default="inv_gap",
         description="Basis coordinates: raw (gap, v, vl, a_prev) or with 1/gap and vl - v added.",
     )
-    state_degree: int = Field(2, ge=1, le=4, description="Max degree of state-only monomials.")
+    state_degree: int = Field(
+        default=2, ge=1, le=4, description="Max degree of state-only monomials."
+    )
     u_linear_degree: int = Field(
-        1, ge=0, le=3, description="Max degree of state monomials multiplying u (policy degree)."
+        default=1,
+        ge=0,
+        le=3,
+        description="Max degree of state monomials multiplying u (policy degree).",
     )
     u_quadratic_degree: int = Field(
-        0, ge=0, le=2, description="Max degree of state monomials multiplying u^2."
+        default=0, ge=0, le=2, description="Max degree of state monomials multiplying u^2."
     )
     pattern_noise: float = Field(
-        0.5, ge=0, le=5, description="Std of pattern perturbations around expert states [stds]."
+        default=0.5,
+        ge=0,
+        le=5,
+        description="Std of pattern perturbations around expert states [stds].",
     )
     pattern_uniform_fraction: float = Field(
-        0.3, ge=0, le=1, description="Share of pattern controls drawn uniformly in the limits."
+        default=0.3,
+        ge=0,
+        le=1,
+        description="Share of pattern controls drawn uniformly in the limits.",
     )
     gap_form: Literal["linear", "ratio"] = Field(
-        "ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
+        default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )
     free_speed_term: bool = Field(
-        True, description="Learn a desired free speed v_free and its weight w_v in the reward."
+        default=True,
+        description="Learn a desired free speed v_free and its weight w_v in the reward.",
     )
     safety_filter: bool = Field(
-        True, description="Collision filter after the policy (trained with it, stored with it)."
+        default=True,
+        description="Collision filter after the policy (trained with it, stored with it).",
     )
     safety_urgent_decel: float = Field(
-        2.0, gt=0, le=9, description="Braking need [m/s^2] above which the filter takes over."
+        default=2.0,
+        gt=0,
+        le=9,
+        description="Braking need [m/s^2] above which the filter takes over.",
     )
     # outer loop (thesis Eq. 19-32)
     optimizer: Literal["adam", "sgd", "momentum", "nesterov", "adagrad", "rmsprop"] = Field(
-        "adam", description="Outer optimiser on the raw reward parameters."
+        default="adam", description="Outer optimiser on the raw reward parameters."
     )
-    lr: float = Field(0.05, gt=0, le=10, description="Outer learning rate (raw parameter units).")
-    outer_steps: int = Field(10, ge=0, le=10_000, description="Outer steps per refined restart.")
-    restarts: int = Field(8, ge=1, le=1000, description="Random initial thetas screened.")
-    refine: int = Field(2, ge=1, le=100, description="Best restarts refined by gradient steps.")
+    lr: float = Field(
+        default=0.05, gt=0, le=10, description="Outer learning rate (raw parameter units)."
+    )
+    outer_steps: int = Field(
+        default=10, ge=0, le=10_000, description="Outer steps per refined restart."
+    )
+    restarts: int = Field(default=8, ge=1, le=1000, description="Random initial thetas screened.")
+    refine: int = Field(
+        default=2, ge=1, le=100, description="Best restarts refined by gradient steps."
+    )
     loss: Literal["closed_loop", "policy", "both"] = Field(
-        "both", description="Outer loss: closed-loop spacing, open-loop policy error, or sum."
+        default="both",
+        description="Outer loss: closed-loop spacing, open-loop policy error, or sum.",
     )
-    policy_loss: Literal["mse", "mae"] = Field("mse", description="Policy-error norm.")
+    policy_loss: Literal["mse", "mae"] = Field(default="mse", description="Policy-error norm.")
     policy_weight: float = Field(
-        0.05, ge=0, description="Weight of the normalised policy error in loss='both'."
+        default=0.05, ge=0, description="Weight of the normalised policy error in loss='both'."
     )
     window_s: float = Field(
-        25.0, gt=0, description="Multiple-shooting window length [s] of the closed-loop loss."
+        default=25.0,
+        gt=0,
+        description="Multiple-shooting window length [s] of the closed-loop loss.",
     )
-    window_stride_s: float = Field(12.5, gt=0, description="Stride between window starts [s].")
-    max_windows: int = Field(40, ge=1, description="Cap on windows per outer step.")
+    window_stride_s: float = Field(
+        default=12.5, gt=0, description="Stride between window starts [s]."
+    )
+    max_windows: int = Field(default=40, ge=1, description="Cap on windows per outer step.")
     comfort_limits: Literal["data", "vehicle"] = Field(
-        "vehicle", description="Policy box: the driver's observed acceleration range or the car's."
+        default="vehicle",
+        description="Policy box: the driver's observed acceleration range or the car's.",
     )
     comfort_quantile: float = Field(
-        0.995, gt=0.5, le=1, description="Quantile of the driver's accelerations used as box."
+        default=0.995,
+        gt=0.5,
+        le=1,
+        description="Quantile of the driver's accelerations used as box.",
     )
-    comfort_margin: float = Field(1.1, ge=1, le=5, description="Factor widening that box.")
+    comfort_margin: float = Field(default=1.1, ge=1, le=5, description="Factor widening that box.")
     prior_weight: float = Field(
-        0.01,
+        default=0.01,
         ge=0,
         description="Weight of a weak prior pulling s0 to 2 m and T to 1.4 s (in the loss and the "
         "selection); decides the references when the data span too few speeds to identify them.",
     )
     tail_fraction: float = Field(
-        0.3,
+        default=0.3,
         ge=0,
         lt=1,
         description="Candidates are selected on the full calibration run plus a restart at this "
@@ -123,11 +163,13 @@ class GBIRLConfig(_Base):
 class IDMConfig(_Base):
     """IDM calibrated per driver on closed-loop spacing (cross-entropy search)."""
 
-    iterations: int = Field(40, ge=1, le=1000, description="Cross-entropy iterations.")
-    population: int = Field(256, ge=8, le=10_000, description="Candidates per iteration.")
-    elite: int = Field(20, ge=2, le=1000, description="Elite candidates kept per iteration.")
+    iterations: int = Field(default=40, ge=1, le=1000, description="Cross-entropy iterations.")
+    population: int = Field(default=256, ge=8, le=10_000, description="Candidates per iteration.")
+    elite: int = Field(
+        default=20, ge=2, le=1000, description="Elite candidates kept per iteration."
+    )
     search_restarts: int = Field(
-        2, ge=1, le=20, description="Independent searches; the best calibration fit wins."
+        default=2, ge=1, le=20, description="Independent searches; the best calibration fit wins."
     )
 
     @model_validator(mode="after")
@@ -140,37 +182,41 @@ class IDMConfig(_Base):
 class IDMDefaultConfig(_Base):
     """IDM with textbook parameters (v0 33.3, T 1.5, s0 2.0, a 1.0, b 1.5); nothing is fitted."""
 
-    v0: float = Field(33.3, gt=0, description="Desired speed [m/s].")
-    T: float = Field(1.5, gt=0, description="Time headway [s].")
-    s0: float = Field(2.0, ge=0, description="Jam distance [m].")
-    a: float = Field(1.0, gt=0, description="Maximum acceleration [m/s^2].")
-    b: float = Field(1.5, gt=0, description="Comfortable deceleration [m/s^2].")
+    v0: float = Field(default=33.3, gt=0, description="Desired speed [m/s].")
+    T: float = Field(default=1.5, gt=0, description="Time headway [s].")
+    s0: float = Field(default=2.0, ge=0, description="Jam distance [m].")
+    a: float = Field(default=1.0, gt=0, description="Maximum acceleration [m/s^2].")
+    b: float = Field(default=1.5, gt=0, description="Comfortable deceleration [m/s^2].")
 
 
 class BCConfig(_Base):
     """Behavioural cloning: MLP regressing the expert's acceleration from the state."""
 
-    hidden: int = Field(32, ge=2, le=1024, description="Hidden units per layer.")
-    layers: int = Field(2, ge=1, le=6, description="Hidden layers.")
-    epochs: int = Field(400, ge=1, le=100_000, description="Full-batch Adam epochs.")
-    lr: float = Field(3e-3, gt=0, le=1, description="Adam learning rate.")
-    weight_decay: float = Field(1e-4, ge=0, description="L2 weight decay.")
+    hidden: int = Field(default=32, ge=2, le=1024, description="Hidden units per layer.")
+    layers: int = Field(default=2, ge=1, le=6, description="Hidden layers.")
+    epochs: int = Field(default=400, ge=1, le=100_000, description="Full-batch Adam epochs.")
+    lr: float = Field(default=3e-3, gt=0, le=1, description="Adam learning rate.")
+    weight_decay: float = Field(default=1e-4, ge=0, description="L2 weight decay.")
 
 
 class VDPConfig(BaseModel):
     """Van der Pol reproduction (thesis Table 4) plus IRL from the expert demonstration."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    seed: int = Field(0, ge=0, description="Seed of the pattern draws.")
-    n_patterns: int = Field(1000, ge=10, description="Random patterns (Table 4: 1000).")
-    iterations: int = Field(200, ge=1, description="Value iterations (Table 4: 200).")
-    tol: float = Field(1e-4, gt=0, description="Convergence threshold on ||dW|| (Table 4).")
-    dt: float = Field(0.01, gt=0, description="Euler step [s].")
-    mu: float = Field(1.0, ge=0, description="Van der Pol nonlinearity.")
-    gamma: float = Field(0.95, gt=0, lt=1, description="Discount (the thesis leaves it open).")
-    q: tuple[float, float] = Field((5000.0, 2500.0), description="Expert state weights.")
-    r: float = Field(100.0, gt=0, description="Control weight (fixed: fixes the scale).")
-    q_init: tuple[float, float] = Field((500.0, 8000.0), description="IRL initial state weights.")
-    irl_steps: int = Field(150, ge=0, description="Outer Adam steps.")
-    irl_lr: float = Field(0.1, gt=0, description="Outer learning rate on log-weights.")
-    horizon_s: float = Field(10.0, gt=0, description="Regulation trajectory length [s].")
+    seed: int = Field(default=0, ge=0, description="Seed of the pattern draws.")
+    n_patterns: int = Field(default=1000, ge=10, description="Random patterns (Table 4: 1000).")
+    iterations: int = Field(default=200, ge=1, description="Value iterations (Table 4: 200).")
+    tol: float = Field(default=1e-4, gt=0, description="Convergence threshold on ||dW|| (Table 4).")
+    dt: float = Field(default=0.01, gt=0, description="Euler step [s].")
+    mu: float = Field(default=1.0, ge=0, description="Van der Pol nonlinearity.")
+    gamma: float = Field(
+        default=0.95, gt=0, lt=1, description="Discount (the thesis leaves it open)."
+    )
+    q: tuple[float, float] = Field(default=(5000.0, 2500.0), description="Expert state weights.")
+    r: float = Field(default=100.0, gt=0, description="Control weight (fixed: fixes the scale).")
+    q_init: tuple[float, float] = Field(
+        default=(500.0, 8000.0), description="IRL initial state weights."
+    )
+    irl_steps: int = Field(default=150, ge=0, description="Outer Adam steps.")
+    irl_lr: float = Field(default=0.1, gt=0, description="Outer learning rate on log-weights.")
+    horizon_s: float = Field(default=10.0, gt=0, description="Regulation trajectory length [s].")

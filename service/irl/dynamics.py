@@ -166,9 +166,16 @@ class LearnedDynamics:
 class LearnedCarDynamics(LearnedDynamics):
     """Learned speed/gap increments; leader speed held and prev_accel = clipped command."""
 
-    def __init__(self, dt: float, hidden: int = 32, seed: int = 0, **limits: float) -> None:
+    def __init__(
+        self,
+        dt: float,
+        hidden: int = 32,
+        seed: int = 0,
+        max_accel: float = 3.0,
+        max_decel: float = 9.0,
+    ) -> None:
         super().__init__(4, 1, hidden=hidden, seed=seed)
-        self.kin = CarKinematics(dt=dt, **limits)
+        self.kin = CarKinematics(dt=dt, max_accel=max_accel, max_decel=max_decel)
 
     def step(self, x: Any, u: Any) -> Any:
         base = super().step(x, u)
