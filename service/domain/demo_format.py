@@ -178,7 +178,8 @@ def validate(frame: pd.DataFrame, *, max_rows: int) -> CanonicalDemonstration:
             raise _refuse("t", row, "time does not increase (it must be strictly increasing)")
         steps.append(dt_all)
     all_steps = np.concatenate(steps) if steps else np.array([])
-    dt = float(np.median(all_steps))
+    # Rounded: a median of float differences carries noise in the last digits (0.1000000000000014).
+    dt = round(float(np.median(all_steps)), 9)
     if not MIN_DT <= dt <= MAX_DT:
         raise _refuse("t", 1, f"time step {dt:g} s is outside [{MIN_DT}, {MAX_DT}] s")
     for episode in np.unique(episodes):
