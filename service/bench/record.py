@@ -49,9 +49,8 @@ def _bench(name: str, args: list[str], out_dir: Path) -> dict[str, Any]:
         return {"command": shown, "error": done.stderr[-3000:], "seconds": seconds}
     result = json.loads(done.stdout[done.stdout.index("{") :])
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"{name}{'-' + Path(args[1]).stem if name == 'realdata' else ''}.json").write_text(
-        json.dumps(result, indent=2)
-    )
+    suffix = "-" + Path(args[1]).stem if name == "realdata" else ""
+    (out_dir / f"{name}{suffix}.json").write_text(json.dumps(result, indent=2))
     return {"command": shown, "result": result, "seconds": seconds}
 
 
@@ -66,7 +65,10 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["vdp"] = _bench("vdp", ["--plots", str(out_dir / "vdp")], out_dir)
     runs["personas"] = _bench("personas", [], out_dir)
     for path in real_data:
-        runs[f"realdata:{Path(path).name}"] = _bench("realdata", ["--data", path], out_dir)
+        # Through the service: train jobs fanned out over the workers, SUMO closed loop.
+        runs[f"realdata:{Path(path).name}"] = _bench(
+            "realdata", ["--data", path, "--via-service"], out_dir
+        )
     runs["api"] = _bench("api", [], out_dir)
     runs["jobs:local"] = _bench("jobs", ["--executor", "local"], out_dir)
     if ray_address:
