@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from service.bench import sim
 from service.bench.local_service import LocalService
 from service.bench.sim import EGO_SPEED
@@ -55,28 +57,40 @@ def bench_rest(service: LocalService, scenario: str, steps: int) -> float:
         client.close()
 
 
-def run(scenario: str = "highway_straight", steps: int = 2000) -> dict[str, Any]:
-    rates: dict[str, float] = {
-        "libsumo": sim.bench_libsumo(scenario, steps),
-        "session": sim.bench_session(scenario, steps),
-        "traci": sim.bench_traci(scenario, steps),
+def run(scenario: str = "highway_straight", steps: int = 2000, rounds: int = 3) -> dict[str, Any]:
+    """Every loop ``rounds`` times, interleaved (a, b, e, c, d, a, b, ...), so that a drift
+    in the machine's speed hits all of them alike; rates are medians over the rounds and
+    each ratio is the median of the per-round ratios."""
+    samples: dict[str, list[float]] = {
+        k: [] for k in ("libsumo", "session", "traci", "websocket", "rest")
     }
     with tempfile.TemporaryDirectory() as tmp, LocalService(Path(tmp)) as service:
-        rates["websocket"] = bench_websocket(service, scenario, steps)
-        rates["rest"] = bench_rest(service, scenario, steps)
+        for _ in range(rounds):
+            samples["libsumo"].append(sim.bench_libsumo(scenario, steps))
+            samples["session"].append(sim.bench_session(scenario, steps))
+            samples["traci"].append(sim.bench_traci(scenario, steps))
+            samples["websocket"].append(bench_websocket(service, scenario, steps))
+            samples["rest"].append(bench_rest(service, scenario, steps))
+
+    def ratio(a: str, b: str) -> float:
+        per_round = [x / y for x, y in zip(samples[a], samples[b], strict=True)]
+        return round(float(np.median(per_round)), 3)
+
     return {
         "scenario": scenario,
         "steps": steps,
+        "rounds": rounds,
         "machine": {
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
             "processor": platform.machine(),
         },
-        "steps_per_s": {k: round(v, 1) for k, v in rates.items()},
+        "steps_per_s": {k: round(float(np.median(v)), 1) for k, v in samples.items()},
+        "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
         "ratios": {
-            "session_vs_libsumo": round(rates["session"] / rates["libsumo"], 3),
-            "websocket_vs_traci": round(rates["websocket"] / rates["traci"], 3),
-            "rest_vs_traci": round(rates["rest"] / rates["traci"], 3),
+            "session_vs_libsumo": ratio("session", "libsumo"),
+            "websocket_vs_traci": ratio("websocket", "traci"),
+            "rest_vs_traci": ratio("rest", "traci"),
         },
         "targets": {"session_vs_libsumo": 0.8, "websocket_vs_traci": 1.0},
     }
