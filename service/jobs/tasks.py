@@ -33,7 +33,7 @@ from service.storage.models import Account, Demonstration
 
 Commit = Callable[[Session], dict[str, Any]]
 
-# Modules that register further kinds (imported lazily, so a missing one never breaks the rest).
+# Modules that register further kinds (imported lazily: an absent one never breaks the rest).
 KIND_MODULES: list[str] = ["service.domain.evaluations", "service.domain.runs"]
 
 
@@ -88,8 +88,11 @@ def _load_extensions() -> None:
     for module in KIND_MODULES:
         try:
             importlib.import_module(module)
-        except ImportError:  # pragma: no cover - an optional kind that is not installed
-            continue
+        except ModuleNotFoundError as exc:
+            # Only a kind whose module is absent is optional; a kind that fails to import
+            # is a bug and must say so rather than vanish from the list of kinds.
+            if exc.name != module:
+                raise
 
 
 def kinds() -> list[str]:
