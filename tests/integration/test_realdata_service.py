@@ -1,0 +1,39 @@
+"""The real-data benchmark through the service, on a small synthetic multi-driver file."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from service.bench import realdata_service
+from tests.conftest import idm_follower
+
+pytestmark = [pytest.mark.slow, pytest.mark.sumo, pytest.mark.timeout(600)]
+
+
+def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    parts = []
+    for driver, T in (("d1", 1.0), ("d2", 2.0)):
+        for run, seed in (("runA", 1), ("runB", 2)):
+            part = idm_follower(300, T=T, seed=seed)
+            part.insert(0, "episode_id", f"{run}-{driver}-0")
+            part.insert(0, "driver_id", driver)
+            parts.append(part)
+    path = tmp_path / "cars.csv"
+    pd.concat(parts).to_csv(path, index=False)
+    result = realdata_service.run(
+        str(path),
+        algorithms=("idm", "idm_default"),
+        cross_episode=True,
+        closed_loop="sumo",
+        workers=2,
+    )
+    assert result["episodes"] == 4 and result["closed_loop"] == "sumo"
+    # The followers are IDM: calibrated IDM must fit them closely, better than the default.
+    calibrated = result["algorithms"]["idm_calibrated"]["median_spacing_rmspe"]
+    default = result["algorithms"]["idm_default"]["median_spacing_rmspe"]
+    assert calibrated < 0.05 and calibrated < default
+    cross = result["cross_episode"]
+    assert cross["folds"] == 4  # two drivers, each run held out once
+    assert cross["algorithms"]["idm_calibrated"]["episodes"] == 4
+    assert cross["algorithms"]["idm_calibrated"]["median_spacing_rmspe"] < 0.05
