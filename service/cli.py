@@ -557,13 +557,14 @@ def bench_realdata(
 
 @bench_app.command("personas")
 def bench_personas(
+    recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
 ) -> None:
     """Three synthetic IDM personas: accuracy and personalisation."""
     from service.bench import personas
 
-    _bench_output(personas.run(), as_json, out)
+    _bench_output(personas.run(record_fn=personas.RECORDERS[recorder]), as_json, out)
 
 
 @bench_app.command("sim")

@@ -75,6 +75,45 @@ def idm_record(
     }
 
 
+def sumo_record(
+    params: Mapping[str, float], leader_speed: np.ndarray, dt: float, seed: int
+) -> dict[str, np.ndarray]:
+    """SUMO's own IDM drives the ego in ``leader_replay`` behind ``leader_speed``, from the
+    same equilibrium gap as :func:`idm_record` (the benchmark's "recorded in leader_replay")."""
+    from service.sim.persona import record_persona
+
+    v0 = float(leader_speed[0])
+    s_eq = (params["s0"] + v0 * params["T"]) / np.sqrt(max(1 - (v0 / params["v0"]) ** 4, 1e-3))
+    sumo_params = {
+        "tau": params["T"],
+        "accel": params["a"],
+        "decel": params["b"],
+        "minGap": params["s0"],
+        "maxSpeed": params["v0"],
+        "delta": 4.0,
+    }
+    columns = record_persona(
+        "leader_replay",
+        model="IDM",
+        params=sumo_params,
+        duration=len(leader_speed) * dt,
+        seed=seed,
+        step_length=dt,
+        leader_profile=[float(v) for v in leader_speed],
+        ego={"depart_speed": v0, "gap": float(s_eq)},
+    )
+    n = len(leader_speed)
+    out = {
+        k: np.array([np.nan if x is None else x for x in columns[k][:n]], dtype=float)
+        for k in ("t", "speed", "gap", "leader_speed", "accel")
+    }
+    out["t"] = out["t"] - out["t"][0]
+    return out
+
+
+RECORDERS = {"numpy": idm_record, "sumo": sumo_record}
+
+
 RecordFn = Callable[[Mapping[str, float], np.ndarray, float, int], Mapping[str, Any]]
 
 
@@ -138,7 +177,7 @@ def run(
             progress(f"{name}: {out_alg[name]['median_spacing_rmspe']:.3f}")
     head = out_alg.get("gbirl", next(iter(out_alg.values())))
     return {
-        "recorder": "numpy" if record_fn is None else getattr(rec, "__name__", "custom"),
+        "recorder": next((k for k, f in RECORDERS.items() if f is rec), "custom"),
         "personas": PERSONAS,
         "duration_s": duration_s,
         "dt": dt,
