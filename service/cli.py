@@ -617,14 +617,20 @@ def bench_all(
     ),
     markdown: Annotated[Path | None, typer.Option(help="Regenerate this Markdown record.")] = None,
     ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    from_json: Annotated[
+        Path | None, typer.Option(help="Re-render a saved `bench all --json` result.")
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Every benchmark, each in its own process; optionally rewrite docs/benchmarks.md."""
     from service.bench import record
 
-    results = record.run_all(
-        out_dir, real_data=[str(p) for p in real_data or []], ray_address=ray_address
-    )
+    if from_json:
+        results = json.loads(from_json.read_text())
+    else:
+        results = record.run_all(
+            out_dir, real_data=[str(p) for p in real_data or []], ray_address=ray_address
+        )
     if markdown:
         markdown.write_text(record.markdown(results))
         err.print(f"wrote {markdown}")

@@ -44,12 +44,16 @@ def _bench(name: str, args: list[str], out_dir: Path) -> dict[str, Any]:
     started = time.monotonic()
     done = subprocess.run(command, capture_output=True, text=True)
     seconds = round(time.monotonic() - started, 1)
-    shown = " ".join(["persona", "bench", name, *args, "--json"])
+    # Paths of this machine stay out of the record: a file by its name, a folder as DIR.
+    public = [
+        Path(a).name if a.endswith(".csv") else "DIR" if a.startswith("/") else a for a in args
+    ]
+    shown = " ".join(["persona", "bench", name, *public, "--json"])
     if done.returncode != 0:
         return {"command": shown, "error": done.stderr[-3000:], "seconds": seconds}
     result = json.loads(done.stdout[done.stdout.index("{") :])
     out_dir.mkdir(parents=True, exist_ok=True)
-    suffix = "-" + Path(args[1]).stem if name == "realdata" else ""
+    suffix = {"realdata": "-" + Path(args[1]).stem, "jobs": "-" + args[1]}.get(name, "")
     (out_dir / f"{name}{suffix}.json").write_text(json.dumps(result, indent=2))
     return {"command": shown, "result": result, "seconds": seconds}
 
@@ -136,7 +140,7 @@ def markdown(results: dict[str, Any]) -> str:
                 [
                     ["RL iterations to converge", rl["iterations"], None],
                     ["final ‖x‖ from (1, 1) after 10 s", rl["final_state_norm"], "< 1e-2"],
-                    ["max |u|", rl["max_abs_u"], None],
+                    ["max \\|u\\|", rl["max_abs_u"], None],
                     ["IRL state RMSE (worst case)", irl["state_rmse"], "< 1e-2"],
                     ["IRL control RMSE (worst case)", irl["control_rmse"], "< 0.1"],
                 ],
@@ -149,9 +153,16 @@ def markdown(results: dict[str, Any]) -> str:
                 "(target ≥ 0.9); GBIRL target spacing RMSPE < 0.10.",
             ]
         elif name.startswith("realdata"):
-            lines += [f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}.", ""]
+            lines += [
+                f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "
+                f"{r.get('via', 'one process')}, wall time {r.get('wall_seconds')} s. GBIRL "
+                f"beats calibrated IDM on {_fmt(r.get('gbirl_beats_idm_calibrated_fraction'))} "
+                "of the episodes. Reference (`idm_reference.py`, same protocol): see "
+                "data/real/README.md.",
+                "",
+            ]
             lines += _algorithms(
-                r, ["median_spacing_rmspe", "median_speed_rmse", "seconds_per_episode"]
+                r, ["median_spacing_rmspe", "mean_spacing_rmspe", "median_speed_rmse", "collisions"]
             )
         elif name == "api":
             lines += [f"{r['concurrency']} concurrent clients, {r['server']}.", ""]

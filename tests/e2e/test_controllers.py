@@ -28,28 +28,28 @@ def trained(tmp_path_factory):  # type: ignore[no-untyped-def]
         tmp_path_factory.mktemp("ctl") / "data",
         env={"PERSONA_EXECUTOR": "local", "PERSONA_WORKERS": "2"},
     )
-    client = running.client()
-    drivers, demos, jobs = {}, {}, []
-    for name, params in PERSONAS.items():
-        driver = client.create_driver(name)
-        drivers[name] = driver.id
-        demos[name] = client.record_persona(
-            driver.id, model="IDM", params=params, duration_s=300, seed=1
-        ).id
-        for algorithm, config in (("idm", {}), ("gbirl", {})):
-            jobs.append(
-                client.create_job(
-                    {
-                        "kind": "train",
-                        "driver_id": driver.id,
-                        "demonstration_ids": [demos[name]],
-                        "algorithm": algorithm,
-                        "config": config,
-                    }
-                )
-            )
-    finished = [client.wait_job(j["id"], timeout=900) for j in jobs]
     try:
+        client = running.client()
+        drivers, demos, jobs = {}, {}, []
+        for name, params in PERSONAS.items():
+            driver = client.create_driver(name)
+            drivers[name] = driver.id
+            demos[name] = client.record_persona(
+                driver.id, model="IDM", params=params, duration_s=300, seed=1
+            ).id
+            for algorithm, config in (("idm", {}), ("gbirl", {})):
+                jobs.append(
+                    client.create_job(
+                        {
+                            "kind": "train",
+                            "driver_id": driver.id,
+                            "demonstration_ids": [demos[name]],
+                            "algorithm": algorithm,
+                            "config": config,
+                        }
+                    )
+                )
+        finished = [client.wait_job(j["id"], timeout=900) for j in jobs]
         yield running, client, drivers, demos, finished
     finally:
         running.stop()
