@@ -82,6 +82,20 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     return results
 
 
+# The figures of the data's README (tools/idm_reference.py, same protocol, numpy closed loop).
+REFERENCE = {"ring_road_tucson.csv": (0.222, 0.280), "openacc_zalazone.csv": (0.199, 0.280)}
+
+
+def _reference(data: str | None) -> str:
+    if data not in REFERENCE:
+        return ""
+    calibrated, default = REFERENCE[data]
+    return (
+        f" Reference script on the same data: calibrated IDM {calibrated}, default IDM "
+        f"{default} (median spacing RMSPE)."
+    )
+
+
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
@@ -121,7 +135,8 @@ def markdown(results: dict[str, Any]) -> str:
         "",
     ]
     for name, run in results["runs"].items():
-        lines += [f"## {name}", "", f"`{run['command']}` ({run['seconds']} s)", ""]
+        took = f"{run['seconds']} s" if run.get("seconds") is not None else "run on its own"
+        lines += [f"## {name}", "", f"`{run['command']}` ({took})", ""]
         if "error" in run:
             lines += ["Failed:", "", "```", run["error"].strip()[-1500:], "```", ""]
             continue
@@ -145,7 +160,8 @@ def markdown(results: dict[str, Any]) -> str:
                     ["IRL control RMSE (worst case)", irl["control_rmse"], "< 0.1"],
                 ],
             )
-        elif name == "personas":
+        elif name.startswith("personas"):
+            lines += [f"Recorder: {r.get('recorder')}.", ""]
             lines += _algorithms(r, ["median_spacing_rmspe", "seconds_per_driver"])
             lines += [
                 "",
@@ -157,8 +173,7 @@ def markdown(results: dict[str, Any]) -> str:
                 f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "
                 f"{r.get('via', 'one process')}, wall time {r.get('wall_seconds')} s. GBIRL "
                 f"beats calibrated IDM on {_fmt(r.get('gbirl_beats_idm_calibrated_fraction'))} "
-                "of the episodes. Reference (`idm_reference.py`, same protocol): see "
-                "data/real/README.md.",
+                "of the episodes." + _reference(r.get("data")),
                 "",
             ]
             lines += _algorithms(
