@@ -12,7 +12,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.domain.ownership import get_owned, page
+from service.domain.ownership import get_owned, list_owned
 from service.storage.models import Account, Artifact, Controller, Driver, new_id
 
 
@@ -103,13 +103,7 @@ def list_(
     offset: int = 0,
     limit: int = 100,
 ) -> tuple[list[Controller], int]:
-    query = select(Controller).where(Controller.account_id == account.id)
-    if driver_id:
-        from service.domain import drivers
-
-        drivers.get(db, account, driver_id)
-        query = query.where(Controller.driver_id == driver_id)
-    return page(db, query, Controller.created_at, offset=offset, limit=limit)
+    return list_owned(db, Controller, account, driver_id=driver_id, offset=offset, limit=limit)
 
 
 def activate(db: Session, account: Account, controller_id: str) -> Controller:

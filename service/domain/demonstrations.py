@@ -12,11 +12,10 @@ import io
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.domain import demo_format, drivers
-from service.domain.ownership import get_owned, page
+from service.domain.ownership import get_owned, list_owned
 from service.errors import InvalidDemonstration
 from service.storage.blobs import BlobStore
 from service.storage.models import Account, Demonstration, Driver, new_id
@@ -130,11 +129,7 @@ def list_(
     offset: int = 0,
     limit: int = 100,
 ) -> tuple[list[Demonstration], int]:
-    query = select(Demonstration).where(Demonstration.account_id == account.id)
-    if driver_id:
-        drivers.get(db, account, driver_id)
-        query = query.where(Demonstration.driver_id == driver_id)
-    return page(db, query, Demonstration.created_at, offset=offset, limit=limit)
+    return list_owned(db, Demonstration, account, driver_id=driver_id, offset=offset, limit=limit)
 
 
 def delete(db: Session, account: Account, demo_id: str) -> None:

@@ -27,3 +27,22 @@ def page(
     """One page of ``query`` in ``order`` and the total count of its rows."""
     count = db.scalar(select(func.count()).select_from(query.subquery())) or 0
     return list(db.scalars(query.order_by(*order).offset(offset).limit(limit))), count
+
+
+def list_owned(
+    db: Session,
+    model: Any,
+    account: Account,
+    *,
+    driver_id: str | None = None,
+    offset: int = 0,
+    limit: int = 100,
+) -> tuple[list[Any], int]:
+    """The account's objects of ``model`` (those of one of its drivers), oldest first."""
+    from service.storage.models import Driver
+
+    query = select(model).where(model.account_id == account.id)
+    if driver_id:
+        get_owned(db, Driver, account, driver_id, "driver")
+        query = query.where(model.driver_id == driver_id)
+    return page(db, query, model.created_at, offset=offset, limit=limit)
