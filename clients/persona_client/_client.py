@@ -225,6 +225,7 @@ class Client:
         if self._custom_transport:
             from httpx_ws import connect_ws
 
+            ws: Any
             with connect_ws(path, self._http) as ws:
                 yield SessionStream(ws.send_text, ws.receive_text)
             return
@@ -421,6 +422,7 @@ class AsyncClient:
     async def stream(self, session_id: str) -> AsyncIterator[AsyncSessionStream]:
         from httpx_ws import aconnect_ws
 
+        ws: Any
         async with aconnect_ws(f"/v1/sessions/{session_id}/stream", self._http) as ws:
             yield AsyncSessionStream(ws)
 

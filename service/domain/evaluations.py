@@ -78,7 +78,7 @@ def _rollout(
     if mode == "sumo":
         from service.sim.rollout import closed_loop_leader_replay
 
-        run = closed_loop_leader_replay(controller, leader, v0=v0, s0=s0, dt=dt)
+        run = closed_loop_leader_replay(controller, leader.tolist(), v0=v0, s0=s0, dt=dt)
         run = {k: run[k] for k in ("speed", "gap", "accel", "interventions")}
     else:
         from service.irl import closed_loop
@@ -137,11 +137,13 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     from service.sim import metrics
 
     with ctx.tx() as db:
-        rows = [db.get(Controller, c) for c in request["controller_ids"]]
-        demos = [db.get(Demonstration, d) for d in request["demonstration_ids"]]
-        if any(r is None for r in rows) or any(d is None for d in demos):
+        found_rows = [db.get(Controller, c) for c in request["controller_ids"]]
+        found_demos = [db.get(Demonstration, d) for d in request["demonstration_ids"]]
+        rows = [r for r in found_rows if r is not None]
+        demos = [d for d in found_demos if d is not None]
+        if len(rows) < len(found_rows) or len(demos) < len(found_demos):
             raise InvalidInput("a controller or demonstration was deleted before the evaluation")
-        driver_ids = {r.driver_id for r in rows} | {d.driver_id for d in demos}  # type: ignore[union-attr]
+        driver_ids = {r.driver_id for r in rows} | {d.driver_id for d in demos}
         driver_names = {
             d.id: d.name for d in db.scalars(select(Driver).where(Driver.id.in_(driver_ids)))
         }
@@ -151,9 +153,9 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 select(Artifact).where(
                     Artifact.job_id == row.job_id, Artifact.name == "history.json"
                 )
-            )  # type: ignore[union-attr]
+            )
             if artifact is not None:
-                histories[row.id] = artifact.sha256  # type: ignore[union-attr]
+                histories[row.id] = artifact.sha256
     loaded = {r.id: Artifact_.from_bytes(ctx.blobs.get(r.sha256)) for r in rows}  # type: ignore[union-attr]
     labels = {r.id: _label(r, driver_names) for r in rows}  # type: ignore[arg-type, union-attr]
     split = request["split"]

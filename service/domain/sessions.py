@@ -118,7 +118,7 @@ class SessionPool:
             account_id=account_id,
             scenario=scenario,
             seed=seed if seed is not None else getattr(info, "seed", None),
-            step_length=step_length or getattr(info, "step_length", 0.1),
+            step_length=float(step_length or info.step_length),
             driver_id=driver_id,
             handle=handle,
             controller_id=controller_id,
@@ -139,7 +139,7 @@ class SessionPool:
             raise NotFound(f"session {session_id} not found")
         return session
 
-    def list(self, account_id: str) -> list[LiveSession]:
+    def of_account(self, account_id: str) -> list[LiveSession]:
         return [s for s in list(self._sessions.values()) if s.account_id == account_id]
 
     def close(self, account_id: str, session_id: str) -> None:

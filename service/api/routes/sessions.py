@@ -54,7 +54,9 @@ def create_session(
 
 @router.get("")
 def list_sessions(account: AccountDep, services: ServicesDep) -> SessionsPublic:
-    data = [SessionPublic.model_validate(s.public()) for s in services.sessions.list(account.id)]
+    data = [
+        SessionPublic.model_validate(s.public()) for s in services.sessions.of_account(account.id)
+    ]
     return SessionsPublic(data=data, count=len(data))
 
 
@@ -224,9 +226,9 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict
     finally:
         stop.set()
         if receiver.done():
-            exc = receiver.exception()
-            if isinstance(exc, WebSocketDisconnect):
-                raise exc
+            error = receiver.exception()
+            if isinstance(error, WebSocketDisconnect):
+                raise error
         else:
             receiver.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
