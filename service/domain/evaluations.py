@@ -112,7 +112,9 @@ def personalisation(
     by_algorithm: dict[str, dict[str, int]] = defaultdict(dict)
     for i, c in enumerate(controllers):
         by_algorithm[controller_algorithm[c]].setdefault(controller_driver[c], i)
-    for rows in by_algorithm.values():
+    win_rates: dict[str, float | None] = {}
+    for algorithm, rows in by_algorithm.items():
+        algorithm_wins = algorithm_pairs = 0
         for a, row_a in rows.items():
             if a not in drivers:
                 continue
@@ -120,14 +122,18 @@ def personalisation(
             for b, row_b in rows.items():
                 if b == a or np.isnan(matrix[row_a, col]) or np.isnan(matrix[row_b, col]):
                     continue
-                pairs += 1
-                wins += int(matrix[row_a, col] < matrix[row_b, col])
+                algorithm_pairs += 1
+                algorithm_wins += int(matrix[row_a, col] < matrix[row_b, col])
+        pairs += algorithm_pairs
+        wins += algorithm_wins
+        win_rates[algorithm] = algorithm_wins / algorithm_pairs if algorithm_pairs else None
     return {
         "controllers": controllers,
         "drivers": drivers,
         "spacing_rmspe": matrix.tolist(),
         "pairs": pairs,
         "own_controller_win_rate": wins / pairs if pairs else None,
+        "own_controller_win_rate_by_algorithm": win_rates,
     }
 
 

@@ -46,6 +46,7 @@ def test_personalisation_counts_own_wins_per_algorithm() -> None:
     assert result["pairs"] == 4
     # gbirl wins both pairs; idm wins on A's data (0.10 < 0.12), loses on B's (0.11 > 0.09).
     assert result["own_controller_win_rate"] == pytest.approx(3 / 4)
+    assert result["own_controller_win_rate_by_algorithm"] == {"gbirl": 1.0, "idm": 0.5}
     assert np.asarray(result["spacing_rmspe"]).shape == (4, 2)
 
 
