@@ -89,14 +89,7 @@ class Client:
 
     def _send(self, op: ops.Op) -> Any:
         try:
-            response = self._http.request(
-                op.method,
-                op.path,
-                json=op.json,
-                params=op.params or None,
-                content=op.content,
-                headers=op.headers or None,
-            )
+            response = self._http.request(**op.request_kwargs())
         except httpx.TransportError as exc:
             raise TransportError(f"{op.method} {self.base_url}{op.path}: {exc}") from exc
         return _answer(op, response)
@@ -315,14 +308,7 @@ class AsyncClient:
 
     async def _send(self, op: ops.Op) -> Any:
         try:
-            response = await self._http.request(
-                op.method,
-                op.path,
-                json=op.json,
-                params=op.params or None,
-                content=op.content,
-                headers=op.headers or None,
-            )
+            response = await self._http.request(**op.request_kwargs())
         except httpx.TransportError as exc:
             raise TransportError(f"{op.method} {self.base_url}{op.path}: {exc}") from exc
         return _answer(op, response)

@@ -33,6 +33,17 @@ class Op:
     def read(self, body: Any) -> Any:
         return self.parse(body) if self.parse else body
 
+    def request_kwargs(self) -> dict[str, Any]:
+        """The arguments of ``httpx.Client.request`` (and its async twin) for this call."""
+        return {
+            "method": self.method,
+            "url": self.path,
+            "json": self.json,
+            "params": self.params or None,
+            "content": self.content,
+            "headers": self.headers or None,
+        }
+
 
 def _clean(params: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in params.items() if v is not None}
