@@ -1,5 +1,6 @@
 """End to end through a real service (subprocess, local executor): a driver, a demonstration,
-a trained controller, then POST /v1/runs on ring_road -> metrics and a downloadable FCD."""
+a trained controller, then POST /v1/runs on ring_road -> metrics, a downloadable FCD and the
+run's plots."""
 
 from __future__ import annotations
 
@@ -82,9 +83,18 @@ def test_run_on_ring_road_end_to_end(service: Service) -> None:
     root = ET.fromstring(fcd.content)
     assert root.tag == "fcd-export" and len(root.findall("timestep")) >= 590
     listed = client.get(f"/v1/jobs/{job['id']}/artifacts").json()
-    assert {a["name"] for a in listed["data"]} == {"fcd.xml", "metrics.json"}
+    plots = {"space_time.png", "distributions.png"}
+    assert {a["name"] for a in listed["data"]} == {"fcd.xml", "metrics.json", *plots}
+    assert {a["media_type"] for a in listed["data"] if a["name"] in plots} == {"image/png"}
     doc = client.get(result["metrics_json"]).json()
     assert len(doc["vehicles"]) == 5
+    # The plots: listed in the result by name, downloadable PNGs.
+    assert set(result["plots"]) == plots
+    for url in result["plots"].values():
+        image = client.get(url)
+        assert image.status_code == 200, image.text
+        assert image.headers["content-type"].startswith("image/png")
+        assert image.content.startswith(b"\x89PNG\r\n\x1a\n") and len(image.content) > 5000
 
     # A train job is not a run; listing only shows runs.
     train_jobs = client.get("/v1/jobs", params={"kind": "train"}).json()["data"]
