@@ -16,6 +16,7 @@ them with torch; a deployed controller evaluates them with numpy alone).
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -404,26 +405,57 @@ def argmin_u(
     return xp.minimum(xp.maximum(best_v, lo_a), hi_a)
 
 
-TRANSFORMS = ("identity", "car_inv_gap")
+TRANSFORMS = ("identity", "car_inv_gap", "car_idm_intent")
+IDM_INTENT_KEYS = ("v0", "T", "s0", "a", "b", "max_decel")
 
 
-def state_transform(name: str, x: Any) -> Any:
+def idm_intent(s: Any, v: Any, vl: Any, p: dict[str, float]) -> Any:
+    """IDM's acceleration (numpy or torch), clipped to [-max_decel, a] as the baseline does."""
+    v0, T, s0, a, b = p["v0"], p["T"], p["s0"], p["a"], p["b"]
+    if _is_torch(s):
+        import torch
+
+        sstar = s0 + torch.clamp(v * T + v * (v - vl) / (2 * math.sqrt(a * b)), min=0.0)
+        acc = a * (1 - (v / v0) ** 4 - (sstar / torch.clamp(s, min=0.1)) ** 2)
+        return torch.clamp(acc, min=-p["max_decel"], max=a)
+    sstar = s0 + np.maximum(0.0, v * T + v * (v - vl) / (2 * math.sqrt(a * b)))
+    acc = a * (1 - (v / v0) ** 4 - (sstar / np.maximum(s, 0.1)) ** 2)
+    return np.clip(acc, -p["max_decel"], a)
+
+
+def state_transform(name: str, x: Any, params: dict[str, float] | None = None) -> Any:
     """Feature map applied before standardizing.
 
     "car_inv_gap" maps car states (gap, speed, leader_speed, prev_accel) to
     (gap, 1/gap, speed, leader_speed - speed, prev_accel): with 1/gap in the basis the
     argmin policy can brake ever harder as the gap closes (the nonlinearity IDM gets from its
     (s*/s)^2 term), which a policy linear in the raw gap cannot.
+
+    "car_idm_intent" maps them to (a_IDM(x), speed, leader_speed - speed, prev_accel): with
+    IDM's acceleration for the given parameters as a coordinate, the argmin policy of a quadratic
+    Q can be IDM itself, IDM smoothed by the driver's jerk aversion, or IDM bent by speed and
+    relative-speed terms -- a policy class that contains the calibrated baseline instead of
+    competing with it from a near-affine one. The gap enters only through a_IDM: with gap or
+    1/gap monomials next to it the projected value iteration diverged on real ring-road data
+    (next-state gap monomials leave the patterns' range where IDM is steep).
     """
     if name == "identity":
         return x
+    s, v, vl, ap = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+    torch_in = _is_torch(x)
+    if torch_in:
+        import torch
     if name == "car_inv_gap":
-        s, v, vl, ap = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-        if _is_torch(x):
-            import torch
-
+        if torch_in:
             return torch.stack([s, 1.0 / torch.clamp(s, min=1.5), v, vl - v, ap], dim=-1)
         return np.stack([s, 1.0 / np.maximum(s, 1.5), v, vl - v, ap], axis=-1)
+    if name == "car_idm_intent":
+        if not params or set(IDM_INTENT_KEYS) - set(params):
+            raise ValueError(f"car_idm_intent needs parameters {IDM_INTENT_KEYS}")
+        a = idm_intent(s, v, vl, params)
+        if torch_in:
+            return torch.stack([a, v, vl - v, ap], dim=-1)
+        return np.stack([a, v, vl - v, ap], axis=-1)
     raise ValueError(f"unknown state transform {name!r}; expected one of {TRANSFORMS}")
 
 
@@ -440,14 +472,18 @@ class Standardizer:
     x_scale: np.ndarray
     u_scale: np.ndarray
     transform: str = "identity"
+    transform_params: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "x_mean": [float(a) for a in self.x_mean],
             "x_scale": [float(a) for a in self.x_scale],
             "u_scale": [float(a) for a in self.u_scale],
             "transform": self.transform,
         }
+        if self.transform_params:
+            out["transform_params"] = {k: float(v) for k, v in self.transform_params.items()}
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Standardizer:
@@ -459,6 +495,7 @@ class Standardizer:
             np.asarray(d["x_scale"], float),
             np.asarray(d["u_scale"], float),
             tr,
+            {str(k): float(v) for k, v in d.get("transform_params", {}).items()},
         )
 
     @classmethod
@@ -466,12 +503,20 @@ class Standardizer:
         return cls(np.zeros(n_x), np.ones(n_x), np.ones(n_u))
 
     @classmethod
-    def fit(cls, x: np.ndarray, u_scale: np.ndarray, transform: str = "identity") -> Standardizer:
-        f = np.asarray(state_transform(transform, x))
-        return cls(f.mean(0), f.std(0) + 0.05 * np.abs(f).mean(0) + 1e-3, u_scale, transform)
+    def fit(
+        cls,
+        x: np.ndarray,
+        u_scale: np.ndarray,
+        transform: str = "identity",
+        transform_params: dict[str, float] | None = None,
+    ) -> Standardizer:
+        params = dict(transform_params or {})
+        f = np.asarray(state_transform(transform, x, params))
+        scale = f.std(0) + 0.05 * np.abs(f).mean(0) + 1e-3
+        return cls(f.mean(0), scale, u_scale, transform, params)
 
     def z(self, x: Any) -> Any:
-        f = state_transform(self.transform, x)
+        f = state_transform(self.transform, x, self.transform_params)
         if _is_torch(f):
             import torch
 

@@ -80,6 +80,14 @@ class GBIRLConfig(_Base):
         le=1,
         description="Share of pattern controls drawn uniformly in the limits.",
     )
+    intent: Literal["none", "idm"] = Field(
+        default="none",
+        description=(
+            "Intended acceleration in the reward's comfort term: 'none' penalises u^2, 'idm' "
+            "penalises (u - a_IDM(x))^2 with IDM calibrated first on the same episodes, and "
+            "adds a_IDM(x) as a basis coordinate."
+        ),
+    )
     gap_form: Literal["linear", "ratio"] = Field(
         default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )
@@ -163,13 +171,26 @@ class GBIRLConfig(_Base):
 class IDMConfig(_Base):
     """IDM calibrated per driver on closed-loop spacing (cross-entropy search)."""
 
-    iterations: int = Field(default=40, ge=1, le=1000, description="Cross-entropy iterations.")
-    population: int = Field(default=256, ge=8, le=10_000, description="Candidates per iteration.")
+    iterations: int = Field(default=25, ge=1, le=1000, description="Cross-entropy iterations.")
+    population: int = Field(default=192, ge=8, le=10_000, description="Candidates per iteration.")
     elite: int = Field(
         default=20, ge=2, le=1000, description="Elite candidates kept per iteration."
     )
+    restarts: int = Field(
+        default=2,
+        ge=0,
+        le=20,
+        description=(
+            "Extra closed-loop runs in the calibration objective, restarted from the observed "
+            "state at 1/(restarts+1), 2/(restarts+1), ... of each episode (0: the reference "
+            "protocol's single run from the start)."
+        ),
+    )
+    restart_min_s: float = Field(
+        default=60.0, ge=0, description="A restart is used only if this many seconds remain."
+    )
     search_restarts: int = Field(
-        default=2, ge=1, le=20, description="Independent searches; the best calibration fit wins."
+        default=1, ge=1, le=20, description="Independent searches; the best calibration fit wins."
     )
 
     @model_validator(mode="after")

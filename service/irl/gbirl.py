@@ -37,6 +37,10 @@ from .rewards import CarTrackingReward, Reward
 # Weak prior (mean, std) on the references; typical human values (Treiber & Kesting).
 PRIOR = {"s0": (2.0, 2.0), "T": (1.4, 0.8)}
 CAR_FEATURES_INV = ("gap", "inv_gap", "speed", "rel_speed", "prev_accel")
+CAR_FEATURES_INTENT = ("idm_accel", "speed", "rel_speed", "prev_accel")
+# Weights of the learned terms that leave the intent alone: the screening always tries the
+# intended policy itself, so the selection can only improve on the calibrated intent.
+PURE_INTENT = {"w_gap": 1e-5, "w_dv": 1e-4, "w_v": 1e-6, "w_jerk": 1e-3}
 
 
 @dataclass
@@ -309,6 +313,21 @@ def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Te
     return reward.raw_from_values(vals)
 
 
+def _fit_intent(
+    episodes: Sequence[Episode], cfg: GBIRLConfig, notify: _Throttle
+) -> dict[str, float]:
+    """IDM parameters of the intended acceleration: the calibrated baseline's own search."""
+    from .baselines.idm import fit_idm
+    from .config import IDMConfig
+
+    notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
+    res = fit_idm(
+        episodes, IDMConfig(seed=cfg.seed, max_accel=cfg.max_accel, max_decel=cfg.max_decel)
+    )
+    par = {k: float(v["value"]) for k, v in res.controller.parameters.items()}
+    return {**par, "max_decel": float(cfg.max_decel)}
+
+
 def fit_gbirl(
     episodes: Sequence[Episode],
     cfg: GBIRLConfig | None = None,
@@ -342,11 +361,21 @@ def _fit_gbirl(
     plan_dt = cfg.plan_dt or dt
     X, U = expert_arrays(episodes)
     vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
+    intent = _fit_intent(episodes, cfg, notify) if cfg.intent == "idm" else None
     reward = reward or CarTrackingReward(
-        gap_form=cfg.gap_form, v_free_default=1.3 * vmax, free_speed=cfg.free_speed_term
+        gap_form=cfg.gap_form,
+        v_free_default=1.3 * vmax,
+        free_speed=cfg.free_speed_term,
+        intent=intent,
     )
 
-    feat_names = CAR_STATES if cfg.state_features == "raw" else CAR_FEATURES_INV
+    feat_names: tuple[str, ...]
+    if intent is not None:
+        feat_names, transform = CAR_FEATURES_INTENT, "car_idm_intent"
+    elif cfg.state_features == "raw":
+        feat_names, transform = CAR_STATES, "identity"
+    else:
+        feat_names, transform = CAR_FEATURES_INV, "car_inv_gap"
     spec = BasisSpec(
         n_x=len(feat_names),
         n_u=1,
@@ -357,9 +386,7 @@ def _fit_gbirl(
         control_names=("accel",),
     )
     tables = spec.tables()
-    std = Standardizer.fit(
-        X, np.array([1.0]), "identity" if cfg.state_features == "raw" else "car_inv_gap"
-    )
+    std = Standardizer.fit(X, np.array([1.0]), transform, intent)
     xp, up = sample_patterns(
         X,
         U,
@@ -459,7 +486,13 @@ def _fit_gbirl(
     cands: list[tuple[torch.Tensor, torch.Tensor]] = []
     history: dict[str, list[Any]] = {"loss": [], "theta": [], "W": [], "screen": []}
     for i in range(cfg.restarts):
-        raw0 = reward.raw_from_values() if i == 0 else _draw_raw(reward, rng, vmax)
+        if i == 0:
+            raw0 = reward.raw_from_values()
+        elif i == 1 and intent is not None:
+            names = {p.name for p in reward.params}
+            raw0 = reward.raw_from_values({k: v for k, v in PURE_INTENT.items() if k in names})
+        else:
+            raw0 = _draw_raw(reward, rng, vmax)
         res = vi.solve(
             cost(raw0), iterations=cfg.inner_iterations, tol=cfg.inner_tol, relative_tol=True
         )
@@ -548,7 +581,11 @@ def _fit_gbirl(
             "basis": spec.to_dict(),
             "standardization": std.to_dict(),
             "dynamics": dyn.to_dict(),
-            "reward": {"kind": "car_tracking", "gap_form": getattr(reward, "gap_form", "")},
+            "reward": {
+                "kind": "car_tracking",
+                "gap_form": getattr(reward, "gap_form", ""),
+                "intent": intent,
+            },
             "gamma": cfg.gamma,
             "plan_dt": plan_dt,
             "free_road": free,

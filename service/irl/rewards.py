@@ -18,7 +18,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from .basis import idm_intent
+
 DTYPE = torch.float64
+INTENT_UNITS = {"v0": "m/s", "T": "s", "s0": "m", "a": "m/s^2", "b": "m/s^2", "max_decel": "m/s^2"}
 
 
 def softplus(x: torch.Tensor) -> torch.Tensor:
@@ -102,12 +105,20 @@ class CarTrackingReward(Reward):
     """
 
     def __init__(
-        self, gap_form: str = "linear", v_free_default: float = 20.0, free_speed: bool = True
+        self,
+        gap_form: str = "linear",
+        v_free_default: float = 20.0,
+        free_speed: bool = True,
+        intent: dict[str, float] | None = None,
     ) -> None:
         if gap_form not in ("linear", "ratio"):
             raise ValueError("gap_form must be 'linear' or 'ratio'")
         self.gap_form = gap_form
         self.free_speed = free_speed
+        # With an intent the comfort term is (u - a_intent(x))^2 instead of u^2: the driver
+        # means to accelerate as IDM with these parameters would, and the learned terms say
+        # how they trade that against smoothness, speed matching and their own gap reference.
+        self.intent = dict(intent) if intent else None
         self.params = (
             ParamSpec("s0", "m", "softplus", 2.0, "standstill gap"),
             ParamSpec("T", "s", "softplus", 1.2, "desired time headway"),
@@ -118,6 +129,14 @@ class CarTrackingReward(Reward):
             ParamSpec("w_jerk", "1", "exp", 1.0, "weight of the acceleration change per step"),
         )
         self.fixed = {"w_accel": {"value": 1.0, "unit": "1", "fixed": True}}
+        if self.intent:
+            self.fixed = {
+                **self.fixed,
+                **{
+                    f"intent_{k}": {"value": float(v), "unit": INTENT_UNITS[k], "fixed": True}
+                    for k, v in self.intent.items()
+                },
+            }
         if not free_speed:
             # Without a free-speed term nothing pulls a follower towards a set speed while it
             # is queued behind a slow or stopped leader (the term acts like a constant force
@@ -138,7 +157,10 @@ class CarTrackingReward(Reward):
             eg = s - sdes
         else:
             eg = sdes * (sdes / torch.clamp(s, min=0.5) - 1.0)
-        return wg * eg**2 + wdv * (vl - v) ** 2 + wv * (v - vf) ** 2 + a**2 + wj * (a - ap) ** 2
+        comfort = a if self.intent is None else a - idm_intent(s, v, vl, self.intent)
+        return (
+            wg * eg**2 + wdv * (vl - v) ** 2 + wv * (v - vf) ** 2 + comfort**2 + wj * (a - ap) ** 2
+        )
 
 
 class CarRegulationCost(Reward):

@@ -1,10 +1,11 @@
 """IDM baselines: calibrated per driver on closed-loop spacing, and textbook defaults.
 
-The calibration is the reference protocol's cross-entropy search (same bounds, same spacing
-RMSPE from the start of the calibration data, same Euler closed loop) with a larger budget and
-independent restarts, keeping the best calibration fit -- so it is never weaker than the
-reference script on the same episodes. Several episodes of one driver are fitted jointly
-(mean RMSPE).
+The calibration is the reference protocol's cross-entropy search: same bounds, same spacing
+RMSPE from the start of the calibration data, same Euler closed loop, same budget (25
+iterations of 192 candidates, 20 elite) and the same estimate (the best of the final
+population). A larger budget with elitism was tried and validated worse (docs/irl.md).
+Independent restarts (``search_restarts``) keep the best calibration fit. Several episodes of
+one driver are fitted jointly (mean RMSPE).
 """
 
 from __future__ import annotations
@@ -35,21 +36,43 @@ def _population_policy(p: np.ndarray, max_decel: float):  # type: ignore[no-unty
 
 
 def idm_spacing_errors(
-    p: np.ndarray, episodes: Sequence[Episode], max_accel: float, max_decel: float
+    p: np.ndarray,
+    episodes: Sequence[Episode],
+    max_accel: float,
+    max_decel: float,
+    restarts: int = 0,
+    restart_min_s: float = 60.0,
 ) -> np.ndarray:
+    """Mean closed-loop spacing RMSPE per candidate row of ``p``.
+
+    Each episode is simulated from its start and, with ``restarts`` > 0, again from the observed
+    state at 1/(restarts+1), 2/(restarts+1), ... of it when at least ``restart_min_s`` remain: the
+    evaluation protocol restarts from an observed state too, and a fit that only matches one
+    long run from the start can drift and catch up instead of following.
+    """
     err = np.zeros(len(p))
+    runs = 0
     for ep in episodes:
-        sim = simulate(
-            _population_policy(p, max_decel),
-            ep.leader_speed,
-            v0=np.full(len(p), ep.speed[0]),
-            s0=ep.gap[0],
-            dt=ep.dt,
-            max_accel=max_accel,
-            max_decel=max_decel,
-        )["gap"]
-        err += np.sqrt(((sim - ep.gap) ** 2).sum(1) / (ep.gap**2).sum())
-    return err / len(episodes)
+        n = len(ep)
+        starts = [0] + [
+            q
+            for q in (n * j // (restarts + 1) for j in range(1, restarts + 1))
+            if (n - q) * ep.dt >= restart_min_s
+        ]
+        for q in starts:
+            obs = ep.gap[q:]
+            sim = simulate(
+                _population_policy(p, max_decel),
+                ep.leader_speed[q:],
+                v0=np.full(len(p), ep.speed[q]),
+                s0=ep.gap[q],
+                dt=ep.dt,
+                max_accel=max_accel,
+                max_decel=max_decel,
+            )["gap"]
+            err += np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+            runs += 1
+    return err / max(runs, 1)
 
 
 def _controller(
@@ -82,20 +105,24 @@ def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=
         mu, sd = (LO + HI) / 2, (HI - LO) / 3
         for it in range(cfg.iterations):
             p = np.clip(mu + sd * rng.standard_normal((cfg.population, 5)), LO, HI)
-            if best_p is not None:
-                p[0] = best_p  # elitism across iterations and restarts: never lose the best
-            err = idm_spacing_errors(p, episodes, cfg.max_accel, cfg.max_decel)
+            err = idm_spacing_errors(
+                p, episodes, cfg.max_accel, cfg.max_decel, cfg.restarts, cfg.restart_min_s
+            )
             err = np.where(np.isfinite(err), err, np.inf)
             elite = p[np.argsort(err)[: cfg.elite]]
             mu, sd = elite.mean(0), elite.std(0) + 1e-3
-            k = int(np.argmin(err))
-            if err[k] < best_e:
-                best_e, best_p = float(err[k]), p[k].copy()
-            hist.append(best_e)
+            hist.append(float(err.min()))
             if progress is not None and it % 5 == 0:
                 progress(
-                    ProgressEvent("calibrate", (r * cfg.iterations + it + 1) / total, it, best_e)
+                    ProgressEvent("calibrate", (r * cfg.iterations + it + 1) / total, it, hist[-1])
                 )
+        # The estimate is the best of the *final* population, as the reference protocol picks
+        # it -- not the best point ever drawn. Measured over seeds on both real data sets, the
+        # best-ever point (and a longer search) fits the calibration part better but validates
+        # worse: it lands in sharp minima the shrinking population has already moved away from.
+        k = int(np.argmin(err))
+        if err[k] < best_e:
+            best_e, best_p = float(err[k]), p[k].copy()
     assert best_p is not None
     par = dict(zip(NAMES, map(float, best_p), strict=True))
     ctrl = _controller("idm", par, cfg)
