@@ -39,7 +39,15 @@ class GBIRLConfig(_Base):
     warm_iterations: int = Field(
         default=60, ge=1, le=5000, description="Cap on value iterations after a warm start."
     )
-    gamma: float = Field(default=0.95, gt=0, lt=1, description="Discount per planning step.")
+    gamma: float | None = Field(
+        default=None,
+        gt=0,
+        lt=1,
+        description=(
+            "Discount per planning step (default: 0.8 with intent='idm', whose projected value "
+            "iteration diverged at 0.95 on real episodes; else 0.95)."
+        ),
+    )
     ridge: float = Field(
         default=1e-7, ge=0, description="Ridge on the least-squares weight update."
     )
@@ -81,7 +89,7 @@ class GBIRLConfig(_Base):
         description="Share of pattern controls drawn uniformly in the limits.",
     )
     intent: Literal["none", "idm"] = Field(
-        default="none",
+        default="idm",
         description=(
             "Intended acceleration in the reward's comfort term: 'none' penalises u^2, 'idm' "
             "penalises (u - a_IDM(x))^2 with IDM calibrated first on the same episodes, and "

@@ -361,7 +361,9 @@ def _fit_gbirl(
     plan_dt = cfg.plan_dt or dt
     X, U = expert_arrays(episodes)
     vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
-    intent = _fit_intent(episodes, cfg, notify) if cfg.intent == "idm" else None
+    # The intent belongs to the built-in tracking reward; a caller's own reward keeps its form.
+    intent = _fit_intent(episodes, cfg, notify) if cfg.intent == "idm" and reward is None else None
+    gamma = cfg.gamma if cfg.gamma is not None else (0.8 if intent is not None else 0.95)
     reward = reward or CarTrackingReward(
         gap_form=cfg.gap_form,
         v_free_default=1.3 * vmax,
@@ -434,7 +436,7 @@ def _fit_gbirl(
         xn,
         u_lo=np.array([box[0]]),
         u_hi=np.array([box[1]]),
-        gamma=cfg.gamma,
+        gamma=gamma,
         ridge=cfg.ridge,
     )
     xp_t = torch.as_tensor(xp, dtype=DTYPE)
@@ -586,7 +588,7 @@ def _fit_gbirl(
                 "gap_form": getattr(reward, "gap_form", ""),
                 "intent": intent,
             },
-            "gamma": cfg.gamma,
+            "gamma": gamma,
             "plan_dt": plan_dt,
             "free_road": free,
             "policy_box": {"min_accel": box[0], "max_accel": box[1]},
