@@ -179,6 +179,27 @@ def markdown(results: dict[str, Any]) -> str:
             lines += _algorithms(
                 r, ["median_spacing_rmspe", "mean_spacing_rmspe", "median_speed_rmse", "collisions"]
             )
+            ref = r.get("reference_protocol")
+            if ref:
+                lines += [
+                    "",
+                    "The reference protocol computed in the same run on the same episodes "
+                    f"(its own search and Euler loop): calibrated IDM "
+                    f"{_fmt(ref['idm_calibrated_median_spacing_rmspe'])}, default IDM "
+                    f"{_fmt(ref['idm_default_median_spacing_rmspe'])}; Persona's calibrated IDM "
+                    "at least as good: "
+                    f"{'yes' if r.get('idm_calibrated_at_least_reference') else 'no'}.",
+                ]
+            cross = r.get("cross_episode")
+            if cross:
+                lines += [
+                    "",
+                    f"Cross-episode protocol ({cross.get('folds')} folds: fit on a driver's other "
+                    "runs, score a whole run of the same driver):",
+                    "",
+                ]
+                keys = ["median_spacing_rmspe", "median_speed_rmse", "episodes"]
+                lines += _algorithms(cross, keys)
         elif name == "api":
             lines += [f"{r['concurrency']} concurrent clients, {r['server']}.", ""]
             lines += _table(

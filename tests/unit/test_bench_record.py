@@ -40,6 +40,15 @@ def test_markdown_renders_each_benchmark() -> None:
                     "episodes": 19,
                     "closed_loop": "numpy",
                     "algorithms": {"gbirl": {"median_spacing_rmspe": 0.2}},
+                    "reference_protocol": {
+                        "idm_calibrated_median_spacing_rmspe": 0.222,
+                        "idm_default_median_spacing_rmspe": 0.28,
+                    },
+                    "idm_calibrated_at_least_reference": True,
+                    "cross_episode": {
+                        "folds": 3,
+                        "algorithms": {"idm_calibrated": {"median_spacing_rmspe": 0.25}},
+                    },
                 },
             },
             "api": {
@@ -82,3 +91,5 @@ def test_markdown_renders_each_benchmark() -> None:
     ):
         assert heading in text
     assert "| gbirl | 0.2 |" in text and "boom" in text and "114" in text
+    assert "calibrated IDM 0.222" in text and "at least as good: yes" in text
+    assert "Cross-episode protocol (3 folds" in text and "| idm_calibrated | 0.25 |" in text
