@@ -33,6 +33,10 @@ def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ign
     calibrated = result["algorithms"]["idm_calibrated"]["median_spacing_rmspe"]
     default = result["algorithms"]["idm_default"]["median_spacing_rmspe"]
     assert calibrated < 0.05 and calibrated < default
+    # The reference protocol runs beside it on the same episodes (numpy, its own search).
+    reference = result["reference_protocol"]
+    assert reference["idm_calibrated_median_spacing_rmspe"] < 0.05
+    assert isinstance(result["idm_calibrated_at_least_reference"], bool)
     cross = result["cross_episode"]
     assert cross["folds"] == 4  # two drivers, each run held out once
     assert cross["algorithms"]["idm_calibrated"]["episodes"] == 4
