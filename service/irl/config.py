@@ -161,6 +161,15 @@ class GBIRLConfig(_Base):
         description="Weight of a weak prior pulling s0 to 2 m and T to 1.4 s (in the loss and the "
         "selection); decides the references when the data span too few speeds to identify them.",
     )
+    selection_restarts: int = Field(
+        default=0,
+        ge=0,
+        le=20,
+        description=(
+            "Extra restarts from observed states in the selection score, at the points the "
+            "IDM baseline's objective uses (1/(n+1), 2/(n+1), ... with at least 60 s left)."
+        ),
+    )
     tail_fraction: float = Field(
         default=0.3,
         ge=0,

@@ -164,6 +164,13 @@ def safety_cap(
     return np.where(gap < min_gap, np.minimum(capped, -closing / 0.5), capped)
 
 
+def restart_points(n: int, dt: float, restarts: int, min_s: float) -> list[int]:
+    """Start indices of the closed-loop runs of a calibration objective: 0, then the observed
+    states at 1/(restarts+1), 2/(restarts+1), ... of the n samples that leave ``min_s`` seconds."""
+    inner = (n * j // (restarts + 1) for j in range(1, restarts + 1))
+    return [0] + [q for q in inner if (n - q) * dt >= min_s]
+
+
 def spacing_rmspe(sim_gap: Any, obs_gap: Any) -> float:
     """sqrt(sum (s_sim - s_obs)^2 / sum s_obs^2): the calibration literature's spacing error."""
     s, o = np.asarray(sim_gap, float), np.asarray(obs_gap, float)

@@ -31,7 +31,7 @@ from .artifact import Controller
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .config import GBIRLConfig
 from .dynamics import CAR_STATES, make_car_dynamics
-from .episode import Episode, safety_cap, simulate, spacing_rmspe
+from .episode import Episode, restart_points, safety_cap, simulate, spacing_rmspe
 from .rewards import CarTrackingReward, Reward
 
 # Weak prior (mean, std) on the references; typical human values (Treiber & Kesting).
@@ -239,45 +239,41 @@ def calibration_score(
     box: tuple[float, float] | None = None,
     safety: dict[str, float] | None = None,
 ) -> np.ndarray:
-    """Mean full-length closed-loop spacing RMSPE from each episode's start, per candidate."""
+    """Mean closed-loop spacing RMSPE per candidate over runs from observed states.
+
+    Each episode is run from its start and restarted from the observed state at
+    1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
+    it prefers candidates that recover from a fresh start over ones that only fit the single
+    long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
+    """
     b_lo, b_hi = box or (-cfg.max_decel, cfg.max_accel)
     Ws = np.atleast_2d(Ws)
     tot = np.zeros(len(Ws))
+    runs = 0
+    pol = qpolicy_batch(tables, std, Ws, b_hi, -b_lo, safety)
     with np.errstate(all="ignore"):
         for ep in episodes:
-            pol = qpolicy_batch(tables, std, Ws, b_hi, -b_lo, safety)
-            sim = simulate(
-                pol,
-                ep.leader_speed,
-                v0=np.full(len(Ws), ep.speed[0]),
-                s0=ep.gap[0],
-                dt=ep.dt,
-                a0=ep.prev_accel()[0],
-                max_accel=cfg.max_accel,
-                max_decel=cfg.max_decel,
-            )["gap"]
-            err = np.sqrt(((sim - ep.gap) ** 2).sum(1) / (ep.gap**2).sum())
-            tot += np.where(np.isfinite(err), err, 1e3)
+            starts = set(restart_points(len(ep), ep.dt, cfg.selection_restarts, 60.0))
             m = int((1 - cfg.tail_fraction) * len(ep))
             if cfg.tail_fraction > 0 and len(ep) - m > 10:
-                # Rehearse the evaluation protocol inside the calibration data: restart from
-                # the observed state near the end. Prefers candidates that recover from a
-                # fresh start over ones that only fit the single long run.
-                pa = ep.prev_accel()
+                starts.add(m)
+            pa = ep.prev_accel()
+            for q in sorted(starts):
                 sim = simulate(
                     pol,
-                    ep.leader_speed[m:],
-                    v0=np.full(len(Ws), ep.speed[m]),
-                    s0=ep.gap[m],
+                    ep.leader_speed[q:],
+                    v0=np.full(len(Ws), ep.speed[q]),
+                    s0=ep.gap[q],
                     dt=ep.dt,
-                    a0=pa[m],
+                    a0=pa[q],
                     max_accel=cfg.max_accel,
                     max_decel=cfg.max_decel,
                 )["gap"]
-                obs = ep.gap[m:]
+                obs = ep.gap[q:]
                 err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
                 tot += np.where(np.isfinite(err), err, 1e3)
-    return tot / (len(episodes) * (2 if cfg.tail_fraction > 0 else 1))
+                runs += 1
+    return tot / max(runs, 1)
 
 
 def comfort_box(u: np.ndarray, cfg: GBIRLConfig) -> tuple[float, float]:

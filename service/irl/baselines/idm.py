@@ -17,7 +17,7 @@ import numpy as np
 
 from ..artifact import Controller, idm_accel
 from ..config import IDMConfig, IDMDefaultConfig
-from ..episode import Episode, simulate
+from ..episode import Episode, restart_points, simulate
 
 NAMES = ("v0", "T", "s0", "a", "b")
 UNITS = ("m/s", "s", "m", "m/s^2", "m/s^2")
@@ -53,13 +53,7 @@ def idm_spacing_errors(
     err = np.zeros(len(p))
     runs = 0
     for ep in episodes:
-        n = len(ep)
-        starts = [0] + [
-            q
-            for q in (n * j // (restarts + 1) for j in range(1, restarts + 1))
-            if (n - q) * ep.dt >= restart_min_s
-        ]
-        for q in starts:
+        for q in restart_points(len(ep), ep.dt, restarts, restart_min_s):
             obs = ep.gap[q:]
             sim = simulate(
                 _population_policy(p, max_decel),

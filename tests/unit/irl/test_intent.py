@@ -78,3 +78,12 @@ def test_idm_objective_restarts_only_long_enough_runs(episode):
     np.testing.assert_allclose(idm_spacing_errors(p, [episode], 3.0, 9.0, 2, 60.0), one)
     with_restart = idm_spacing_errors(p, [episode], 3.0, 9.0, 2, 20.0)
     assert not np.allclose(with_restart, one)
+
+
+def test_restart_points_leave_enough_time():
+    from service.irl.episode import restart_points
+
+    assert restart_points(3000, 0.1, 2, 60.0) == [0, 1000, 2000]  # 200 s and 100 s remain
+    assert restart_points(900, 0.1, 2, 60.0) == [0, 300]  # 60 s and 30 s remain
+    assert restart_points(900, 0.1, 2, 61.0) == [0]
+    assert restart_points(100, 0.1, 0, 0.0) == [0]
