@@ -69,9 +69,10 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["vdp"] = _bench("vdp", ["--plots", str(out_dir / "vdp")], out_dir)
     runs["personas"] = _bench("personas", [], out_dir)
     for path in real_data:
-        # Through the service: train jobs fanned out over the workers, SUMO closed loop.
+        # Through the service: train jobs fanned out over the workers, SUMO closed loop; the
+        # cross-episode protocol runs where a driver has several runs (none on the ring).
         runs[f"realdata:{Path(path).name}"] = _bench(
-            "realdata", ["--data", path, "--via-service"], out_dir
+            "realdata", ["--data", path, "--via-service", "--cross-episode"], out_dir
         )
     runs["api"] = _bench("api", [], out_dir)
     runs["jobs:local"] = _bench("jobs", ["--executor", "local"], out_dir)
@@ -191,7 +192,7 @@ def markdown(results: dict[str, Any]) -> str:
                     f"{'yes' if r.get('idm_calibrated_at_least_reference') else 'no'}.",
                 ]
             cross = r.get("cross_episode")
-            if cross:
+            if cross and cross.get("folds"):
                 lines += [
                     "",
                     f"Cross-episode protocol ({cross.get('folds')} folds: fit on a driver's other "
