@@ -107,8 +107,9 @@ def test_controller_drives_other_scenarios(trained, scenario) -> None:  # type: 
 def test_evaluation_metrics_plots_and_personalisation(trained) -> None:  # type: ignore[no-untyped-def]
     """Every controller on every persona's held-out driving. The personas are IDM, so the
     calibrated-IDM controllers must each win on their own persona's data: a known answer
-    that checks the matrix end to end. GBIRL's own score is a benchmark figure
-    (``persona bench personas``), reported, not asserted here."""
+    that checks the matrix end to end. GBIRL's policy class contains IDM (its reward's intent),
+    and its own controllers win too -- by a wide margin (own error ~0.01, another persona's
+    controller >= 0.2 in ``persona bench personas``), so the assertion is not a coin flip."""
     running, client, drivers, demos, _ = trained
     controllers = client.list_controllers()["data"]
     gbirl = [c["id"] for c in controllers if c["algorithm"] == "gbirl"]
@@ -132,7 +133,7 @@ def test_evaluation_metrics_plots_and_personalisation(trained) -> None:  # type:
     assert matrix["pairs"] == 12
     by_algorithm = matrix["own_controller_win_rate_by_algorithm"]
     assert by_algorithm["idm"] == 1.0, matrix
-    assert 0.0 <= by_algorithm["gbirl"] <= 1.0
+    assert by_algorithm["gbirl"] == 1.0, matrix
     names = set(result["artifacts"])
     assert "personalisation_matrix.png" in names and "evaluation.json" in names
     assert sum(n.startswith("trajectories_") for n in names) == 3
