@@ -135,6 +135,8 @@ def markdown(results: dict[str, Any]) -> str:
         "(ratios), not across runs.",
         "",
     ]
+    for note in results.get("notes", []):
+        lines += [note, ""]
     for name, run in results["runs"].items():
         took = f"{run['seconds']} s" if run.get("seconds") is not None else "run on its own"
         lines += [f"## {name}", "", f"`{run['command']}` ({took})", ""]
