@@ -7,7 +7,7 @@ Evaluations -- figure numbers refer to the thesis: driver vs controllers over ti
 Runs (``POST /v1/runs``): the time–space diagram of the fleet with the controlled vehicles
 highlighted (:func:`run_space_time`) and the speed / time-headway / TTC distributions of
 controlled vs SUMO-driven vehicles (:func:`run_distributions`). The data come from the run's
-FCD output (:func:`service.domain.runs.fcd_plot_data`).
+FCD output (:func:`service.sim.fcd.fcd_plot_data`).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from service import plots
-from service.domain.runs import fcd_plot_data, route_axis, run_plots, vehicle_lengths
+from service.sim.fcd import fcd_plot_data, route_axis, run_plots, vehicle_lengths
 from service.sim.scenarios import get_scenario
 
 PNG = b"\x89PNG\r\n\x1a\n"
