@@ -13,6 +13,7 @@ swapped for a SUMO-backed closed loop.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -62,44 +63,40 @@ def reference_protocol(episodes: Sequence[Episode], seed: int = 0) -> dict[str, 
     one random stream over the episodes in order. Reported next to Persona's calibrated IDM so
     that "at least as good as the reference" is checked in the same run, on the same episodes.
     """
-    from service.irl.baselines.idm import HI, LO
+    from service.irl.baselines.idm import IDM_DEFAULT, NAMES, cross_entropy_search
+    from service.irl.baselines.idm import idm_spacing_errors as errors
 
-    def sim(p: np.ndarray, v0: float, s0: float, vl: np.ndarray, dt: float) -> np.ndarray:
-        vmax, T, smin, a, b = (p[:, i] for i in range(5))
-        v, s = np.full(len(p), v0), np.full(len(p), s0)
-        out = np.empty((len(p), len(vl)))
-        for k in range(len(vl)):
-            out[:, k] = s
-            sstar = smin + np.maximum(0, v * T + v * (v - vl[k]) / (2 * np.sqrt(a * b)))
-            acc = np.clip(a * (1 - (v / vmax) ** 4 - (sstar / np.maximum(s, 0.1)) ** 2), -9, a)
-            vn = np.maximum(0, v + acc * dt)
-            s = s + (vl[k] - 0.5 * (v + vn)) * dt
-            v = vn
-        return out
-
-    def rmspe(simulated: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        return np.sqrt(((simulated - obs) ** 2).sum(-1) / (obs**2).sum())
-
-    rng = np.random.default_rng(seed)
-    calibrated, default = [], []
+    # IDM's own clip at a <= 4 m/s^2 is the reference's only upper limit; 9 m/s^2 its braking.
+    limits = (4.0, 9.0)
+    default = np.array([[IDM_DEFAULT[k] for k in NAMES]])
+    rng = np.random.default_rng(seed)  # one stream over the episodes in order, as the script
+    calibrated, defaults = [], []
     for ep in episodes:
-        v, s, vl, dt = ep.speed, ep.gap, ep.leader_speed, ep.dt
-        m = int(0.7 * len(v))
-        mu, sd = (LO + HI) / 2, (HI - LO) / 3
-        for _ in range(25):
-            p = np.clip(mu + sd * rng.standard_normal((192, 5)), LO, HI)
-            err = rmspe(sim(p, v[0], s[0], vl[:m], dt), s[:m])
-            elite = p[np.argsort(err)[:20]]
-            mu, sd = elite.mean(0), elite.std(0) + 1e-3
-        best = p[np.argmin(err)][None]
-        calibrated.append(float(rmspe(sim(best, v[m], s[m], vl[m:], dt), s[m:])[0]))
-        d = np.array([[33.3, 1.5, 2.0, 1.0, 1.5]])
-        default.append(float(rmspe(sim(d, v[m], s[m], vl[m:], dt), s[m:])[0]))
+        cal, val = ep.split(0.7)
+        best, _ = cross_entropy_search(
+            functools.partial(errors, episodes=[cal], max_accel=4.0, max_decel=9.0),
+            rng,
+            iterations=25,
+            population=192,
+            elite=20,
+        )
+        calibrated.append(float(errors(best[None], [val], *limits)[0]))
+        defaults.append(float(errors(default, [val], *limits)[0]))
     return {
         "closed_loop": "numpy (the reference's Euler loop)",
         "idm_calibrated_median_spacing_rmspe": float(np.median(calibrated)),
-        "idm_default_median_spacing_rmspe": float(np.median(default)),
+        "idm_default_median_spacing_rmspe": float(np.median(defaults)),
     }
+
+
+def add_reference(result: dict[str, Any], episodes: Sequence[Episode]) -> None:
+    """Add the reference protocol's figures and whether our calibrated IDM is at least as good."""
+    reference = reference_protocol(episodes)
+    result["reference_protocol"] = reference
+    result["idm_calibrated_at_least_reference"] = bool(
+        result["algorithms"]["idm_calibrated"]["median_spacing_rmspe"]
+        <= reference["idm_calibrated_median_spacing_rmspe"]
+    )
 
 
 def run(
@@ -165,11 +162,7 @@ def run(
         d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
         out["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
     if "idm" in algorithms:
-        out["reference_protocol"] = reference_protocol(eps)
-        out["idm_calibrated_at_least_reference"] = bool(
-            summary["idm_calibrated"]["median_spacing_rmspe"]
-            <= out["reference_protocol"]["idm_calibrated_median_spacing_rmspe"]
-        )
+        add_reference(out, eps)
     return out
 
 

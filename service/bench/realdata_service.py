@@ -26,8 +26,8 @@ from service.bench.local_service import LocalService
 from service.bench.realdata import (
     DEFAULT_ALGORITHMS,
     REPORT_NAME,
+    add_reference,
     load_episodes,
-    reference_protocol,
     select,
 )
 
@@ -171,13 +171,7 @@ def run(
             d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
             result["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
         if "idm" in algorithms:
-            result["reference_protocol"] = reference_protocol(
-                select(load_episodes(data), limit, seed)
-            )
-            result["idm_calibrated_at_least_reference"] = bool(
-                result["algorithms"]["idm_calibrated"]["median_spacing_rmspe"]
-                <= result["reference_protocol"]["idm_calibrated_median_spacing_rmspe"]
-            )
+            add_reference(result, select(load_episodes(data), limit, seed))
         if cross_episode:
             result["cross_episode"] = _cross_episode(
                 client, imported, algorithms, names, seed, closed_loop, timeout

@@ -29,7 +29,7 @@ import torch
 from .adhdp import DTYPE, ValueIteration
 from .artifact import Controller
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
-from .config import GBIRLConfig
+from .config import GBIRLConfig, IDMConfig
 from .dynamics import CAR_STATES, make_car_dynamics
 from .episode import Episode, restart_points, safety_cap, simulate, spacing_rmspe
 from .rewards import CarTrackingReward, Reward
@@ -313,8 +313,7 @@ def _fit_intent(
     episodes: Sequence[Episode], cfg: GBIRLConfig, notify: _Throttle
 ) -> dict[str, float]:
     """IDM parameters of the intended acceleration: the calibrated baseline's own search."""
-    from .baselines.idm import fit_idm
-    from .config import IDMConfig
+    from .baselines.idm import fit_idm  # the baselines import this module's FitResult
 
     notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
     res = fit_idm(

@@ -11,7 +11,7 @@ one driver are fitted jointly (mean RMSPE).
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -86,6 +86,36 @@ def _controller(
     )
 
 
+def cross_entropy_search(
+    errors: Callable[[np.ndarray], np.ndarray],
+    rng: np.random.Generator,
+    *,
+    iterations: int,
+    population: int,
+    elite: int,
+    on_iteration: Callable[[int, float], None] | None = None,
+) -> tuple[np.ndarray, float]:
+    """The reference protocol's cross-entropy search over the IDM box (LO..HI).
+
+    ``errors(p)`` scores a (population, 5) array of candidates. Returns the best of the *final*
+    population and its error, as the reference picks it -- not the best point ever drawn.
+    Measured over seeds on both real data sets, the best-ever point (and a longer search) fits
+    the calibration part better but validates worse: it lands in sharp minima the shrinking
+    population has already moved away from.
+    """
+    mu, sd = (LO + HI) / 2, (HI - LO) / 3
+    for it in range(iterations):
+        p = np.clip(mu + sd * rng.standard_normal((population, 5)), LO, HI)
+        err = errors(p)
+        err = np.where(np.isfinite(err), err, np.inf)
+        best = p[np.argsort(err)[:elite]]
+        mu, sd = best.mean(0), best.std(0) + 1e-3
+        if on_iteration is not None:
+            on_iteration(it, float(err.min()))
+    k = int(np.argmin(err))
+    return p[k].copy(), float(err[k])
+
+
 def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=None):  # type: ignore[no-untyped-def]
     from ..gbirl import FitResult, ProgressEvent
 
@@ -95,28 +125,30 @@ def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=
     best_p, best_e = None, np.inf
     hist: list[float] = []
     total = cfg.search_restarts * cfg.iterations
+
+    def errors(p: np.ndarray) -> np.ndarray:
+        return idm_spacing_errors(
+            p, episodes, cfg.max_accel, cfg.max_decel, cfg.restarts, cfg.restart_min_s
+        )
+
     for r in range(cfg.search_restarts):
-        mu, sd = (LO + HI) / 2, (HI - LO) / 3
-        for it in range(cfg.iterations):
-            p = np.clip(mu + sd * rng.standard_normal((cfg.population, 5)), LO, HI)
-            err = idm_spacing_errors(
-                p, episodes, cfg.max_accel, cfg.max_decel, cfg.restarts, cfg.restart_min_s
-            )
-            err = np.where(np.isfinite(err), err, np.inf)
-            elite = p[np.argsort(err)[: cfg.elite]]
-            mu, sd = elite.mean(0), elite.std(0) + 1e-3
-            hist.append(float(err.min()))
+
+        def on_iteration(it: int, err: float, r: int = r) -> None:
+            hist.append(err)
             if progress is not None and it % 5 == 0:
-                progress(
-                    ProgressEvent("calibrate", (r * cfg.iterations + it + 1) / total, it, hist[-1])
-                )
-        # The estimate is the best of the *final* population, as the reference protocol picks
-        # it -- not the best point ever drawn. Measured over seeds on both real data sets, the
-        # best-ever point (and a longer search) fits the calibration part better but validates
-        # worse: it lands in sharp minima the shrinking population has already moved away from.
-        k = int(np.argmin(err))
-        if err[k] < best_e:
-            best_e, best_p = float(err[k]), p[k].copy()
+                done = (r * cfg.iterations + it + 1) / total
+                progress(ProgressEvent("calibrate", done, it, err))
+
+        p, e = cross_entropy_search(
+            errors,
+            rng,
+            iterations=cfg.iterations,
+            population=cfg.population,
+            elite=cfg.elite,
+            on_iteration=on_iteration,
+        )
+        if e < best_e:
+            best_e, best_p = e, p
     assert best_p is not None
     par = dict(zip(NAMES, map(float, best_p), strict=True))
     ctrl = _controller("idm", par, cfg)
