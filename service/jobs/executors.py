@@ -71,6 +71,10 @@ class SlotExecutor:
         """End the attempt and everything it started; return when it is gone."""
         raise NotImplementedError
 
+    def kill_hung(self, handle: Any, lease: queue.Lease) -> None:
+        """End an attempt whose process may be frozen (it stopped heartbeating)."""
+        self.kill(handle)
+
     def idle(self, timeout: float) -> None:
         """Wait until there is something to do (a wake-up, or at most ``timeout``)."""
         self._wake.wait(timeout)
@@ -131,8 +135,14 @@ class SlotExecutor:
             self._police()
         if clock - self._last_supervise >= min(1.0, self.settings.lease_seconds / 4):
             self._last_supervise = clock
-            with self.services.tx() as db:
-                queue.requeue_expired(db)
+            # Look before taking the write lock: a worker frozen inside a write transaction
+            # holds it, and only killing that worker (in _police) releases it.
+            with self.services.read() as db:
+                expired = queue.has_expired_leases(db)
+            if expired:
+                self._police()
+                with self.services.tx() as db:
+                    queue.requeue_expired(db)
         self._fill()
 
     def _reap(self) -> None:
@@ -152,19 +162,33 @@ class SlotExecutor:
     def _police(self) -> None:
         if not self.running:
             return
-        with self.services.tx() as db:
+        with self.services.read() as db:
             leases = queue.leases_of(db, list(self.running))
         limit = self.settings.job_timeout_s
         for job_id, attempt in list(self.running.items()):
-            status, owner, cancel = leases.get(job_id, (queue.QUEUED, None, False))
+            lease = leases.get(job_id)
+            status = lease.status if lease else queue.QUEUED
             if status in queue.TERMINAL:
                 continue  # it wrote its own end; its process is exiting (see _reap)
-            if owner != attempt.owner:
+            if lease is None or lease.owner != attempt.owner:
                 # The lease was taken away (expired and requeued, or the job was deleted):
                 # this attempt is a zombie (hung, stopped); free its slot.
                 log.warning("job.attempt_superseded id=%s owner=%s", job_id, attempt.owner)
                 self.kill(attempt.handle)
                 del self.running[job_id]
+                continue
+            cancel = lease.cancel_requested
+            if lease.expired:
+                # Our own attempt stopped heartbeating (hung, frozen). End it before its job
+                # is requeued: it may hold the database's write lock (SQLite) or its row
+                # lock (PostgreSQL), which only its death releases.
+                log.warning("job.attempt_hung id=%s owner=%s", job_id, attempt.owner)
+                self.kill_hung(attempt.handle, lease)
+                del self.running[job_id]
+                with self.services.tx() as db:
+                    queue.release_owned(
+                        db, job_id, attempt.owner, "worker hung: lease expired without a heartbeat"
+                    )
                 continue
             overdue = time.monotonic() - attempt.started > limit
             if not cancel and not overdue:

@@ -25,7 +25,7 @@ import os
 import socket
 from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, NamedTuple
 
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
@@ -333,13 +333,42 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def leases_of(db: Session, job_ids: Sequence[str]) -> dict[str, tuple[str, str | None, bool]]:
-    """``{job_id: (status, lease_owner, cancel_requested)}`` for the executor's attempts."""
+class Lease(NamedTuple):
+    """What the executor needs to know about one of its attempts' jobs."""
+
+    status: str
+    owner: str | None
+    cancel_requested: bool
+    expired: bool  # running, and the lease ran out without a heartbeat
+    worker_host: str | None
+    worker_pid: int | None
+
+
+def leases_of(db: Session, job_ids: Sequence[str]) -> dict[str, Lease]:
+    """The lease of each of the executor's attempts' jobs (a read: takes no write lock)."""
     if not job_ids:
         return {}
     rows = db.execute(
-        select(Job.id, Job.status, Job.lease_owner, Job.cancel_requested).where(
-            Job.id.in_(list(job_ids))
-        )
+        select(
+            Job.id,
+            Job.status,
+            Job.lease_owner,
+            Job.cancel_requested,
+            # compared in SQL, as the supervisor does: no time-zone handling on this side
+            Job.lease_expires_at < now(),
+            Job.worker_host,
+            Job.worker_pid,
+        ).where(Job.id.in_(list(job_ids)))
     )
-    return {job_id: (status, owner, bool(cancel)) for job_id, status, owner, cancel in rows}
+    return {
+        job_id: Lease(status, owner, bool(cancel), status == RUNNING and bool(expired), host, pid)
+        for job_id, status, owner, cancel, expired, host, pid in rows
+    }
+
+
+def has_expired_leases(db: Session) -> bool:
+    """Whether the supervisor has anything to requeue (a read, so it can look first)."""
+    row = db.execute(
+        select(Job.id).where(Job.status == RUNNING, Job.lease_expires_at < now()).limit(1)
+    ).first()
+    return row is not None

@@ -16,11 +16,16 @@ evaluations and benchmarks).
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import signal
+import socket
 import time
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
+from service.jobs import queue
 from service.jobs.executors import SlotExecutor
 from service.jobs.worker import AttemptSpec, ray_main
 
@@ -93,6 +98,15 @@ class RayExecutor(SlotExecutor):
             ready, _ = ray.wait([handle], timeout=0.2)
             if ready:
                 return
+
+    def kill_hung(self, handle: Any, lease: queue.Lease) -> None:
+        # A frozen Ray worker cannot take part in ray.cancel's shutdown, so force-cancel
+        # waits for it in vain. When it runs on this host, end the process directly (Ray
+        # then sees a crashed worker, and the task has no retries).
+        if lease.worker_host == socket.gethostname() and lease.worker_pid:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(lease.worker_pid, signal.SIGKILL)
+        self.kill(handle)
 
     def stop(self) -> None:
         super().stop()
