@@ -122,7 +122,8 @@ def _one(
         def wait(ids: list[str], timeout: float = 1800) -> list[str]:
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                with services.tx() as db:
+                # read-only: a poller must not take SQLite's write lock from the workers
+                with services.read() as db:
                     statuses = [db.get(Job, i).status for i in ids]  # type: ignore[union-attr]
                 if all(s in ("succeeded", "failed", "cancelled") for s in statuses):
                     return statuses

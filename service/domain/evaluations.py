@@ -142,7 +142,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     from service.irl.artifact import Controller as Artifact_
     from service.sim import metrics
 
-    with ctx.tx() as db:
+    with ctx.read() as db:
         found_rows = [db.get(Controller, c) for c in request["controller_ids"]]
         found_demos = [db.get(Demonstration, d) for d in request["demonstration_ids"]]
         rows = [r for r in found_rows if r is not None]

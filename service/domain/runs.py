@@ -106,7 +106,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     from service.domain import controllers
     from service.storage.models import Controller
 
-    with ctx.tx() as db:
+    with ctx.read() as db:
         blobs: list[bytes] = []
         for cid in request["controller_ids"]:
             row = db.get(Controller, cid)

@@ -54,6 +54,10 @@ class JobContext(Protocol):
 
     def tx(self) -> AbstractContextManager[Session]: ...
 
+    def read(self) -> AbstractContextManager[Session]:
+        """A read-only transaction (loading inputs): takes no write lock."""
+        ...
+
     def progress(
         self,
         phase: str,
@@ -216,7 +220,7 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     from service.storage.models import Controller
 
     job_id, driver_id, algorithm = ctx.job_id, request["driver_id"], request["algorithm"]
-    with ctx.tx() as db:
+    with ctx.read() as db:
         # A retried job whose controller was already committed must not make another.
         existing = db.scalar(select(Controller).where(Controller.job_id == job_id))
         if existing is not None:

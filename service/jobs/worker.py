@@ -80,6 +80,14 @@ class Attempt:
         with storage_db.transaction(self.factory) as session:
             yield session
 
+    @contextmanager
+    def read(self) -> Iterator[Any]:
+        """A read-only transaction: on SQLite it does not wait for (or block) the writer."""
+        from service.storage import db as storage_db
+
+        with storage_db.read_only(self.factory) as session:
+            yield session
+
     # Lease --------------------------------------------------------------------------------
 
     def beat(self) -> None:
@@ -196,7 +204,7 @@ def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
         attempt.beat()  # records host/pid at once, so the job's worker is visible
         if attempt.lost.is_set():
             return "lost"
-        with attempt.tx() as db:
+        with attempt.read() as db:
             job = db.get(Job, spec.job_id)
             assert job is not None
             attempt.account_id = job.account_id
