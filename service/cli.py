@@ -582,7 +582,7 @@ def bench_sim(
 
 @bench_app.command("jobs")
 def bench_jobs(
-    n: Annotated[int, typer.Option("-n", help="Jobs per configuration.")] = 8,
+    n: Annotated[int, typer.Option("-n", help="Jobs per configuration.")] = 16,
     executor: Annotated[str, typer.Option(help="local | ray")] = "local",
     ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
     as_json: JsonOpt = False,

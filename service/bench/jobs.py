@@ -4,8 +4,10 @@
     python -m service.bench.jobs --executor ray --ray-address 127.0.0.1:6379 --json
 
 Each configuration gets a fresh data directory (SQLite), one account, one driver and one
-synthetic demonstration; the N jobs are queued first, then the executor starts and the
-clock runs until the last job has finished. One untimed job warms the page cache first.
+synthetic demonstration; the executor starts, and the clock runs from the first of the N
+submissions until the last job has finished. Before the clock starts,
+one untimed job per worker runs on the same executor, so the page cache and any worker
+processes the executor keeps (Ray's) are warm: the figure is steady-state throughput.
 The job is a real one: ``train`` with the ``idm`` baseline when the IRL library is
 installed, else ``record`` (a short SUMO persona recording).
 """
@@ -132,17 +134,16 @@ def _one(
 
         executor_obj = None
         try:
-            if warmup:
-                executor_obj = start_executor(services)
-                services.executor = executor_obj
-                warm, _ = jobs_domain.submit(services, account, body)
-                wait([warm.id])
-                executor_obj.stop()
-                services.executor = executor_obj = None
-            ids = [jobs_domain.submit(services, account, body)[0].id for _ in range(n)]
-            started = time.monotonic()
             executor_obj = start_executor(services)
             services.executor = executor_obj
+            if warmup:
+                # One job per worker, at once, on the executor that is then timed: the page
+                # cache is warm and so is every worker process the executor keeps (Ray reuses
+                # its workers; a cold one pays its imports once, which is not throughput).
+                warm = [jobs_domain.submit(services, account, body)[0].id for _ in range(workers)]
+                wait(warm)
+            started = time.monotonic()
+            ids = [jobs_domain.submit(services, account, body)[0].id for _ in range(n)]
             statuses = wait(ids)
             elapsed = time.monotonic() - started
         finally:
@@ -156,7 +157,7 @@ def _one(
 
 
 def run(
-    n: int = 8,
+    n: int = 16,
     executor: str = "local",
     *,
     kind: str | None = None,
@@ -170,7 +171,7 @@ def run(
             raise ValueError("the Ray bench needs --ray-address or PERSONA_RAY_ADDRESS")
     machine = machine_parallel_ratio()
     one = _one(n, 1, executor, kind, ray_address, warmup=True)
-    two = _one(n, 2, executor, kind, ray_address, warmup=False)
+    two = _one(n, 2, executor, kind, ray_address, warmup=True)
     return {
         "machine_parallel_ratio": machine,
         "loadavg_1m": round(os.getloadavg()[0], 2),
@@ -189,7 +190,7 @@ def run(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("-n", type=int, default=8, help="jobs per configuration")
+    parser.add_argument("-n", type=int, default=16, help="jobs per configuration")
     parser.add_argument("--executor", choices=["local", "ray"], default="local")
     parser.add_argument("--kind", choices=["train", "record"], default=None)
     parser.add_argument("--ray-address", default=None)
