@@ -7,7 +7,9 @@ so loading a controller from an untrusted upload cannot execute code. An unknown
 version is refused with ValueError.
 
 Controller kinds:
-  * "qpolicy" - GBIRL/ADHDP: u = argmin_u W . phi(z(x), v), a closed-form linear solve.
+  * "qpolicy" - GBIRL/ADHDP: u = argmin_u W . phi(z(x), v), a closed-form linear solve;
+                optionally blended with the reward's IDM intent, u = w*u + (1-w)*a_IDM(x)
+                (meta "blend": {"policy_weight": w, "intent": {v0, T, s0, a, b}}).
   * "idm"     - Intelligent Driver Model with stored parameters.
   * "mlp"     - behavioural cloning network (tanh MLP) exported as arrays.
 """
@@ -27,7 +29,8 @@ from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .episode import safety_cap
 
 FORMAT = "persona-controller"
-VERSION = 1
+VERSION = 2  # 2: optional qpolicy "blend" with the reward's intent (1 still loads)
+READABLE_VERSIONS = (1, 2)
 KINDS = ("qpolicy", "idm", "mlp")
 _HEADER_KEY = "__header__"
 
@@ -80,6 +83,15 @@ class Controller:
             hi = min(float(pb.get("max_accel", self.limits["max_accel"])), self.limits["max_accel"])
             self._v_lo = np.array([lo]) / self._std.u_scale
             self._v_hi = np.array([hi]) / self._std.u_scale
+            blend = self.meta.get("blend") or {}
+            self._policy_weight = float(blend.get("policy_weight", 1.0))
+            if not 0.0 <= self._policy_weight <= 1.0:
+                raise ValueError("blend policy_weight must lie in [0, 1]")
+            self._intent = (
+                {k: float(blend["intent"][k]) for k in ("v0", "T", "s0", "a", "b")}
+                if self._policy_weight < 1.0
+                else None
+            )
         elif self.kind == "idm":
             self._idm = {k: float(self.parameters[k]["value"]) for k in ("v0", "T", "s0", "a", "b")}
         else:
@@ -128,6 +140,9 @@ class Controller:
             z = self._std.z(x)
             vv = argmin_u(self._tables, self._W, z, self._v_lo, self._v_hi)
             u = self._std.u(vv)[:, 0]
+            if self._intent is not None:
+                pw = self._policy_weight
+                u = pw * u + (1 - pw) * idm_accel(s, v, vl, self._intent, self.limits["max_decel"])
         elif self.kind == "idm":
             u = idm_accel(s, v, vl, self._idm, self.limits["max_decel"])
         else:
@@ -188,7 +203,7 @@ class Controller:
             raise ValueError(f"corrupt {FORMAT} header: {exc}") from exc
         if head.get("format") != FORMAT:
             raise ValueError(f"unknown controller format {head.get('format')!r}")
-        if head.get("version") != VERSION:
+        if head.get("version") not in READABLE_VERSIONS:
             raise ValueError(f"unsupported {FORMAT} version {head.get('version')!r}")
         if head.get("kind") not in KINDS:
             raise ValueError(f"unknown controller kind {head.get('kind')!r}")

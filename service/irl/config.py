@@ -170,6 +170,27 @@ class GBIRLConfig(_Base):
             "IDM baseline's objective uses (1/(n+1), 2/(n+1), ... with at least 60 s left)."
         ),
     )
+    shrinkage: Literal["none", "holdout"] = Field(
+        default="holdout",
+        description=(
+            "With an intent: how far the controller may move from it. 'holdout' fits once more "
+            "on the first part of each calibration episode, scores blends u = w*u_GBIRL + "
+            "(1-w)*u_intent (w in shrinkage_weights) on the rest, restarted from the observed "
+            "state, and keeps the best w for the controller fitted on all of it (a time-series "
+            "cross-validation; costs a second fit). 'none': w = 1."
+        ),
+    )
+    shrinkage_weights: tuple[float, ...] = Field(
+        default=(0.0, 0.25, 0.5, 0.75, 1.0),
+        min_length=1,
+        description="Candidate policy weights w for 'holdout' shrinkage (each in [0, 1]).",
+    )
+    holdout_fraction: float = Field(
+        default=0.3,
+        gt=0,
+        lt=1,
+        description="Share at the end of each calibration episode held out to choose w.",
+    )
     tail_fraction: float = Field(
         default=0.3,
         ge=0,
@@ -182,6 +203,8 @@ class GBIRLConfig(_Base):
     def _check(self) -> GBIRLConfig:
         if self.refine > self.restarts:
             raise ValueError("refine must be <= restarts")
+        if any(not 0.0 <= w <= 1.0 for w in self.shrinkage_weights):
+            raise ValueError("shrinkage_weights must lie in [0, 1]")
         return self
 
 

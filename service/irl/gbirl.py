@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .adhdp import DTYPE, ValueIteration
-from .artifact import Controller
+from .artifact import Controller, idm_accel
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .config import GBIRLConfig, IDMConfig
 from .dynamics import CAR_STATES, make_car_dynamics
@@ -239,7 +239,7 @@ def calibration_score(
     box: tuple[float, float] | None = None,
     safety: dict[str, float] | None = None,
 ) -> np.ndarray:
-    """Mean closed-loop spacing RMSPE per candidate over runs from observed states.
+    """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
 
     Each episode is run from its start and restarted from the observed state at
     1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
@@ -248,21 +248,36 @@ def calibration_score(
     """
     b_lo, b_hi = box or (-cfg.max_decel, cfg.max_accel)
     Ws = np.atleast_2d(Ws)
-    tot = np.zeros(len(Ws))
-    runs = 0
     pol = qpolicy_batch(tables, std, Ws, b_hi, -b_lo, safety)
+    return policy_score(pol, len(Ws), episodes, cfg)
+
+
+def policy_score(
+    pol: Callable[..., np.ndarray],
+    population: int,
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    *,
+    tail_fraction: float | None = None,
+    selection_restarts: int | None = None,
+) -> np.ndarray:
+    """:func:`calibration_score` for any batched policy of ``population`` candidates."""
+    tail = cfg.tail_fraction if tail_fraction is None else tail_fraction
+    extra = cfg.selection_restarts if selection_restarts is None else selection_restarts
+    tot = np.zeros(population)
+    runs = 0
     with np.errstate(all="ignore"):
         for ep in episodes:
-            starts = set(restart_points(len(ep), ep.dt, cfg.selection_restarts, 60.0))
-            m = int((1 - cfg.tail_fraction) * len(ep))
-            if cfg.tail_fraction > 0 and len(ep) - m > 10:
+            starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
+            m = int((1 - tail) * len(ep))
+            if tail > 0 and len(ep) - m > 10:
                 starts.add(m)
             pa = ep.prev_accel()
             for q in sorted(starts):
                 sim = simulate(
                     pol,
                     ep.leader_speed[q:],
-                    v0=np.full(len(Ws), ep.speed[q]),
+                    v0=np.full(population, ep.speed[q]),
                     s0=ep.gap[q],
                     dt=ep.dt,
                     a0=pa[q],
@@ -274,6 +289,39 @@ def calibration_score(
                 tot += np.where(np.isfinite(err), err, 1e3)
                 runs += 1
     return tot / max(runs, 1)
+
+
+def blended(controller: Controller, policy_weight: float) -> Controller:
+    """The same GBIRL controller with its output blended with its reward's IDM intent."""
+    intent = controller.meta["reward"]["intent"]
+    meta = {
+        **controller.meta,
+        "blend": {
+            "policy_weight": float(policy_weight),
+            "intent": {k: float(intent[k]) for k in ("v0", "T", "s0", "a", "b")},
+        },
+    }
+    return Controller(
+        algorithm=controller.algorithm,
+        kind=controller.kind,
+        parameters=controller.parameters,
+        arrays=controller.arrays,
+        meta=meta,
+        limits=controller.limits,
+    )
+
+
+def _blend_policy(controller: Controller, weights: np.ndarray) -> Callable[..., np.ndarray]:
+    """Batched policy whose candidate i is ``blended(controller, weights[i])``."""
+    intent = controller.meta["reward"]["intent"]
+    max_decel = controller.limits["max_decel"]
+    pure = blended(controller, 1.0)
+
+    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+        u = pure.act_batch(s, v, vl, ap)
+        return weights * u + (1.0 - weights) * idm_accel(s, v, vl, intent, max_decel)
+
+    return pol
 
 
 def comfort_box(u: np.ndarray, cfg: GBIRLConfig) -> tuple[float, float]:
@@ -337,9 +385,75 @@ def fit_gbirl(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _fit_gbirl(episodes, cfg, progress, reward)
+        if cfg.shrinkage == "none" or cfg.intent != "idm" or reward is not None:
+            return _fit_gbirl(episodes, cfg, progress, reward)
+        return _fit_shrunk(episodes, cfg, progress)
     finally:
         torch.set_num_threads(threads)
+
+
+def _scaled(progress: ProgressFn | None, lo: float, hi: float) -> ProgressFn | None:
+    if progress is None:
+        return None
+
+    def report(ev: ProgressEvent) -> None:
+        if ev.phase == "done":
+            return  # only the last fit ends the job's progress
+        progress(
+            ProgressEvent(ev.phase, lo + (hi - lo) * ev.fraction, ev.iteration, ev.loss, ev.message)
+        )
+
+    return report
+
+
+def _fit_shrunk(
+    episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None
+) -> FitResult:
+    """GBIRL, shrunk towards its IDM intent by as much as held-out data ask for.
+
+    What the IRL adds to the intent lowers the calibration score but, on real drivers, often
+    does not carry over to later data (docs/irl.md). So the policy weight w of
+    u = w*u_GBIRL + (1-w)*u_intent is chosen the way the evaluation will judge it: fit on the
+    first part of each episode, drive the rest from its observed state, keep the best w.
+    """
+    pairs = [ep.split(1 - cfg.holdout_fraction) for ep in episodes]
+    pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
+    if not pairs:
+        res = _fit_gbirl(episodes, cfg, progress, None)
+        res.metrics["policy_weight"] = 1.0
+        return res
+    inner = _fit_gbirl([a for a, _ in pairs], cfg, _scaled(progress, 0.0, 0.4), None)
+    weights = np.asarray(cfg.shrinkage_weights, float)
+    held = policy_score(
+        _blend_policy(inner.controller, weights),
+        len(weights),
+        [b for _, b in pairs],
+        cfg,
+        tail_fraction=0.0,
+        selection_restarts=0,
+    )
+    best = int(np.argmin(held))  # the first (smallest w, closest to the intent) among ties
+    full = _fit_gbirl(episodes, cfg, _scaled(progress, 0.4, 1.0), None)
+    w = float(weights[best])
+    ctrl = blended(full.controller, w)
+    score = float(
+        policy_score(_blend_policy(full.controller, weights[best : best + 1]), 1, episodes, cfg)[0]
+    )
+    full.metrics.update(
+        {
+            "policy_weight": w,
+            "holdout_spacing_rmspe": float(held[best]),
+            "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
+            "calibration_spacing_rmspe": score,
+        }
+    )
+    full.history["shrinkage"] = [
+        {"policy_weight": float(wi), "holdout_spacing_rmspe": float(h)}
+        for wi, h in zip(weights, held, strict=True)
+    ]
+    if progress is not None:
+        progress(ProgressEvent("done", 1.0, 0, score, f"finished (policy weight {w:g})"))
+    return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)
 
 
 def _fit_gbirl(

@@ -87,3 +87,62 @@ def test_restart_points_leave_enough_time():
     assert restart_points(900, 0.1, 2, 60.0) == [0, 300]  # 60 s and 30 s remain
     assert restart_points(900, 0.1, 2, 61.0) == [0]
     assert restart_points(100, 0.1, 0, 0.0) == [0]
+
+
+SMALL = {"intent": "idm", "n_patterns": 600, "restarts": 3, "refine": 1, "outer_steps": 2}
+
+
+def _far_states(n: int = 50) -> np.ndarray:
+    """States where the collision filter does not act (gap 20-40 m, opening)."""
+    rng = np.random.default_rng(5)
+    v = rng.uniform(2, 12, n)
+    return np.stack([rng.uniform(20, 40, n), v, v + rng.uniform(0, 2, n), np.zeros(n)], 1)
+
+
+@pytest.fixture(scope="module")
+def unshrunk(episode):
+    cal, _ = episode.split()
+    return fit("gbirl", [cal], {**SMALL, "shrinkage": "none"})
+
+
+def test_blend_runs_from_the_intent_to_the_policy(unshrunk, monkeypatch):
+    from service.irl import artifact
+    from service.irl.gbirl import blended
+
+    ctrl = unshrunk.controller
+    assert "blend" not in ctrl.meta and "policy_weight" not in unshrunk.metrics
+    x = _far_states()
+    act = lambda c: c.act_batch(x[:, 0], x[:, 1], x[:, 2], x[:, 3])  # noqa: E731
+    intent = ctrl.meta["reward"]["intent"]
+    a_idm = np.clip(idm_accel(x[:, 0], x[:, 1], x[:, 2], intent, 9.0), -9.0, 3.0)
+    np.testing.assert_allclose(act(blended(ctrl, 0.0)), a_idm, atol=1e-9)
+    np.testing.assert_allclose(act(blended(ctrl, 1.0)), act(ctrl))
+    half = blended(ctrl, 0.5)
+    np.testing.assert_allclose(act(half), np.clip(0.5 * act(ctrl) + 0.5 * a_idm, -9, 3))
+    back = Controller.from_bytes(half.to_bytes())
+    assert back.meta["blend"]["policy_weight"] == 0.5
+    np.testing.assert_allclose(act(back), act(half))
+    # Artifacts written before blending existed (version 1) still load and act the same.
+    monkeypatch.setattr(artifact, "VERSION", 1)
+    old = ctrl.to_bytes()
+    monkeypatch.undo()
+    np.testing.assert_allclose(act(Controller.from_bytes(old)), act(ctrl))
+    with pytest.raises(ValueError, match="policy_weight"):
+        blended(ctrl, 1.5)
+
+
+def test_holdout_shrinkage_keeps_the_best_held_out_weight(episode, unshrunk):
+    cal, _ = episode.split()
+    res = fit("gbirl", [cal], SMALL)  # shrinkage="holdout" is the default
+    table = res.history["shrinkage"]
+    assert [row["policy_weight"] for row in table] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    best = min(table, key=lambda row: row["holdout_spacing_rmspe"])
+    assert res.metrics["policy_weight"] == best["policy_weight"]
+    assert res.controller.meta["blend"]["policy_weight"] == best["policy_weight"]
+    # the fit on all of the calibration data is the unshrunk one (same seed, same data)
+    np.testing.assert_allclose(res.controller.arrays["W"], unshrunk.controller.arrays["W"])
+    assert res.metrics["unshrunk_calibration_spacing_rmspe"] == pytest.approx(
+        unshrunk.metrics["calibration_spacing_rmspe"]
+    )
+    with pytest.raises(ValueError, match="shrinkage_weights"):
+        fit("gbirl", [cal], {**SMALL, "shrinkage_weights": [0.0, 2.0]})
