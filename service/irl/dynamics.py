@@ -145,7 +145,7 @@ class LearnedDynamics:
             loss = ((self.net(X) - Y) ** 2).mean()
             loss.backward()
             opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     def step(self, x: Any, u: Any) -> Any:
         import torch
