@@ -107,17 +107,20 @@ def test_frozen_writer_is_killed_and_its_job_requeued(services: Services) -> Non
         assert frozen_pid is not None, "the first attempt never froze"
         frozen_at = time.monotonic()
         while time.monotonic() - frozen_at < 4 * LEASE_S:
-            job = job_row(services, job_id)
-            if job.status == queue.SUCCEEDED:
+            if job_row(services, job_id).attempts >= 2:
                 break
             time.sleep(0.05)
         took = time.monotonic() - frozen_at
+        # Requeued and claimed again by its lease alone, within two leases as the jobs
+        # contract says -- far below the 30 s the lock's busy timeout would cost.
+        assert job_row(services, job_id).attempts >= 2, took
+        assert took < 2 * LEASE_S + 1, took
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and job_row(services, job_id).status != queue.SUCCEEDED:
+            time.sleep(0.05)
         job = job_row(services, job_id)
-        assert job.status == queue.SUCCEEDED, (job.status, job.error, took)
+        assert job.status == queue.SUCCEEDED, (job.status, job.error)
         assert job.attempts == 2
-        # found by its lease alone: within the lease plus the supervisor's period and a
-        # fresh attempt's start, far below the 30 s the lock's busy timeout would cost
-        assert took < 2 * LEASE_S + 2, took
         assert not Path(f"/proc/{frozen_pid}").exists() or not stopped(frozen_pid)
     finally:
         if frozen_pid and stopped(frozen_pid):
