@@ -138,7 +138,7 @@ def markdown(results: dict[str, Any]) -> str:
     for note in results.get("notes", []):
         lines += [note, ""]
     for name, run in results["runs"].items():
-        took = f"{run['seconds']} s" if run.get("seconds") is not None else "run on its own"
+        took = f"{run['seconds']} s" if run.get("seconds") is not None else "wall time not recorded"
         lines += [f"## {name}", "", f"`{run['command']}` ({took})", ""]
         if "error" in run:
             lines += ["Failed:", "", "```", run["error"].strip()[-1500:], "```", ""]
