@@ -312,13 +312,14 @@ def blended(controller: Controller, policy_weight: float) -> Controller:
 
 
 def _blend_policy(controller: Controller, weights: np.ndarray) -> Callable[..., np.ndarray]:
-    """Batched policy whose candidate i is ``blended(controller, weights[i])``."""
+    """Batched policy: candidate i blends the (unblended) ``controller``'s output with its
+    intent at weight ``weights[i]``. The artifact (:func:`blended`) blends before its collision
+    filter, this after it: the two differ only where the filter acts."""
     intent = controller.meta["reward"]["intent"]
     max_decel = controller.limits["max_decel"]
-    pure = blended(controller, 1.0)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
-        u = pure.act_batch(s, v, vl, ap)
+        u = controller.act_batch(s, v, vl, ap)
         return weights * u + (1.0 - weights) * idm_accel(s, v, vl, intent, max_decel)
 
     return pol

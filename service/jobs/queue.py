@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any, NamedTuple
 
-from sqlalchemy import func, select, update
+from sqlalchemy import ColumnElement, and_, func, select, update
 from sqlalchemy.orm import Session
 
 from service.storage.models import Job, JobEvent
@@ -292,13 +292,14 @@ def release_owned(
     return release(db, job, reason, count_attempt=count_attempt)
 
 
+def _lease_expired() -> ColumnElement[bool]:
+    """A running job whose lease ran out without a heartbeat (evaluated by the database)."""
+    return and_(Job.status == RUNNING, Job.lease_expires_at < now())
+
+
 def requeue_expired(db: Session) -> list[tuple[str, str]]:
     """The supervisor: every running job whose lease expired lost its worker."""
-    jobs = db.scalars(
-        select(Job)
-        .where(Job.status == RUNNING, Job.lease_expires_at < now())
-        .with_for_update(skip_locked=True)
-    ).all()
+    jobs = db.scalars(select(Job).where(_lease_expired()).with_for_update(skip_locked=True)).all()
     return [
         (job.id, release(db, job, "worker lost: lease expired without a heartbeat")) for job in jobs
     ]
@@ -355,20 +356,18 @@ def leases_of(db: Session, job_ids: Sequence[str]) -> dict[str, Lease]:
             Job.lease_owner,
             Job.cancel_requested,
             # compared in SQL, as the supervisor does: no time-zone handling on this side
-            Job.lease_expires_at < now(),
+            _lease_expired(),
             Job.worker_host,
             Job.worker_pid,
         ).where(Job.id.in_(list(job_ids)))
     )
     return {
-        job_id: Lease(status, owner, bool(cancel), status == RUNNING and bool(expired), host, pid)
+        job_id: Lease(status, owner, bool(cancel), bool(expired), host, pid)
         for job_id, status, owner, cancel, expired, host, pid in rows
     }
 
 
 def has_expired_leases(db: Session) -> bool:
     """Whether the supervisor has anything to requeue (a read, so it can look first)."""
-    row = db.execute(
-        select(Job.id).where(Job.status == RUNNING, Job.lease_expires_at < now()).limit(1)
-    ).first()
+    row = db.execute(select(Job.id).where(_lease_expired()).limit(1)).first()
     return row is not None
