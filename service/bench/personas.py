@@ -23,7 +23,7 @@ import numpy as np
 
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 from service.irl.artifact import idm_accel
-from service.irl.episode import simulate
+from service.irl.episode import delay_steps, simulate
 
 PERSONAS: dict[str, dict[str, float]] = {
     "aggressive": {"v0": 30.0, "T": 0.8, "s0": 2.0, "a": 2.5, "b": 1.5},
@@ -52,9 +52,14 @@ def stop_and_go(duration_s: float, dt: float, seed: int, v_max: float = 16.0) ->
 
 
 def idm_record(
-    params: Mapping[str, float], leader_speed: np.ndarray, dt: float, seed: int
+    params: Mapping[str, float],
+    leader_speed: np.ndarray,
+    dt: float,
+    seed: int,
+    reaction_delay_s: float = 0.0,
 ) -> dict[str, np.ndarray]:
-    """Numpy IDM follower behind ``leader_speed`` from its equilibrium gap (default recorder)."""
+    """Numpy IDM follower behind ``leader_speed`` from its equilibrium gap (default recorder),
+    acting on what it perceived ``reaction_delay_s`` before (0: the classic IDM)."""
     p = {k: np.array([float(v)]) for k, v in params.items()}
     v0 = float(leader_speed[0])
     s_eq = (p["s0"][0] + v0 * p["T"][0]) / np.sqrt(max(1 - (v0 / p["v0"][0]) ** 4, 1e-3))
@@ -64,6 +69,7 @@ def idm_record(
         v0=v0,
         s0=s_eq,
         dt=dt,
+        delay=delay_steps(reaction_delay_s, dt),
     )
     n = len(leader_speed)
     return {

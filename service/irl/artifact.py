@@ -12,6 +12,11 @@ Controller kinds:
                 (meta "blend": {"policy_weight": w, "intent": {v0, T, s0, a, b}}).
   * "idm"     - Intelligent Driver Model with stored parameters.
   * "mlp"     - behavioural cloning network (tanh MLP) exported as arrays.
+
+Any kind may carry a reaction delay (meta "reaction_delay_s"): the policy maps what the driver
+perceived that long ago to the acceleration now. ``act``/``act_batch`` are the memoryless policy
+on one observation; closed loops drive it through :class:`DelayedController` (or
+``simulate(..., delay=)``), which feeds it the delayed observations.
 """
 
 from __future__ import annotations
@@ -26,11 +31,13 @@ from typing import Any
 import numpy as np
 
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
-from .episode import safety_cap
+from .episode import ObservationDelay, delay_steps, safety_cap
 
 FORMAT = "persona-controller"
-VERSION = 2  # 2: optional qpolicy "blend" with the reward's intent (1 still loads)
-READABLE_VERSIONS = (1, 2)
+# 2: optional qpolicy "blend" with the reward's intent; 3: optional "reaction_delay_s".
+# A reader that ignored the delay would drive a different controller, hence the new version.
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 KINDS = ("qpolicy", "idm", "mlp")
 _HEADER_KEY = "__header__"
 
@@ -109,6 +116,9 @@ class Controller:
             if not saf
             else {"min_gap": float(saf["min_gap"]), "urgent_decel": float(saf["urgent_decel"])}
         )
+        self.reaction_delay_s = float(self.meta.get("reaction_delay_s", 0.0))
+        if not 0.0 <= self.reaction_delay_s <= 5.0:
+            raise ValueError("reaction_delay_s must lie in [0, 5] s")
         free = self.meta.get("free_road", {})
         self._free_s0 = float(free.get("s0", 2.0))
         self._free_T = float(free.get("T", 1.5))
@@ -166,6 +176,12 @@ class Controller:
         g = np.nan if gap is None else gap
         vl = np.nan if leader_speed is None else leader_speed
         return float(self.act_batch(g, speed, vl, prev_accel)[0])
+
+    def driven(self, dt: float) -> Controller | DelayedController:
+        """What a closed loop of step ``dt`` should call: this controller, or, if it has a
+        reaction delay, a :class:`DelayedController` (stateful: one per driven vehicle)."""
+        steps = delay_steps(self.reaction_delay_s, dt)
+        return DelayedController(self, steps) if steps else self
 
     # ----------------------------------------------------------------- io
     def header(self) -> dict[str, Any]:
@@ -225,3 +241,35 @@ class Controller:
     def load(cls, path: str | os.PathLike[str]) -> Controller:
         with open(path, "rb") as f:
             return cls.from_bytes(f.read())
+
+
+class DelayedController:
+    """A controller driving one vehicle (or one fixed batch) with its reaction delay.
+
+    Every ``act``/``act_batch`` call is one closed-loop step: the observation goes into the
+    delay line and the controller acts on the one from ``steps`` steps before.
+    ``reset()`` forgets what was seen (a driver who takes the wheel back starts afresh).
+    """
+
+    def __init__(self, controller: Controller, steps: int) -> None:
+        self.controller = controller
+        self.limits = controller.limits
+        self.reaction_delay_s = 0.0  # already applied here; a closed loop must not add it again
+        self._line = ObservationDelay(steps)
+
+    def reset(self) -> None:
+        self._line.reset()
+
+    def act_batch(
+        self, gap: Any, speed: Any, leader_speed: Any, prev_accel: Any = 0.0
+    ) -> np.ndarray:
+        return self.controller.act_batch(
+            *self._line.delayed((gap, speed, leader_speed, prev_accel))
+        )
+
+    def act(
+        self, gap: float | None, speed: float, leader_speed: float | None, prev_accel: float = 0.0
+    ) -> float:
+        g = np.nan if gap is None else gap
+        vl = np.nan if leader_speed is None else leader_speed
+        return float(self.act_batch(g, speed, vl, prev_accel)[0])

@@ -191,6 +191,24 @@ class GBIRLConfig(_Base):
         lt=1,
         description="Share at the end of each calibration episode held out to choose w.",
     )
+    reaction_delays_s: tuple[float, ...] = Field(
+        default=(0.0, 0.2, 0.4, 0.6),
+        min_length=1,
+        description=(
+            "With holdout shrinkage: candidate reaction times [s]. The controller acts on what "
+            "its driver perceived that long ago; the delay is chosen with the intent on the "
+            "held-out part (each in [0, 2])."
+        ),
+    )
+    reaction_delay_margin: float = Field(
+        default=0.03,
+        ge=0,
+        lt=1,
+        description=(
+            "A reaction delay is kept only if its held-out spacing RMSPE is this much (relative) "
+            "below that of no delay: the simpler model wins unless the data clearly ask."
+        ),
+    )
     tail_fraction: float = Field(
         default=0.3,
         ge=0,
@@ -205,6 +223,8 @@ class GBIRLConfig(_Base):
             raise ValueError("refine must be <= restarts")
         if any(not 0.0 <= w <= 1.0 for w in self.shrinkage_weights):
             raise ValueError("shrinkage_weights must lie in [0, 1]")
+        if any(not 0.0 <= d <= 2.0 for d in self.reaction_delays_s):
+            raise ValueError("reaction_delays_s must lie in [0, 2] s")
         return self
 
 
@@ -231,6 +251,15 @@ class IDMConfig(_Base):
     )
     search_restarts: int = Field(
         default=1, ge=1, le=20, description="Independent searches; the best calibration fit wins."
+    )
+    reaction_delay_s: float = Field(
+        default=0.0,
+        ge=0,
+        le=2,
+        description=(
+            "Reaction time [s]: the IDM acts on the state perceived this long ago (0: the "
+            "classic IDM, the baseline)."
+        ),
     )
 
     @model_validator(mode="after")

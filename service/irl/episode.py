@@ -7,6 +7,7 @@ the trapezoidal ego displacement.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -164,6 +165,39 @@ def safety_cap(
     return np.where(gap < min_gap, np.minimum(capped, -closing / 0.5), capped)
 
 
+class ObservationDelay:
+    """What a driver perceived ``steps`` steps ago: a reaction time as a delay line.
+
+    ``delayed(obs)`` takes this step's observation (a tuple of arrays or floats) and returns
+    the one from ``steps`` calls before; until that many have been seen it returns the first
+    (a driver who has just taken the wheel perceives the state they found). ``steps`` = 0
+    passes the observation through. One delay line per driven vehicle (or per fixed batch).
+    """
+
+    def __init__(self, steps: int) -> None:
+        if steps < 0:
+            raise ValueError(f"a reaction delay cannot be negative, got {steps} steps")
+        self.steps = int(steps)
+        self._seen: deque[tuple[Any, ...]] = deque()
+
+    def reset(self) -> None:
+        self._seen.clear()
+
+    def delayed(self, obs: tuple[Any, ...]) -> tuple[Any, ...]:
+        if self.steps == 0:
+            return obs
+        obs = tuple(np.array(x, dtype=float, copy=True) for x in obs)
+        if not self._seen:
+            self._seen.extend([obs] * self.steps)
+        self._seen.append(obs)
+        return self._seen.popleft()
+
+
+def delay_steps(delay_s: float, dt: float) -> int:
+    """A reaction delay in seconds as a whole number of closed-loop steps of ``dt``."""
+    return max(int(round(float(delay_s) / float(dt))), 0)
+
+
 def restart_points(n: int, dt: float, restarts: int, min_s: float) -> list[int]:
     """Start indices of the closed-loop runs of a calibration objective: 0, then the observed
     states at 1/(restarts+1), 2/(restarts+1), ... of the n samples that leave ``min_s`` seconds."""
@@ -195,8 +229,13 @@ def simulate(
     a0: Any = 0.0,
     max_accel: float = MAX_ACCEL,
     max_decel: float = MAX_DECEL,
+    delay: int = 0,
 ) -> dict[str, np.ndarray]:
-    """Population closed loop: v0, s0, a0 broadcast to (P,); returns arrays (P, n)."""
+    """Population closed loop: v0, s0, a0 broadcast to (P,); returns arrays (P, n).
+
+    With ``delay`` > 0 the policy sees the state (gap, speed, leader speed, prev accel) of
+    ``delay`` steps before (:class:`ObservationDelay`); the vehicle moves on the current one.
+    """
     vl = np.asarray(leader_speed, float)
     v = np.atleast_1d(np.asarray(v0, float)).copy()
     s = np.broadcast_to(np.atleast_1d(np.asarray(s0, float)), v.shape).copy()
@@ -205,10 +244,12 @@ def simulate(
     out_s = np.empty((len(v), n))
     out_v = np.empty((len(v), n))
     out_a = np.empty((len(v), n))
+    perceived = ObservationDelay(delay)
     for k in range(n):
         out_s[:, k] = s
         out_v[:, k] = v
-        acc = np.clip(policy(s, v, np.full_like(v, vl[k]), ap), -max_decel, max_accel)
+        obs = perceived.delayed((s, v, np.full_like(v, vl[k]), ap))
+        acc = np.clip(policy(*obs), -max_decel, max_accel)
         acc = np.where(np.isfinite(acc), acc, -max_decel)
         vn = np.maximum(0.0, v + acc * dt)
         acc = (vn - v) / dt
@@ -232,6 +273,8 @@ def closed_loop(
 
     a0 is the acceleration the ego had just before the start (state of controllers that model
     the driver's response lag); 0 by default, as the reference protocol only restarts v and s.
+    A controller with a reaction delay (``reaction_delay_s``) acts on what it perceived that
+    long ago.
     """
     max_a = float(getattr(controller, "limits", {}).get("max_accel", MAX_ACCEL))
     max_b = float(getattr(controller, "limits", {}).get("max_decel", MAX_DECEL))
@@ -244,5 +287,6 @@ def closed_loop(
         a0=a0,
         max_accel=max_a,
         max_decel=max_b,
+        delay=delay_steps(getattr(controller, "reaction_delay_s", 0.0), dt),
     )
     return {k: v[0] for k, v in res.items()}

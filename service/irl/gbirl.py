@@ -31,7 +31,14 @@ from .artifact import Controller, idm_accel
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .config import GBIRLConfig, IDMConfig
 from .dynamics import CAR_STATES, make_car_dynamics
-from .episode import Episode, restart_points, safety_cap, simulate, spacing_rmspe
+from .episode import (
+    Episode,
+    delay_steps,
+    restart_points,
+    safety_cap,
+    simulate,
+    spacing_rmspe,
+)
 from .rewards import CarTrackingReward, Reward
 
 # Weak prior (mean, std) on the references; typical human values (Treiber & Kesting).
@@ -119,6 +126,22 @@ def expert_arrays(episodes: Sequence[Episode]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(xs), np.concatenate(us)
 
 
+def delayed_pairs(episodes: Sequence[Episode], delay: int) -> tuple[np.ndarray, np.ndarray]:
+    """What the driver perceived and what they did ``delay`` steps later, stacked: the pairs
+    a policy with that reaction time is judged on (``expert_arrays`` for delay 0)."""
+    if delay == 0:
+        return expert_arrays(episodes)
+    xs, us = [], []
+    for ep in episodes:
+        if len(ep) > delay + 1:
+            x, u = expert_arrays([ep])
+            xs.append(x[:-delay])
+            us.append(u[delay:])
+    if not xs:
+        return expert_arrays(episodes)
+    return np.concatenate(xs), np.concatenate(us)
+
+
 def sample_patterns(
     X: np.ndarray,
     U: np.ndarray,
@@ -188,20 +211,28 @@ def torch_rollout(
     max_accel: float,
     max_decel: float,
     safety: dict[str, float] | None = None,
+    delay: int = 0,
 ) -> torch.Tensor:
-    """Differentiable closed loop (same Euler update as the numpy one), gaps (B, L)."""
+    """Differentiable closed loop (same Euler update as the numpy one), gaps (B, L).
+
+    With ``delay`` > 0 the policy acts on the state of ``delay`` steps before, the window's
+    first state until then (as :class:`~service.irl.episode.ObservationDelay`).
+    """
     v_lo = np.array([-max_decel]) / std.u_scale
     v_hi = np.array([max_accel]) / std.u_scale
     s, v, ap = win["s0"], win["v0"], win["a0"]
     vl_all = win["vl"]
     out = []
+    seen: list[torch.Tensor] = []
     for k in range(vl_all.shape[1]):
         out.append(s)
         vl = vl_all[:, k]
-        z = std.z(torch.stack([s, v, vl, ap], dim=-1))
+        seen.append(torch.stack([s, v, vl, ap], dim=-1))
+        x = seen[max(k - delay, 0)]
+        z = std.z(x)
         u = std.u(argmin_u(tables, W, z, v_lo, v_hi))[:, 0]
         if safety:
-            u = safety_cap(s, v, vl, u, **safety)
+            u = safety_cap(x[:, 0], x[:, 1], x[:, 2], u, **safety)
         u = torch.clamp(u, min=-max_decel, max=max_accel)
         vn = torch.clamp(v + u * dt, min=0.0)
         acc = (vn - v) / dt
@@ -238,6 +269,7 @@ def calibration_score(
     cfg: GBIRLConfig,
     box: tuple[float, float] | None = None,
     safety: dict[str, float] | None = None,
+    delay: int = 0,
 ) -> np.ndarray:
     """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
 
@@ -249,7 +281,7 @@ def calibration_score(
     b_lo, b_hi = box or (-cfg.max_decel, cfg.max_accel)
     Ws = np.atleast_2d(Ws)
     pol = qpolicy_batch(tables, std, Ws, b_hi, -b_lo, safety)
-    return policy_score(pol, len(Ws), episodes, cfg)
+    return policy_score(pol, len(Ws), episodes, cfg, delay=delay)
 
 
 def policy_score(
@@ -260,8 +292,10 @@ def policy_score(
     *,
     tail_fraction: float | None = None,
     selection_restarts: int | None = None,
+    delay: int = 0,
 ) -> np.ndarray:
-    """:func:`calibration_score` for any batched policy of ``population`` candidates."""
+    """:func:`calibration_score` for any batched policy of ``population`` candidates
+    (``delay``: its reaction time in steps)."""
     tail = cfg.tail_fraction if tail_fraction is None else tail_fraction
     extra = cfg.selection_restarts if selection_restarts is None else selection_restarts
     tot = np.zeros(population)
@@ -283,6 +317,7 @@ def policy_score(
                     a0=pa[q],
                     max_accel=cfg.max_accel,
                     max_decel=cfg.max_decel,
+                    delay=delay,
                 )["gap"]
                 obs = ep.gap[q:]
                 err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
@@ -359,14 +394,20 @@ def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Te
 
 
 def _fit_intent(
-    episodes: Sequence[Episode], cfg: GBIRLConfig, notify: _Throttle
+    episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float = 0.0
 ) -> dict[str, float]:
-    """IDM parameters of the intended acceleration: the calibrated baseline's own search."""
+    """IDM parameters of the intended acceleration: the calibrated baseline's own search
+    (with the driver's reaction time ``delay_s``, which the baseline does not have)."""
     from .baselines.idm import fit_idm  # the baselines import this module's FitResult
 
-    notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
     res = fit_idm(
-        episodes, IDMConfig(seed=cfg.seed, max_accel=cfg.max_accel, max_decel=cfg.max_decel)
+        episodes,
+        IDMConfig(
+            seed=cfg.seed,
+            max_accel=cfg.max_accel,
+            max_decel=cfg.max_decel,
+            reaction_delay_s=delay_s,
+        ),
     )
     par = {k: float(v["value"]) for k, v in res.controller.parameters.items()}
     return {**par, "max_decel": float(cfg.max_decel)}
@@ -423,31 +464,48 @@ def _fit_shrunk(
         res = _fit_gbirl(episodes, cfg, progress, None)
         res.metrics["policy_weight"] = 1.0
         return res
-    inner = _fit_gbirl([a for a, _ in pairs], cfg, _scaled(progress, 0.0, 0.4), None)
+    firsts, rests = [a for a, _ in pairs], [b for _, b in pairs]
+    dt = float(episodes[0].dt)
+    if progress is not None:
+        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
+    delay_s, intent, delay_table = _choose_reaction_delay(firsts, rests, cfg)
+    delay = delay_steps(delay_s, dt)
+    inner = _fit_gbirl(
+        firsts, cfg, _scaled(progress, 0.05, 0.4), None, delay_s=delay_s, intent=intent
+    )
     weights = np.asarray(cfg.shrinkage_weights, float)
     held = policy_score(
         _blend_policy(inner.controller, weights),
         len(weights),
-        [b for _, b in pairs],
+        rests,
         cfg,
         tail_fraction=0.0,
         selection_restarts=0,
+        delay=delay,
     )
     best = int(np.argmin(held))  # the first (smallest w, closest to the intent) among ties
-    full = _fit_gbirl(episodes, cfg, _scaled(progress, 0.4, 1.0), None)
+    full = _fit_gbirl(episodes, cfg, _scaled(progress, 0.4, 1.0), None, delay_s=delay_s)
     w = float(weights[best])
     ctrl = blended(full.controller, w)
     score = float(
-        policy_score(_blend_policy(full.controller, weights[best : best + 1]), 1, episodes, cfg)[0]
+        policy_score(
+            _blend_policy(full.controller, weights[best : best + 1]),
+            1,
+            episodes,
+            cfg,
+            delay=delay,
+        )[0]
     )
     full.metrics.update(
         {
+            "reaction_delay_s": round(delay * dt, 6),
             "policy_weight": w,
             "holdout_spacing_rmspe": float(held[best]),
             "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
             "calibration_spacing_rmspe": score,
         }
     )
+    full.history["reaction_delay"] = delay_table
     full.history["shrinkage"] = [
         {"policy_weight": float(wi), "holdout_spacing_rmspe": float(h)}
         for wi, h in zip(weights, held, strict=True)
@@ -457,12 +515,47 @@ def _fit_shrunk(
     return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)
 
 
+def _choose_reaction_delay(
+    firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+) -> tuple[float, dict[str, float], list[dict[str, float]]]:
+    """The driver's reaction time, chosen like the policy weight: for each candidate delay,
+    calibrate the IDM intent with it on the first parts and drive the held-out rests.
+
+    A delay is kept only if it beats no delay by ``reaction_delay_margin`` (relative), so a
+    driver whose data do not clearly show one keeps the classic, memoryless intent. Returns
+    the delay [s], the intent fitted with it on the first parts, and the held-out table.
+    """
+    from .baselines.idm import NAMES, idm_spacing_errors
+
+    dt = float(firsts[0].dt)
+    # whole steps of the data, in seconds rounded so that JSON shows 0.6, not 0.5999999999999659
+    candidates = sorted({round(delay_steps(d, dt) * dt, 6) for d in cfg.reaction_delays_s} | {0.0})
+    table, intents = [], {}
+    for d in candidates:
+        intents[d] = _fit_intent(firsts, cfg, d)
+        p = np.array([[intents[d][k] for k in NAMES]])
+        err = idm_spacing_errors(p, rests, cfg.max_accel, cfg.max_decel, delay_s=d)[0]
+        table.append({"reaction_delay_s": d, "holdout_spacing_rmspe": float(err)})
+    base = table[0]["holdout_spacing_rmspe"]
+    best = min(table, key=lambda r: r["holdout_spacing_rmspe"])
+    chosen = (
+        best if best["holdout_spacing_rmspe"] < base * (1 - cfg.reaction_delay_margin) else table[0]
+    )
+    d = chosen["reaction_delay_s"]
+    return d, intents[d], table
+
+
 def _fit_gbirl(
     episodes: Sequence[Episode],
     cfg: GBIRLConfig,
     progress: ProgressFn | None,
     reward: Reward | None,
+    *,
+    delay_s: float = 0.0,
+    intent: dict[str, float] | None = None,
 ) -> FitResult:
+    """One GBIRL fit; ``delay_s`` is the driver's reaction time (the policy acts on what was
+    perceived that long ago), ``intent`` IDM parameters already fitted with it."""
     t_start = time.perf_counter()
     notify = _Throttle(progress)
     rng = np.random.default_rng(cfg.seed)
@@ -472,7 +565,10 @@ def _fit_gbirl(
     X, U = expert_arrays(episodes)
     vmax = float(max(X[:, 1].max(), X[:, 2].max(), 1.0))
     # The intent belongs to the built-in tracking reward; a caller's own reward keeps its form.
-    intent = _fit_intent(episodes, cfg, notify) if cfg.intent == "idm" and reward is None else None
+    if intent is None and cfg.intent == "idm" and reward is None:
+        notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
+        intent = _fit_intent(episodes, cfg, delay_s)
+    delay = delay_steps(delay_s, dt)
     gamma = cfg.gamma if cfg.gamma is not None else (0.8 if intent is not None else 0.95)
     reward = reward or CarTrackingReward(
         gap_form=cfg.gap_form,
@@ -562,8 +658,9 @@ def _fit_gbirl(
     )
     win = {k: torch.as_tensor(v, dtype=DTYPE) for k, v in win_np.items()}
     obs_sq = float((win_np["obs"] ** 2).sum())
-    xe_t = torch.as_tensor(X, dtype=DTYPE)
-    ue_t = torch.as_tensor(U[:, 0], dtype=DTYPE)
+    Xe, Ue = delayed_pairs(episodes, delay)
+    xe_t = torch.as_tensor(Xe, dtype=DTYPE)
+    ue_t = torch.as_tensor(Ue[:, 0], dtype=DTYPE)
     u_var = float(U.var()) + 1e-3
     v_lo = np.array([box[0]]) / std.u_scale
     v_hi = np.array([box[1]]) / std.u_scale
@@ -585,7 +682,7 @@ def _fit_gbirl(
         # squared-RMSPE scale of the loss is ~0.01, hence the prior's smaller weight here
         total = 0.1 * cfg.prior_weight * prior(raw)
         if cfg.loss in ("closed_loop", "both"):
-            sim = torch_rollout(tables, std, W, win, dt, box[1], -box[0], safety)
+            sim = torch_rollout(tables, std, W, win, dt, box[1], -box[0], safety, delay)
             total = total + ((sim - win["obs"]) ** 2).sum() / obs_sq
         if cfg.loss in ("policy", "both"):
             u = std.u(argmin_u(tables, W, std.z(xe_t), v_lo, v_hi))[:, 0]
@@ -611,7 +708,7 @@ def _fit_gbirl(
         cands.append((raw0, res.W))
         notify(ProgressEvent("screen", 0.3 * (i + 1) / cfg.restarts, i, None, "screening thetas"))
     Ws = np.stack([w.numpy() for _, w in cands])
-    scores = calibration_score(tables, std, Ws, episodes, cfg, box, safety)
+    scores = calibration_score(tables, std, Ws, episodes, cfg, box, safety, delay)
     scores = scores + np.array([prior_np(r) for r, _ in cands])
     history["screen"] = [float(s) for s in scores]
     order = np.argsort(scores)[: cfg.refine]
@@ -655,7 +752,14 @@ def _fit_gbirl(
                 )
             )
         sc = calibration_score(
-            tables, std, np.stack([w.numpy() for _, w in iterates]), episodes, cfg, box, safety
+            tables,
+            std,
+            np.stack([w.numpy() for _, w in iterates]),
+            episodes,
+            cfg,
+            box,
+            safety,
+            delay,
         ) + np.array([prior_np(r) for r, _ in iterates])
         j = int(np.argmin(sc))
         if sc[j] < best[0]:
@@ -672,13 +776,15 @@ def _fit_gbirl(
     )
     W_fin = final.W if torch.isfinite(final.W).all() else W_best
     sc_fin = float(
-        calibration_score(tables, std, W_fin.numpy()[None], episodes, cfg, box, safety)[0]
+        calibration_score(tables, std, W_fin.numpy()[None], episodes, cfg, box, safety, delay)[0]
     )
     sc_fin += prior_np(raw_best)
     if sc_fin > score:
         W_fin = W_best
         sc_fin = score
     named = reward.named(raw_best)
+    if delay:
+        named["reaction_delay"] = {"value": round(delay * dt, 6), "unit": "s", "fixed": True}
     free = {
         "s0": named.get("s0", {}).get("value", 2.0),
         "T": named.get("T", {}).get("value", 1.5),
@@ -704,6 +810,7 @@ def _fit_gbirl(
             "policy_box": {"min_accel": box[0], "max_accel": box[1]},
             "safety": safety,
             "config": cfg.model_dump(),
+            **({"reaction_delay_s": round(delay * dt, 6)} if delay else {}),
         },
         limits={"max_accel": cfg.max_accel, "max_decel": cfg.max_decel},
     )

@@ -77,6 +77,8 @@ def closed_loop_leader_replay(
         raise InvalidInput("leader_speed needs at least two samples")
     if not (dt > 0 and math.isfinite(v0) and math.isfinite(s0) and v0 >= 0):
         raise InvalidInput("need dt > 0, v0 >= 0 and a finite s0")
+    if hasattr(act_fn, "driven"):  # a Controller: drive it with its reaction delay, if any
+        act_fn = act_fn.driven(dt)
     with SessionProcess.start(
         "leader_replay",
         seed=seed,

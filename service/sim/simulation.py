@@ -224,6 +224,8 @@ class Simulation:
         self.dt = float(self.info.step_length if step_length is None else step_length)
         if not (0.001 <= self.dt <= 1.0):
             raise SimulationError(f"step_length must be in [0.001, 1] s, got {self.dt}")
+        # What acts each step: the controller, with its driver's reaction delay if it has one.
+        self._driver = self.controller.driven(self.dt) if self.controller is not None else None
         # None means "not given" (wire models send every optional field).
         ego = {k: v for k, v in (ego or {}).items() if v is not None}
         self.limits = VehicleLimits(**dict(ego.pop("limits", {}) or {}))
@@ -554,6 +556,9 @@ class Simulation:
             and (brake is None)
         ):
             return self._controller_steps(max(1, int(steps)), lane_change, target_lane)
+        if self._driver is not None and hasattr(self._driver, "reset"):
+            # A human has the wheel: the controller's delayed perception restarts on give-back.
+            self._driver.reset()
         for i in range(max(1, int(steps))):
             if self._done:
                 break
@@ -567,10 +572,8 @@ class Simulation:
         return self._obs
 
     def _controller_act(self, obs: dict[str, Any]) -> float:
-        assert self.controller is not None
-        return float(
-            self.controller.act(obs["gap"], obs["speed"], obs["leader_speed"], obs["accel"])
-        )
+        assert self._driver is not None
+        return float(self._driver.act(obs["gap"], obs["speed"], obs["leader_speed"], obs["accel"]))
 
     def _would_collide(self, obs: dict[str, Any], accel: float) -> bool:
         """The safety envelope: after this step, would the time to collision with the

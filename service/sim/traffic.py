@@ -115,6 +115,8 @@ class _Controlled:
     min_gap_seen: float = math.inf
     headways: list[float] = field(default_factory=list)
     ttcs: list[float] = field(default_factory=list)
+    # What its driver perceived: an ObservationDelay with the controller's reaction delay.
+    perceived: Any = None
 
     def public(self) -> dict[str, Any]:
         return {
@@ -269,6 +271,8 @@ def _loop(
     progress: Callable[[float], None] | None,
     vehicles_cap: int | None,
 ) -> dict[str, Any]:
+    from service.irl.episode import ObservationDelay, delay_steps  # noqa: PLC0415 (numpy only)
+
     veh, sim = ts.vehicle, ts.simulation
     rng = np.random.default_rng(seed)
     is_ring = "ring" in info.tags
@@ -334,6 +338,9 @@ def _loop(
                 min_gap=min_gap(vid),
                 since=round(t - t_start, 9),
             )
+            c.perceived = ObservationDelay(
+                delay_steps(getattr(policies[c.controller], "reaction_delay_s", 0.0), dt)
+            )
             veh.setActionStepLength(vid, dt)
             controlled[vid] = c
             order.append(c)
@@ -350,13 +357,21 @@ def _loop(
                 gaps[i], lspeeds[i] = leader_of(c.vid)
             accels = np.full(len(live), np.nan)
             prev = np.array([c.prev_accel for c in live])
+            # Each controller acts on what its vehicle's driver perceived (reaction delay); the
+            # envelope and the metrics below use the current state.
+            perceived = np.array(
+                [
+                    c.perceived.delayed((gaps[i], speeds[i], lspeeds[i], prev[i]))
+                    for i, c in enumerate(live)
+                ]
+            )
             idx_by_ctl: dict[int, list[int]] = {}
             for i, c in enumerate(live):
                 idx_by_ctl.setdefault(c.controller, []).append(i)
             for ci, idx in idx_by_ctl.items():
                 ix = np.asarray(idx)
                 with np.errstate(all="ignore"):
-                    accels[ix] = policies[ci].act_batch(gaps[ix], speeds[ix], lspeeds[ix], prev[ix])
+                    accels[ix] = policies[ci].act_batch(*perceived[ix].T)
             for i, c in enumerate(live):
                 v, g, vl, a = float(speeds[i]), float(gaps[i]), float(lspeeds[i]), float(accels[i])
                 c.steps += 1

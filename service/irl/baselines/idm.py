@@ -17,7 +17,7 @@ import numpy as np
 
 from ..artifact import Controller, idm_accel
 from ..config import IDMConfig, IDMDefaultConfig
-from ..episode import Episode, restart_points, simulate
+from ..episode import Episode, delay_steps, restart_points, simulate
 
 NAMES = ("v0", "T", "s0", "a", "b")
 UNITS = ("m/s", "s", "m", "m/s^2", "m/s^2")
@@ -42,6 +42,7 @@ def idm_spacing_errors(
     max_decel: float,
     restarts: int = 0,
     restart_min_s: float = 60.0,
+    delay_s: float = 0.0,
 ) -> np.ndarray:
     """Mean closed-loop spacing RMSPE per candidate row of ``p``.
 
@@ -63,6 +64,7 @@ def idm_spacing_errors(
                 dt=ep.dt,
                 max_accel=max_accel,
                 max_decel=max_decel,
+                delay=delay_steps(delay_s, ep.dt),
             )["gap"]
             err += np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
             runs += 1
@@ -72,6 +74,7 @@ def idm_spacing_errors(
 def _controller(
     algorithm: str, p: dict[str, float], cfg: IDMConfig | IDMDefaultConfig
 ) -> Controller:
+    delay = float(getattr(cfg, "reaction_delay_s", 0.0))
     return Controller(
         algorithm=algorithm,
         kind="idm",
@@ -81,6 +84,7 @@ def _controller(
         meta={
             "free_road": {"s0": p["s0"], "T": p["T"], "v_free": p["v0"]},
             "config": cfg.model_dump(),
+            **({"reaction_delay_s": delay} if delay else {}),
         },
         limits={"max_accel": cfg.max_accel, "max_decel": cfg.max_decel},
     )
@@ -128,7 +132,13 @@ def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=
 
     def errors(p: np.ndarray) -> np.ndarray:
         return idm_spacing_errors(
-            p, episodes, cfg.max_accel, cfg.max_decel, cfg.restarts, cfg.restart_min_s
+            p,
+            episodes,
+            cfg.max_accel,
+            cfg.max_decel,
+            cfg.restarts,
+            cfg.restart_min_s,
+            cfg.reaction_delay_s,
         )
 
     for r in range(cfg.search_restarts):

@@ -18,7 +18,7 @@ from service.sim.traffic import PERCENTILES, run_traffic
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
 
-def idm_bytes(**override: float) -> bytes:
+def idm_bytes(reaction_delay_s: float = 0.0, **override: float) -> bytes:
     params = {**IDM_DEFAULT, **override}
     controller = Controller(
         algorithm="idm_default",
@@ -26,6 +26,7 @@ def idm_bytes(**override: float) -> bytes:
         parameters={
             k: {"value": float(params[k]), "unit": u} for k, u in zip(NAMES, UNITS, strict=True)
         },
+        meta={"reaction_delay_s": reaction_delay_s} if reaction_delay_s else {},
     )
     return controller.to_bytes()
 
@@ -99,6 +100,20 @@ def test_controllers_round_robin_and_each_vehicle_obeys_its_own(tmp_path: Path) 
     assert max(max(speeds[vid]) for vid in slow) <= 2.0 + 0.01
     # The uncontrolled ring cars (maxSpeed 15) go faster where the road allows.
     assert max(max(s) for vid, s in speeds.items() if vid not in slow) > 2.5
+
+
+def test_vehicles_of_a_delayed_controller_drive_with_their_reaction_time() -> None:
+    """Each vehicle keeps its own delay line: 3 vehicles with a 0.4 s reaction time and one
+    without share the ring; stop-and-go with the delay is still collision-free."""
+    out = run_traffic(
+        "ring_road",
+        controllers=[idm_bytes(reaction_delay_s=0.4), idm_bytes()],
+        count=4,
+        duration_s=60,
+    )
+    assert [v["controller"] for v in out["vehicles"]] == [0, 1, 0, 1]
+    assert out["metrics"]["collisions"]["total"] == 0
+    assert all(v["steps"] > 0 and v["mean_speed"] > 0 for v in out["vehicles"])
 
 
 def test_share_mode_on_highway() -> None:

@@ -153,6 +153,42 @@ def _const_accel(gap: float, speed: float, leader_speed: float, prev_accel: floa
 IDM = {"v0": 20.0, "T": 1.2, "s0": 2.0, "a": 1.5, "b": 2.0}
 
 
+def _idm_artifact(**meta: float):  # type: ignore[no-untyped-def]
+    from service.irl.artifact import Controller
+
+    return Controller(
+        algorithm="idm", kind="idm", parameters={k: {"value": v} for k, v in IDM.items()}, meta=meta
+    )
+
+
+def test_a_reaction_delay_is_applied_in_sumo_as_in_numpy() -> None:
+    """A controller with a 0.5 s reaction time acts, in SUMO, on the state of 5 steps before."""
+    from service.irl.episode import ObservationDelay
+
+    dt, n = 0.1, 300
+    t = np.arange(n) * dt
+    leader = 12.0 + 4.0 * np.sin(2 * np.pi * t / 15.0)
+    ctrl = _idm_artifact(reaction_delay_s=0.5)
+    out = closed_loop_leader_replay(ctrl, leader, v0=12.0, s0=20.0, dt=dt)
+    line, v, s, prev = ObservationDelay(5), 12.0, 20.0, 0.0
+    gaps = []
+    for k in range(n):
+        gaps.append(s)
+        a = clip_accel(ctrl.act(*line.delayed((s, v, leader[k], prev))), v, dt, DEFAULT_LIMITS)
+        v_next = v + a * dt
+        s += dt * ((leader[k] + leader[min(k + 1, n - 1)]) - (v + v_next)) / 2
+        v, prev = v_next, a
+    assert np.max(np.abs(out["gap"] - np.array(gaps))) < 1e-6
+    plain = closed_loop_leader_replay(_idm_artifact(), leader, v0=12.0, s0=20.0, dt=dt)
+    assert np.max(np.abs(plain["gap"] - out["gap"])) > 0.05  # the delay is not ignored
+    # A session driven by it: a human takes over and gives back; the controller goes on.
+    with SessionProcess.start("leader_replay", controller=ctrl.to_bytes()) as sp:
+        sp.step(steps=30)
+        sp.step(acceleration=-0.5, steps=5)
+        obs = sp.step(steps=30)
+        assert obs["interventions"] == 0 and not obs["collision"]
+
+
 def test_session_with_controller_artifact_drives_itself() -> None:
     artifact = pytest.importorskip("service.irl.artifact")
     ctrl = artifact.Controller(
