@@ -176,8 +176,8 @@ class GBIRLConfig(_Base):
             "With an intent: how far the controller may move from it. 'holdout' fits once more "
             "on the first part of each calibration episode, scores blends u = w*u_GBIRL + "
             "(1-w)*u_intent (w in shrinkage_weights) on the rest, restarted from the observed "
-            "state, and keeps the best w for the controller fitted on all of it (a time-series "
-            "cross-validation; costs a second fit). 'none': w = 1."
+            "state, and keeps the best w (see selection_margin) for the controller fitted on all "
+            "of it (a time-series cross-validation; costs a second fit). 'none': w = 1."
         ),
     )
     shrinkage_weights: tuple[float, ...] = Field(
@@ -197,16 +197,17 @@ class GBIRLConfig(_Base):
         description=(
             "With holdout shrinkage: candidate reaction times [s]. The controller acts on what "
             "its driver perceived that long ago; the delay is chosen with the intent on the "
-            "held-out part (each in [0, 2])."
+            "held-out part (each in [0, 2]; see selection_margin)."
         ),
     )
-    reaction_delay_margin: float = Field(
-        default=0.03,
+    selection_margin: float = Field(
+        default=0.02,
         ge=0,
         lt=1,
         description=(
-            "A reaction delay is kept only if its held-out spacing RMSPE is this much (relative) "
-            "below that of no delay: the simpler model wins unless the data clearly ask."
+            "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
+            "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
+            "lower (relative): held-out parts are short, and a small gain there is mostly noise."
         ),
     )
     tail_fraction: float = Field(

@@ -473,7 +473,7 @@ def _fit_shrunk(
     inner = _fit_gbirl(
         firsts, cfg, _scaled(progress, 0.05, 0.4), None, delay_s=delay_s, intent=intent
     )
-    weights = np.asarray(cfg.shrinkage_weights, float)
+    weights = np.sort(np.asarray(cfg.shrinkage_weights, float))  # the intent's side first
     held = policy_score(
         _blend_policy(inner.controller, weights),
         len(weights),
@@ -483,7 +483,7 @@ def _fit_shrunk(
         selection_restarts=0,
         delay=delay,
     )
-    best = int(np.argmin(held))  # the first (smallest w, closest to the intent) among ties
+    best = prefer_simplest(held, cfg.selection_margin)  # w = 0 is the first: the intent
     full = _fit_gbirl(episodes, cfg, _scaled(progress, 0.4, 1.0), None, delay_s=delay_s)
     w = float(weights[best])
     ctrl = blended(full.controller, w)
@@ -515,15 +515,24 @@ def _fit_shrunk(
     return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)
 
 
+def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
+    """Index of the lowest held-out score, or 0 (the simplest candidate) unless the lowest
+    beats it by ``margin`` relative. Held-out parts are a fifth of an episode; measured on the
+    real data, gains smaller than 1-2 % there did not carry over to later data (docs/irl.md)."""
+    scores = np.asarray(scores, float)
+    best = int(np.argmin(scores))  # the first among ties: the simpler one
+    return best if scores[best] < scores[0] * (1.0 - margin) else 0
+
+
 def _choose_reaction_delay(
     firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
 ) -> tuple[float, dict[str, float], list[dict[str, float]]]:
     """The driver's reaction time, chosen like the policy weight: for each candidate delay,
     calibrate the IDM intent with it on the first parts and drive the held-out rests.
 
-    A delay is kept only if it beats no delay by ``reaction_delay_margin`` (relative), so a
-    driver whose data do not clearly show one keeps the classic, memoryless intent. Returns
-    the delay [s], the intent fitted with it on the first parts, and the held-out table.
+    A delay is kept only if it beats no delay by ``selection_margin`` (relative), so a driver
+    whose data do not clearly show one keeps the classic, memoryless intent. Returns the delay
+    [s], the intent fitted with it on the first parts, and the held-out table.
     """
     from .baselines.idm import NAMES, idm_spacing_errors
 
@@ -536,12 +545,8 @@ def _choose_reaction_delay(
         p = np.array([[intents[d][k] for k in NAMES]])
         err = idm_spacing_errors(p, rests, cfg.max_accel, cfg.max_decel, delay_s=d)[0]
         table.append({"reaction_delay_s": d, "holdout_spacing_rmspe": float(err)})
-    base = table[0]["holdout_spacing_rmspe"]
-    best = min(table, key=lambda r: r["holdout_spacing_rmspe"])
-    chosen = (
-        best if best["holdout_spacing_rmspe"] < base * (1 - cfg.reaction_delay_margin) else table[0]
-    )
-    d = chosen["reaction_delay_s"]
+    chosen = prefer_simplest([r["holdout_spacing_rmspe"] for r in table], cfg.selection_margin)
+    d = table[chosen]["reaction_delay_s"]
     return d, intents[d], table
 
 

@@ -8,6 +8,7 @@ from service.irl import Controller, closed_loop, fit, spacing_rmspe
 from service.irl.artifact import idm_accel
 from service.irl.baselines.idm import idm_spacing_errors
 from service.irl.basis import Standardizer, idm_intent, state_transform
+from service.irl.gbirl import prefer_simplest
 
 INTENT = {"v0": 14.0, "T": 1.2, "s0": 2.5, "a": 1.2, "b": 1.8, "max_decel": 9.0}
 
@@ -131,12 +132,19 @@ def test_blend_runs_from_the_intent_to_the_policy(unshrunk, monkeypatch):
         blended(ctrl, 1.5)
 
 
+def test_the_simplest_candidate_wins_unless_clearly_beaten():
+    assert prefer_simplest([1.0, 0.97, 0.99], 0.02) == 1  # 3 % better: taken
+    assert prefer_simplest([1.0, 0.99, 0.985], 0.02) == 0  # 1.5 % better: noise
+    assert prefer_simplest([1.0, 0.5, 0.5], 0.0) == 1  # ties go to the simpler
+
+
 def test_holdout_shrinkage_keeps_the_best_held_out_weight(episode, unshrunk):
     cal, _ = episode.split()
     res = fit("gbirl", [cal], SMALL)  # shrinkage="holdout" is the default
     table = res.history["shrinkage"]
     assert [row["policy_weight"] for row in table] == [0.0, 0.25, 0.5, 0.75, 1.0]
-    best = min(table, key=lambda row: row["holdout_spacing_rmspe"])
+    scores = [row["holdout_spacing_rmspe"] for row in table]
+    best = table[prefer_simplest(scores, 0.02)]
     assert res.metrics["policy_weight"] == best["policy_weight"]
     assert res.controller.meta["blend"]["policy_weight"] == best["policy_weight"]
     # the fit on all of the calibration data is the unshrunk one (same seed, same data)
