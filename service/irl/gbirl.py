@@ -462,7 +462,7 @@ def _fit_shrunk(
     pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
     if not pairs:
         res = _fit_gbirl(episodes, cfg, progress, None)
-        res.metrics["policy_weight"] = 1.0
+        res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
     firsts, rests = [a for a, _ in pairs], [b for _, b in pairs]
     dt = float(episodes[0].dt)

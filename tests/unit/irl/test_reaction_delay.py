@@ -74,9 +74,20 @@ def test_a_delayed_controller_drives_the_same_in_every_closed_loop():
     # the memoryless controller drives differently (the delay matters in stop-and-go)
     plain = closed_loop(_idm_controller(0.0), leader, v0=rec["speed"][0], s0=rec["gap"][0], dt=0.1)
     assert np.abs(plain["gap"] - sim["gap"]).max() > 0.1
-    assert _idm_controller(0.0).driven(0.1).reaction_delay_s == 0.0  # itself, no wrapper
+    plain_ctrl = _idm_controller(0.0)
+    assert plain_ctrl.driven(0.1) is plain_ctrl  # no delay: no wrapper
     with pytest.raises(ValueError, match="reaction_delay_s"):
         _idm_controller(9.0)
+
+
+def test_artifacts_from_before_the_delay_still_load(monkeypatch):
+    from service.irl import artifact
+
+    monkeypatch.setattr(artifact, "VERSION", 2)
+    old = _idm_controller(0.0).to_bytes()
+    monkeypatch.undo()
+    back = Controller.from_bytes(old)
+    assert back.reaction_delay_s == 0.0 and back.driven(0.1) is back
 
 
 def test_idm_intent_accel_is_what_the_delayed_controller_uses():
