@@ -96,3 +96,47 @@ def test_configs_validate():
         make_config("nope", {})
     for alg in ("gbirl", "idm", "idm_default", "bc"):
         assert make_config(alg, None).seed == 0
+
+
+@pytest.mark.parametrize("delay", [0, 4])
+def test_torch_rollout_drives_as_the_numpy_closed_loop(episode, delay):
+    """The outer loop's differentiable rollout is the closed loop the controller is scored
+    on, with and without a reaction delay."""
+    from service.irl.episode import simulate
+    from service.irl.gbirl import make_windows, qpolicy_batch
+
+    vi, reward, cost, _ = _problem(episode)
+    W = vi.solve(cost(reward.raw_from_values({"w_gap": 0.3, "w_dv": 1.0})), iterations=500).W
+    X, _ = expert_arrays([episode])
+    std = Standardizer(X.mean(0), X.std(0) + 0.5, np.array([1.0]))
+    tab = BasisSpec(n_x=4, state_degree=2).tables()
+    win = make_windows([episode], 120, 60, 4)
+    sim = torch_rollout(
+        tab,
+        std,
+        W,
+        {k: torch.as_tensor(v, dtype=DTYPE) for k, v in win.items()},
+        0.1,
+        3.0,
+        9.0,
+        delay=delay,
+    ).numpy()
+    pol = qpolicy_batch(tab, std, W.numpy()[None], 3.0, 9.0)
+    for b in range(len(win["s0"])):
+        ref = simulate(
+            pol,
+            win["vl"][b],
+            v0=win["v0"][b],
+            s0=win["s0"][b],
+            dt=0.1,
+            a0=win["a0"][b],
+            max_accel=3.0,
+            max_decel=9.0,
+            delay=delay,
+        )["gap"][0]
+        np.testing.assert_allclose(sim[b], ref, rtol=1e-9, atol=1e-9)
+        if delay:  # and the delay is not a no-op here
+            undelayed = simulate(
+                pol, win["vl"][b], v0=win["v0"][b], s0=win["s0"][b], dt=0.1, a0=win["a0"][b]
+            )["gap"][0]
+            assert np.abs(undelayed - ref).max() > 1e-3
