@@ -9,6 +9,9 @@ x-persona: &persona
     PERSONA_DATABASE_URL: postgresql+psycopg://persona:persona@postgres:5432/persona
     PERSONA_DATA_DIR: /data
     PERSONA_ADMIN_KEY: ${PERSONA_ADMIN_KEY:?set PERSONA_ADMIN_KEY in the environment or .env}
+    # Ray >= 2.61 requires a shared token on the head, its workers and every client.
+    RAY_AUTH_MODE: token
+    RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:?set RAY_AUTH_TOKEN (e.g. openssl rand -hex 32) in the environment or .env}
   volumes:
     - data:/data
   depends_on:

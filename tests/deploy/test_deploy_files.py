@@ -99,6 +99,9 @@ def test_compose_wires_services_by_environment(compose) -> None:  # type: ignore
         )
         mounts = {v.split(":")[1] for v in service["volumes"]}
         assert env["PERSONA_DATA_DIR"] in mounts, f"{name} must share the blobs volume"
+    for name in ("worker", "ray-head", "ray-worker"):  # Ray >= 2.61: one token for all of them
+        assert services[name]["environment"]["RAY_AUTH_TOKEN"].startswith("${RAY_AUTH_TOKEN:?")
+        assert services[name]["environment"]["RAY_AUTH_MODE"] == "token"
     assert services["api"]["command"] == ["serve"] and services["worker"]["command"] == ["worker"]
     assert {"serve", "worker"} <= commands
     assert services["api"]["environment"]["PERSONA_EXECUTOR"] == "none"

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -27,6 +28,12 @@ def ray_address(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         return
     port = free_port()
     log = (tmp_path_factory.mktemp("ray") / "head.log").open("wb")
+    # Ray >= 2.61 refuses a head (and clients) without an authentication token, and 2.59-2.60
+    # turn it on at the head but not in clients: token mode, said explicitly, works for all.
+    # The services and Ray clients the tests start inherit both from here.
+    auth_before = {k: os.environ.get(k) for k in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN")}
+    os.environ["RAY_AUTH_MODE"] = "token"
+    os.environ["RAY_AUTH_TOKEN"] = auth_before["RAY_AUTH_TOKEN"] or secrets.token_hex(32)
     head = subprocess.Popen(
         [
             RAY,
@@ -65,6 +72,11 @@ def ray_address(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(head.pid, signal.SIGKILL)
             head.wait(timeout=10)
+        for key, value in auth_before.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 @pytest.fixture(params=["local", pytest.param("ray", marks=pytest.mark.ray)])

@@ -27,7 +27,10 @@ from service.storage import db as storage_db
 from service.storage.models import Job
 from tests.unit.jobs.test_queue import add_job
 
-LEASE_S = 2.0
+# Long enough for a spawned job process to start and send its first heartbeat on a loaded
+# 2-core machine (at 2 s, a rehearsal beside two benchmarks timed out every attempt before
+# it could freeze); the bound checked below scales with it.
+LEASE_S = 5.0
 
 
 def freeze_inside_a_write(spec: AttemptSpec, database_url: str) -> None:
