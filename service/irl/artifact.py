@@ -57,8 +57,29 @@ def idm_accel(
     return np.clip(acc, -max_decel, a)
 
 
+class _ActsOnOneState:
+    """``act`` for one vehicle on top of a class's vectorised ``act_batch``."""
+
+    def act_batch(
+        self, gap: Any, speed: Any, leader_speed: Any, prev_accel: Any = 0.0
+    ) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(
+        self,
+        gap: float | None,
+        speed: float,
+        leader_speed: float | None,
+        prev_accel: float = 0.0,
+    ) -> float:
+        """One state; ``None`` gap or leader speed means no leader."""
+        g = np.nan if gap is None else gap
+        vl = np.nan if leader_speed is None else leader_speed
+        return float(self.act_batch(g, speed, vl, prev_accel)[0])
+
+
 @dataclass
-class Controller:
+class Controller(_ActsOnOneState):
     """A learned (or baseline) car-following controller; one class for every algorithm."""
 
     algorithm: str
@@ -166,17 +187,6 @@ class Controller:
             u = safety_cap(s, v, vl, u, **self._safety)
         return np.clip(u, -self.limits["max_decel"], self.limits["max_accel"])
 
-    def act(
-        self,
-        gap: float | None,
-        speed: float,
-        leader_speed: float | None,
-        prev_accel: float = 0.0,
-    ) -> float:
-        g = np.nan if gap is None else gap
-        vl = np.nan if leader_speed is None else leader_speed
-        return float(self.act_batch(g, speed, vl, prev_accel)[0])
-
     def driven(self, dt: float) -> Controller | DelayedController:
         """What a closed loop of step ``dt`` should call: this controller, or, if it has a
         reaction delay, a :class:`DelayedController` (stateful: one per driven vehicle)."""
@@ -243,7 +253,7 @@ class Controller:
             return cls.from_bytes(f.read())
 
 
-class DelayedController:
+class DelayedController(_ActsOnOneState):
     """A controller driving one vehicle (or one fixed batch) with its reaction delay.
 
     Every ``act``/``act_batch`` call is one closed-loop step: the observation goes into the
@@ -266,10 +276,3 @@ class DelayedController:
         return self.controller.act_batch(
             *self._line.delayed((gap, speed, leader_speed, prev_accel))
         )
-
-    def act(
-        self, gap: float | None, speed: float, leader_speed: float | None, prev_accel: float = 0.0
-    ) -> float:
-        g = np.nan if gap is None else gap
-        vl = np.nan if leader_speed is None else leader_speed
-        return float(self.act_batch(g, speed, vl, prev_accel)[0])

@@ -498,7 +498,7 @@ def _fit_shrunk(
     )
     full.metrics.update(
         {
-            "reaction_delay_s": round(delay * dt, 6),
+            "reaction_delay_s": delay_s,
             "policy_weight": w,
             "holdout_spacing_rmspe": float(held[best]),
             "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
@@ -574,6 +574,7 @@ def _fit_gbirl(
         notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
         intent = _fit_intent(episodes, cfg, delay_s)
     delay = delay_steps(delay_s, dt)
+    delay_s = round(delay * dt, 6)  # whole steps; rounded so JSON shows 0.6, not 0.59999...
     gamma = cfg.gamma if cfg.gamma is not None else (0.8 if intent is not None else 0.95)
     reward = reward or CarTrackingReward(
         gap_form=cfg.gap_form,
@@ -789,7 +790,7 @@ def _fit_gbirl(
         sc_fin = score
     named = reward.named(raw_best)
     if delay:
-        named["reaction_delay"] = {"value": round(delay * dt, 6), "unit": "s", "fixed": True}
+        named["reaction_delay"] = {"value": delay_s, "unit": "s", "fixed": True}
     free = {
         "s0": named.get("s0", {}).get("value", 2.0),
         "T": named.get("T", {}).get("value", 1.5),
@@ -815,7 +816,7 @@ def _fit_gbirl(
             "policy_box": {"min_accel": box[0], "max_accel": box[1]},
             "safety": safety,
             "config": cfg.model_dump(),
-            **({"reaction_delay_s": round(delay * dt, 6)} if delay else {}),
+            **({"reaction_delay_s": delay_s} if delay else {}),
         },
         limits={"max_accel": cfg.max_accel, "max_decel": cfg.max_decel},
     )

@@ -359,12 +359,10 @@ def _loop(
             prev = np.array([c.prev_accel for c in live])
             # Each controller acts on what its vehicle's driver perceived (reaction delay); the
             # envelope and the metrics below use the current state.
-            perceived = np.array(
-                [
-                    c.perceived.delayed((gaps[i], speeds[i], lspeeds[i], prev[i]))
-                    for i, c in enumerate(live)
-                ]
-            )
+            perceived = np.stack([gaps, speeds, lspeeds, prev], axis=1)
+            for i, c in enumerate(live):
+                if c.perceived.steps:
+                    perceived[i] = c.perceived.delayed(tuple(perceived[i]))
             idx_by_ctl: dict[int, list[int]] = {}
             for i, c in enumerate(live):
                 idx_by_ctl.setdefault(c.controller, []).append(i)
