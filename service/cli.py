@@ -555,6 +555,28 @@ def bench_realdata(
     _bench_output(result, as_json, out)
 
 
+@bench_app.command("margin")
+def bench_margin(
+    data: Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")],
+    limit: Annotated[int | None, typer.Option(help="Episodes per file (random subset).")] = None,
+    seed: int = 0,
+    workers: Annotated[int | None, typer.Option(help="Processes (default: one per core).")] = None,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """GBIRL's selection margin chosen on calibration data only (nested time split)."""
+    from service.bench import margin
+
+    result = margin.run(
+        [str(d) for d in data],
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    _bench_output(result, as_json, out)
+
+
 @bench_app.command("personas")
 def bench_personas(
     recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",

@@ -454,37 +454,23 @@ def _fit_shrunk(
     """GBIRL, shrunk towards its IDM intent by as much as held-out data ask for.
 
     What the IRL adds to the intent lowers the calibration score but, on real drivers, often
-    does not carry over to later data (docs/irl.md). So the policy weight w of
-    u = w*u_GBIRL + (1-w)*u_intent is chosen the way the evaluation will judge it: fit on the
-    first part of each episode, drive the rest from its observed state, keep the best w.
+    does not carry over to later data (docs/irl.md). So the reaction time and the policy
+    weight w of u = w*u_GBIRL + (1-w)*u_intent are chosen the way the evaluation will judge
+    them: fit on the first part of each episode, drive the rest from its observed state, keep
+    the best (:class:`HoldoutSelection`).
     """
-    pairs = [ep.split(1 - cfg.holdout_fraction) for ep in episodes]
-    pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
-    if not pairs:
+    selection = HoldoutSelection.of(episodes, cfg)
+    if selection is None:
         res = _fit_gbirl(episodes, cfg, progress, None)
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
-    firsts, rests = [a for a, _ in pairs], [b for _, b in pairs]
-    dt = float(episodes[0].dt)
     if progress is not None:
         progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
-    delay_s, intent, delay_table = _choose_reaction_delay(firsts, rests, cfg)
-    delay = delay_steps(delay_s, dt)
-    inner = _fit_gbirl(
-        firsts, cfg, _scaled(progress, 0.05, 0.4), None, delay_s=delay_s, intent=intent
-    )
-    weights = np.sort(np.asarray(cfg.shrinkage_weights, float))  # the intent's side first
-    held = policy_score(
-        _blend_policy(inner.controller, weights),
-        len(weights),
-        rests,
-        cfg,
-        tail_fraction=0.0,
-        selection_restarts=0,
-        delay=delay,
-    )
+    delay_s = selection.delay_for(cfg.selection_margin)
+    held = selection.weight_scores(delay_s, _scaled(progress, 0.05, 0.4))
     best = prefer_simplest(held, cfg.selection_margin)  # w = 0 is the first: the intent
     full = _fit_gbirl(episodes, cfg, _scaled(progress, 0.4, 1.0), None, delay_s=delay_s)
+    weights = selection.weights
     w = float(weights[best])
     ctrl = blended(full.controller, w)
     score = float(
@@ -493,7 +479,7 @@ def _fit_shrunk(
             1,
             episodes,
             cfg,
-            delay=delay,
+            delay=delay_steps(delay_s, selection.dt),
         )[0]
     )
     full.metrics.update(
@@ -505,7 +491,7 @@ def _fit_shrunk(
             "calibration_spacing_rmspe": score,
         }
     )
-    full.history["reaction_delay"] = delay_table
+    full.history["reaction_delay"] = selection.delay_table
     full.history["shrinkage"] = [
         {"policy_weight": float(wi), "holdout_spacing_rmspe": float(h)}
         for wi, h in zip(weights, held, strict=True)
@@ -515,25 +501,82 @@ def _fit_shrunk(
     return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)
 
 
+class HoldoutSelection:
+    """The held-out scores GBIRL's two choices are made from, for any selection margin.
+
+    Each calibration episode is split in time (``holdout_fraction`` held out). The reaction
+    time is chosen first, from IDM intents calibrated with each candidate delay on the first
+    parts; the policy weight then from one GBIRL fit on the first parts with that delay. The
+    GBIRL fits are cached per delay, so several margins can be compared (``persona bench
+    margin``) at the cost of one fit per distinct delay they choose.
+    """
+
+    def __init__(
+        self, firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+    ) -> None:
+        self.firsts, self.rests, self.cfg = list(firsts), list(rests), cfg
+        self.dt = float(firsts[0].dt)
+        self.weights = np.sort(np.asarray(cfg.shrinkage_weights, float))  # the intent first
+        self.delay_table, self._intents = _delay_table(self.firsts, self.rests, cfg)
+        self._held: dict[float, np.ndarray] = {}
+
+    @classmethod
+    def of(cls, episodes: Sequence[Episode], cfg: GBIRLConfig) -> HoldoutSelection | None:
+        """The selection on ``episodes`` split in time, or None when they are too short."""
+        pairs = [ep.split(1 - cfg.holdout_fraction) for ep in episodes]
+        pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
+        if not pairs:
+            return None
+        return cls([a for a, _ in pairs], [b for _, b in pairs], cfg)
+
+    def delay_for(self, margin: float) -> float:
+        """The reaction time [s]: a delay is kept only if it beats none by ``margin``, so a
+        driver whose data do not clearly show one keeps the classic, memoryless intent."""
+        scores = [r["holdout_spacing_rmspe"] for r in self.delay_table]
+        return self.delay_table[prefer_simplest(scores, margin)]["reaction_delay_s"]
+
+    def weight_scores(self, delay_s: float, progress: ProgressFn | None = None) -> np.ndarray:
+        """Held-out spacing RMSPE of each policy weight, for GBIRL fitted with ``delay_s``."""
+        if delay_s not in self._held:
+            inner = _fit_gbirl(
+                self.firsts,
+                self.cfg,
+                progress,
+                None,
+                delay_s=delay_s,
+                intent=self._intents[delay_s],
+            )
+            self._held[delay_s] = policy_score(
+                _blend_policy(inner.controller, self.weights),
+                len(self.weights),
+                self.rests,
+                self.cfg,
+                tail_fraction=0.0,
+                selection_restarts=0,
+                delay=delay_steps(delay_s, self.dt),
+            )
+        return self._held[delay_s]
+
+    def choose(self, margin: float) -> tuple[float, float]:
+        """(reaction time [s], policy weight) chosen with ``margin``."""
+        delay_s = self.delay_for(margin)
+        return delay_s, float(self.weights[prefer_simplest(self.weight_scores(delay_s), margin)])
+
+
 def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
     """Index of the lowest held-out score, or 0 (the simplest candidate) unless the lowest
-    beats it by ``margin`` relative. Held-out parts are a fifth of an episode; measured on the
-    real data, gains smaller than 1-2 % there did not carry over to later data (docs/irl.md)."""
+    beats it by ``margin`` relative. Held-out parts are a fifth of an episode, so small gains
+    there are noisy; ``persona bench margin`` chooses the margin on calibration data."""
     scores = np.asarray(scores, float)
     best = int(np.argmin(scores))  # the first among ties: the simpler one
     return best if scores[best] < scores[0] * (1.0 - margin) else 0
 
 
-def _choose_reaction_delay(
+def _delay_table(
     firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
-) -> tuple[float, dict[str, float], list[dict[str, float]]]:
-    """The driver's reaction time, chosen like the policy weight: for each candidate delay,
-    calibrate the IDM intent with it on the first parts and drive the held-out rests.
-
-    A delay is kept only if it beats no delay by ``selection_margin`` (relative), so a driver
-    whose data do not clearly show one keeps the classic, memoryless intent. Returns the delay
-    [s], the intent fitted with it on the first parts, and the held-out table.
-    """
+) -> tuple[list[dict[str, float]], dict[float, dict[str, float]]]:
+    """For each candidate reaction time (no delay first): the IDM intent calibrated with it
+    on the first parts, and its held-out spacing RMSPE on the rests."""
     from .baselines.idm import NAMES, idm_spacing_errors
 
     dt = float(firsts[0].dt)
@@ -545,9 +588,16 @@ def _choose_reaction_delay(
         p = np.array([[intents[d][k] for k in NAMES]])
         err = idm_spacing_errors(p, rests, cfg.max_accel, cfg.max_decel, delay_s=d)[0]
         table.append({"reaction_delay_s": d, "holdout_spacing_rmspe": float(err)})
-    chosen = prefer_simplest([r["holdout_spacing_rmspe"] for r in table], cfg.selection_margin)
-    d = table[chosen]["reaction_delay_s"]
-    return d, intents[d], table
+    return table, intents
+
+
+def fit_for_choice(
+    episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float, policy_weight: float
+) -> Controller:
+    """The controller GBIRL ships for a given choice: fitted on all of ``episodes`` with the
+    reaction time ``delay_s``, blended with its intent at ``policy_weight``."""
+    full = _fit_gbirl(episodes, cfg, None, None, delay_s=delay_s)
+    return blended(full.controller, policy_weight)
 
 
 def _fit_gbirl(
