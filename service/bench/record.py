@@ -68,6 +68,12 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["sim"] = _bench("sim", [], out_dir)
     runs["vdp"] = _bench("vdp", ["--plots", str(out_dir / "vdp")], out_dir)
     runs["personas"] = _bench("personas", [], out_dir)
+    if real_data:
+        # GBIRL's selection margin, on the calibration parts only (before the benchmarks that
+        # score on the validation parts)
+        runs["margin"] = _bench(
+            "margin", [arg for path in real_data for arg in ("--data", path)], out_dir
+        )
     for path in real_data:
         # Through the service: train jobs fanned out over the workers, SUMO closed loop; the
         # cross-episode protocol runs where a driver has several runs (none on the ring).
@@ -115,6 +121,35 @@ def _algorithms(result: dict[str, Any], keys: list[str]) -> list[str]:
         for name, figures in result.get("algorithms", {}).items()
     ]
     return _table(["algorithm", *keys], rows)
+
+
+def _margin(r: dict[str, Any]) -> list[str]:
+    files = r["files"]
+    keys = ["intent", *(f"{m:g}" for m in r["margins"])]
+    rows = []
+    for key in keys:
+        row: list[Any] = [key]
+        for f in files.values():
+            m = f["margins"][key]
+            row += [
+                m["median_spacing_rmspe"],
+                m["median_ratio_to_intent"],
+                f"{m['better_than_intent']} / {m['worse_than_intent']}",
+            ]
+        row.append(r["criterion_by_margin"].get(key))
+        rows.append(row)
+    header = ["margin"]
+    for name, f in files.items():
+        header += [f"{name} median ({f['episodes']})", "ratio", "better / worse"]
+    header.append("criterion")
+    return [
+        "Calibration parts only (nested time split); per file: median inner-validation "
+        "spacing RMSPE, its ratio to the intent alone, episodes better / worse than the "
+        f"intent. Criterion: {r['criterion']}. Recommended margin: "
+        f"**{_fmt(r['recommended_margin'])}**.",
+        "",
+        *_table(header, rows),
+    ]
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -171,6 +206,8 @@ def markdown(results: dict[str, Any]) -> str:
                 f"Personalisation win rate: {_fmt(r.get('personalisation_win_rate'))} "
                 "(target ≥ 0.9); GBIRL target spacing RMSPE < 0.10.",
             ]
+        elif name == "margin":
+            lines += _margin(r)
         elif name.startswith("realdata"):
             lines += [
                 f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "
