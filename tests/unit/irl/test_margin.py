@@ -22,9 +22,10 @@ SMALL = {
 def test_the_selection_makes_the_fits_choice(episode):
     cal, _ = episode.split()
     res = fit("gbirl", [cal], SMALL)
-    selection = HoldoutSelection.of([cal], make_config("gbirl", SMALL))
+    cfg = make_config("gbirl", SMALL)
+    selection = HoldoutSelection.of([cal], cfg)
     assert selection is not None
-    delay_s, weight = selection.choose(0.02)  # the default margin
+    delay_s, weight = selection.choose(cfg.selection_margin)  # type: ignore[attr-defined]
     assert res.metrics["reaction_delay_s"] == delay_s
     assert res.metrics["policy_weight"] == weight
     assert res.history["reaction_delay"] == selection.delay_table
