@@ -201,13 +201,14 @@ class GBIRLConfig(_Base):
         ),
     )
     selection_margin: float = Field(
-        default=0.02,
+        default=0.1,
         ge=0,
         lt=1,
         description=(
             "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
             "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
-            "lower (relative): held-out parts are short, and a small gain there is mostly noise."
+            "lower (relative): held-out parts are short, and a small gain there is mostly noise. "
+            "The default was chosen on calibration data only (persona bench margin)."
         ),
     )
     tail_fraction: float = Field(
