@@ -137,6 +137,6 @@ def run(
         ),
         "margins": list(MARGINS),
         **summarise(named),
-        "seconds": time.perf_counter() - t0,
+        "seconds": round(time.perf_counter() - t0, 1),
         "per_episode": named,
     }
