@@ -33,7 +33,7 @@ import numpy as np
 from service.bench.realdata import load_episodes, select
 from service.irl import Episode
 from service.irl.config import GBIRLConfig
-from service.irl.gbirl import HoldoutSelection, blended, fit_for_choice, spacing_of
+from service.irl.gbirl import HoldoutSelection, blended, fit_with_delay, spacing_of
 
 MARGINS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1)
 INTENT = "intent"  # the reference: never leave the simplest candidate
@@ -58,7 +58,7 @@ def episode_scores(
     for key, margin in [(INTENT, None), *((f"{m:g}", m) for m in margins)]:
         delay_s, weight = (0.0, 0.0) if margin is None else selection.choose(margin)
         if delay_s not in fitted:
-            fitted[delay_s] = fit_for_choice([first], cfg, delay_s, 1.0)
+            fitted[delay_s] = fit_with_delay([first], cfg, delay_s)
         err = spacing_of(blended(fitted[delay_s], weight), rest)
         choices[key] = {"reaction_delay_s": delay_s, "policy_weight": weight, "spacing_rmspe": err}
     row["choices"] = choices

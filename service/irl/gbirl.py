@@ -459,13 +459,13 @@ def _fit_shrunk(
     them: fit on the first part of each episode, drive the rest from its observed state, keep
     the best (:class:`HoldoutSelection`).
     """
+    if progress is not None:  # the selection starts with the IDM searches per delay
+        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
     selection = HoldoutSelection.of(episodes, cfg)
     if selection is None:
         res = _fit_gbirl(episodes, cfg, progress, None)
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
-    if progress is not None:
-        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
     delay_s = selection.delay_for(cfg.selection_margin)
     held = selection.weight_scores(delay_s, _scaled(progress, 0.05, 0.4))
     best = prefer_simplest(held, cfg.selection_margin)  # w = 0 is the first: the intent
@@ -591,13 +591,10 @@ def _delay_table(
     return table, intents
 
 
-def fit_for_choice(
-    episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float, policy_weight: float
-) -> Controller:
-    """The controller GBIRL ships for a given choice: fitted on all of ``episodes`` with the
-    reaction time ``delay_s``, blended with its intent at ``policy_weight``."""
-    full = _fit_gbirl(episodes, cfg, None, None, delay_s=delay_s)
-    return blended(full.controller, policy_weight)
+def fit_with_delay(episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float) -> Controller:
+    """The unblended controller GBIRL fits on all of ``episodes`` for the reaction time
+    ``delay_s``; :func:`blended` with the chosen policy weight, it is what a fit ships."""
+    return _fit_gbirl(episodes, cfg, None, None, delay_s=delay_s).controller
 
 
 def _fit_gbirl(
