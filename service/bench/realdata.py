@@ -74,16 +74,18 @@ def reference_protocol(episodes: Sequence[Episode], seed: int = 0) -> dict[str, 
     for ep in episodes:
         cal, val = ep.split(0.7)
         best, _ = cross_entropy_search(
-            functools.partial(errors, episodes=[cal], max_accel=4.0, max_decel=9.0),
+            functools.partial(
+                errors, episodes=[cal], max_accel=4.0, max_decel=9.0, leader_motion="held"
+            ),
             rng,
             iterations=25,
             population=192,
             elite=20,
         )
-        calibrated.append(float(errors(best[None], [val], *limits)[0]))
-        defaults.append(float(errors(default, [val], *limits)[0]))
+        calibrated.append(float(errors(best[None], [val], *limits, leader_motion="held")[0]))
+        defaults.append(float(errors(default, [val], *limits, leader_motion="held")[0]))
     return {
-        "closed_loop": "numpy (the reference's Euler loop)",
+        "closed_loop": "numpy (the reference's loop: leader held over each step)",
         "idm_calibrated_median_spacing_rmspe": float(np.median(calibrated)),
         "idm_default_median_spacing_rmspe": float(np.median(defaults)),
     }

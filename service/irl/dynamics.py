@@ -2,8 +2,9 @@
 
 * :class:`VanDerPol` - thesis Eq. 33-35 with the control added to the velocity equation, Euler.
 * :class:`CarKinematics` - the exact longitudinal kinematics of the ego that the closed-loop
-  evaluation (and SUMO's Euler update) uses: state (gap, speed, leader_speed, prev_accel),
-  control = commanded acceleration, clipped to the vehicle limits and to speed >= 0.
+  evaluation (and SUMO's ballistic update) uses: state (gap, speed, leader_speed, prev_accel),
+  control = commanded acceleration, clipped to the vehicle limits and to speed >= 0. The
+  leader's next speed is not part of the state, so it is held over the step.
 * :class:`LearnedDynamics` - the thesis's supervised next-state network: a small torch MLP fitted
   on recorded transitions, predicting the state increment.
 

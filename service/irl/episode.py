@@ -1,8 +1,9 @@
 """Car-following episodes, the numpy closed loop behind a recorded leader, and the metrics.
 
-The closed loop is the reference protocol's (tools/idm_reference.py): explicit Euler at the
-data rate, acceleration clipped to the vehicle limits, speed floored at 0, gap advanced with
-the trapezoidal ego displacement.
+The closed loop is SUMO's ballistic update at the data rate: acceleration clipped to the
+vehicle limits, speed floored at 0, both vehicles' displacements trapezoidal. The reference
+protocol's script (tools/idm_reference.py) holds the leader's speed over each step instead;
+``leader_motion="held"`` reproduces it.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -217,6 +218,22 @@ def speed_rmse(sim_speed: Any, obs_speed: Any) -> float:
 
 
 PolicyFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+LeaderMotion = Literal["ballistic", "held"]
+
+
+def leader_step_speeds(leader_speed: Any, motion: LeaderMotion = "ballistic") -> np.ndarray:
+    """The leader's mean speed over each step k -> k+1 of a recorded profile (last axis).
+
+    "ballistic": (vl[k] + vl[k+1]) / 2, SUMO's update and the trapezoid that recorded gaps
+    follow (the last step, which no output sees, holds the speed); "held": vl[k].
+    """
+    vl = np.asarray(leader_speed, float)
+    if motion == "held":
+        return vl
+    if motion != "ballistic":
+        raise ValueError(f"unknown leader motion {motion!r}; use 'ballistic' or 'held'")
+    nxt = np.concatenate([vl[..., 1:], vl[..., -1:]], axis=-1)
+    return 0.5 * (vl + nxt)
 
 
 def simulate(
@@ -230,11 +247,16 @@ def simulate(
     max_accel: float = MAX_ACCEL,
     max_decel: float = MAX_DECEL,
     delay: int = 0,
+    leader_motion: LeaderMotion = "ballistic",
 ) -> dict[str, np.ndarray]:
     """Population closed loop: v0, s0, a0 broadcast to (P,); returns arrays (P, n).
 
     With ``delay`` > 0 the policy sees the state (gap, speed, leader speed, prev accel) of
     ``delay`` steps before (:class:`ObservationDelay`); the vehicle moves on the current one.
+    Both vehicles move ballistically, as in SUMO (``--step-method.ballistic``, the service's
+    closed loop) and as recorded gaps integrate: gap' = gap + ((vl + vl')/2 - (v + v')/2) dt.
+    ``leader_motion="held"`` holds the leader at vl[k] over the step instead, as the reference
+    protocol's script does; that puts the leader half a step behind SUMO's.
     """
     vl = np.asarray(leader_speed, float)
     v = np.atleast_1d(np.asarray(v0, float)).copy()
@@ -245,6 +267,7 @@ def simulate(
     out_v = np.empty((len(v), n))
     out_a = np.empty((len(v), n))
     perceived = ObservationDelay(delay)
+    leader_step = leader_step_speeds(vl, leader_motion)
     for k in range(n):
         out_s[:, k] = s
         out_v[:, k] = v
@@ -254,7 +277,7 @@ def simulate(
         vn = np.maximum(0.0, v + acc * dt)
         acc = (vn - v) / dt
         out_a[:, k] = acc
-        s = s + (vl[k] - 0.5 * (v + vn)) * dt
+        s = s + (leader_step[k] - 0.5 * (v + vn)) * dt
         v = vn
         ap = acc
     return {"gap": out_s, "speed": out_v, "accel": out_a}

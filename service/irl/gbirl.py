@@ -213,7 +213,7 @@ def torch_rollout(
     safety: dict[str, float] | None = None,
     delay: int = 0,
 ) -> torch.Tensor:
-    """Differentiable closed loop (same Euler update as the numpy one), gaps (B, L).
+    """Differentiable closed loop (the same update as the numpy one), gaps (B, L).
 
     With ``delay`` > 0 the policy acts on the state of ``delay`` steps before, the window's
     first state until then (as :class:`~service.irl.episode.ObservationDelay`).
@@ -222,6 +222,8 @@ def torch_rollout(
     v_hi = np.array([max_accel]) / std.u_scale
     s, v, ap = win["s0"], win["v0"], win["a0"]
     vl_all = win["vl"]
+    # the leader moves ballistically too, as in simulate()
+    vl_step = 0.5 * (vl_all + torch.cat([vl_all[:, 1:], vl_all[:, -1:]], dim=1))
     out = []
     seen: list[torch.Tensor] = []
     for k in range(vl_all.shape[1]):
@@ -236,7 +238,7 @@ def torch_rollout(
         u = torch.clamp(u, min=-max_decel, max=max_accel)
         vn = torch.clamp(v + u * dt, min=0.0)
         acc = (vn - v) / dt
-        s = s + (vl - 0.5 * (v + vn)) * dt
+        s = s + (vl_step[:, k] - 0.5 * (v + vn)) * dt
         v, ap = vn, acc
     return torch.stack(out, dim=1)
 

@@ -1,7 +1,8 @@
 """IDM baselines: calibrated per driver on closed-loop spacing, and textbook defaults.
 
 The calibration is the reference protocol's cross-entropy search: same bounds, same spacing
-RMSPE from the start of the calibration data, same Euler closed loop, same budget (25
+RMSPE from the start of the calibration data, same closed loop (but with the leader moving
+ballistically, as in SUMO and the recorded gaps), same budget (25
 iterations of 192 candidates, 20 elite) and the same estimate (the best of the final
 population). A larger budget with elitism was tried and validated worse (docs/irl.md).
 Independent restarts (``search_restarts``) keep the best calibration fit. Several episodes of
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..artifact import Controller, idm_accel
 from ..config import IDMConfig, IDMDefaultConfig
-from ..episode import Episode, delay_steps, restart_points, simulate
+from ..episode import Episode, LeaderMotion, delay_steps, restart_points, simulate
 
 NAMES = ("v0", "T", "s0", "a", "b")
 UNITS = ("m/s", "s", "m", "m/s^2", "m/s^2")
@@ -43,8 +44,10 @@ def idm_spacing_errors(
     restarts: int = 0,
     restart_min_s: float = 60.0,
     delay_s: float = 0.0,
+    leader_motion: LeaderMotion = "ballistic",
 ) -> np.ndarray:
-    """Mean closed-loop spacing RMSPE per candidate row of ``p``.
+    """Mean closed-loop spacing RMSPE per candidate row of ``p`` (``leader_motion``: see
+    :func:`~service.irl.episode.simulate`).
 
     Each episode is simulated from its start and, with ``restarts`` > 0, again from the observed
     state at 1/(restarts+1), 2/(restarts+1), ... of it when at least ``restart_min_s`` remain: the
@@ -65,6 +68,7 @@ def idm_spacing_errors(
                 max_accel=max_accel,
                 max_decel=max_decel,
                 delay=delay_steps(delay_s, ep.dt),
+                leader_motion=leader_motion,
             )["gap"]
             err += np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
             runs += 1

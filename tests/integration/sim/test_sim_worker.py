@@ -141,6 +141,19 @@ def test_closed_loop_leader_replay_matches_numpy_kinematics() -> None:
     assert np.max(np.abs(out["gap"] - np.array(gaps))) < 1e-6
     assert np.max(np.abs(out["leader_speed"] - leader)) < 1e-9
     assert not out["collision"].any()
+    # The IRL library's numpy closed loop (calibration, numpy benchmarks) is the same loop:
+    # the leader moves ballistically there too. Holding it over the step, as the reference
+    # protocol's script does, is off by up to half a step of the leader's speed change.
+    from service.irl.episode import simulate
+
+    def policy(s, v, vl, ap):  # type: ignore[no-untyped-def]
+        return np.array([ctrl.act(float(s[0]), float(v[0]), float(vl[0]), float(ap[0]))])
+
+    limits = {"max_accel": DEFAULT_LIMITS.max_accel, "max_decel": DEFAULT_LIMITS.max_decel}
+    numpy_gap = simulate(policy, leader, v0=11.0, s0=18.0, dt=dt, **limits)["gap"][0]
+    assert np.max(np.abs(out["gap"] - numpy_gap)) < 1e-6
+    held = simulate(policy, leader, v0=11.0, s0=18.0, dt=dt, leader_motion="held", **limits)
+    assert np.max(np.abs(out["gap"] - held["gap"][0])) > 1e-2
     # A plain function works too (picklable: module-level).
     out2 = closed_loop_leader_replay(_const_accel, leader[:50], v0=10.0, s0=20.0, dt=dt)
     assert np.allclose(out2["accel"], 0.2)
