@@ -224,7 +224,7 @@ def markdown(results: dict[str, Any]) -> str:
                 lines += [
                     "",
                     "The reference protocol computed in the same run on the same episodes "
-                    f"(its own search and Euler loop): calibrated IDM "
+                    f"(its own search and loop, leader held over each step): calibrated IDM "
                     f"{_fmt(ref['idm_calibrated_median_spacing_rmspe'])}, default IDM "
                     f"{_fmt(ref['idm_default_median_spacing_rmspe'])}; Persona's calibrated IDM "
                     "at least as good: "
