@@ -201,14 +201,15 @@ class GBIRLConfig(_Base):
         ),
     )
     selection_margin: float = Field(
-        default=0.1,
+        default=0.0,
         ge=0,
         lt=1,
         description=(
             "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
             "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
             "lower (relative): held-out parts are short, and a small gain there is mostly noise. "
-            "The default was chosen on calibration data only (persona bench margin)."
+            "The default (0: the best held-out candidate, ties to the simplest) was chosen on "
+            "calibration data only (persona bench margin)."
         ),
     )
     tail_fraction: float = Field(
