@@ -577,6 +577,28 @@ def bench_margin(
     _bench_output(result, as_json, out)
 
 
+@bench_app.command("intent-prior")
+def bench_intent_prior(
+    data: Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")],
+    limit: Annotated[int | None, typer.Option(help="Episodes per file (random subset).")] = None,
+    seed: int = 0,
+    workers: Annotated[int | None, typer.Option(help="Processes (default: one per core).")] = None,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
+    from service.bench import intent_prior
+
+    result = intent_prior.run(
+        [str(d) for d in data],
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    _bench_output(result, as_json, out)
+
+
 @bench_app.command("personas")
 def bench_personas(
     recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",

@@ -24,20 +24,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from typing import Any
 
-import numpy as np
-
-from service.bench.realdata import load_episodes, select
+from service.bench.nested import CALIBRATION_FRACTION, Row, compare, map_episodes
 from service.irl import Episode
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import HoldoutSelection, blended, fit_with_delay, spacing_of
 
 MARGINS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1)
 INTENT = "intent"  # the reference: never leave the simplest candidate
-CALIBRATION_FRACTION = 0.7  # the realdata protocol's split
 
 
 def episode_scores(
@@ -71,39 +66,29 @@ def summarise(
 ) -> dict[str, Any]:
     """Per-file medians and means for each margin, and the recommended margin."""
     keys = [INTENT, *(f"{m:g}" for m in margins)]
-    files: dict[str, Any] = {}
-    for name, rows in rows_by_file.items():
-        ok = [r for r in rows if "choices" in r]
-        per = {k: np.array([r["choices"][k]["spacing_rmspe"] for r in ok]) for k in keys}
-        ref = per[INTENT]
-        files[name] = {
-            "episodes": len(ok),
-            "skipped": len(rows) - len(ok),
-            "margins": {
-                k: {
-                    "median_spacing_rmspe": float(np.median(v)),
-                    "mean_spacing_rmspe": float(np.mean(v)),
-                    "better_than_intent": int(np.sum(v < ref - 1e-9)),
-                    "worse_than_intent": int(np.sum(v > ref + 1e-9)),
-                    "median_ratio_to_intent": float(np.median(v) / np.median(ref)),
-                }
-                for k, v in per.items()
-            },
-        }
-    criterion = {
-        f"{m:g}": float(
-            np.mean([f["margins"][f"{m:g}"]["median_ratio_to_intent"] for f in files.values()])
-        )
-        for m in margins
-    }
+    files, criterion = compare(rows_by_file, keys, INTENT, _score, label=INTENT)
+    for f in files.values():
+        f["margins"] = f.pop("candidates")
+    by_margin = {f"{m:g}": criterion[f"{m:g}"] for m in margins}
     # lowest criterion; among equal ones the larger (more conservative) margin
-    best = min(margins, key=lambda m: (round(criterion[f"{m:g}"], 9), -m))
+    best = min(margins, key=lambda m: (round(by_margin[f"{m:g}"], 9), -m))
     return {
         "criterion": "mean over files of median / median of the intent alone (lower is better)",
-        "criterion_by_margin": criterion,
+        "criterion_by_margin": by_margin,
         "recommended_margin": best,
         "files": files,
     }
+
+
+def _score(row: Row, key: str) -> float:
+    return float(row["choices"][key]["spacing_rmspe"])
+
+
+def _describe(row: Row) -> str:
+    ch = row.get("choices", {})
+    return ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in ch.items()) or row.get(
+        "skipped", ""
+    )
 
 
 def run(
@@ -114,21 +99,15 @@ def run(
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     t0 = time.perf_counter()
-    jobs = [(path, ep) for path in data for ep in select(load_episodes(path), limit, seed)]
-    rows: dict[str, list[dict[str, Any]]] = {path: [] for path in data}
-    # spawn: the workers start clean of this process's torch threads
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        futures = [(path, pool.submit(episode_scores, ep)) for path, ep in jobs]
-        for i, (path, fut) in enumerate(futures):
-            row = fut.result()
-            rows[path].append(row)
-            if progress:
-                ch = row.get("choices", {})
-                progress(
-                    f"[{i + 1}/{len(jobs)}] {row['episode']}: "
-                    + ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in ch.items())
-                )
-    named = {path.replace("\\", "/").rsplit("/", 1)[-1]: r for path, r in rows.items()}
+    named = map_episodes(
+        data,
+        episode_scores,
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        describe=_describe,
+        progress=progress,
+    )
     return {
         "benchmark": "margin",
         "protocol": (

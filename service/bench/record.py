@@ -69,11 +69,11 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["vdp"] = _bench("vdp", ["--plots", str(out_dir / "vdp")], out_dir)
     runs["personas"] = _bench("personas", [], out_dir)
     if real_data:
-        # GBIRL's selection margin, on the calibration parts only (before the benchmarks that
-        # score on the validation parts)
-        runs["margin"] = _bench(
-            "margin", [arg for path in real_data for arg in ("--data", path)], out_dir
-        )
+        # GBIRL's defaults chosen on the calibration parts only (before the benchmarks that
+        # score on the validation parts): the intent's prior strength, the selection margin
+        data_args = [arg for path in real_data for arg in ("--data", path)]
+        runs["intent-prior"] = _bench("intent-prior", data_args, out_dir)
+        runs["margin"] = _bench("margin", data_args, out_dir)
     for path in real_data:
         # Through the service: train jobs fanned out over the workers, SUMO closed loop; the
         # cross-episode protocol runs where a driver has several runs (none on the ring).
@@ -123,33 +123,56 @@ def _algorithms(result: dict[str, Any], keys: list[str]) -> list[str]:
     return _table(["algorithm", *keys], rows)
 
 
-def _margin(r: dict[str, Any]) -> list[str]:
+def _nested(
+    r: dict[str, Any], *, what: str, keys: list[str], per_file: str, label: str
+) -> list[str]:
+    """The table of a benchmark that chooses a default on calibration data only."""
     files = r["files"]
-    keys = ["intent", *(f"{m:g}" for m in r["margins"])]
     rows = []
     for key in keys:
         row: list[Any] = [key]
         for f in files.values():
-            m = f["margins"][key]
+            m = f[per_file][key]
             row += [
                 m["median_spacing_rmspe"],
-                m["median_ratio_to_intent"],
-                f"{m['better_than_intent']} / {m['worse_than_intent']}",
+                m[f"median_ratio_to_{label}"],
+                f"{m[f'better_than_{label}']} / {m[f'worse_than_{label}']}",
             ]
-        row.append(r["criterion_by_margin"].get(key))
+        row.append(r[f"criterion_by_{what}"].get(key))
         rows.append(row)
-    header = ["margin"]
+    header = [what]
     for name, f in files.items():
         header += [f"{name} median ({f['episodes']})", "ratio", "better / worse"]
     header.append("criterion")
     return [
         "Calibration parts only (nested time split); per file: median inner-validation "
-        "spacing RMSPE, its ratio to the intent alone, episodes better / worse than the "
-        f"intent. Criterion: {r['criterion']}. Recommended margin: "
-        f"**{_fmt(r['recommended_margin'])}**.",
+        f"spacing RMSPE, its ratio to the {label.replace('_', ' ')} candidate's, episodes "
+        f"better / worse than it. Criterion: {r['criterion']}. Recommended {what}: "
+        f"**{_fmt(r[f'recommended_{what}'])}**.",
         "",
         *_table(header, rows),
     ]
+
+
+def _margin(r: dict[str, Any]) -> list[str]:
+    keys = ["intent", *(f"{m:g}" for m in r["margins"])]
+    return _nested(
+        r,
+        what="margin",
+        keys=keys,
+        per_file="margins",
+        label="intent",
+    )
+
+
+def _intent_prior(r: dict[str, Any]) -> list[str]:
+    return _nested(
+        r,
+        what="strength",
+        keys=[f"{s:g}" for s in r["strengths"]],
+        per_file="candidates",
+        label="no_prior",
+    )
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -208,6 +231,8 @@ def markdown(results: dict[str, Any]) -> str:
             ]
         elif name == "margin":
             lines += _margin(r)
+        elif name == "intent-prior":
+            lines += _intent_prior(r)
         elif name.startswith("realdata"):
             lines += [
                 f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "

@@ -200,6 +200,18 @@ class GBIRLConfig(_Base):
             "held-out part (each in [0, 2]; see selection_margin)."
         ),
     )
+    intent_prior_strength: float = Field(
+        default=0.3,
+        ge=0,
+        le=10,
+        description=(
+            "With intent='idm': the intent's IDM is a MAP estimate under a prior towards the "
+            "textbook parameters, of this strength (IDMConfig.prior_strength). Calibrated per "
+            "episode without one, IDM validates worse than the textbook IDM on a third of the "
+            "real episodes. The default was chosen on calibration data only (persona bench "
+            "intent-prior)."
+        ),
+    )
     selection_margin: float = Field(
         default=0.0,
         ge=0,
@@ -262,6 +274,16 @@ class IDMConfig(_Base):
         description=(
             "Reaction time [s]: the IDM acts on the state perceived this long ago (0: the "
             "classic IDM, the baseline)."
+        ),
+    )
+    prior_strength: float = Field(
+        default=0.0,
+        ge=0,
+        le=10,
+        description=(
+            "Weight of a prior towards the textbook parameters (IDM_DEFAULT) in the calibration "
+            "objective: spacing RMSPE + prior_strength * sum(((ln p - ln p_default) / "
+            "ln(hi/lo))^2), a MAP estimate (0: the classic calibration, the baseline)."
         ),
     )
 

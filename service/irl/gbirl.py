@@ -398,8 +398,9 @@ def _draw_raw(reward: Reward, rng: np.random.Generator, vmax: float) -> torch.Te
 def _fit_intent(
     episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float = 0.0
 ) -> dict[str, float]:
-    """IDM parameters of the intended acceleration: the calibrated baseline's own search
-    (with the driver's reaction time ``delay_s``, which the baseline does not have)."""
+    """IDM parameters of the intended acceleration: the calibrated baseline's own search,
+    with the driver's reaction time ``delay_s`` and a prior towards the textbook parameters
+    (``intent_prior_strength``), neither of which the baseline has."""
     from .baselines.idm import fit_idm  # the baselines import this module's FitResult
 
     res = fit_idm(
@@ -409,6 +410,7 @@ def _fit_intent(
             max_accel=cfg.max_accel,
             max_decel=cfg.max_decel,
             reaction_delay_s=delay_s,
+            prior_strength=cfg.intent_prior_strength,
         ),
     )
     par = {k: float(v["value"]) for k, v in res.controller.parameters.items()}

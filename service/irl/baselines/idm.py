@@ -25,6 +25,15 @@ UNITS = ("m/s", "s", "m", "m/s^2", "m/s^2")
 LO = np.array([5, 0.3, 0.5, 0.2, 0.3])
 HI = np.array([40, 3.5, 6, 4, 5])
 IDM_DEFAULT = {"v0": 33.3, "T": 1.5, "s0": 2.0, "a": 1.0, "b": 1.5}
+_LOG_DEFAULT = np.log([IDM_DEFAULT[k] for k in NAMES])
+_LOG_RANGE = np.log(HI / LO)
+
+
+def prior_penalty(p: np.ndarray) -> np.ndarray:
+    """Squared distance of each candidate row of ``p`` from the textbook parameters, in log
+    space and in units of the search box's log-width (so each parameter counts alike; 0 at
+    IDM_DEFAULT, at most about 1 per parameter at the box's corners)."""
+    return (((np.log(p) - _LOG_DEFAULT) / _LOG_RANGE) ** 2).sum(-1)
 
 
 def _population_policy(p: np.ndarray, max_decel: float):  # type: ignore[no-untyped-def]
@@ -135,7 +144,7 @@ def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=
     total = cfg.search_restarts * cfg.iterations
 
     def errors(p: np.ndarray) -> np.ndarray:
-        return idm_spacing_errors(
+        err = idm_spacing_errors(
             p,
             episodes,
             cfg.max_accel,
@@ -144,6 +153,7 @@ def fit_idm(episodes: Sequence[Episode], cfg: IDMConfig | None = None, progress=
             cfg.restart_min_s,
             cfg.reaction_delay_s,
         )
+        return err + cfg.prior_strength * prior_penalty(p) if cfg.prior_strength else err
 
     for r in range(cfg.search_restarts):
 

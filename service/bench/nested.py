@@ -1,0 +1,86 @@
+"""What the benchmarks that choose a default on calibration data only have in common.
+
+``persona bench margin`` and ``persona bench intent-prior`` never look at an episode's
+validation part (its last 30 %, which ``persona bench realdata`` scores on): they split the
+calibration part again in time, make each candidate choice on its first part and score it on
+the rest. Each file's episodes give one median per candidate; the criterion is the mean over
+files of that median divided by the reference candidate's, so each file counts once whatever
+its number of episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+
+from service.bench.realdata import load_episodes, select
+from service.irl import Episode
+
+CALIBRATION_FRACTION = 0.7  # the realdata protocol's split
+
+Row = dict[str, Any]
+
+
+def map_episodes(
+    data: Sequence[str],
+    fn: Callable[[Episode], Row],
+    *,
+    limit: int | None,
+    seed: int,
+    workers: int | None,
+    describe: Callable[[Row], str],
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, list[Row]]:
+    """``fn`` on every episode of every file in worker processes, rows by file name."""
+    jobs = [(path, ep) for path in data for ep in select(load_episodes(path), limit, seed)]
+    rows: dict[str, list[Row]] = {path: [] for path in data}
+    # spawn: the workers start clean of this process's torch threads
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        futures = [(path, pool.submit(fn, ep)) for path, ep in jobs]
+        for i, (path, fut) in enumerate(futures):
+            row = fut.result()
+            rows[path].append(row)
+            if progress:
+                progress(f"[{i + 1}/{len(jobs)}] {row['episode']}: {describe(row)}")
+    return {path.replace("\\", "/").rsplit("/", 1)[-1]: r for path, r in rows.items()}
+
+
+def compare(
+    rows_by_file: dict[str, list[Row]],
+    keys: Sequence[str],
+    reference: str,
+    score: Callable[[Row, str], float],
+    label: str,
+) -> tuple[dict[str, Any], dict[str, float]]:
+    """Per file and candidate key: median, mean, episodes better / worse than the
+    ``reference`` key (``better_than_{label}``, ...) and the median's ratio to the
+    reference's (``median_ratio_to_{label}``); and the criterion per key. Rows without a
+    score (``"skipped"``) are counted, not scored."""
+    files: dict[str, Any] = {}
+    for name, rows in rows_by_file.items():
+        ok = [r for r in rows if "skipped" not in r]
+        per = {k: np.array([score(r, k) for r in ok]) for k in keys}
+        ref = per[reference]
+        files[name] = {
+            "episodes": len(ok),
+            "skipped": len(rows) - len(ok),
+            "candidates": {
+                k: {
+                    "median_spacing_rmspe": float(np.median(v)),
+                    "mean_spacing_rmspe": float(np.mean(v)),
+                    f"better_than_{label}": int(np.sum(v < ref - 1e-9)),
+                    f"worse_than_{label}": int(np.sum(v > ref + 1e-9)),
+                    f"median_ratio_to_{label}": float(np.median(v) / np.median(ref)),
+                }
+                for k, v in per.items()
+            },
+        }
+    criterion = {
+        k: float(np.mean([f["candidates"][k][f"median_ratio_to_{label}"] for f in files.values()]))
+        for k in keys
+    }
+    return files, criterion
