@@ -6,6 +6,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -555,48 +556,57 @@ def bench_realdata(
     _bench_output(result, as_json, out)
 
 
+# The options of the benchmarks that choose a default on calibration data only.
+DataOpt = Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")]
+LimitOpt = Annotated[int | None, typer.Option(help="Episodes per file (random subset).")]
+WorkersOpt = Annotated[int | None, typer.Option(help="Processes (default: one per core).")]
+OutOpt = Annotated[Path | None, typer.Option(help="Also write the JSON here.")]
+
+
+def _nested_bench(
+    run: Callable[..., dict[str, Any]],
+    data: list[Path],
+    limit: int | None,
+    seed: int,
+    workers: int | None,
+) -> dict[str, Any]:
+    return run(
+        [str(d) for d in data],
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+
+
 @bench_app.command("margin")
 def bench_margin(
-    data: Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")],
-    limit: Annotated[int | None, typer.Option(help="Episodes per file (random subset).")] = None,
+    data: DataOpt,
+    limit: LimitOpt = None,
     seed: int = 0,
-    workers: Annotated[int | None, typer.Option(help="Processes (default: one per core).")] = None,
+    workers: WorkersOpt = None,
     as_json: JsonOpt = False,
-    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    out: OutOpt = None,
 ) -> None:
     """GBIRL's selection margin chosen on calibration data only (nested time split)."""
     from service.bench import margin
 
-    result = margin.run(
-        [str(d) for d in data],
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=lambda m: print(m, file=sys.stderr, flush=True),
-    )
-    _bench_output(result, as_json, out)
+    _bench_output(_nested_bench(margin.run, data, limit, seed, workers), as_json, out)
 
 
 @bench_app.command("intent-prior")
 def bench_intent_prior(
-    data: Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")],
-    limit: Annotated[int | None, typer.Option(help="Episodes per file (random subset).")] = None,
+    data: DataOpt,
+    limit: LimitOpt = None,
     seed: int = 0,
-    workers: Annotated[int | None, typer.Option(help="Processes (default: one per core).")] = None,
+    workers: WorkersOpt = None,
     as_json: JsonOpt = False,
-    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    out: OutOpt = None,
 ) -> None:
     """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
     from service.bench import intent_prior
 
-    result = intent_prior.run(
-        [str(d) for d in data],
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=lambda m: print(m, file=sys.stderr, flush=True),
-    )
-    _bench_output(result, as_json, out)
+    _bench_output(_nested_bench(intent_prior.run, data, limit, seed, workers), as_json, out)
 
 
 @bench_app.command("personas")

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from service.bench.nested import CALIBRATION_FRACTION, Row, compare, map_episodes
+from service.bench.nested import CALIBRATION_FRACTION, Row, compare, run_nested
 from service.irl import Episode
 from service.irl.baselines.idm import NAMES, fit_idm, idm_spacing_errors
 from service.irl.config import IDMConfig
@@ -82,26 +82,17 @@ def run(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    named = map_episodes(
-        data,
+    return run_nested(
+        "intent-prior",
+        "calibration part (first 70 %) of every episode only: the IDM intent calibrated on "
+        "its first 70 % with each prior strength, driven on the rest",
+        ("strengths", STRENGTHS),
         episode_scores,
+        summarise,
+        lambda row: ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["strengths"].items()),
+        data,
         limit=limit,
         seed=seed,
         workers=workers,
-        describe=lambda row: ", ".join(
-            f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["strengths"].items()
-        ),
         progress=progress,
     )
-    return {
-        "benchmark": "intent-prior",
-        "protocol": (
-            "calibration part (first 70 %) of every episode only: the IDM intent calibrated "
-            "on its first 70 % with each prior strength, driven on the rest"
-        ),
-        "strengths": list(STRENGTHS),
-        **summarise(named),
-        "seconds": round(time.perf_counter() - t0, 1),
-        "per_episode": named,
-    }

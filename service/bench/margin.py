@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from service.bench.nested import CALIBRATION_FRACTION, Row, compare, map_episodes
+from service.bench.nested import CALIBRATION_FRACTION, Row, compare, run_nested
 from service.irl import Episode
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import HoldoutSelection, blended, fit_with_delay, spacing_of
@@ -66,9 +66,7 @@ def summarise(
 ) -> dict[str, Any]:
     """Per-file medians and means for each margin, and the recommended margin."""
     keys = [INTENT, *(f"{m:g}" for m in margins)]
-    files, criterion = compare(rows_by_file, keys, INTENT, _score, label=INTENT)
-    for f in files.values():
-        f["margins"] = f.pop("candidates")
+    files, criterion = compare(rows_by_file, keys, INTENT, _score, label=INTENT, group="margins")
     by_margin = {f"{m:g}": criterion[f"{m:g}"] for m in margins}
     # lowest criterion; among equal ones the larger (more conservative) margin
     best = min(margins, key=lambda m: (round(by_margin[f"{m:g}"], 9), -m))
@@ -98,24 +96,17 @@ def run(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    named = map_episodes(
-        data,
+    return run_nested(
+        "margin",
+        "calibration part (first 70 %) of every episode only: GBIRL's choices made on its "
+        "first 70 % for each margin, the chosen controller driven on the rest",
+        ("margins", MARGINS),
         episode_scores,
+        summarise,
+        _describe,
+        data,
         limit=limit,
         seed=seed,
         workers=workers,
-        describe=_describe,
         progress=progress,
     )
-    return {
-        "benchmark": "margin",
-        "protocol": (
-            "calibration part (first 70 %) of every episode only: GBIRL's choices made on its "
-            "first 70 % for each margin, the chosen controller driven on the rest"
-        ),
-        "margins": list(MARGINS),
-        **summarise(named),
-        "seconds": round(time.perf_counter() - t0, 1),
-        "per_episode": named,
-    }

@@ -10,6 +10,7 @@ its number of episodes.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -55,10 +56,11 @@ def compare(
     reference: str,
     score: Callable[[Row, str], float],
     label: str,
+    group: str = "candidates",
 ) -> tuple[dict[str, Any], dict[str, float]]:
-    """Per file and candidate key: median, mean, episodes better / worse than the
-    ``reference`` key (``better_than_{label}``, ...) and the median's ratio to the
-    reference's (``median_ratio_to_{label}``); and the criterion per key. Rows without a
+    """Per file, under ``group``, for each candidate key: median, mean, episodes better /
+    worse than the ``reference`` key (``better_than_{label}``, ...) and the median's ratio to
+    the reference's (``median_ratio_to_{label}``); and the criterion per key. Rows without a
     score (``"skipped"``) are counted, not scored."""
     files: dict[str, Any] = {}
     for name, rows in rows_by_file.items():
@@ -68,7 +70,7 @@ def compare(
         files[name] = {
             "episodes": len(ok),
             "skipped": len(rows) - len(ok),
-            "candidates": {
+            group: {
                 k: {
                     "median_spacing_rmspe": float(np.median(v)),
                     "mean_spacing_rmspe": float(np.mean(v)),
@@ -80,7 +82,38 @@ def compare(
             },
         }
     criterion = {
-        k: float(np.mean([f["candidates"][k][f"median_ratio_to_{label}"] for f in files.values()]))
+        k: float(np.mean([f[group][k][f"median_ratio_to_{label}"] for f in files.values()]))
         for k in keys
     }
     return files, criterion
+
+
+def run_nested(
+    benchmark: str,
+    protocol: str,
+    candidates: tuple[str, Sequence[float]],
+    fn: Callable[[Episode], Row],
+    summarise: Callable[[dict[str, list[Row]]], dict[str, Any]],
+    describe: Callable[[Row], str],
+    data: Sequence[str],
+    *,
+    limit: int | None,
+    seed: int,
+    workers: int | None,
+    progress: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    """A benchmark's JSON: ``fn`` on every episode, ``summarise`` of the rows by file, and
+    the ``candidates`` (name, values) it chose from."""
+    t0 = time.perf_counter()
+    named = map_episodes(
+        data, fn, limit=limit, seed=seed, workers=workers, describe=describe, progress=progress
+    )
+    name, values = candidates
+    return {
+        "benchmark": benchmark,
+        "protocol": protocol,
+        name: list(values),
+        **summarise(named),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "per_episode": named,
+    }
