@@ -213,15 +213,15 @@ class GBIRLConfig(_Base):
         ),
     )
     selection_margin: float = Field(
-        default=0.0,
+        default=0.1,
         ge=0,
         lt=1,
         description=(
             "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
             "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
             "lower (relative): held-out parts are short, and a small gain there is mostly noise. "
-            "The default (0: the best held-out candidate, ties to the simplest) was chosen on "
-            "calibration data only (persona bench margin)."
+            "The default (10 %) was chosen on calibration data only (persona bench margin, "
+            "run with the intent's prior in place)."
         ),
     )
     tail_fraction: float = Field(
