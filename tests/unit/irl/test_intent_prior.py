@@ -2,11 +2,14 @@
 calibration data only."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from service.bench.intent_prior import episode_scores, summarise
+from service.bench.intent_prior import STRENGTHS, episode_scores, run, summarise
+from service.bench.margin import MARGINS
 from service.irl import fit
 from service.irl.baselines.idm import IDM_DEFAULT, NAMES, prior_penalty
+from service.irl.config import GBIRLConfig
 
 from .conftest import make_episode
 from .test_margin import _with_other_validation_part
@@ -92,3 +95,37 @@ def test_the_recommended_strength_has_the_lowest_median_ratio_and_ties_go_weaker
     assert out["recommended_strength"] == 0.1
     tie = summarise({"b.csv": rows["b.csv"]}, strengths=(0.0, 0.1, 0.3))
     assert tie["recommended_strength"] == 0.0
+
+
+def test_the_benchmark_runs_over_files_in_worker_processes(tmp_path):
+    """``persona bench intent-prior``'s JSON, end to end on two small files (one worker)."""
+    paths = []
+    for name, persona in (("a.csv", "aggressive"), ("b.csv", "cautious")):
+        ep = make_episode(persona, seed=2)
+        frame = pd.DataFrame(
+            {"t": ep.t, "speed": ep.speed, "gap": ep.gap, "leader_speed": ep.leader_speed}
+        )
+        frame.insert(0, "episode_id", f"{persona}-run")
+        frame.insert(0, "driver_id", persona)
+        frame.to_csv(tmp_path / name, index=False)
+        paths.append(str(tmp_path / name))
+    messages: list[str] = []
+    out = run(paths, workers=1, progress=messages.append)
+    assert out["benchmark"] == "intent-prior"
+    assert out["strengths"] == list(STRENGTHS)
+    assert out["criterion_by_strength"]["0"] == 1.0
+    assert all(np.isfinite(c) for c in out["criterion_by_strength"].values())
+    assert out["recommended_strength"] in STRENGTHS
+    assert all(f["episodes"] == 1 and f["skipped"] == 0 for f in out["files"].values())
+    assert set(out["per_episode"]) == set(out["files"]) == {"a.csv", "b.csv"}
+    assert [row["episode"] for rows in out["per_episode"].values() for row in rows] == [
+        "aggressive-run",
+        "cautious-run",
+    ]
+    assert len(messages) == 2 and messages[0].startswith("[1/2] aggressive-run: 0 ")
+
+
+def test_the_defaults_are_candidates_their_benchmarks_can_choose():
+    cfg = GBIRLConfig()
+    assert cfg.intent_prior_strength in STRENGTHS
+    assert cfg.selection_margin in MARGINS
