@@ -6,7 +6,9 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from service.sim.vtype import VTYPE_PARAMS, check_params
 
 
 class Model(BaseModel):
@@ -181,16 +183,25 @@ class PersonaRecord(Model):
 
     scenario: str = "leader_replay"
     model: Literal["IDM", "Krauss", "ACC", "EIDM"] = "IDM"
-    params: dict[str, float] = Field(
+    params: dict[str, Any] = Field(
         default_factory=dict,
-        description="vType car-following parameters, e.g. tau (time headway T), accel, decel, "
-        "minGap, maxSpeed, delta.",
+        description="SUMO vType car-following parameters from a fixed allow-list, each a number "
+        "within SUMO's range, e.g. tau (time headway T, 0.1-10 s), accel (0.1-10 m/s²), decel "
+        "(0.1-10 m/s²), minGap (0-20 m), maxSpeed (1-70 m/s), delta (1-10); aliases T, a, b, "
+        "s0, v0.",
+        max_length=len(VTYPE_PARAMS),
     )
     duration_s: float = Field(120.0, gt=0, le=7200)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     step_length: float = Field(0.1, ge=0.01, le=1.0)
     leader_profile: list[float] | None = Field(None, max_length=200_000)
     name: str = Field("", max_length=200)
+
+    @field_validator("params", mode="before")
+    @classmethod
+    def _known_bounded_params(cls, value: Any) -> dict[str, float | int]:
+        # Keys and values reach SUMO's vType file: allow-list and bounds (service.sim.vtype).
+        return check_params(value)
 
 
 # Controllers and artifacts -----------------------------------------------------------------------

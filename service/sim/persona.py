@@ -12,13 +12,15 @@ from collections.abc import Sequence
 from typing import Any
 
 from service.errors import InvalidInput
+from service.sim.vtype import CAR_FOLLOW_MODELS
 from service.sim.worker import SessionProcess
 
 __all__ = ["record_persona", "PERSONA_MODELS"]
 
-# Models worth offering (all built into SUMO). Parameters are SUMO vType attributes; the aliases
-# T (tau), a (accel), b (decel), s0 (minGap), v0 (maxSpeed) are accepted too.
-PERSONA_MODELS = ("IDM", "EIDM", "Krauss", "ACC", "CACC", "W99", "Wiedemann", "KraussPS")
+# Models worth offering (all built into SUMO). Parameters are SUMO vType attributes from the
+# allow-list in service.sim.vtype; the aliases T (tau), a (accel), b (decel), s0 (minGap),
+# v0 (maxSpeed) are accepted too.
+PERSONA_MODELS = CAR_FOLLOW_MODELS
 
 
 def record_persona(

@@ -39,7 +39,8 @@ import tempfile
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from service.errors import SimulationError, SumoNotFound
+from service.errors import InvalidInput, SimulationError, SumoNotFound
+from service.sim import vtype
 from service.sim.scenarios import ScenarioInfo, get_scenario
 from service.sim.vehicle import VehicleLimits, clip_accel, pedals_to_accel
 
@@ -76,8 +77,6 @@ SPEED_MODE_MANUAL = 0  # every SUMO check off: the command is the speed
 SPEED_MODE_SUMO = 31  # SUMO's default: safe speed, accel/decel limits, right of way
 LC_MODE_MANUAL = 1  # requests execute at once (the driver steers); strategic only if none
 LC_MODE_SUMO = 1621  # SUMO default
-# Friendly aliases for car-following parameters (IDM notation) -> SUMO vType attributes.
-_PARAM_ALIASES = {"T": "tau", "a": "accel", "b": "decel", "s0": "minGap", "v0": "maxSpeed"}
 
 
 _ACTIVE: Simulation | None = None  # the one live Simulation of this process
@@ -175,10 +174,6 @@ def _load_controller(data: bytes) -> Any:
         raise SimulationError(f"cannot load the controller: {exc}") from exc
 
 
-def _fmt(v: Any) -> str:
-    return repr(float(v)) if isinstance(v, float) else str(v)
-
-
 class Simulation:
     """A scenario loaded in libsumo with the ego inserted and in the network.
 
@@ -229,8 +224,13 @@ class Simulation:
         # None means "not given" (wire models send every optional field).
         ego = {k: v for k, v in (ego or {}).items() if v is not None}
         self.limits = VehicleLimits(**dict(ego.pop("limits", {}) or {}))
-        self.model = ego.pop("model", None)
-        self.params = dict(ego.pop("params", {}) or {})
+        # Both reach SUMO's vType file: only known attributes with bounded values (vtype.py).
+        try:
+            model = ego.pop("model", None)
+            self.model = vtype.check_model(model) if model is not None else None
+            self.params = vtype.check_params(ego.pop("params", None))
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
         self.autopilot_enabled = bool(ego.pop("autopilot", False))
         self._ego_opts = ego
         leader = self.info.leader
@@ -278,15 +278,13 @@ class Simulation:
             "color": "1,0,0",
         }
         if self.model:
-            attrs["carFollowModel"] = str(self.model)
-            if str(self.model) in ("Krauss", "KraussOrig1", "KraussPS", "EIDM", "IDM"):
+            attrs["carFollowModel"] = self.model
+            if self.model in ("Krauss", "KraussOrig1", "KraussPS", "EIDM", "IDM"):
                 attrs["sigma"] = 0.0  # deterministic personas unless sigma is asked for
-        for key, value in self.params.items():
-            attrs[_PARAM_ALIASES.get(str(key), str(key))] = value
+        attrs.update(self.params)  # validated in __init__: known attributes, bounded numbers
         if float(attrs["decel"]) > float(attrs["emergencyDecel"]):
             attrs["emergencyDecel"] = attrs["decel"]
-        body = " ".join(f'{k}="{_fmt(v)}"' for k, v in attrs.items())
-        return f"<additional>\n    <vType {body}/>\n</additional>\n"
+        return vtype.vtype_xml(attrs)
 
     def _start(self) -> None:
         info = self.info
@@ -660,10 +658,13 @@ class Simulation:
             "maxSpeed": vt.setMaxSpeed,
             "sigma": vt.setImperfection,
         }
-        for key, value in (params or {}).items():
-            name = _PARAM_ALIASES.get(key, key)
+        try:
+            checked = vtype.check_params(params)
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from exc
+        for name, value in checked.items():
             if name not in setters:
-                raise SimulationError(f"parameter {key!r} cannot be changed during a session")
+                raise InvalidInput(f"parameter {name!r} cannot be changed during a session")
             setters[name](EGO_TYPE, float(value))
             if name == "minGap":
                 self._min_gap = float(value)
