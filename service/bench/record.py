@@ -81,6 +81,8 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
             "realdata", ["--data", path, "--via-service", "--cross-episode"], out_dir
         )
     runs["api"] = _bench("api", [], out_dir)
+    runs["health"] = _bench("health", [], out_dir)
+    runs["fuzz"] = _bench("fuzz", [], out_dir)
     runs["jobs:local"] = _bench("jobs", ["--executor", "local"], out_dir)
     if ray_address:
         runs["jobs:ray"] = _bench(
@@ -173,6 +175,31 @@ def _intent_prior(r: dict[str, Any]) -> list[str]:
         per_file="candidates",
         label="no_prior",
     )
+
+
+def _health(r: dict[str, Any]) -> list[str]:
+    lines = [
+        f"Scenario {r['scenario']}, {r['seconds_per_phase']} s a phase; the probe is another "
+        "client's `GET /v1/health` (`GET /v1/me` of another account in rest_burst).",
+        "",
+    ]
+    lines += _table(
+        ["phase", "probes", "p50 ms", "p99 ms", "max ms", "load steps/s"],
+        [
+            [k, v["probes"], v["p50_ms"], v["p99_ms"], v["max_ms"], v["load_steps_per_s"]]
+            for k, v in r["phases"].items()
+        ],
+    )
+    target = r["targets"]["health_p99_ms_while_streaming"]
+    worst = r["health_p99_ms_while_streaming"]
+    met = "met" if r.get("target_met") else "not met"
+    return [*lines, "", f"Health p99 while streaming: {_fmt(worst)} ms (target < {target}: {met})."]
+
+
+def _fuzz(r: dict[str, Any]) -> list[str]:
+    rows = [[k, _fmt(r.get(k))] for k in ("operations", "cases", "server_errors",
+                                         "schema_mismatches", "seconds") if k in r]  # fmt: skip
+    return _table(["figure", "value"], rows)
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -281,6 +308,10 @@ def markdown(results: dict[str, Any]) -> str:
                     for k, v in r["endpoints"].items()
                 ],
             )
+        elif name == "health":
+            lines += _health(r)
+        elif name == "fuzz":
+            lines += _fuzz(r)
         elif name.startswith("jobs"):
             lines += _table(["workers", "jobs/s"], [[1, r["jobs_per_s_1"]], [2, r["jobs_per_s_2"]]])
             lines += [
