@@ -6,17 +6,22 @@ import logging
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from http import HTTPStatus
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import compile_path
 
 from service import __version__
 from service.config import Settings, get_settings
 from service.domain import accounts
+from service.domain.schemas import ErrorBody
 from service.errors import PersonaError
 from service.state import Services
 
@@ -27,6 +32,45 @@ WEB_DIR = Path(__file__).with_name("web")
 def _unique_id(route: APIRoute) -> str:
     # Clean operation ids ("list_drivers") make generated clients readable.
     return route.name
+
+
+# Every 4xx the service gives, documented with the one body it really sends, so that generated
+# clients and schema checks (schemathesis in tests/security/test_fuzz.py) agree with the wire.
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorBody, "description": HTTPStatus(status).phrase}
+    for status in (400, 401, 404, 405, 409, 413, 415, 422, 429)
+}
+
+# The longest message a validation answer spells out; the field list holds the rest.
+MAX_DETAIL_CHARS = 2000
+
+
+def validation_body(exc: RequestValidationError) -> dict[str, Any]:
+    """``{"error": "invalid_input", "detail": "query.offset: ...", "errors": [...]}``."""
+    errors = []
+    for error in exc.errors():
+        loc = [p if isinstance(p, int) else str(p) for p in error.get("loc", ())]
+        errors.append({"loc": loc, "msg": str(error.get("msg", "")), "type": str(error["type"])})
+    # The input itself is never echoed back: it may be megabytes, or another account's secret.
+    detail = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'body'}: {e['msg']}" for e in errors)
+    if len(detail) > MAX_DETAIL_CHARS:
+        detail = detail[: MAX_DETAIL_CHARS - 3] + "..."
+    return {"error": "invalid_input", "detail": detail or "invalid input", "errors": errors}
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    # Read from the OpenAPI document (built once, cached by FastAPI): unlike the router's
+    # internals, it is a stable public view of every path and its methods.
+    app = request.app
+    table = getattr(app.state, "allowed_methods", None)
+    if table is None:
+        table = [
+            (compile_path(path)[0], {m.upper() for m in item})
+            for path, item in app.openapi().get("paths", {}).items()
+        ]
+        app.state.allowed_methods = table
+    path = request.scope.get("path", "")
+    return sorted({m for regex, methods in table if regex.match(path) for m in methods})
 
 
 def bootstrap(services: Services) -> None:
@@ -71,6 +115,7 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         description="Learn how one person drives and drive like them inside SUMO traffic.",
         lifespan=lifespan,
         generate_unique_id_function=_unique_id,
+        responses=ERROR_RESPONSES,
     )
 
     @app.exception_handler(PersonaError)
@@ -79,11 +124,20 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        detail = [
-            {k: v for k, v in error.items() if k in ("loc", "msg", "type")}
-            for error in exc.errors()
-        ]
-        return JSONResponse({"error": "invalid_input", "detail": detail}, status_code=422)
+        return JSONResponse(validation_body(exc), status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        # Starlette's own refusals (unknown path, wrong method) get the service's body too.
+        phrase = HTTPStatus(exc.status_code).phrase if 100 <= exc.status_code < 600 else ""
+        code = phrase.lower().replace(" ", "_").replace("-", "_") or "http_error"
+        detail = exc.detail if isinstance(exc.detail, str) else phrase
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            # Starlette lists the methods of the first route that matched the path only; one
+            # path has a route per method here, so Allow is gathered from all of them.
+            headers["Allow"] = ", ".join(_allowed_methods(request))
+        return JSONResponse({"error": code, "detail": detail}, exc.status_code, headers)
 
     from service.api.routes import (
         accounts as accounts_routes,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request, WebSocket
+from fastapi import Depends, Header, Query, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.domain import accounts
@@ -42,6 +42,31 @@ def get_admin(account: AccountDep) -> Account:
 
 
 AdminDep = Annotated[Account, Depends(get_admin)]
+
+
+# Bounded integers for every list route and every event cursor. Unbounded ones reached the
+# database driver, which raises OverflowError (a 500) past 2**63; these bounds answer 422 first.
+MAX_OFFSET = 10**9
+MAX_LIMIT = 1000
+# Event ids are the database's 64-bit integer keys: nothing larger can exist.
+MAX_EVENT_ID = 2**63 - 1
+
+Offset = Annotated[int, Query(ge=0, le=MAX_OFFSET, description=f"Rows to skip (0..{MAX_OFFSET}).")]
+Limit = Annotated[int, Query(ge=1, le=MAX_LIMIT, description=f"Rows to return (1..{MAX_LIMIT}).")]
+AfterEventId = Annotated[
+    int, Query(ge=0, le=MAX_EVENT_ID, description="Only events with a larger id.")
+]
+# A Last-Event-ID that is not a decimal integer in range is refused (422), not ignored: the
+# service only ever sends such ids, so anything else is a client bug worth reporting.
+LastEventId = Annotated[
+    int | None,
+    Header(
+        alias="Last-Event-ID",
+        ge=0,
+        le=MAX_EVENT_ID,
+        description="SSE resume point: the id of the last event received (as `after`).",
+    ),
+]
 
 
 def websocket_account(websocket: WebSocket) -> Account:

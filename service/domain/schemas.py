@@ -3,16 +3,32 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_serializer,
+    field_validator,
+    model_validator,
+)
 
 from service.sim.vtype import VTYPE_PARAMS, check_params
 
 
 class Model(BaseModel):
     model_config = ConfigDict(extra="forbid", from_attributes=True)
+
+    @field_serializer("*", mode="wrap", check_fields=False)
+    def _utc_times(self, value: Any, handler: SerializerFunctionWrapHandler) -> Any:
+        # Every stored time is UTC, but SQLite hands datetimes back naive: without this, the
+        # same field carried an offset on PostgreSQL and none on SQLite.
+        if isinstance(value, datetime):
+            value = value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+        return handler(value)
 
 
 # Accounts and keys -----------------------------------------------------------------------------
@@ -173,9 +189,21 @@ class SessionsPublic(Model):
 # Errors ----------------------------------------------------------------------------------------
 
 
+class FieldError(Model):
+    loc: list[str | int] = Field(description="Where: e.g. ['query', 'offset'].")
+    msg: str
+    type: str
+
+
 class ErrorBody(Model):
-    error: str
-    detail: Any
+    """Every 4xx answer: a stable code, a message for people, and for invalid input each field
+    at fault."""
+
+    error: str = Field(description="A stable code, e.g. invalid_input, not_found.")
+    detail: str = Field(description="What was wrong, in words.")
+    errors: list[FieldError] | None = Field(
+        None, description="invalid_input from request validation: each field at fault."
+    )
 
 
 class PersonaRecord(Model):

@@ -1,8 +1,8 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Response
 
-from service.api.deps import AccountDep, ServicesDep
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.domain import controllers
 from service.domain.schemas import (
     ArtifactPublic,
@@ -30,8 +30,8 @@ def list_controllers(
     account: AccountDep,
     services: ServicesDep,
     driver_id: str | None = None,
-    offset: int = Query(0, ge=0),
-    limit: int = Query(100, ge=1, le=1000),
+    offset: Offset = 0,
+    limit: Limit = 100,
 ) -> ControllersPublic:
     with services.read() as db:
         rows, count = controllers.list_(

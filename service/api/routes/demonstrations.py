@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from service.api.body import read_limited
-from service.api.deps import AccountDep, ServicesDep
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.domain import demo_format, demonstrations, personas
 from service.domain.schemas import (
     DemonstrationPublic,
@@ -110,8 +110,8 @@ def list_demonstrations(
     account: AccountDep,
     services: ServicesDep,
     driver_id: str | None = None,
-    offset: int = Query(0, ge=0),
-    limit: int = Query(100, ge=1, le=1000),
+    offset: Offset = 0,
+    limit: Limit = 100,
 ) -> DemonstrationsPublic:
     with services.read() as db:
         rows, count = demonstrations.list_(

@@ -1,8 +1,8 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Response
 
-from service.api.deps import AccountDep, ServicesDep
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.domain import drivers
 from service.domain.schemas import DriverCreate, DriverPublic, DriversPublic
 
@@ -19,8 +19,8 @@ def create_driver(body: DriverCreate, account: AccountDep, services: ServicesDep
 def list_drivers(
     account: AccountDep,
     services: ServicesDep,
-    offset: int = Query(0, ge=0),
-    limit: int = Query(100, ge=1, le=1000),
+    offset: Offset = 0,
+    limit: Limit = 100,
 ) -> DriversPublic:
     with services.read() as db:
         rows, count = drivers.list_(db, account, offset=offset, limit=limit)

@@ -11,7 +11,7 @@ from fastapi.openapi.models import Example
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from service.api.deps import AccountDep, ServicesDep
+from service.api.deps import AccountDep, AfterEventId, LastEventId, Limit, Offset, ServicesDep
 from service.domain import jobs
 from service.jobs import queue
 from service.jobs.schemas import JobPublic, JobsPublic
@@ -69,8 +69,8 @@ def list_jobs(
     status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
     kind: str | None = Query(None),
     driver_id: str | None = Query(None),
-    offset: int = Query(0, ge=0),
-    limit: int = Query(100, ge=1, le=1000),
+    offset: Offset = 0,
+    limit: Limit = 100,
 ) -> JobsPublic:
     with services.read() as db:
         rows, count = jobs.list_(
@@ -100,10 +100,10 @@ async def job_events(
     job_id: str,
     account: AccountDep,
     services: ServicesDep,
-    after: int = Query(0, ge=0, description="Only events with a larger id."),
+    after: AfterEventId = 0,
     follow: bool = Query(True, description="Keep streaming until the job finishes."),
     timeout_s: float = Query(600.0, gt=0, le=3600, description="Longest the stream stays open."),
-    last_event_id: str | None = Header(None, alias="Last-Event-ID"),
+    last_event_id: LastEventId = None,
 ) -> StreamingResponse:
     """Server-sent events (``status``, ``progress``, ``log``), each with its event id;
     ends with an ``end`` event once the job finished (or when ``timeout_s`` ran out)."""
@@ -113,8 +113,8 @@ async def job_events(
             job = jobs.get(db, account, job_id)
             return jobs.events(db, job_id, after=since), job.status
 
-    if last_event_id and last_event_id.isdigit():
-        after = max(after, int(last_event_id))
+    if last_event_id is not None:
+        after = max(after, last_event_id)
     first = await run_in_threadpool(read, after)  # 404 before the stream starts
 
     async def stream() -> AsyncIterator[bytes]:

@@ -8,7 +8,7 @@ from typing import Any
 from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
 
-from service.api.deps import AccountDep, ServicesDep
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.api.routes.jobs import accepted
 from service.domain import jobs
 from service.jobs.schemas import JobPublic, JobsPublic
@@ -56,8 +56,8 @@ def list_runs(
     account: AccountDep,
     services: ServicesDep,
     status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
-    offset: int = Query(0, ge=0),
-    limit: int = Query(100, ge=1, le=1000),
+    offset: Offset = 0,
+    limit: Limit = 100,
 ) -> JobsPublic:
     with services.read() as db:
         rows, count = jobs.list_(db, account, status=status, kind="run", offset=offset, limit=limit)
