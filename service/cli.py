@@ -26,12 +26,17 @@ demos_app = typer.Typer(
 sessions_app = typer.Typer(help="Live SUMO sessions.", no_args_is_help=True)
 jobs_app = typer.Typer(help="Background jobs.", no_args_is_help=True)
 accounts_app = typer.Typer(help="Accounts and keys (admin).", no_args_is_help=True)
+keys_app = typer.Typer(
+    help="API keys: list, create, revoke (rotate = create, switch, revoke the old one).",
+    no_args_is_help=True,
+)
 bench_app = typer.Typer(help="Benchmarks that print JSON.", no_args_is_help=True)
 app.add_typer(drivers_app, name="drivers")
 app.add_typer(demos_app, name="demos")
 app.add_typer(sessions_app, name="sessions")
 app.add_typer(jobs_app, name="jobs")
 app.add_typer(accounts_app, name="accounts")
+app.add_typer(keys_app, name="keys")
 app.add_typer(bench_app, name="bench")
 
 console = Console()
@@ -224,6 +229,38 @@ def accounts_create(name: str, as_json: JsonOpt = False) -> None:
     """Create an account and print its API key (admin key needed)."""
     result = run_client(lambda: client().create_account(name))
     emit(result, as_json, text=f"account {result.account.id}\napi key {result.api_key}")
+
+
+# Keys ------------------------------------------------------------------------------------------
+
+AccountOpt = Annotated[
+    str | None, typer.Option("--account", help="Another account's keys (admin key needed).")
+]
+
+
+@keys_app.command("list")
+def keys_list(account: AccountOpt = None, as_json: JsonOpt = False) -> None:
+    """Your keys (or an account's), working and revoked; never the keys themselves."""
+    result = run_client(lambda: client().list_keys(account))
+    table = Table("id", "prefix", "created", "revoked")
+    for k in result.data:
+        revoked = str(k.revoked_at)[:19] if k.revoked_at else ("yes" if k.revoked else "")
+        table.add_row(k.id, k.prefix + "…", str(k.created_at)[:19], revoked)
+    emit(result, as_json, table)
+
+
+@keys_app.command("create")
+def keys_create(account: AccountOpt = None, as_json: JsonOpt = False) -> None:
+    """Create a key and print it once (only its hash is stored)."""
+    result = run_client(lambda: client().create_key(account))
+    emit(result, as_json, text=f"key {result.id}\napi key {result.api_key}")
+
+
+@keys_app.command("revoke")
+def keys_revoke(key_id: str) -> None:
+    """Revoke a key (yours; the admin: any): it answers 401 from its next request."""
+    run_client(lambda: client().revoke_key(key_id))
+    err.print(f"revoked {key_id}")
 
 
 # Drivers ---------------------------------------------------------------------------------------

@@ -103,6 +103,18 @@ class Client:
     def create_account(self, name: str) -> s.AccountCreated:
         return self._send(ops.create_account(name))  # type: ignore[no-any-return]
 
+    def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+        """Your keys; with ``account_id``, that account's (admin)."""
+        return self._send(ops.list_keys(account_id))  # type: ignore[no-any-return]
+
+    def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+        """A new key (shown once) for you; with ``account_id``, for that account (admin)."""
+        return self._send(ops.create_key(account_id))  # type: ignore[no-any-return]
+
+    def revoke_key(self, key_id: str) -> None:
+        """Revoke a key: it answers 401 from its next request."""
+        return self._send(ops.revoke_key(key_id))  # type: ignore[no-any-return]
+
     def list_scenarios(self) -> s.ScenariosPublic:
         return self._send(ops.list_scenarios())  # type: ignore[no-any-return]
 
@@ -321,6 +333,15 @@ class AsyncClient:
 
     async def create_account(self, name: str) -> s.AccountCreated:
         return await self._send(ops.create_account(name))  # type: ignore[no-any-return]
+
+    async def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+        return await self._send(ops.list_keys(account_id))  # type: ignore[no-any-return]
+
+    async def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+        return await self._send(ops.create_key(account_id))  # type: ignore[no-any-return]
+
+    async def revoke_key(self, key_id: str) -> None:
+        return await self._send(ops.revoke_key(key_id))  # type: ignore[no-any-return]
 
     async def list_scenarios(self) -> s.ScenariosPublic:
         return await self._send(ops.list_scenarios())  # type: ignore[no-any-return]

@@ -69,6 +69,20 @@ def create_account(name: str) -> Op:
     return Op("POST", "/v1/accounts", json={"name": name}, parse=s.AccountCreated.model_validate)
 
 
+def list_keys(account_id: str | None = None) -> Op:
+    path = f"/v1/accounts/{account_id}/keys" if account_id else "/v1/me/keys"
+    return Op("GET", path, parse=s.ApiKeysPublic.model_validate)
+
+
+def create_key(account_id: str | None = None) -> Op:
+    path = f"/v1/accounts/{account_id}/keys" if account_id else "/v1/me/keys"
+    return Op("POST", path, parse=s.ApiKeyCreated.model_validate)
+
+
+def revoke_key(key_id: str) -> Op:
+    return Op("DELETE", f"/v1/keys/{key_id}")
+
+
 def list_scenarios() -> Op:
     return Op("GET", "/v1/scenarios", parse=s.ScenariosPublic.model_validate)
 

@@ -3,24 +3,36 @@
 A key is ``pk_<random>``; only its sha256 is stored. The admin key comes from
 ``PERSONA_ADMIN_KEY`` or, when that is unset, is generated once into
 ``<data_dir>/admin.key`` (mode 0600) so that ``persona`` commands on the same
-machine find it without any configuration.
+machine find it without any configuration. When ``PERSONA_ADMIN_KEY`` is set it is the
+only admin key: every other admin key is revoked at start-up, so rotating the variable
+and restarting locks the old key out.
+
+Keys are listed, created and revoked per account; a revoked key answers 401 on its next
+request (every request looks its key up). Rotation is: create a new key, then revoke the
+old one.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import secrets
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.errors import Conflict, NotFound, Unauthorized
-from service.storage.models import Account, ApiKey, new_id
+from service.storage.models import Account, ApiKey, new_id, utcnow
+
+log = logging.getLogger("persona.accounts")
 
 ADMIN_ACCOUNT = "admin"
+# Working keys per account: enough for one per machine or pipeline, and a bound on what a
+# loop of POST /v1/me/keys can store.
+MAX_ACTIVE_KEYS = 20
 
 
 def hash_key(key: str) -> str:
@@ -45,8 +57,7 @@ def ensure_admin(db: Session, admin_key: str | None, key_file: Path) -> str | No
         db.add(admin)
         db.flush()
     if admin_key:
-        if db.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(admin_key))) is None:
-            _store_key(db, admin, admin_key)
+        _make_only_admin_key(db, admin, admin_key, key_file)
         return None
     if key_file.exists():
         existing = key_file.read_text().strip()
@@ -59,6 +70,31 @@ def ensure_admin(db: Session, admin_key: str | None, key_file: Path) -> str | No
     with os.fdopen(fd, "w") as handle:
         handle.write(key + "\n")
     return key
+
+
+def _make_only_admin_key(db: Session, admin: Account, admin_key: str, key_file: Path) -> None:
+    """The key from the environment works, and no other admin key does."""
+    row = db.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(admin_key)))
+    if row is None:
+        row = _store_key(db, admin, admin_key)
+        db.flush()
+    else:
+        # The operator named this key as the admin key: it works, whatever happened to it.
+        row.account_id, row.revoked, row.revoked_at = admin.id, False, None
+    admin_ids = select(Account.id).where(Account.is_admin.is_(True))
+    others = db.scalars(
+        select(ApiKey).where(
+            ApiKey.account_id.in_(admin_ids), ApiKey.revoked.is_(False), ApiKey.id != row.id
+        )
+    ).all()
+    for other in others:
+        other.revoked, other.revoked_at = True, utcnow()
+    if others:
+        log.warning("accounts.admin_keys_revoked count=%d (PERSONA_ADMIN_KEY is set)", len(others))
+    # A generated key left in the data directory no longer works; a stale file would only
+    # make local ``persona`` commands fail with 401 instead of asking for a key.
+    if key_file.exists() and key_file.read_text().strip() != admin_key:
+        key_file.unlink()
 
 
 def authenticate(db: Session, key: str | None) -> Account:
@@ -89,12 +125,68 @@ def create_account(db: Session, name: str) -> tuple[Account, str]:
     return account, key
 
 
-def create_key(db: Session, account_id: str) -> tuple[ApiKey, str]:
+def _account(db: Session, account_id: str) -> Account:
     account = db.get(Account, account_id)
     if account is None:
         raise NotFound(f"account {account_id} not found")
+    return account
+
+
+def create_key(db: Session, account_id: str) -> tuple[ApiKey, str]:
+    """A new key for the account (shown once). Rotation: create, switch, revoke the old."""
+    account = _account(db, account_id)
+    active = db.scalar(
+        select(func.count())
+        .select_from(ApiKey)
+        .where(ApiKey.account_id == account.id, ApiKey.revoked.is_(False))
+    )
+    if (active or 0) >= MAX_ACTIVE_KEYS:
+        raise Conflict(
+            f"account {account.id} already has {active} working keys (limit {MAX_ACTIVE_KEYS}); "
+            "revoke one first (DELETE /v1/keys/{key_id})"
+        )
     key = generate_key()
     return _store_key(db, account, key), key
+
+
+def list_keys(db: Session, account_id: str) -> list[ApiKey]:
+    """The account's keys, working and revoked, oldest first (never the keys themselves)."""
+    account = _account(db, account_id)
+    query = select(ApiKey).where(ApiKey.account_id == account.id)
+    return list(db.scalars(query.order_by(ApiKey.created_at, ApiKey.id)))
+
+
+def revoke_key(
+    db: Session, actor: Account, key_id: str, *, env_admin_key: str | None = None
+) -> ApiKey:
+    """Revoke one of the actor's keys (the admin: anyone's). Revoking twice is a no-op.
+
+    Refused (409): the key from ``PERSONA_ADMIN_KEY`` (it would come back at the next start;
+    rotate it by changing the variable and restarting) and the admin's last working key
+    (nobody could manage accounts any more).
+    """
+    row = db.get(ApiKey, key_id, with_for_update=True)
+    if row is None or (row.account_id != actor.id and not actor.is_admin):
+        raise NotFound(f"key {key_id} not found")
+    if row.revoked:
+        return row
+    if env_admin_key and row.key_hash == hash_key(env_admin_key):
+        raise Conflict(
+            "this is the key from PERSONA_ADMIN_KEY; to rotate it, set a new value and restart"
+        )
+    owner = db.get(Account, row.account_id)
+    if owner is not None and owner.is_admin:
+        working = db.scalar(
+            select(func.count())
+            .select_from(ApiKey)
+            .where(ApiKey.account_id == owner.id, ApiKey.revoked.is_(False))
+        )
+        if (working or 0) <= 1:
+            raise Conflict("this is the admin's last working key; create another one first")
+    row.revoked, row.revoked_at = True, utcnow()
+    db.flush()
+    log.info("accounts.key_revoked id=%s account=%s by=%s", row.id, row.account_id, actor.id)
+    return row
 
 
 def list_accounts(db: Session) -> list[Account]:

@@ -56,6 +56,22 @@ class ApiKeyCreated(Model):
     api_key: str
 
 
+class ApiKeyPublic(Model):
+    """A key as listed: never the key itself (only its hash is stored)."""
+
+    id: str
+    account_id: str
+    prefix: str = Field(description="The key's first characters, to tell keys apart.")
+    created_at: datetime
+    revoked: bool
+    revoked_at: datetime | None
+
+
+class ApiKeysPublic(Model):
+    data: list[ApiKeyPublic]
+    count: int
+
+
 class WhoAmI(Model):
     account: AccountPublic
 

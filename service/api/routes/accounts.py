@@ -1,6 +1,8 @@
 from __future__ import annotations
 
-from fastapi import APIRouter
+from collections.abc import Sequence
+
+from fastapi import APIRouter, Response
 from sqlalchemy import text
 
 from service import __version__
@@ -11,8 +13,11 @@ from service.domain.schemas import (
     AccountCreated,
     AccountPublic,
     ApiKeyCreated,
+    ApiKeyPublic,
+    ApiKeysPublic,
     WhoAmI,
 )
+from service.storage.models import ApiKey
 
 router = APIRouter(prefix="/v1")
 
@@ -55,3 +60,37 @@ def create_key(account_id: str, _: AdminDep, services: ServicesDep) -> ApiKeyCre
     with services.tx() as db:
         row, key = accounts.create_key(db, account_id)
         return ApiKeyCreated(id=row.id, account_id=row.account_id, api_key=key)
+
+
+@router.get("/accounts/{account_id}/keys", tags=["accounts"])
+def list_account_keys(account_id: str, _: AdminDep, services: ServicesDep) -> ApiKeysPublic:
+    """An account's keys, working and revoked (admin)."""
+    with services.read() as db:
+        return _keys(accounts.list_keys(db, account_id))
+
+
+@router.get("/me/keys", tags=["accounts"])
+def list_my_keys(account: AccountDep, services: ServicesDep) -> ApiKeysPublic:
+    """Your keys, working and revoked."""
+    with services.read() as db:
+        return _keys(accounts.list_keys(db, account.id))
+
+
+@router.post("/me/keys", status_code=201, tags=["accounts"])
+def create_my_key(account: AccountDep, services: ServicesDep) -> ApiKeyCreated:
+    """A new key for your account, shown once. To rotate: create one, use it, revoke the old."""
+    with services.tx() as db:
+        row, key = accounts.create_key(db, account.id)
+        return ApiKeyCreated(id=row.id, account_id=row.account_id, api_key=key)
+
+
+@router.delete("/keys/{key_id}", status_code=204, tags=["accounts"])
+def revoke_key(key_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    """Revoke one of your keys (the admin: any key); it answers 401 from the next request."""
+    with services.tx() as db:
+        accounts.revoke_key(db, account, key_id, env_admin_key=services.settings.admin_key)
+    return Response(status_code=204)
+
+
+def _keys(rows: Sequence[ApiKey]) -> ApiKeysPublic:
+    return ApiKeysPublic(data=[ApiKeyPublic.model_validate(r) for r in rows], count=len(rows))

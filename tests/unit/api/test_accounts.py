@@ -62,3 +62,88 @@ def test_generated_admin_key_is_written_once(tmp_path) -> None:  # type: ignore[
     assert (settings.admin_key_file.stat().st_mode & 0o777) == 0o600
     with TestClient(create_app(settings)):
         assert settings.admin_key_file.read_text().strip() == key
+
+
+# Keys: list, create, revoke (rotation) ---------------------------------------------------------
+
+
+def _bearer(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def test_keys_are_listed_without_the_keys_themselves(app_client) -> None:  # type: ignore[no-untyped-def]
+    alice = app_client.post("/v1/accounts", json={"name": "alice"}).json()
+    mine = app_client.get("/v1/me/keys", headers=_bearer(alice["api_key"]))
+    assert mine.status_code == 200, mine.text
+    body = mine.json()
+    assert body["count"] == 1
+    (key,) = body["data"]
+    assert key["account_id"] == alice["account"]["id"]
+    assert key["prefix"] == alice["api_key"][:10] and key["revoked"] is False
+    assert key["revoked_at"] is None and key["created_at"]
+    assert alice["api_key"] not in mine.text  # only the prefix, never the key or its hash
+    admin_view = app_client.get(f"/v1/accounts/{alice['account']['id']}/keys")
+    assert admin_view.status_code == 200 and admin_view.json() == body
+    assert app_client.get("/v1/accounts/acc_nope/keys").status_code == 404
+
+
+def test_rotation_create_then_revoke_the_old_key(app_client) -> None:  # type: ignore[no-untyped-def]
+    alice = app_client.post("/v1/accounts", json={"name": "alice"}).json()
+    old = alice["api_key"]
+    created = app_client.post("/v1/me/keys", headers=_bearer(old))
+    assert created.status_code == 201, created.text
+    new = created.json()["api_key"]
+    old_id = app_client.get("/v1/me/keys", headers=_bearer(new)).json()["data"][0]["id"]
+    assert app_client.delete(f"/v1/keys/{old_id}", headers=_bearer(new)).status_code == 204
+    # Revoked means refused on the very next request.
+    refused = app_client.get("/v1/me", headers=_bearer(old))
+    assert refused.status_code == 401
+    assert refused.json() == {"error": "unauthorized", "detail": "unknown or revoked API key"}
+    assert app_client.get("/v1/me", headers=_bearer(new)).status_code == 200
+    listed = app_client.get("/v1/me/keys", headers=_bearer(new)).json()["data"]
+    assert [(k["id"] == old_id, k["revoked"]) for k in listed] == [(True, True), (False, False)]
+    assert listed[0]["revoked_at"] is not None
+    # Revoking again is a no-op.
+    assert app_client.delete(f"/v1/keys/{old_id}", headers=_bearer(new)).status_code == 204
+
+
+def test_a_key_of_another_account_is_not_found(app_client) -> None:  # type: ignore[no-untyped-def]
+    alice = app_client.post("/v1/accounts", json={"name": "alice"}).json()
+    bob = app_client.post("/v1/accounts", json={"name": "bob"}).json()
+    bob_key = app_client.get("/v1/me/keys", headers=_bearer(bob["api_key"])).json()["data"][0]
+    stolen = app_client.delete(f"/v1/keys/{bob_key['id']}", headers=_bearer(alice["api_key"]))
+    assert stolen.status_code == 404 and stolen.json()["error"] == "not_found"
+    assert (
+        app_client.delete("/v1/keys/key_nope", headers=_bearer(alice["api_key"])).status_code == 404
+    )
+    # Non-admins cannot list or mint another account's keys (the routes do not even exist).
+    other = f"/v1/accounts/{bob['account']['id']}/keys"
+    assert app_client.get(other, headers=_bearer(alice["api_key"])).status_code == 404
+    assert app_client.post(other, headers=_bearer(alice["api_key"])).status_code == 404
+    assert app_client.get("/v1/me", headers=_bearer(bob["api_key"])).status_code == 200
+    # The admin can revoke anyone's key.
+    assert app_client.delete(f"/v1/keys/{bob_key['id']}").status_code == 204
+    assert app_client.get("/v1/me", headers=_bearer(bob["api_key"])).status_code == 401
+
+
+def test_the_environment_admin_key_cannot_be_revoked_by_the_api(app_client) -> None:  # type: ignore[no-untyped-def]
+    me = app_client.get("/v1/me").json()["account"]
+    (env_key,) = app_client.get(f"/v1/accounts/{me['id']}/keys").json()["data"]
+    response = app_client.delete(f"/v1/keys/{env_key['id']}")
+    assert response.status_code == 409, response.text
+    assert "PERSONA_ADMIN_KEY" in response.json()["detail"]
+    assert app_client.get("/v1/me").status_code == 200
+
+
+def test_working_keys_per_account_are_capped(app_client) -> None:  # type: ignore[no-untyped-def]
+    from service.domain.accounts import MAX_ACTIVE_KEYS
+
+    alice = app_client.post("/v1/accounts", json={"name": "alice"}).json()
+    as_alice = _bearer(alice["api_key"])
+    for _ in range(MAX_ACTIVE_KEYS - 1):
+        assert app_client.post("/v1/me/keys", headers=as_alice).status_code == 201
+    refused = app_client.post("/v1/me/keys", headers=as_alice)
+    assert refused.status_code == 409 and "revoke one first" in refused.json()["detail"]
+    spare = app_client.get("/v1/me/keys", headers=as_alice).json()["data"][-1]["id"]
+    assert app_client.delete(f"/v1/keys/{spare}", headers=as_alice).status_code == 204
+    assert app_client.post("/v1/me/keys", headers=as_alice).status_code == 201
