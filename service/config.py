@@ -53,6 +53,8 @@ class Settings(BaseSettings):
     job_timeout_s: float = Field(3600.0, gt=0)
     max_queued_jobs_per_account: int = Field(100, ge=1)
     max_running_jobs_per_account: int = Field(8, ge=1)
+    # Queued and running together: what one account may have in flight at once.
+    max_active_jobs_per_account: int = Field(20, ge=1)
 
     @field_validator("data_dir")
     @classmethod

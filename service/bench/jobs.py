@@ -100,6 +100,7 @@ def _one(
                 "admin_key": "bench-admin-key",
                 "max_queued_jobs_per_account": 10_000,
                 "max_running_jobs_per_account": 64,
+                "max_active_jobs_per_account": 10_000,
             }
         )
         services = Services.create(settings)

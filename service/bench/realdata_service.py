@@ -77,6 +77,7 @@ def run(
         "PERSONA_EXECUTOR": executor,
         "PERSONA_MAX_QUEUED_JOBS_PER_ACCOUNT": "100000",
         "PERSONA_MAX_RUNNING_JOBS_PER_ACCOUNT": "64",
+        "PERSONA_MAX_ACTIVE_JOBS_PER_ACCOUNT": "100000",
         "PERSONA_JOB_TIMEOUT_S": str(timeout),
     }
     if workers:

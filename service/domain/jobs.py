@@ -49,6 +49,9 @@ def _replay(job: Job, digest: str, key: str) -> Job:
 
 def _check_quota(db: Session, services: Services, account: Account) -> None:
     settings = services.settings
+    # Concurrent submissions of one account count one after the other (PostgreSQL; SQLite's
+    # write transactions are serial anyway), so none slips past the limit.
+    db.execute(select(Account.id).where(Account.id == account.id).with_for_update())
     counts = dict(
         db.execute(
             select(Job.status, func.count())
@@ -59,12 +62,15 @@ def _check_quota(db: Session, services: Services, account: Account) -> None:
     queued, running = counts.get(queue.QUEUED, 0), counts.get(queue.RUNNING, 0)
     queued_limit = settings.max_queued_jobs_per_account
     running_limit = settings.max_running_jobs_per_account
+    active_limit = settings.max_active_jobs_per_account
     # Running jobs beyond the running quota cannot exist (claims skip such accounts), so the
-    # queued quota is what a submission can exceed.
-    if queued >= queued_limit:
+    # queued and the active (queued + running) quotas are what a submission can exceed.
+    if queued >= queued_limit or queued + running >= active_limit:
         raise TooManyRequests(
             f"this account already has {queued} queued job(s) (limit {queued_limit}) and "
-            f"{running} running (limit {running_limit}); wait for some to finish or cancel them"
+            f"{running} running (limit {running_limit}), {queued + running} active "
+            f"(limit {active_limit}, PERSONA_MAX_ACTIVE_JOBS_PER_ACCOUNT); wait for some "
+            "to finish or cancel them"
         )
 
 

@@ -147,3 +147,30 @@ def test_working_keys_per_account_are_capped(app_client) -> None:  # type: ignor
     spare = app_client.get("/v1/me/keys", headers=as_alice).json()["data"][-1]["id"]
     assert app_client.delete(f"/v1/keys/{spare}", headers=as_alice).status_code == 204
     assert app_client.post("/v1/me/keys", headers=as_alice).status_code == 201
+
+
+def test_active_jobs_per_account_are_capped(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.config import Settings
+    from tests.conftest import ADMIN_KEY
+
+    settings = Settings(
+        data_dir=tmp_path, admin_key=ADMIN_KEY, executor="none", max_active_jobs_per_account=2
+    )
+    with TestClient(create_app(settings)) as client:
+        client.headers["Authorization"] = f"Bearer {ADMIN_KEY}"
+        driver = client.post("/v1/drivers", json={"name": "d"}).json()["id"]
+        body = {"kind": "record", "driver_id": driver, "duration_s": 5}
+        first = client.post("/v1/jobs", json={**body, "seed": 1}, headers={"Idempotency-Key": "a"})
+        assert first.status_code == 202
+        assert client.post("/v1/jobs", json={**body, "seed": 2}).status_code == 202
+        refused = client.post("/v1/jobs", json={**body, "seed": 3})
+        assert refused.status_code == 429, refused.text
+        assert refused.json()["error"] == "too_many_requests"
+        assert "PERSONA_MAX_ACTIVE_JOBS_PER_ACCOUNT" in refused.json()["detail"]
+        # A replay names the existing job, quota or not.
+        again = client.post("/v1/jobs", json={**body, "seed": 1}, headers={"Idempotency-Key": "a"})
+        assert again.status_code == 200 and again.json()["id"] == first.json()["id"]
+        assert client.get("/v1/jobs").json()["count"] == 2
