@@ -710,6 +710,31 @@ def bench_health(
     _bench_output(health_load.run(seconds), as_json, out)
 
 
+@bench_app.command("fuzz")
+def bench_fuzz(
+    max_examples: Annotated[int, typer.Option(help="Cases per operation, mode and key.")] = 100,
+    seconds: Annotated[float, typer.Option(help="Time budget; stops after it.")] = 1800.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Schemathesis on every operation (valid and invalid data, two accounts): 5xx, mismatches."""
+    from service.bench import fuzz
+
+    _bench_output(fuzz.run(max_examples, seconds), as_json, out)
+
+
+@bench_app.command("health")
+def bench_health(
+    seconds: Annotated[float, typer.Option(min=1, max=120, help="Length of each phase.")] = 10.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Health and /v1/me latency while one client works a session flat out (loopback)."""
+    from service.bench import health_load
+
+    _bench_output(health_load.run(seconds), as_json, out)
+
+
 @bench_app.command("all")
 def bench_all(
     real_data: Annotated[

@@ -36,6 +36,17 @@ class Settings(BaseSettings):
     max_sessions: int = Field(8, ge=1, le=256)
     session_idle_timeout_s: float = Field(300.0, gt=0)
     session_startup_timeout_s: float = Field(60.0, gt=0)
+    # Per account, so one account cannot take every SUMO (persona recordings count too).
+    max_sessions_per_account: int | None = Field(
+        None, ge=1, le=256, description="Default: half of max_sessions (at least 1)."
+    )
+    max_streams_per_account: int = Field(16, ge=1, le=1024)
+    # Token buckets per account (rate per second, burst): generous enough that a client
+    # stepping flat out never meets them, tight enough that one cannot monopolise the CPUs.
+    session_steps_per_s: float = Field(20_000.0, gt=0)
+    session_steps_burst: int = Field(50_000, ge=1000)
+    session_messages_per_s: float = Field(5_000.0, gt=0)
+    session_messages_burst: int = Field(5_000, ge=10)
 
     # Demonstrations.
     max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024)
@@ -68,6 +79,12 @@ class Settings(BaseSettings):
         if self.executor == "ray" and not self.ray_address:
             raise ValueError("PERSONA_EXECUTOR=ray needs PERSONA_RAY_ADDRESS (e.g. 127.0.0.1:6379)")
         return self
+
+    @property
+    def sessions_per_account(self) -> int:
+        if self.max_sessions_per_account is not None:
+            return min(self.max_sessions_per_account, self.max_sessions)
+        return max(1, self.max_sessions // 2)
 
     @property
     def resolved_database_url(self) -> str:

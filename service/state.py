@@ -42,6 +42,12 @@ class Services:
                 max_sessions=settings.max_sessions,
                 idle_timeout_s=settings.session_idle_timeout_s,
                 startup_timeout_s=settings.session_startup_timeout_s,
+                max_per_account=settings.sessions_per_account,
+                max_streams_per_account=settings.max_streams_per_account,
+                steps_per_s=settings.session_steps_per_s,
+                steps_burst=settings.session_steps_burst,
+                messages_per_s=settings.session_messages_per_s,
+                messages_burst=settings.session_messages_burst,
             ),
         )
 

@@ -7,17 +7,26 @@ and parameters in its metadata so learning can be checked against them.
 
 from __future__ import annotations
 
+import itertools
+
 import pandas as pd
 
 from service.domain import demo_format, demonstrations, drivers
 from service.domain.schemas import PersonaRecord
+from service.errors import InvalidInput
+from service.sim.scenarios import ScenarioInfo
 from service.state import Services
 from service.storage.models import Account, Demonstration
+
+# Part of the road ahead of the replayed leader kept free: the check below integrates the
+# profile at 0.1 s, SUMO ballistically at the session's step.
+ROAD_MARGIN = 0.02
 
 
 def record_columns(body: PersonaRecord) -> pd.DataFrame:
     from service.sim.persona import record_persona
 
+    check_duration(body)
     columns = record_persona(
         body.scenario,
         model=body.model,
@@ -36,12 +45,61 @@ def recording_frame(columns: dict[str, list]) -> pd.DataFrame:
     return pd.DataFrame(keep)
 
 
+def check_duration(body: PersonaRecord) -> None:
+    """Refuse a duration the scenario cannot hold, before SUMO starts: past its end time, or,
+    on a replay scenario, longer than the replayed leader stays on the road (it leaves the
+    network at the road's end; the recording used to fail there)."""
+    from service.sim.scenarios import get_scenario
+
+    info = get_scenario(body.scenario)
+    if info.leader is not None:
+        _check_leader_road(info, body)
+    if body.duration_s > info.end_time:
+        raise InvalidInput(
+            f"duration_s: {body.duration_s:g} s is longer than scenario {info.name!r} runs "
+            f"({info.end_time:g} s)"
+        )
+
+
+def _check_leader_road(info: ScenarioInfo, body: PersonaRecord) -> None:
+    from service.sim.scenarios import start_edge
+    from service.sim.simulation import default_leader_profile
+
+    assert info.leader is not None
+    ego = info.ego
+    start = ego.depart_pos + (ego.gap if ego.gap is not None else 25.0) + info.leader.length
+    room = (start_edge(info).length - start) * (1.0 - ROAD_MARGIN)
+    dt = 0.1
+    profile = body.leader_profile
+    if profile:
+        per_step = body.step_length
+        last = len(profile) - 1
+        speeds = (profile[min(int(k * dt / per_step), last)] for k in itertools.count())
+    else:
+        kind = info.leader.default_profile
+        speeds = (default_leader_profile(k * dt, kind) for k in itertools.count())
+    driven = 0.0
+    for k, speed in enumerate(speeds):
+        if k * dt >= body.duration_s:
+            return
+        driven += max(0.0, speed) * dt
+        if driven > room:
+            raise InvalidInput(
+                f"duration_s: the replayed leader leaves {info.name!r}'s "
+                f"{start_edge(info).length / 1000:g} km road after about {k * dt:.0f} s with "
+                f"this leader profile; record at most that long (asked {body.duration_s:g} s)"
+            )
+
+
 def record(
     services: Services, account: Account, driver_id: str, body: PersonaRecord
 ) -> Demonstration:
     with services.tx() as db:
         drivers.get(db, account, driver_id)  # 404 before minutes of simulation
-    frame = record_columns(body)
+    # A recording is a SUMO like a session: it takes one of the account's places (429 when
+    # full) instead of starting outside the limit.
+    with services.sessions.reserve(account.id, "persona recording"):
+        frame = record_columns(body)
     canonical = demo_format.validate(frame, max_rows=services.settings.max_demonstration_rows)
     meta = {
         "persona": {"model": body.model, "params": body.params},

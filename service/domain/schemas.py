@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -146,10 +146,23 @@ class ScenariosPublic(Model):
 # Sessions --------------------------------------------------------------------------------------
 
 
+# Steps one message may ask for: at most ~0.3 s of SUMO on the busiest scenario
+# (highway_straight runs ~3000 steps/s on one core), so no message holds a worker for long
+# and a DELETE waits at most that long for the step in flight.
+MAX_STEPS_PER_MESSAGE = 1000
+# A replayed leader's speed [m/s]: 0 to its vType's maxSpeed in the replay scenarios.
+LeaderSpeed = Annotated[float, Field(ge=0, le=70)]
+
+
 class EgoOptions(Model):
-    depart_speed: float | None = Field(None, ge=0, le=60)
-    depart_lane: int | None = Field(None, ge=0, le=10)
-    depart_pos: float | None = Field(None, ge=0)
+    """Start values; the scenario's lanes, lane length and the ego's top speed are checked
+    before SUMO starts (422 naming the field)."""
+
+    depart_speed: float | None = Field(
+        None, ge=0, le=50, description="m/s, up to the ego's top speed"
+    )
+    depart_lane: int | None = Field(None, ge=0, le=10, description="a lane of the start edge")
+    depart_pos: float | None = Field(None, ge=0, le=100_000, description="m along the start edge")
     controller_id: str | None = Field(None, description="A controller that drives the ego.")
 
 
@@ -158,8 +171,10 @@ class SessionCreate(Model):
     seed: int | None = Field(None, ge=0, le=2**31 - 1)
     step_length: float | None = Field(None, ge=0.01, le=1.0)
     ego: EgoOptions = Field(default_factory=EgoOptions)
-    leader_profile: list[float] | None = Field(
-        None, description="leader_replay: leader speed per step [m/s].", max_length=200_000
+    leader_profile: list[LeaderSpeed] | None = Field(
+        None,
+        description="Replay scenarios only: leader speed per step, 0-70 m/s.",
+        max_length=200_000,
     )
     driver_id: str | None = Field(None, description="Whose driving this session records.")
 
@@ -169,7 +184,7 @@ class StepCommand(Model):
     throttle: float | None = Field(None, ge=0, le=1)
     brake: float | None = Field(None, ge=0, le=1)
     lane_change: int | None = Field(None, ge=-1, le=1, description="-1 right, 0 keep, +1 left")
-    steps: int = Field(1, ge=1, le=10_000)
+    steps: int = Field(1, ge=1, le=MAX_STEPS_PER_MESSAGE)
 
     @model_validator(mode="after")
     def _one_control(self) -> StepCommand:
@@ -235,10 +250,18 @@ class PersonaRecord(Model):
         "s0, v0.",
         max_length=len(VTYPE_PARAMS),
     )
-    duration_s: float = Field(120.0, gt=0, le=7200)
+    duration_s: float = Field(
+        120.0,
+        gt=0,
+        le=7200,
+        description="At most the scenario's end_time; on leader_replay also as long as the "
+        "replayed leader stays on the 20 km road (about 2450 s with the default profile).",
+    )
     seed: int = Field(0, ge=0, le=2**31 - 1)
     step_length: float = Field(0.1, ge=0.01, le=1.0)
-    leader_profile: list[float] | None = Field(None, max_length=200_000)
+    leader_profile: list[LeaderSpeed] | None = Field(
+        None, description="Leader speed per step, 0-70 m/s.", max_length=200_000
+    )
     name: str = Field("", max_length=200)
 
     @field_validator("params", mode="before")

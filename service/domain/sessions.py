@@ -1,8 +1,14 @@
 """Live sessions: a SUMO scenario with one ego vehicle, each in its own worker process.
 
-The pool owns the worker handles. It enforces the maximum count (429 beyond
-it), closes sessions idle for longer than the timeout, and closes everything
-when the service stops, so no SUMO process outlives its session.
+The pool owns the worker handles. It enforces the maximum count, globally and per account
+(429 beyond it; persona recordings take a place too), closes sessions idle for longer than the
+timeout, and closes everything when the service stops, so no SUMO process outlives its session.
+
+Talking to a worker never blocks the event loop and never parks a thread: a session's calls
+are serialised by an ``asyncio.Lock`` and each reply is awaited on the pipe
+(:meth:`SessionProcess.acall`). Fifty clients stepping one session wait on that lock, not in
+the thread pool every other request needs. Steps and messages are rate-limited per account
+(token buckets, 429).
 """
 
 from __future__ import annotations
@@ -12,11 +18,13 @@ import contextlib
 import logging
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
-from service.errors import NotFound, SimulationError, TooManyRequests
+from service.domain.schemas import MAX_STEPS_PER_MESSAGE
+from service.errors import InvalidInput, NotFound, SimulationError, TooManyRequests
 from service.storage.models import new_id
 
 log = logging.getLogger("persona.sessions")
@@ -38,7 +46,8 @@ class LiveSession:
     controller_id: str | None = None
     observation: dict[str, Any] | None = None
     # One request at a time talks to a worker: its pipe is a strict request/reply channel.
-    lock: threading.Lock = field(default_factory=threading.Lock)
+    # An asyncio lock: waiting for it holds no thread.
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 
     def touch(self) -> None:
         self.last_used = time.monotonic()
@@ -61,17 +70,107 @@ class LiveSession:
         }
 
 
+class TokenBucket:
+    """``rate`` tokens per second up to ``burst``; :meth:`take` is all or nothing."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate = float(rate)
+        self.burst = float(burst)
+        self.tokens = float(burst)
+        self.stamp = time.monotonic()
+
+    def take(self, n: float) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if n > self.tokens:
+            return False
+        self.tokens -= n
+        return True
+
+
 class SessionPool:
     def __init__(
-        self, *, max_sessions: int, idle_timeout_s: float, startup_timeout_s: float
+        self,
+        *,
+        max_sessions: int,
+        idle_timeout_s: float,
+        startup_timeout_s: float,
+        max_per_account: int | None = None,
+        max_streams_per_account: int = 16,
+        steps_per_s: float = 20_000.0,
+        steps_burst: float = 50_000.0,
+        messages_per_s: float = 5_000.0,
+        messages_burst: float = 5_000.0,
     ) -> None:
         self.max_sessions = max_sessions
+        self.max_per_account = max_per_account or max_sessions
+        self.max_streams_per_account = max_streams_per_account
         self.idle_timeout_s = idle_timeout_s
         self.startup_timeout_s = startup_timeout_s
         self._sessions: dict[str, LiveSession] = {}
-        self._starting = 0
+        # SUMO processes being started or running outside a session (persona recordings),
+        # per account: they count against both limits.
+        self._reserved: dict[str, int] = {}
+        self._streams: dict[str, int] = {}
+        self._rates = (steps_per_s, steps_burst, messages_per_s, messages_burst)
+        self._step_buckets: dict[str, TokenBucket] = {}
+        self._message_buckets: dict[str, TokenBucket] = {}
         self._guard = threading.Lock()
         self._reaper: asyncio.Task[None] | None = None
+
+    # Places --------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def reserve(self, account_id: str, what: str = "session") -> Iterator[None]:
+        """Hold one SUMO place for ``account_id`` (429 when the account or the service is
+        full) until the block ends: a session while it starts, a persona recording while it
+        runs."""
+        with self._guard:
+            total = len(self._sessions) + sum(self._reserved.values())
+            if total >= self.max_sessions:
+                raise TooManyRequests(
+                    f"{self.max_sessions} SUMO sessions are running, the service's maximum; "
+                    "close one (DELETE /v1/sessions/{id}) or wait for idle ones to time out"
+                )
+            mine = sum(1 for s in self._sessions.values() if s.account_id == account_id)
+            mine += self._reserved.get(account_id, 0)
+            if mine >= self.max_per_account:
+                raise TooManyRequests(
+                    f"this account has {mine} SUMO sessions or recordings running, the maximum "
+                    f"of {self.max_per_account} per account; close one "
+                    "(DELETE /v1/sessions/{id}) before starting a " + what
+                )
+            self._reserved[account_id] = self._reserved.get(account_id, 0) + 1
+        try:
+            yield
+        finally:
+            with self._guard:
+                left = self._reserved.get(account_id, 1) - 1
+                if left > 0:
+                    self._reserved[account_id] = left
+                else:
+                    self._reserved.pop(account_id, None)
+
+    @contextlib.contextmanager
+    def stream(self, account_id: str) -> Iterator[None]:
+        """One open WebSocket stream of ``account_id`` (429 beyond the per-account cap)."""
+        with self._guard:
+            count = self._streams.get(account_id, 0)
+            if count >= self.max_streams_per_account:
+                raise TooManyRequests(
+                    f"this account has {count} session streams open, the maximum; close one"
+                )
+            self._streams[account_id] = count + 1
+        try:
+            yield
+        finally:
+            with self._guard:
+                left = self._streams.get(account_id, 1) - 1
+                if left > 0:
+                    self._streams[account_id] = left
+                else:
+                    self._streams.pop(account_id, None)
 
     # Life cycle ----------------------------------------------------------------------------
 
@@ -88,18 +187,14 @@ class SessionPool:
         controller: bytes | None = None,
         controller_id: str | None = None,
     ) -> LiveSession:
-        from service.sim.scenarios import get_scenario
+        from service.sim.scenarios import check_start, get_scenario
+        from service.sim.vehicle import DEFAULT_LIMITS
         from service.sim.worker import SessionProcess
 
         info = get_scenario(scenario)  # NotFound before any process starts
-        with self._guard:
-            if len(self._sessions) + self._starting >= self.max_sessions:
-                raise TooManyRequests(
-                    f"{self.max_sessions} sessions are open, the maximum; close one "
-                    "(DELETE /v1/sessions/{id}) or wait for idle ones to time out"
-                )
-            self._starting += 1
-        try:
+        # Start values SUMO would refuse: 422 naming the field, before a process starts.
+        check_start(info, ego, leader_profile, max_speed=DEFAULT_LIMITS.max_speed)
+        with self.reserve(account_id):
             kwargs: dict[str, Any] = {
                 "seed": seed,
                 "step_length": step_length,
@@ -110,26 +205,23 @@ class SessionPool:
             if controller is not None:
                 kwargs["controller"] = controller
             handle = SessionProcess.start(scenario, **kwargs)
-        finally:
+            session = LiveSession(
+                id=new_id("ses"),
+                account_id=account_id,
+                scenario=scenario,
+                seed=seed if seed is not None else getattr(info, "seed", None),
+                step_length=float(step_length or info.step_length),
+                driver_id=driver_id,
+                handle=handle,
+                controller_id=controller_id,
+            )
+            try:
+                session.observation = handle.observe()
+            except Exception:
+                handle.close()
+                raise
             with self._guard:
-                self._starting -= 1
-        session = LiveSession(
-            id=new_id("ses"),
-            account_id=account_id,
-            scenario=scenario,
-            seed=seed if seed is not None else getattr(info, "seed", None),
-            step_length=float(step_length or info.step_length),
-            driver_id=driver_id,
-            handle=handle,
-            controller_id=controller_id,
-        )
-        try:
-            session.observation = handle.observe()
-        except Exception:
-            handle.close()
-            raise
-        with self._guard:
-            self._sessions[session.id] = session
+                self._sessions[session.id] = session
         log.info("session.opened id=%s scenario=%s pid=%s", session.id, scenario, handle.pid)
         return session
 
@@ -142,53 +234,96 @@ class SessionPool:
     def of_account(self, account_id: str) -> list[LiveSession]:
         return [s for s in list(self._sessions.values()) if s.account_id == account_id]
 
-    def close(self, account_id: str, session_id: str) -> None:
+    async def close(self, account_id: str, session_id: str) -> None:
         session = self.get(account_id, session_id)
-        self._close(session, reason="closed")
+        await self._aclose(session, reason="closed")
 
-    def _close(self, session: LiveSession, *, reason: str) -> None:
+    async def _aclose(self, session: LiveSession, *, reason: str) -> None:
         with self._guard:
-            self._sessions.pop(session.id, None)
+            self._sessions.pop(session.id, None)  # calls still queued now get 404
+        # Wait for the call in flight (bounded by the per-message step cap), so the pipe is
+        # never closed under a coroutine that awaits it.
+        async with session.lock:
+            await asyncio.to_thread(self._close_handle, session, reason)
+
+    def _close_handle(self, session: LiveSession, reason: str) -> None:
         try:
             session.handle.close()
         finally:
             log.info("session.%s id=%s", reason, session.id)
 
-    def close_all(self) -> None:
+    async def close_all(self) -> None:
         for session in list(self._sessions.values()):
-            self._close(session, reason="stopped")
+            await self._aclose(session, reason="stopped")
 
     # Use -----------------------------------------------------------------------------------
 
-    def call(self, session: LiveSession, method: str, **kwargs: Any) -> Any:
-        """Run one request on the session's worker; a dead worker closes the session."""
-        with session.lock:
+    async def call(
+        self, session: LiveSession, method: str, *, in_thread: bool = False, **kwargs: Any
+    ) -> Any:
+        """Run one request on the session's worker; a dead worker closes the session.
+
+        ``in_thread``: for a large reply (a recording), read in one worker thread rather than
+        on the loop; the lock still keeps it to one thread per session."""
+        async with session.lock:
             if session.id not in self._sessions:
                 raise NotFound(f"session {session.id} not found")
             session.touch()
             try:
-                result = session.handle.call(method, **kwargs)
+                if in_thread:
+                    result = await asyncio.to_thread(session.handle.call, method, **kwargs)
+                else:
+                    result = await session.handle.acall(method, **kwargs)
             except SimulationError:
                 if not getattr(session.handle, "alive", False):
-                    self._close(session, reason="crashed")
+                    with self._guard:
+                        self._sessions.pop(session.id, None)
+                    await asyncio.to_thread(self._close_handle, session, "crashed")
                 raise
             session.touch()
         return result
 
-    def step(self, session: LiveSession, command: dict[str, Any]) -> dict[str, Any]:
-        observation = self.call(session, "step", **command)
-        session.steps += int(command.get("steps", 1))
+    def _limit(self, account_id: str, steps: int) -> None:
+        steps_rate, steps_burst, messages_rate, messages_burst = self._rates
+        with self._guard:
+            messages = self._message_buckets.get(account_id)
+            if messages is None:
+                messages = self._message_buckets[account_id] = TokenBucket(
+                    messages_rate, messages_burst
+                )
+            budget = self._step_buckets.get(account_id)
+            if budget is None:
+                budget = self._step_buckets[account_id] = TokenBucket(steps_rate, steps_burst)
+            if not messages.take(1):
+                raise TooManyRequests(
+                    f"more than {messages_rate:g} step messages per second from this account; "
+                    "slow down (or send steps=n in one message)"
+                )
+            if not budget.take(steps):
+                raise TooManyRequests(
+                    f"more than {steps_rate:g} simulation steps per second from this account; "
+                    "slow down"
+                )
+
+    async def step(self, session: LiveSession, command: dict[str, Any]) -> dict[str, Any]:
+        """One step message: rate-limited per account, then run on the worker."""
+        steps = int(command.get("steps", 1))
+        if not 1 <= steps <= MAX_STEPS_PER_MESSAGE:
+            raise InvalidInput(f"steps: 1 to {MAX_STEPS_PER_MESSAGE} per message, got {steps}")
+        self._limit(session.account_id, steps)
+        observation = await self.call(session, "step", **command)
+        session.steps += steps
         session.observation = observation
         return observation
 
     # Idle reaper ---------------------------------------------------------------------------
 
-    def reap_idle(self) -> list[str]:
+    async def reap_idle(self) -> list[str]:
         now = time.monotonic()
         closed = []
         for session in list(self._sessions.values()):
             if now - session.last_used > self.idle_timeout_s and not session.lock.locked():
-                self._close(session, reason="timed_out")
+                await self._aclose(session, reason="timed_out")
                 closed.append(session.id)
         return closed
 
@@ -196,7 +331,7 @@ class SessionPool:
         while True:
             await asyncio.sleep(every_s)
             with contextlib.suppress(Exception):
-                await asyncio.to_thread(self.reap_idle)
+                await self.reap_idle()
 
     def start_reaper(self) -> None:
         every = max(0.2, min(5.0, self.idle_timeout_s / 4))
@@ -207,4 +342,4 @@ class SessionPool:
             self._reaper.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._reaper
-        await asyncio.to_thread(self.close_all)
+        await self.close_all()

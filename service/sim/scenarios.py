@@ -11,16 +11,21 @@ import os
 import shutil
 import sys
 import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from service.errors import NotFound, SumoNotFound
+from service.errors import InvalidInput, NotFound, SumoNotFound
 
 __all__ = [
+    "EdgeInfo",
     "EgoSpec",
+    "check_start",
+    "start_edge",
     "LeaderSpec",
     "ScenarioInfo",
     "list_scenarios",
@@ -169,6 +174,86 @@ class ScenarioInfo:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"bad scenario.toml in {path.name}: {exc!r}") from exc
+
+
+@dataclass(frozen=True)
+class EdgeInfo:
+    """One edge of a scenario's network, as SUMO's ``net.xml`` gives it."""
+
+    id: str
+    lanes: int
+    length: float
+    """Length of its shortest lane [m]."""
+    speed: tuple[float, ...]
+    """Speed limit per lane index [m/s]."""
+
+
+@lru_cache(maxsize=64)
+def _edge(net_file: Path, edge_id: str) -> EdgeInfo:
+    # The shipped nets are a few kB: one parse per (net, edge), kept for the process.
+    for _, element in ET.iterparse(net_file, events=("end",)):
+        if element.tag == "edge" and element.get("id") == edge_id:
+            lanes = sorted(element.iter("lane"), key=lambda lane: int(lane.get("index", "0")))
+            return EdgeInfo(
+                id=edge_id,
+                lanes=len(lanes),
+                length=min(float(lane.get("length", "0")) for lane in lanes),
+                speed=tuple(float(lane.get("speed", "0")) for lane in lanes),
+            )
+    raise ValueError(f"edge {edge_id!r} is not in {net_file.name}")
+
+
+def start_edge(info: ScenarioInfo) -> EdgeInfo:
+    """The first edge of the ego's route: where every client-chosen start value must fit."""
+    return _edge(info.net_file, info.ego.route[0])
+
+
+def check_start(
+    info: ScenarioInfo,
+    ego: dict[str, Any],
+    leader_profile: Sequence[float] | None,
+    *,
+    max_speed: float,
+) -> None:
+    """Refuse start values SUMO would refuse (or fail on later), naming the field, before any
+    SUMO starts: lane beyond the start edge's lanes, position beyond its length, a speed above
+    the ego's top speed, a leader profile for a scenario without a replayed leader.
+
+    Raises :class:`~service.errors.InvalidInput`. Values that only SUMO can judge (a vehicle
+    in the way of the chosen position) are mapped to ``InvalidInput`` by the worker.
+    """
+    edge = start_edge(info)
+    lane = ego.get("depart_lane")
+    if lane is not None and not 0 <= int(lane) < edge.lanes:
+        raise InvalidInput(
+            f"ego.depart_lane: {lane} is not a lane of {info.name!r}'s start edge "
+            f"{edge.id!r}, which has {edge.lanes} (0 to {edge.lanes - 1})"
+        )
+    speed = ego.get("depart_speed")
+    if speed is not None and not 0 <= float(speed) <= max_speed:
+        raise InvalidInput(
+            f"ego.depart_speed: {speed} m/s is above the ego's top speed {max_speed:g} m/s"
+        )
+    pos = ego.get("depart_pos")
+    if pos is not None and not 0 <= float(pos) <= edge.length:
+        raise InvalidInput(
+            f"ego.depart_pos: {pos} m is off {info.name!r}'s start edge {edge.id!r} "
+            f"(0 to {edge.length:g} m)"
+        )
+    if info.leader is not None:
+        gap = ego.get("gap", info.ego.gap)
+        front = float(info.ego.depart_pos if pos is None else pos)
+        front += float(gap if gap is not None else 25.0) + info.leader.length
+        if front > edge.length:
+            raise InvalidInput(
+                f"ego.depart_pos: {pos} m leaves no room for the replayed leader ahead "
+                f"(it would start at {front:g} m of {edge.length:g} m)"
+            )
+    if leader_profile is not None and info.leader is None:
+        raise InvalidInput(
+            f"leader_profile: scenario {info.name!r} has no replayed leader "
+            "(only replay scenarios such as leader_replay take one)"
+        )
 
 
 def scenarios_root() -> Path:

@@ -69,6 +69,8 @@ RECORDING_COLUMNS = (
     "pos",
     "collision",
 )
+# Top speed of a replayed leader [m/s]: the leader_type's maxSpeed in the replay scenarios.
+MAX_LEADER_SPEED = 70.0
 NEARBY_RADIUS = 100.0
 NEARBY_CAP = 16
 LEADER_LOOKAHEAD = 250.0
@@ -235,11 +237,15 @@ class Simulation:
         self._ego_opts = ego
         leader = self.info.leader
         if leader_profile is not None and leader is None:
-            raise SimulationError(f"scenario {scenario!r} has no replayed leader")
+            raise InvalidInput(f"leader_profile: scenario {scenario!r} has no replayed leader")
         self.leader_id = leader.id if leader else None
         self._profile = [max(0.0, float(v)) for v in leader_profile] if leader_profile else None
-        if self._profile is not None and not all(math.isfinite(v) for v in self._profile):
-            raise SimulationError("leader_profile must contain finite speeds")
+        if self._profile is not None and not all(
+            math.isfinite(v) and v <= MAX_LEADER_SPEED for v in self._profile
+        ):
+            raise InvalidInput(
+                f"leader_profile: speeds must be finite, 0 to {MAX_LEADER_SPEED:g} m/s"
+            )
         self._profile_kind = leader.default_profile if leader else "stop_and_go"
         self._tmpdir = tempfile.mkdtemp(prefix="persona-sim-")
         self._closed = False
@@ -325,28 +331,39 @@ class Simulation:
             )
         elif gap is not None and "gap" in opts:
             raise SimulationError(f"scenario {info.name!r} has no leader to keep a gap to")
-        ts.vehicle.add(
-            EGO_ID,
-            route_id,
-            typeID=EGO_TYPE,
-            departLane=str(depart_lane),
-            departPos=repr(depart_pos),
-            departSpeed=repr(depart_speed),
-        )
-        # Busy scenarios may block the insertion spot for a few steps; wait (bounded).
-        for _ in range(int(60.0 / self.dt)):
-            ts.simulationStep()
-            if EGO_ID in ts.vehicle.getIDList():
-                break
-            if EGO_ID not in ts.simulation.getPendingVehicles():
-                # SUMO dropped it (e.g. depart speed above the speed limit): say so at once.
-                raise SimulationError(
-                    f"SUMO refused to insert the ego into {info.name!r} (depart_speed "
-                    f"{depart_speed} m/s, depart_pos {depart_pos} m, lane {depart_lane}); the "
-                    "speed may exceed the lane's limit or the position may be off the road"
+        # Start values the client chose are named in the error: SUMO's refusal of one of them
+        # is bad input (422), while a refusal of the scenario's own defaults is our fault.
+        chosen = [f"ego.{k}" for k in ("depart_pos", "depart_speed", "depart_lane") if k in opts]
+        where = f"depart_speed {depart_speed} m/s, depart_pos {depart_pos} m, lane {depart_lane}"
+        refused = InvalidInput if chosen else SimulationError
+        fields = " or ".join(chosen) if chosen else "the scenario's start"
+        try:
+            ts.vehicle.add(
+                EGO_ID,
+                route_id,
+                typeID=EGO_TYPE,
+                departLane=str(depart_lane),
+                departPos=repr(depart_pos),
+                departSpeed=repr(depart_speed),
+            )
+            # Busy scenarios may block the insertion spot for a few steps; wait (bounded).
+            for _ in range(int(60.0 / self.dt)):
+                ts.simulationStep()
+                if EGO_ID in ts.vehicle.getIDList():
+                    break
+                if EGO_ID not in ts.simulation.getPendingVehicles():
+                    # SUMO dropped it (e.g. depart speed above the speed limit): say so at once.
+                    raise refused(
+                        f"{fields}: SUMO refused to insert the ego into {info.name!r} ({where}); "
+                        "the speed may exceed the lane's limit or the position may be off the road"
+                    )
+            else:
+                raise refused(
+                    f"{fields}: the ego could not be inserted into {info.name!r} within 60 s "
+                    f"({where}); another vehicle is in the way or the speed is too high there"
                 )
-        else:
-            raise SimulationError(f"the ego could not be inserted into {info.name!r} within 60 s")
+        except ts.TraCIException as exc:
+            raise refused(f"{fields}: SUMO refused the ego's start ({where}): {exc}") from exc
         if self.leader_id is not None:
             if self.leader_id not in ts.vehicle.getIDList():
                 raise SimulationError("the replay leader was not inserted")
@@ -470,6 +487,15 @@ class Simulation:
         v = obs["speed"]
         dt = self.dt
         veh = self.ts.vehicle
+        if self.leader_id is not None:
+            try:
+                veh.setSpeed(self.leader_id, self._leader_speed(self.k + 1))
+            except self.ts.TraCIException:
+                # The replayed leader reached the end of the road and left the network: the
+                # episode ends here (before, the next call failed on an unknown vehicle).
+                self._done = True
+                self._obs = {**obs, "done": True}
+                return
         request: float | None = None
         if throttle is not None or brake is not None:
             request = pedals_to_accel(throttle or 0.0, brake or 0.0, v, self.limits)
@@ -492,8 +518,6 @@ class Simulation:
             target = max(0, min(n_lanes - 1, int(target)))
             if target != obs["lane_index"]:
                 veh.changeLane(EGO_ID, target, LANE_CHANGE_DURATION)
-        if self.leader_id is not None:
-            veh.setSpeed(self.leader_id, self._leader_speed(self.k + 1))
         self.ts.simulationStep()
         self.k += 1
         new = self._read()

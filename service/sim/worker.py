@@ -9,6 +9,11 @@ Protocol: the parent sends ``(method, kwargs)``, the child answers ``("ok", resu
 ``("err", error_class_name, message)``. One round trip per call, small dicts, so a step costs a
 few tens of microseconds on top of SUMO's own work.
 
+:meth:`SessionProcess.acall` is the same round trip for an asyncio event loop: the request is
+written (a few hundred bytes, the socket never fills in a strict request/reply exchange) and
+the reply awaited with ``loop.add_reader`` on the pipe's file descriptor, so the loop serves
+other clients while SUMO steps and no thread is held.
+
 No SUMO is ever left behind:
 
 - :meth:`SessionProcess.close` asks the child to exit, then terminates, then kills it;
@@ -21,6 +26,7 @@ No SUMO is ever left behind:
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import multiprocessing as mp
 import os
@@ -109,6 +115,11 @@ def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
         conn.close()
 
 
+def _wake(ready: asyncio.Future[None]) -> None:
+    if not ready.done():
+        ready.set_result(None)
+
+
 # Error classes re-raised as themselves in the parent; anything else becomes SimulationError.
 _ERRORS: dict[str, type[PersonaError]] = {
     "NotFound": NotFound,
@@ -129,6 +140,9 @@ class SessionProcess:
         self._conn = conn
         self.info = info
         self._closed = False
+        # Replies still in the pipe for calls whose caller went away (an awaiting coroutine
+        # cancelled): read and dropped before the next call, so replies never shift by one.
+        self._owed = 0
         self._finalizer = weakref.finalize(self, _shutdown, proc, conn, 1.0)
 
     @classmethod
@@ -186,7 +200,9 @@ class SessionProcess:
             ) from exc
         if reply[0] != "ok":
             _shutdown(proc, parent_conn, 2.0)
-            raise _ERRORS.get(reply[1], SimulationError)(f"SUMO worker failed: {reply[2]}")
+            error = _ERRORS.get(reply[1], SimulationError)
+            # Bad input keeps its own message (it names the field); SUMO failures say where.
+            raise error(reply[2] if error is InvalidInput else f"SUMO worker failed: {reply[2]}")
         return cls(proc, parent_conn, reply[1])
 
     # ---------------------------------------------------------------- calls
@@ -195,6 +211,9 @@ class SessionProcess:
         if self._closed:
             raise SimulationError("the session process is closed")
         try:
+            while self._owed:
+                self._conn.recv()
+                self._owed -= 1
             self._conn.send((method, kwargs))
             reply = self._conn.recv()
         except (EOFError, OSError, BrokenPipeError) as exc:
@@ -202,6 +221,47 @@ class SessionProcess:
             raise SimulationError(
                 f"the SUMO worker died (exit code {self._proc.exitcode})"
             ) from exc
+        return self._result(reply)
+
+    async def acall(self, method: str, **kwargs: Any) -> Any:
+        """:meth:`call` without blocking the running event loop (and without a thread).
+
+        Meant for small replies (a step's observation): once the reply's first bytes are
+        readable the rest is read at once. Large replies (a recording) go through
+        :meth:`call` in a thread. Callers serialise calls per handle, as for :meth:`call`.
+        """
+        if self._closed:
+            raise SimulationError("the session process is closed")
+        try:
+            while self._owed:
+                await self._reply()
+            self._conn.send((method, kwargs))
+            self._owed += 1
+            reply = await self._reply()
+        except (EOFError, OSError, BrokenPipeError) as exc:
+            await asyncio.to_thread(self.close, 0.5)
+            raise SimulationError(
+                f"the SUMO worker died (exit code {self._proc.exitcode})"
+            ) from exc
+        return self._result(reply)
+
+    async def _reply(self) -> Any:
+        conn = self._conn
+        if not conn.poll():
+            loop = asyncio.get_running_loop()
+            ready = loop.create_future()
+            fd = conn.fileno()
+            loop.add_reader(fd, _wake, ready)
+            try:
+                await ready
+            finally:
+                loop.remove_reader(fd)
+        reply = conn.recv()  # EOF (the worker died) raises here too
+        self._owed -= 1
+        return reply
+
+    @staticmethod
+    def _result(reply: Any) -> Any:
         if reply[0] == "ok":
             return reply[1]
         raise _ERRORS.get(reply[1], SimulationError)(reply[2])

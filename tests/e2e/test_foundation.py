@@ -140,6 +140,7 @@ def test_session_limits_and_cleanup(tmp_path) -> None:  # type: ignore[no-untype
         env={
             "PERSONA_EXECUTOR": "none",
             "PERSONA_MAX_SESSIONS": "2",
+            "PERSONA_MAX_SESSIONS_PER_ACCOUNT": "2",
             "PERSONA_SESSION_IDLE_TIMEOUT_S": "3",
         },
     )

@@ -63,9 +63,7 @@ def test_job_events_bound_after_and_last_event_id(app_client: Any) -> None:
         response = app_client.get(url, params={"after": value, "follow": False})
         _assert_error(response, 422, "invalid_input", "query.after")
     for value in (str(2**64), str(2**63), "-1", "abc", "1.5", "9" * 400):
-        response = app_client.get(
-            url, params={"follow": False}, headers={"Last-Event-ID": value}
-        )
+        response = app_client.get(url, params={"follow": False}, headers={"Last-Event-ID": value})
         _assert_error(response, 422, "invalid_input", "header.Last-Event-ID")
 
     # In range they still work: the largest id means "nothing newer", 0 means everything.
@@ -195,3 +193,25 @@ def test_openapi_documents_the_error_body_for_every_operation(app_client: Any) -
             for status in ("401", "404", "422", "429"):
                 ref = operation["responses"][status]["content"]["application/json"]["schema"]
                 assert ref == {"$ref": "#/components/schemas/ErrorBody"}, (method, path, status)
+
+
+def test_filters_and_names_are_bounded_before_any_lookup(app_client: Any) -> None:
+    long = "x" * 5_000
+    for url, params in (
+        ("/v1/jobs", {"status": long}),
+        ("/v1/jobs", {"kind": long}),
+        ("/v1/jobs", {"driver_id": long}),
+        ("/v1/runs", {"status": long}),
+        ("/v1/controllers", {"driver_id": long}),
+    ):
+        _assert_error(app_client.get(url, params=params), 422, "invalid_input", "query.")
+    # An unknown scenario's name is not echoed back at any length.
+    _assert_error(app_client.get(f"/v1/scenarios/{long}"), 422, "invalid_input", "path.name")
+
+
+def test_downloads_are_documented_as_bytes(app_client: Any) -> None:
+    paths = app_client.get("/openapi.json").json()["paths"]
+    controller = paths["/v1/controllers/{controller_id}/download"]["get"]["responses"]["200"]
+    artifact = paths["/v1/artifacts/{artifact_id}/download"]["get"]["responses"]["200"]
+    assert list(controller["content"]) == ["application/octet-stream"]
+    assert list(artifact["content"]) == ["*/*"]

@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Query, Response
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.domain import controllers
@@ -29,7 +29,7 @@ def _artifact(artifact: Artifact) -> ArtifactPublic:
 def list_controllers(
     account: AccountDep,
     services: ServicesDep,
-    driver_id: str | None = None,
+    driver_id: str | None = Query(None, max_length=100),
     offset: Offset = 0,
     limit: Limit = 100,
 ) -> ControllersPublic:
@@ -48,7 +48,14 @@ def get_controller(
         return _public(db, controllers.get(db, account, controller_id))
 
 
-@router.get("/controllers/{controller_id}/download")
+# Downloads are bytes, not JSON: documented so, as schema checks compare the Content-Type.
+CONTROLLER_FILE = {200: {"content": {"application/octet-stream": {}}, "description": "The .npz"}}
+ARTIFACT_FILE = {200: {"content": {"*/*": {}}, "description": "The file, as its media_type."}}
+
+
+@router.get(
+    "/controllers/{controller_id}/download", response_class=Response, responses=CONTROLLER_FILE
+)
 def download_controller(controller_id: str, account: AccountDep, services: ServicesDep) -> Response:
     """The artifact: an ``.npz`` holding a JSON header and arrays (no pickle)."""
     with services.read() as db:
@@ -90,7 +97,12 @@ def list_job_artifacts(job_id: str, account: AccountDep, services: ServicesDep) 
         return ArtifactsPublic(data=[_artifact(a) for a in rows], count=len(rows))
 
 
-@router.get("/artifacts/{artifact_id}/download", tags=["jobs"])
+@router.get(
+    "/artifacts/{artifact_id}/download",
+    tags=["jobs"],
+    response_class=Response,
+    responses=ARTIFACT_FILE,
+)
 def download_artifact(artifact_id: str, account: AccountDep, services: ServicesDep) -> Response:
     with services.read() as db:
         artifact = controllers.get_artifact(db, account, artifact_id)

@@ -66,9 +66,11 @@ def accepted(response: Response, job: Any, created: bool, location: str) -> JobP
 def list_jobs(
     account: AccountDep,
     services: ServicesDep,
-    status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
-    kind: str | None = Query(None),
-    driver_id: str | None = Query(None),
+    status: str | None = Query(
+        None, max_length=100, description="queued|running|succeeded|failed|cancelled"
+    ),
+    kind: str | None = Query(None, max_length=100),
+    driver_id: str | None = Query(None, max_length=100),
     offset: Offset = 0,
     limit: Limit = 100,
 ) -> JobsPublic:

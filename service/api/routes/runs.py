@@ -55,7 +55,9 @@ def create_run(
 def list_runs(
     account: AccountDep,
     services: ServicesDep,
-    status: str | None = Query(None, description="queued|running|succeeded|failed|cancelled"),
+    status: str | None = Query(
+        None, max_length=100, description="queued|running|succeeded|failed|cancelled"
+    ),
     offset: Offset = 0,
     limit: Limit = 100,
 ) -> JobsPublic:

@@ -1,8 +1,8 @@
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Path
 
 from service.api.deps import AccountDep
 from service.domain.schemas import ScenariosPublic
@@ -18,5 +18,7 @@ def list_scenarios(_: AccountDep) -> ScenariosPublic:
 
 
 @router.get("/{name}")
-def get_scenario(name: str, _: AccountDep) -> dict[str, Any]:
+def get_scenario(
+    name: Annotated[str, Path(max_length=100, description="A scenario's name.")], _: AccountDep
+) -> dict[str, Any]:
     return scenarios.get_scenario(name).to_public()

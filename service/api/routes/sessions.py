@@ -21,7 +21,7 @@ from service.domain.schemas import (
     SessionsPublic,
     StepCommand,
 )
-from service.errors import BadRequest, PersonaError
+from service.errors import BadRequest, InvalidInput, PersonaError, TooManyRequests
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
 
@@ -66,63 +66,102 @@ def get_session(session_id: str, account: AccountDep, services: ServicesDep) -> 
 
 
 @router.delete("/{session_id}", status_code=204)
-def delete_session(session_id: str, account: AccountDep, services: ServicesDep) -> Response:
-    services.sessions.close(account.id, session_id)
+async def delete_session(session_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    await services.sessions.close(account.id, session_id)
     return Response(status_code=204)
 
 
 @router.post("/{session_id}/step")
-def step_session(
+async def step_session(
     session_id: str, command: StepCommand, account: AccountDep, services: ServicesDep
 ) -> dict[str, Any]:
     """Advance the simulation; the observation reports requested and applied acceleration.
 
     In a session whose ego has a controller, a step without a control lets the controller
-    drive; a step with one is the human taking over for that step."""
+    drive; a step with one is the human taking over for that step. At most 1000 steps per
+    call; steps and calls are rate-limited per account (429)."""
     session = services.sessions.get(account.id, session_id)
-    return services.sessions.step(session, command.to_worker())
+    return await services.sessions.step(session, command.to_worker())
 
 
 @router.post("/{session_id}/demonstration", status_code=201)
-def save_demonstration(
+async def save_demonstration(
     session_id: str, body: DemonstrationFromSession, account: AccountDep, services: ServicesDep
 ) -> DemonstrationPublic:
     """Save what was driven so far (pedals, requested and applied accelerations)."""
     session = services.sessions.get(account.id, session_id)
-    with services.tx() as db:
-        drivers.get(db, account, body.driver_id)
-    columns = services.sessions.call(session, "recording")
-    canonical = demo_format.validate(
-        recording_frame(columns), max_rows=services.settings.max_demonstration_rows
-    )
-    collisions = int(sum(bool(c) for c in columns.get("collision", [])))
-    meta = {
-        "scenario": session.scenario,
-        "seed": session.seed,
-        "session_id": session.id,
-        "steps": session.steps,
-        "collision_steps": collisions,
-    }
-    with services.tx() as db:
-        demo = demonstrations.store(
-            db,
-            services.blobs,
-            account,
-            body.driver_id,
-            canonical,
-            source="session",
-            name=body.name or f"{session.scenario} session",
-            meta=meta,
+
+    def check_driver() -> None:
+        with services.tx() as db:
+            drivers.get(db, account, body.driver_id)
+
+    await run_in_threadpool(check_driver)
+    columns = await services.sessions.call(session, "recording", in_thread=True)
+
+    def store() -> DemonstrationPublic:
+        canonical = demo_format.validate(
+            recording_frame(columns), max_rows=services.settings.max_demonstration_rows
         )
-        return DemonstrationPublic.model_validate(demo)
+        collisions = int(sum(bool(c) for c in columns.get("collision", [])))
+        meta = {
+            "scenario": session.scenario,
+            "seed": session.seed,
+            "session_id": session.id,
+            "steps": session.steps,
+            "collision_steps": collisions,
+        }
+        with services.tx() as db:
+            demo = demonstrations.store(
+                db,
+                services.blobs,
+                account,
+                body.driver_id,
+                canonical,
+                source="session",
+                name=body.name or f"{session.scenario} session",
+                meta=meta,
+            )
+            return DemonstrationPublic.model_validate(demo)
+
+    return await run_in_threadpool(store)
+
+
+# WebSocket ---------------------------------------------------------------------------------
+#
+# Close codes (docs/sim.md): 4401 no or bad key, 4404 no such session of this account,
+# 4429 too many streams open for this account. Everything else a client sends wrongly is
+# answered with an error message and the connection stays open.
+CLOSE_UNAUTHORIZED = 4401
+CLOSE_NOT_FOUND = 4404
+CLOSE_TOO_MANY = 4429
+# A step command is a few dozen bytes; anything much larger is not one (parsing it is work).
+MAX_MESSAGE_CHARS = 4096
 
 
 def _error(exc: Exception) -> dict[str, Any]:
     if isinstance(exc, PersonaError):
         return {"error": exc.code, "detail": exc.message}
     if isinstance(exc, ValidationError):
-        return {"error": "invalid_input", "detail": exc.errors(include_url=False)}
+        # loc/msg/type only: the full errors carry the input and exception objects (which
+        # do not serialise; that ended the connection).
+        errors = [
+            {
+                "loc": [p if isinstance(p, int) else str(p) for p in e.get("loc", ())],
+                "msg": str(e.get("msg", "")),
+                "type": str(e.get("type", "")),
+            }
+            for e in exc.errors(include_url=False)
+        ]
+        detail = "; ".join(
+            f"{'.'.join(map(str, e['loc'])) or 'message'}: {e['msg']}" for e in errors
+        )
+        return {"error": "invalid_input", "detail": detail or "invalid step", "errors": errors}
     return {"error": "bad_request", "detail": str(exc)}
+
+
+def _reason(text: str) -> str:
+    # A close reason is at most 123 bytes of UTF-8.
+    return text.encode()[:120].decode(errors="ignore")
 
 
 @router.websocket("/{session_id}/stream")
@@ -134,35 +173,89 @@ async def stream_session(websocket: WebSocket, session_id: str) -> None:
     sends each observation; ``{"realtime": null}`` returns to lock-step.
     """
     services = websocket.app.state.services
+    pool = services.sessions
+    # Accept first, then refuse with a close code: a refusal before accepting reaches the
+    # client as a bare HTTP 403, which cannot say why.
+    await websocket.accept()
     try:
         account = await run_in_threadpool(websocket_account, websocket)
-        session = services.sessions.get(account.id, session_id)
+        session = pool.get(account.id, session_id)
     except PersonaError as exc:
-        await websocket.close(code=4404 if exc.status_code == 404 else 4401, reason=exc.message)
+        code = CLOSE_NOT_FOUND if exc.status_code == 404 else CLOSE_UNAUTHORIZED
+        await websocket.close(code=code, reason=_reason(exc.message))
         return
-    await websocket.accept()
-    pool = services.sessions
     try:
-        while True:
-            try:
-                message = orjson.loads(await websocket.receive_text())
-            except orjson.JSONDecodeError as exc:
-                await _send(websocket, _error(BadRequest(f"not JSON: {exc}")))
-                continue
-            if isinstance(message, dict) and "realtime" in message:
-                if message["realtime"]:
-                    await _realtime(websocket, pool, session, message["realtime"])
-                continue
-            try:
-                # A pipe round trip is tens of microseconds: cheaper inline
-                # than a hop through the thread pool.
-                observation = pool.step(session, _command(message))
-            except (PersonaError, ValidationError, ValueError) as exc:
-                await _send(websocket, _error(exc))
-                continue
-            await _send(websocket, observation)
+        # Only taking the slot can raise TooManyRequests here: inside, every PersonaError
+        # becomes an error message.
+        with pool.stream(account.id):
+            await _lock_step(websocket, pool, session)
+    except TooManyRequests as exc:
+        await websocket.close(code=CLOSE_TOO_MANY, reason=_reason(exc.message))
     except WebSocketDisconnect:
         return
+
+
+async def _receive(websocket: WebSocket) -> Any:
+    """The next message, parsed; a :class:`_Bad` for a frame that is not a JSON text."""
+    message = await websocket.receive()
+    if message["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(message.get("code", 1000))
+    text = message.get("text")
+    if text is None:
+        return _Bad(BadRequest("binary frames are not accepted: send JSON text messages"))
+    if len(text) > MAX_MESSAGE_CHARS:
+        return _Bad(BadRequest(f"a message is at most {MAX_MESSAGE_CHARS} characters"))
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError as exc:
+        return _Bad(BadRequest(f"not JSON: {exc}"))
+
+
+class _Bad:
+    def __init__(self, error: PersonaError) -> None:
+        self.error = error
+
+
+async def _lock_step(websocket: WebSocket, pool: Any, session: Any) -> None:
+    while True:
+        message = await _receive(websocket)
+        if isinstance(message, _Bad):
+            await _send(websocket, _error(message.error))
+            continue
+        if isinstance(message, dict) and "realtime" in message:
+            try:
+                rate = _realtime_rate(message, session)
+            except PersonaError as exc:
+                await _send(websocket, _error(exc))
+                continue
+            if rate is not None:
+                await _realtime(websocket, pool, session, rate)
+            continue
+        try:
+            # The worker steps in its own process; the loop awaits the reply on the pipe and
+            # serves everyone else meanwhile.
+            observation = await pool.step(session, _command(message))
+        except (PersonaError, ValidationError) as exc:
+            await _send(websocket, _error(exc))
+            continue
+        await _send(websocket, observation)
+
+
+def _realtime_rate(message: dict[str, Any], session: Any) -> float | None:
+    """The rate of a ``{"realtime": ...}`` message; None for ``null``/``false`` (lock-step)."""
+    if len(message) != 1:
+        raise InvalidInput('realtime: send it alone, as {"realtime": {"rate_hz": 10}}')
+    options = message["realtime"]
+    if options is None or options is False:
+        return None
+    if options is True:
+        options = {}
+    if not isinstance(options, dict) or set(options) - {"rate_hz"}:
+        raise InvalidInput('realtime: null or an object {"rate_hz": number}')
+    rate = options.get("rate_hz", 1.0 / session.step_length)
+    if type(rate) not in (int, float) or not 0.1 <= rate <= 1000:
+        raise InvalidInput("realtime.rate_hz: a number in [0.1, 1000]")
+    return float(rate)
 
 
 _FAST_KEYS = frozenset({"acceleration", "throttle", "brake"})
@@ -185,28 +278,32 @@ async def _send(websocket: WebSocket, data: dict[str, Any]) -> None:
     await websocket.send_text(orjson.dumps(data).decode())
 
 
-async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict[str, Any]) -> None:
-    try:
-        rate = float(options.get("rate_hz", 1.0 / session.step_length))
-        if not 0.1 <= rate <= 1000:
-            raise BadRequest("rate_hz must lie in [0.1, 1000]")
-    except (TypeError, ValueError, BadRequest) as exc:
-        await websocket.send_json(_error(exc))
-        return
+async def _realtime(websocket: WebSocket, pool: Any, session: Any, rate: float) -> None:
     latest: dict[str, Any] = {}
     stop = asyncio.Event()
 
     async def receive() -> None:
         nonlocal latest
         while not stop.is_set():
-            message = await websocket.receive_json()
-            if isinstance(message, dict) and "realtime" in message and not message["realtime"]:
-                stop.set()
-                return
+            message = await _receive(websocket)
+            if isinstance(message, _Bad):
+                await _send(websocket, _error(message.error))
+                continue
+            if isinstance(message, dict) and "realtime" in message:
+                try:
+                    new_rate = _realtime_rate(message, session)
+                except PersonaError as exc:
+                    await _send(websocket, _error(exc))
+                    continue
+                if new_rate is None:
+                    stop.set()
+                    return
+                await _send(websocket, _error(BadRequest("already real time; send null first")))
+                continue
             try:
                 latest = _command(message)
             except ValidationError as exc:
-                await websocket.send_json(_error(exc))
+                await _send(websocket, _error(exc))
 
     receiver = asyncio.create_task(receive())
     period = 1.0 / rate
@@ -214,9 +311,9 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, options: dict
     try:
         while not stop.is_set() and not receiver.done():
             try:
-                observation = await run_in_threadpool(pool.step, session, dict(latest))
+                observation = await pool.step(session, dict(latest))
             except PersonaError as exc:
-                await websocket.send_json(_error(exc))
+                await _send(websocket, _error(exc))
                 break
             await _send(websocket, observation)
             if observation.get("done"):

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from service.errors import SimulationError
+from service.errors import InvalidInput, SimulationError
 from service.sim.simulation import RECORDING_COLUMNS, Simulation
 from service.sim.vehicle import VehicleLimits, clip_accel, pedals_to_accel
 
@@ -155,8 +155,9 @@ def test_ring_road_stop_and_go_emerges() -> None:
 def test_one_simulation_per_process_and_clear_insert_errors() -> None:
     with Simulation("leader_replay"), pytest.raises(SimulationError, match="already running"):
         Simulation("ring_road")
-    # Refused insertion is reported at once, not after a minute of waiting.
-    with pytest.raises(SimulationError, match="refused to insert"):
+    # Refused insertion is reported at once, not after a minute of waiting, and as bad input
+    # naming the client-chosen values (422), not as a server error.
+    with pytest.raises(InvalidInput, match="ego.depart_pos or ego.depart_speed: SUMO refused"):
         Simulation("highway_straight", ego={"depart_pos": 4000.0, "depart_speed": 40.0})
     # After both, a new simulation starts fine.
     with Simulation("ring_road") as sim:
