@@ -698,18 +698,6 @@ def bench_api(
     _bench_output(api_load.run(concurrency, seconds), as_json, out)
 
 
-@bench_app.command("health")
-def bench_health(
-    seconds: Annotated[float, typer.Option(min=1, max=120, help="Length of each phase.")] = 10.0,
-    as_json: JsonOpt = False,
-    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
-) -> None:
-    """Health and /v1/me latency while one client works a session flat out (loopback)."""
-    from service.bench import health_load
-
-    _bench_output(health_load.run(seconds), as_json, out)
-
-
 @bench_app.command("fuzz")
 def bench_fuzz(
     max_examples: Annotated[int, typer.Option(help="Cases per operation, mode and key.")] = 100,
