@@ -51,6 +51,14 @@ class Settings(BaseSettings):
     # Demonstrations.
     max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024)
     max_demonstration_rows: int = Field(2_000_000, ge=10)
+    # Parsed JSON costs 10-20 times its size in memory, so JSON bodies have a smaller cap;
+    # CSV and Parquet carry larger files.
+    max_json_upload_bytes: int = Field(16 * 1024 * 1024, ge=1024)
+    # Per-account storage quotas, checked before anything is written: one account must not
+    # fill the disk or the database for everyone.
+    max_account_demonstrations: int = Field(100_000, ge=1)
+    max_account_rows: int = Field(100_000_000, ge=10)
+    max_account_bytes: int = Field(20 * 1024**3, ge=1024)
 
     # Jobs.
     executor: Literal["local", "ray", "none"] = Field(

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from service.errors import InvalidDemonstration, PayloadTooLarge
@@ -54,10 +55,17 @@ OPTIONAL = (
 )
 CANONICAL_ORDER = REQUIRED + OPTIONAL
 MULTI_DRIVER_KEYS = ("driver_id", "episode_id")
+KNOWN_COLUMNS = frozenset(CANONICAL_ORDER + MULTI_DRIVER_KEYS)
+# An imported driver_id becomes a driver's name: the cap of POST /v1/drivers names.
+MAX_KEY_LENGTH = 200
 
 NEGATIVE_SPEED_TOLERANCE = 1.0  # m/s
 MAX_SPEED = 60.0  # m/s
 MAX_ABS_ACCEL = 20.0  # m/s²
+MAX_GAP = 10_000.0  # m: a leader 10 km away is no leader
+# Every other value (t, x, y, pos, requested_accel, ...): far beyond anything physical,
+# small enough that statistics over it cannot overflow to inf.
+MAX_ABS_VALUE = 1e9
 MIN_DT, MAX_DT = 0.01, 1.0
 DT_TOLERANCE = 0.05
 MIN_ROWS = 10
@@ -65,41 +73,162 @@ MIN_ROWS = 10
 
 @dataclass(frozen=True)
 class CanonicalDemonstration:
-    """A validated demonstration: its table, canonical Parquet bytes and summary."""
+    """A validated demonstration: its columns (canonical order), canonical Parquet bytes
+    and summary."""
 
-    frame: pd.DataFrame
+    columns: dict[str, np.ndarray]
     parquet: bytes
     dt: float
     stats: dict[str, Any]
 
     @property
+    def frame(self) -> pd.DataFrame:
+        # Built on demand: an import holds thousands of these and never needs the table.
+        return pd.DataFrame(self.columns)
+
+    @property
     def rows(self) -> int:
-        return len(self.frame)
+        return len(self.columns["t"])
 
     @property
     def duration_s(self) -> float:
-        return float(self.frame["t"].iloc[-1] - self.frame["t"].iloc[0])
+        t = self.columns["t"]
+        return float(t[-1] - t[0])
 
 
-def read_table(data: bytes, fmt: str) -> pd.DataFrame:
-    """Parse an upload. ``fmt`` is ``csv``, ``parquet`` or ``json`` (records)."""
+def read_table(
+    data: bytes,
+    fmt: str,
+    *,
+    max_rows: int | None = None,
+    max_json_bytes: int | None = None,
+) -> pd.DataFrame:
+    """Parse an upload. ``fmt`` is ``csv``, ``parquet`` or ``json`` (records).
+
+    Only the format's columns (:data:`KNOWN_COLUMNS`) are decoded: an upload can be a
+    few kB that expands to gigabytes, so each parser is bounded before it builds
+    anything (rows from the line count, the JSON record count or the Parquet footer),
+    and columns nobody reads are never decoded.
+    """
+    if fmt not in ("csv", "parquet", "json"):
+        raise InvalidDemonstration(f"unknown format {fmt!r}; use csv, parquet or json")
+    if fmt == "parquet":
+        return _read_parquet(data, max_rows)
     try:
         if fmt == "csv":
-            return pd.read_csv(io.BytesIO(data))
-        if fmt == "parquet":
-            return pq.read_table(io.BytesIO(data)).to_pandas()
-        if fmt == "json":
-            records = json.loads(data)
-            if isinstance(records, dict) and "records" in records:
-                records = records["records"]
-            if not isinstance(records, list):
-                raise InvalidDemonstration("JSON upload must be a list of records (one per row)")
-            return pd.DataFrame.from_records(records)
-    except InvalidDemonstration:
+            if max_rows is not None and data.count(b"\n") > max_rows + 1:
+                raise PayloadTooLarge(f"the file has more than the limit of {max_rows} rows")
+            return pd.read_csv(
+                io.BytesIO(data),
+                usecols=lambda name: name in KNOWN_COLUMNS,
+                # Ids are names: "007" stays "007".
+                dtype={key: str for key in MULTI_DRIVER_KEYS},
+            )
+        return _read_json(data, max_rows, max_json_bytes)
+    except (InvalidDemonstration, PayloadTooLarge):
         raise
     except Exception as exc:  # the parsers raise many types; all mean "unreadable"
         raise InvalidDemonstration(f"could not read the file as {fmt}: {exc}") from exc
-    raise InvalidDemonstration(f"unknown format {fmt!r}; use csv, parquet or json")
+
+
+def _read_json(data: bytes, max_rows: int | None, max_json_bytes: int | None) -> pd.DataFrame:
+    # Parsed JSON costs about 10-20 times its size in Python objects, so JSON has its own,
+    # smaller byte cap; every record is an object, so counting "{" bounds the rows unparsed.
+    if max_json_bytes is not None and len(data) > max_json_bytes:
+        raise PayloadTooLarge(
+            f"a JSON upload of {len(data)} bytes is over the limit of {max_json_bytes} bytes; "
+            "send larger files as CSV or Parquet"
+        )
+    if max_rows is not None and data.count(b"{") > max_rows + 1:
+        raise PayloadTooLarge(f"the file has more than the limit of {max_rows} rows")
+    records = json.loads(data)
+    if isinstance(records, dict) and "records" in records:
+        records = records["records"]
+    if not isinstance(records, list):
+        raise InvalidDemonstration("JSON upload must be a list of records (one per row)")
+    present: set[str] = set()
+    for row, record in enumerate(records):
+        if not isinstance(record, dict):
+            raise InvalidDemonstration(f"JSON record {row} is not an object")
+        present.update(key for key in record if key in KNOWN_COLUMNS)
+    # Column by column and only the known keys: a record with a million other keys must
+    # not become a million-column table.
+    columns = {
+        key: pd.Series([record.get(key) for record in records], dtype=object)
+        for key in KNOWN_COLUMNS
+        if key in present
+    }
+    return pd.DataFrame(columns, index=pd.RangeIndex(len(records)))
+
+
+def _read_parquet(data: bytes, max_rows: int | None) -> pd.DataFrame:
+    """Check the footer (rows, columns, types, declared sizes) before decoding any data."""
+    try:
+        parquet = pq.ParquetFile(io.BytesIO(data))
+        meta = parquet.metadata
+        schema = parquet.schema_arrow
+    except Exception as exc:  # pyarrow raises several types for a bad footer
+        raise InvalidDemonstration(f"could not read the file as parquet: {exc}") from exc
+    # The row groups are what the reader decodes; the file-level count could disagree.
+    rows = max(meta.num_rows, sum(meta.row_group(i).num_rows for i in range(meta.num_row_groups)))
+    if max_rows is not None and rows > max_rows:
+        raise PayloadTooLarge(f"{rows} rows is more than the limit of {max_rows}")
+    selected: list[str] = []
+    strings: list[str] = []
+    for field in schema:
+        if field.name not in KNOWN_COLUMNS or field.name in selected:
+            continue
+        kind = field.type
+        numeric = pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_null(kind)
+        text = pa.types.is_string(kind) or pa.types.is_large_string(kind)
+        if numeric or (text and field.name in MULTI_DRIVER_KEYS):
+            selected.append(field.name)
+            if text:
+                strings.append(field.name)
+            continue
+        wanted = "a string or an integer" if field.name in MULTI_DRIVER_KEYS else "a number"
+        raise InvalidDemonstration(
+            f"column {field.name!r} has Parquet type {kind}; it must be {wanted}"
+        )
+    # What the footer says the selected columns decode to; a cell is at most 8 bytes, or a
+    # name of MAX_KEY_LENGTH characters, plus page overhead.
+    declared = 0
+    for i in range(meta.num_row_groups):
+        group = meta.row_group(i)
+        for j in range(group.num_columns):
+            chunk = group.column(j)
+            if chunk.path_in_schema in selected:
+                declared += max(chunk.total_uncompressed_size, 0)
+    per_row = sum(4 * MAX_KEY_LENGTH + 8 if name in strings else 8 for name in selected)
+    allowed = rows * per_row + (1 << 20) * (1 + meta.num_row_groups)
+    if declared > allowed:
+        raise PayloadTooLarge(
+            f"the Parquet file declares {declared} bytes of data for {rows} rows, "
+            f"more than the {allowed} bytes such rows can take"
+        )
+    try:
+        # Names stay dictionary-encoded: a repeated long name is checked once, not copied
+        # into every row.
+        table = pq.read_table(io.BytesIO(data), columns=selected, read_dictionary=strings)
+        frame = {}
+        for name in selected:
+            column = table.column(name)
+            if name in strings:
+                for chunk in column.chunks:
+                    longest = pc.max(pc.utf8_length(chunk.dictionary)).as_py() or 0
+                    if longest > MAX_KEY_LENGTH:
+                        raise InvalidDemonstration(
+                            f"column {name!r}: a value of {longest} characters is longer "
+                            f"than the limit of {MAX_KEY_LENGTH}"
+                        )
+                frame[name] = pd.Series(column.to_pandas(), dtype=object)
+            else:
+                frame[name] = column.to_pandas()
+        return pd.DataFrame(frame, index=pd.RangeIndex(table.num_rows))
+    except InvalidDemonstration:
+        raise
+    except Exception as exc:  # corrupt pages surface only while decoding
+        raise InvalidDemonstration(f"could not read the file as parquet: {exc}") from exc
 
 
 def guess_format(filename: str | None, content_type: str | None) -> str:
@@ -112,46 +241,141 @@ def guess_format(filename: str | None, content_type: str | None) -> str:
     return "csv"
 
 
-def split_multi_driver(frame: pd.DataFrame) -> Iterator[tuple[str, str, pd.DataFrame]]:
-    """Yield ``(driver_id, episode_id, table)`` for a multi-driver car-following CSV."""
+def split_multi_driver(frame: pd.DataFrame) -> Iterator[tuple[str, str, dict[str, np.ndarray]]]:
+    """Yield ``(driver_id, episode_id, columns)`` for a multi-driver car-following file, in
+    order of first appearance; ``columns`` are float64 arrays for :func:`validate_columns`.
+
+    The table is converted to numbers once and cut by one stable sort, so the work is
+    O(rows log rows) and per episode only numpy indexing remains.
+    """
     missing = [c for c in MULTI_DRIVER_KEYS if c not in frame.columns]
     if missing:
         raise InvalidDemonstration(
             f"column {missing[0]!r} is missing: a multi-driver file needs driver_id and episode_id"
         )
-    for (driver, episode), group in frame.groupby(list(MULTI_DRIVER_KEYS), sort=False):
-        yield str(driver), str(episode), group.drop(columns=list(MULTI_DRIVER_KEYS))
+    frame = frame.reset_index(drop=True)
+    drivers, episodes = (_key_column(frame[name], name) for name in MULTI_DRIVER_KEYS)
+    codes, _ = pd.MultiIndex.from_arrays([drivers, episodes]).factorize()
+    order = np.argsort(codes, kind="stable")
+    starts = np.concatenate(([0], np.cumsum(np.bincount(codes))))
+    try:
+        columns = {name: _numeric(frame[name], name) for name in CANONICAL_ORDER if name in frame}
+    except _CellError as exc:
+        group = int(codes[exc.row])
+        index = order[starts[group] : starts[group + 1]]
+        raise InvalidDemonstration(
+            f"driver {drivers[exc.row]!r}, episode {episodes[exc.row]!r}: column "
+            f"{exc.column!r}, row {int(np.searchsorted(index, exc.row))}: {exc.why} "
+            "(rows count within the episode)"
+        ) from None
+    for group in range(len(starts) - 1):
+        index = order[starts[group] : starts[group + 1]]
+        first = int(index[0])
+        yield drivers[first], episodes[first], {name: v[index] for name, v in columns.items()}
+
+
+def _key_column(values: pd.Series, name: str) -> list[str]:
+    """A driver_id or episode_id as names: present, a string or an integer, at most
+    MAX_KEY_LENGTH characters (a driver_id becomes a driver's name)."""
+    # One pass in Python over the cells: JSON hands over arbitrary objects (lists, bools,
+    # 400-digit integers) that no vectorised check sees through.
+    names: list[str] = []
+    for row, value in enumerate(values.tolist()):
+        if isinstance(value, str):
+            text = value
+        elif isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+            text = str(value) if abs(value) < 10**MAX_KEY_LENGTH else "x" * (MAX_KEY_LENGTH + 1)
+        elif isinstance(value, (float, np.floating)) and np.isfinite(value):
+            text = str(value)
+        elif value is None or (isinstance(value, (float, np.floating)) and np.isnan(value)):
+            raise _refuse(name, row, "is empty; every row needs a driver_id and an episode_id")
+        else:
+            raise _refuse(name, row, f"must be a string or an integer, not {type(value).__name__}")
+        if not text.strip():
+            raise _refuse(name, row, "is empty; every row needs a driver_id and an episode_id")
+        if len(text) > MAX_KEY_LENGTH:
+            raise _refuse(
+                name, row, f"is {len(text)} characters long; at most {MAX_KEY_LENGTH} are allowed"
+            )
+        names.append(text)
+    return names
 
 
 def _first_bad(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
+class _CellError(InvalidDemonstration):
+    """A refused cell; keeps where it is, so an import can name the episode it belongs to."""
+
+    def __init__(self, column: str, row: int, why: str) -> None:
+        super().__init__(f"column {column!r}, row {row}: {why}")
+        self.column, self.row, self.why = column, row, why
+
+
 def _refuse(column: str, row: int, why: str) -> InvalidDemonstration:
-    return InvalidDemonstration(f"column {column!r}, row {row}: {why}")
+    return _CellError(column, row, why)
+
+
+def _numeric(values: pd.Series, name: str) -> np.ndarray:
+    """A column as float64, refusing what is not a number (text, true/false, huge integers)."""
+    if pd.api.types.is_bool_dtype(values.dtype):
+        raise _refuse(name, 0, "is true/false, not a number")
+    if pd.api.types.is_numeric_dtype(values.dtype):
+        return values.to_numpy(dtype=np.float64, na_value=np.nan)
+    # Mixed cells (JSON, or CSV text among numbers): one pass in Python, O(rows).
+    out = np.empty(len(values), dtype=np.float64)
+    for row, value in enumerate(values.tolist()):
+        if value is None:
+            out[row] = np.nan
+        elif isinstance(value, (bool, np.bool_)):
+            raise _refuse(name, row, "is true/false, not a number")
+        elif isinstance(value, (int, np.integer)):
+            # A 400-digit integer does not fit a float; a bound far beyond any physical
+            # value refuses it with the column's name instead of an OverflowError.
+            if abs(int(value)) > MAX_ABS_VALUE:
+                raise _refuse(name, row, f"value is beyond the bound of {MAX_ABS_VALUE:g}")
+            out[row] = float(value)
+        elif isinstance(value, (float, np.floating)):
+            out[row] = float(value)
+        elif isinstance(value, str):
+            try:
+                out[row] = float(value) if value.strip() else np.nan
+            except ValueError:
+                raise _refuse(name, row, "is not a number") from None
+        else:
+            raise _refuse(name, row, "is not a number")
+    return out
 
 
 def validate(frame: pd.DataFrame, *, max_rows: int) -> CanonicalDemonstration:
     """Check a table against the format; return its canonical form or raise."""
     if len(frame) > max_rows:
         raise PayloadTooLarge(f"{len(frame)} rows is more than the limit of {max_rows}")
-    missing = [c for c in REQUIRED if c not in frame.columns]
+    frame = frame.reset_index(drop=True)
+    columns = {name: _numeric(frame[name], name) for name in CANONICAL_ORDER if name in frame}
+    return validate_columns(columns, rows=len(frame), max_rows=max_rows)
+
+
+def validate_columns(
+    columns: dict[str, np.ndarray], *, rows: int, max_rows: int
+) -> CanonicalDemonstration:
+    """:func:`validate` on float64 columns of ``rows`` rows (the format's columns only).
+
+    Every check is a vectorised pass or one sort, so the work is O(rows log rows) whatever
+    the number of episodes, and no pandas call runs per column: an import validates
+    thousands of small episodes, where pandas' fixed cost per call dominated.
+    """
+    if rows > max_rows:
+        raise PayloadTooLarge(f"{rows} rows is more than the limit of {max_rows}")
+    missing = [c for c in REQUIRED if c not in columns]
     if missing:
         raise InvalidDemonstration(
             f"column {missing[0]!r} is missing; required columns are {', '.join(REQUIRED)}"
         )
-    if len(frame) < MIN_ROWS:
-        raise InvalidDemonstration(f"{len(frame)} rows is too short; at least {MIN_ROWS} needed")
-    frame = frame.reset_index(drop=True)
-    known = [c for c in CANONICAL_ORDER if c in frame.columns]
-    columns: dict[str, np.ndarray] = {}
-    for name in known:
-        try:
-            values = pd.to_numeric(frame[name], errors="raise").to_numpy(dtype=np.float64)
-        except (ValueError, TypeError):
-            bad = pd.to_numeric(frame[name], errors="coerce").isna() & frame[name].notna()
-            raise _refuse(name, _first_bad(bad.to_numpy()), "is not a number") from None
-        columns[name] = values
+    if rows < MIN_ROWS:
+        raise InvalidDemonstration(f"{rows} rows is too short; at least {MIN_ROWS} needed")
+    columns = dict(columns)
 
     # Empty gap means "no leader"; then leader_speed may be empty as well.
     no_leader = np.isnan(columns["gap"])
@@ -163,31 +387,40 @@ def validate(frame: pd.DataFrame, *, max_rows: int) -> CanonicalDemonstration:
         if bad.any():
             row = _first_bad(bad)
             raise _refuse(name, row, f"value {values[row]} is not finite (NaN or inf)")
+        # Finite is not enough: 1e200 squares to inf in the statistics.
+        beyond = np.abs(np.nan_to_num(values, nan=0.0)) > MAX_ABS_VALUE
+        if beyond.any():
+            row = _first_bad(beyond)
+            raise _refuse(
+                name, row, f"value {values[row]:g} is beyond the bound of {MAX_ABS_VALUE:g}"
+            )
     if (np.isnan(columns["leader_speed"]) & ~no_leader).any():
         row = _first_bad(np.isnan(columns["leader_speed"]) & ~no_leader)
         raise _refuse("leader_speed", row, "is empty although there is a gap to a leader")
 
-    episodes = columns.get("episode", np.zeros(len(frame)))
+    episodes = columns.get("episode", np.zeros(rows))
     t = columns["t"]
-    steps = []
-    for episode in np.unique(episodes):
-        index = np.flatnonzero(episodes == episode)
-        dt_all = np.diff(t[index])
-        if (dt_all <= 0).any():
-            row = int(index[1:][dt_all <= 0][0])
-            raise _refuse("t", row, "time does not increase (it must be strictly increasing)")
-        steps.append(dt_all)
-    all_steps = np.concatenate(steps) if steps else np.array([])
+    # Rows of one episode need not be contiguous: a stable sort by episode puts each
+    # episode's rows together in file order, and consecutive pairs of the same episode are
+    # its time steps. (One np.flatnonzero per episode made this O(rows x episodes).)
+    order = np.argsort(episodes, kind="stable")
+    same = episodes[order][1:] == episodes[order][:-1]
+    later = order[1:][same]  # the later row of each step
+    earlier = order[:-1][same]
+    steps = t[later] - t[earlier]
+    if (steps <= 0).any():
+        row = int(later[steps <= 0].min())
+        raise _refuse("t", row, "time does not increase (it must be strictly increasing)")
+    if not len(steps):
+        raise _refuse("t", 1, "no episode has two rows, so there is no time step")
     # Rounded: a median of float differences carries noise in the last digits (0.1000000000000014).
-    dt = round(float(np.median(all_steps)), 9)
+    dt = round(float(np.median(steps)), 9)
     if not MIN_DT <= dt <= MAX_DT:
         raise _refuse("t", 1, f"time step {dt:g} s is outside [{MIN_DT}, {MAX_DT}] s")
-    for episode in np.unique(episodes):
-        index = np.flatnonzero(episodes == episode)
-        irregular = np.abs(np.diff(t[index]) - dt) > DT_TOLERANCE * dt
-        if irregular.any():
-            row = int(index[1:][irregular][0])
-            raise _refuse("t", row, f"irregular time step (expected every {dt:g} s)")
+    irregular = np.abs(steps - dt) > DT_TOLERANCE * dt
+    if irregular.any():
+        row = int(later[irregular].min())
+        raise _refuse("t", row, f"irregular time step (expected every {dt:g} s)")
 
     for name in ("speed", "leader_speed"):
         values = np.nan_to_num(columns[name], nan=0.0)
@@ -211,9 +444,12 @@ def validate(frame: pd.DataFrame, *, max_rows: int) -> CanonicalDemonstration:
     if (np.nan_to_num(gap, nan=0.0) < 0).any():
         row = _first_bad(np.nan_to_num(gap, nan=0.0) < 0)
         raise _refuse("gap", row, f"negative gap {gap[row]:g} m (bumper to bumper must be >= 0)")
+    if (np.nan_to_num(gap, nan=0.0) > MAX_GAP).any():
+        row = _first_bad(np.nan_to_num(gap, nan=0.0) > MAX_GAP)
+        raise _refuse("gap", row, f"gap {gap[row]:g} m is beyond the bound of {MAX_GAP:g} m")
 
     if "accel" not in columns:
-        columns["accel"] = _derive_accel(columns["speed"], t, episodes)
+        columns["accel"] = _derive_accel(columns["speed"], t, order, same)
     accel = columns["accel"]
     if (np.abs(accel) > MAX_ABS_ACCEL).any():
         row = _first_bad(np.abs(accel) > MAX_ABS_ACCEL)
@@ -225,22 +461,26 @@ def validate(frame: pd.DataFrame, *, max_rows: int) -> CanonicalDemonstration:
                 raise _refuse(name, _first_bad((values < 0) | (values > 1)), "must lie in [0, 1]")
 
     ordered = {name: columns[name] for name in CANONICAL_ORDER if name in columns}
-    canonical = pd.DataFrame(ordered)
-    stats = summarize(canonical, dt)
     return CanonicalDemonstration(
-        frame=canonical, parquet=to_parquet(canonical), dt=dt, stats=stats
+        columns=ordered, parquet=_to_parquet(ordered), dt=dt, stats=_summarize(ordered, dt)
     )
 
 
-def _derive_accel(speed: np.ndarray, t: np.ndarray, episodes: np.ndarray) -> np.ndarray:
-    """Forward difference a[k] = (v[k+1] - v[k]) / dt, so v[k+1] = v[k] + a[k]·dt holds."""
+def _derive_accel(
+    speed: np.ndarray, t: np.ndarray, order: np.ndarray, same: np.ndarray
+) -> np.ndarray:
+    """Forward difference a[k] = (v[k+1] - v[k]) / dt, so v[k+1] = v[k] + a[k]·dt holds.
+
+    ``order`` sorts the rows by episode (stable) and ``same[i]`` says whether sorted rows
+    i and i+1 belong to one episode; an episode's last row repeats the one before it.
+    """
     accel = np.zeros_like(speed)
-    for episode in np.unique(episodes):
-        index = np.flatnonzero(episodes == episode)
-        if len(index) > 1:
-            diff = np.diff(speed[index]) / np.diff(t[index])
-            accel[index[:-1]] = diff
-            accel[index[-1]] = diff[-1]
+    later, earlier = order[1:][same], order[:-1][same]
+    accel[earlier] = (speed[later] - speed[earlier]) / (t[later] - t[earlier])
+    # Sorted row i+1 is an episode's last row with a predecessor when pair i is a step and
+    # pair i+1 is not (or i+1 is the very last row).
+    ends = same & ~np.append(same[1:], False)
+    accel[order[1:][ends]] = accel[order[:-1][ends]]
     return accel
 
 
@@ -250,9 +490,13 @@ def to_parquet(frame: pd.DataFrame) -> bytes:
     The same table always gives the same bytes, so the sha256 of the bytes names
     the demonstration's content.
     """
+    return _to_parquet({c: frame[c].to_numpy(dtype=np.float64) for c in frame.columns})
+
+
+def _to_parquet(columns: dict[str, np.ndarray]) -> bytes:
     table = pa.Table.from_arrays(
-        [pa.array(frame[c].to_numpy(dtype=np.float64), type=pa.float64()) for c in frame.columns],
-        names=list(frame.columns),
+        [pa.array(np.asarray(v, dtype=np.float64), type=pa.float64()) for v in columns.values()],
+        names=list(columns),
     )
     sink = io.BytesIO()
     pq.write_table(table, sink, compression="zstd", write_statistics=False, store_schema=False)
@@ -264,9 +508,13 @@ def from_parquet(data: bytes) -> pd.DataFrame:
 
 
 def summarize(frame: pd.DataFrame, dt: float) -> dict[str, Any]:
-    def describe(values: pd.Series) -> dict[str, float | None]:
-        finite = values.dropna()
-        if finite.empty:
+    return _summarize({name: frame[name].to_numpy(dtype=np.float64) for name in frame}, dt)
+
+
+def _summarize(columns: dict[str, np.ndarray], dt: float) -> dict[str, Any]:
+    def describe(values: np.ndarray) -> dict[str, float | None]:
+        finite = values[~np.isnan(values)]
+        if not len(finite):
             return {"mean": None, "std": None, "min": None, "max": None}
         return {
             "mean": round(float(finite.mean()), 6),
@@ -275,16 +523,17 @@ def summarize(frame: pd.DataFrame, dt: float) -> dict[str, Any]:
             "max": round(float(finite.max()), 6),
         }
 
+    t = columns["t"]
     stats: dict[str, Any] = {
-        name: describe(frame[name])
+        name: describe(columns[name])
         for name in ("speed", "gap", "leader_speed", "accel")
-        if name in frame
+        if name in columns
     }
-    stats["rows"] = len(frame)
+    stats["rows"] = len(t)
     stats["dt"] = dt
-    stats["duration_s"] = float(frame["t"].iloc[-1] - frame["t"].iloc[0])
-    stats["negative_speed_rows"] = int((frame["speed"] < 0).sum())
-    stats["no_leader_rows"] = int(frame["gap"].isna().sum())
-    if "episode" in frame:
-        stats["episodes"] = int(frame["episode"].nunique())
+    stats["duration_s"] = float(t[-1] - t[0])
+    stats["negative_speed_rows"] = int((columns["speed"] < 0).sum())
+    stats["no_leader_rows"] = int(np.isnan(columns["gap"]).sum())
+    if "episode" in columns:
+        stats["episodes"] = len(np.unique(columns["episode"]))
     return stats

@@ -9,16 +9,102 @@ its data.
 from __future__ import annotations
 
 import io
-from typing import Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
+from sqlalchemy import delete as sql_delete
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from service.config import Settings
 from service.domain import demo_format, drivers
 from service.domain.ownership import get_owned, list_owned
-from service.errors import InvalidDemonstration
+from service.errors import InvalidDemonstration, PayloadTooLarge
 from service.storage.blobs import BlobStore
 from service.storage.models import Account, Demonstration, Driver, new_id
+
+if TYPE_CHECKING:
+    from service.state import Services
+
+
+@dataclass(frozen=True)
+class Quota:
+    """Per-account storage caps (``PERSONA_MAX_ACCOUNT_*``)."""
+
+    demonstrations: int
+    rows: int
+    bytes: int
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> Quota:
+        return cls(
+            demonstrations=settings.max_account_demonstrations,
+            rows=settings.max_account_rows,
+            bytes=settings.max_account_bytes,
+        )
+
+
+def usage(db: Session, account: Account) -> tuple[int, int, int]:
+    """The account's stored demonstrations, rows and Parquet bytes: three aggregates over
+    its rows (``meta.stored_bytes`` is written by :func:`_store`)."""
+    count, rows, stored = db.execute(
+        select(
+            func.count(Demonstration.id),
+            func.coalesce(func.sum(Demonstration.rows), 0),
+            func.coalesce(func.sum(Demonstration.meta["stored_bytes"].as_integer()), 0),
+        ).where(Demonstration.account_id == account.id)
+    ).one()
+    return int(count), int(rows), int(stored)
+
+
+def check_quota(
+    db: Session,
+    account: Account,
+    quota: Quota,
+    *,
+    demonstrations: int = 0,
+    rows: int = 0,
+    stored_bytes: int = 0,
+) -> None:
+    """Refuse (413) what would take the account over a cap, before anything is written."""
+    have_demos, have_rows, have_bytes = usage(db, account)
+    for what, have, add, cap in (
+        ("demonstrations", have_demos, demonstrations, quota.demonstrations),
+        ("rows", have_rows, rows, quota.rows),
+        ("bytes", have_bytes, stored_bytes, quota.bytes),
+    ):
+        # ">= cap" with nothing to add: a full account is refused before its upload is parsed.
+        if have + add > cap or (add == 0 and have >= cap):
+            raise PayloadTooLarge(
+                f"account quota: this would store {have + add} {what} "
+                f"(the account has {have}, the limit is {cap}); delete demonstrations first"
+            )
+
+
+def _demonstration(
+    driver: Driver,
+    canonical: demo_format.CanonicalDemonstration,
+    sha: str,
+    *,
+    source: str,
+    name: str,
+    meta: dict[str, Any],
+) -> Demonstration:
+    return Demonstration(
+        id=new_id("dem"),
+        account_id=driver.account_id,
+        driver_id=driver.id,
+        name=name,
+        source=source,
+        sha256=sha,
+        rows=canonical.rows,
+        dt=canonical.dt,
+        duration_s=canonical.duration_s,
+        columns=list(canonical.columns),
+        stats=canonical.stats,
+        meta={**meta, "stored_bytes": len(canonical.parquet)},
+    )
 
 
 def _store(
@@ -31,21 +117,11 @@ def _store(
     name: str,
     meta: dict[str, Any],
 ) -> Demonstration:
+    # Inside the write transaction: a deletion checks references under the same lock, so the
+    # blob cannot be released between this put and the commit. When the caller put it
+    # earlier (outside the lock, with its fsync), this is only a stat.
     sha = blobs.put(canonical.parquet)
-    demo = Demonstration(
-        id=new_id("dem"),
-        account_id=driver.account_id,
-        driver_id=driver.id,
-        name=name,
-        source=source,
-        sha256=sha,
-        rows=canonical.rows,
-        dt=canonical.dt,
-        duration_s=canonical.duration_s,
-        columns=list(canonical.frame.columns),
-        stats=canonical.stats,
-        meta=meta,
-    )
+    demo = _demonstration(driver, canonical, sha, source=source, name=name, meta=meta)
     db.add(demo)
     db.flush()
     return demo
@@ -61,15 +137,27 @@ def store(
     source: str,
     name: str = "",
     meta: dict[str, Any] | None = None,
+    quota: Quota | None = None,
 ) -> Demonstration:
     """Store a validated demonstration for one of the account's drivers."""
     driver = drivers.get(db, account, driver_id)
+    if quota is not None:
+        check_quota(
+            db,
+            account,
+            quota,
+            demonstrations=1,
+            rows=canonical.rows,
+            stored_bytes=len(canonical.parquet),
+        )
     return _store(db, blobs, driver, canonical, source=source, name=name, meta=meta or {})
 
 
-def prepare_upload(data: bytes, *, fmt: str, max_rows: int) -> demo_format.CanonicalDemonstration:
+def prepare_upload(
+    data: bytes, *, fmt: str, max_rows: int, max_json_bytes: int | None = None
+) -> demo_format.CanonicalDemonstration:
     """Parse and validate an upload (slow work: done before any transaction opens)."""
-    frame = demo_format.read_table(data, fmt)
+    frame = demo_format.read_table(data, fmt, max_rows=max_rows, max_json_bytes=max_json_bytes)
     if any(c in frame.columns for c in demo_format.MULTI_DRIVER_KEYS):
         raise InvalidDemonstration(
             "this file has driver_id/episode_id columns: "
@@ -80,16 +168,23 @@ def prepare_upload(data: bytes, *, fmt: str, max_rows: int) -> demo_format.Canon
 
 PreparedImport = list[tuple[str, str, demo_format.CanonicalDemonstration]]
 
+# Rows per write transaction of an import: each batch holds SQLite's write lock for a few
+# milliseconds, so other accounts' writes interleave with a 10,000-episode import.
+IMPORT_BATCH = 200
 
-def prepare_import(data: bytes, *, fmt: str, max_rows: int) -> PreparedImport:
+
+def prepare_import(
+    data: bytes, *, fmt: str, max_rows: int, max_json_bytes: int | None = None
+) -> PreparedImport:
     """Validate every episode of a multi-driver file before anything is stored."""
-    frame = demo_format.read_table(data, fmt)
+    frame = demo_format.read_table(data, fmt, max_rows=max_rows, max_json_bytes=max_json_bytes)
     if len(frame) > max_rows:
-        demo_format.validate(frame, max_rows=max_rows)  # raises PayloadTooLarge
+        raise PayloadTooLarge(f"{len(frame)} rows is more than the limit of {max_rows}")
     prepared: PreparedImport = []
-    for driver_name, episode, table in demo_format.split_multi_driver(frame):
+    for driver_name, episode, columns in demo_format.split_multi_driver(frame):
+        rows = len(columns["t"]) if "t" in columns else 0
         try:
-            canonical = demo_format.validate(table, max_rows=max_rows)
+            canonical = demo_format.validate_columns(columns, rows=rows, max_rows=max_rows)
         except InvalidDemonstration as exc:
             raise InvalidDemonstration(
                 f"driver {driver_name!r}, episode {episode!r}: {exc.message} "
@@ -100,21 +195,81 @@ def prepare_import(data: bytes, *, fmt: str, max_rows: int) -> PreparedImport:
 
 
 def store_import(
-    db: Session, blobs: BlobStore, account: Account, prepared: PreparedImport, *, fmt: str
+    services: Services, account: Account, prepared: PreparedImport, *, fmt: str
 ) -> list[tuple[Driver, list[Demonstration]]]:
     """One driver per ``driver_id`` (reused when the account has one of that name),
-    one demonstration per episode."""
-    result: dict[str, tuple[Driver, list[Demonstration]]] = {}
-    for driver_name, episode, canonical in prepared:
-        if driver_name not in result:
-            driver = drivers.find_by_name(db, account, driver_name) or drivers.create(
-                db, account, driver_name, "imported from a multi-driver car-following file"
+    one demonstration per episode.
+
+    Nothing is written unless the whole import fits the account's quota. Rows then go in
+    short transactions of :data:`IMPORT_BATCH` (one long one held SQLite's write lock for
+    18 s on 10,000 episodes, and other writers fail after 30 s); if a batch fails, what the
+    earlier batches stored is deleted again, so an import still lands whole or not at all.
+    """
+    blobs = services.blobs
+    quota = Quota.from_settings(services.settings)
+    names = list(dict.fromkeys(driver_name for driver_name, _, _ in prepared))
+    with services.tx() as db:
+        check_quota(
+            db,
+            account,
+            quota,
+            demonstrations=len(prepared),
+            rows=sum(c.rows for _, _, c in prepared),
+            stored_bytes=sum(len(c.parquet) for _, _, c in prepared),
+        )
+        existing = {
+            d.name: d
+            for d in db.scalars(
+                select(Driver).where(Driver.account_id == account.id, Driver.name.in_(names))
             )
-            result[driver_name] = (driver, [])
-        driver, demos = result[driver_name]
-        meta = {"format": fmt, "episode_id": episode, "driver_id": driver_name}
-        demos.append(_store(db, blobs, driver, canonical, source="upload", name=episode, meta=meta))
+        }
+    # The blobs' writes (an fsync each) happen outside any transaction; _store's put inside
+    # the batch is then a stat (and rewrites a blob a concurrent deletion released).
+    for _, _, canonical in prepared:
+        blobs.put(canonical.parquet)
+    created: list[str] = []
+    stored: list[str] = []
+    result: dict[str, tuple[Driver, list[Demonstration]]] = {}
+    try:
+        with services.tx() as db:
+            for driver_name in names:
+                driver = existing.get(driver_name)
+                if driver is None:
+                    driver = drivers.create(
+                        db, account, driver_name, "imported from a multi-driver car-following file"
+                    )
+                    created.append(driver.id)
+                result[driver_name] = (driver, [])
+        for start in range(0, len(prepared), IMPORT_BATCH):
+            with services.tx() as db:
+                for driver_name, episode, canonical in prepared[start : start + IMPORT_BATCH]:
+                    driver, demos = result[driver_name]
+                    meta = {"format": fmt, "episode_id": episode, "driver_id": driver_name}
+                    demo = _store(
+                        db, blobs, driver, canonical, source="upload", name=episode, meta=meta
+                    )
+                    demos.append(demo)
+                    stored.append(demo.id)
+    except BaseException:
+        _undo_import(services, stored, created)
+        raise
     return list(result.values())
+
+
+def _undo_import(services: Services, stored: list[str], created: list[str]) -> None:
+    """Delete what a failed import stored: its rows and the drivers it created (unless
+    another upload used them meanwhile). Its blobs stay: content-addressed and unreferenced,
+    they are harmless, and a blob may only be released under the deletion's reference check."""
+    with services.tx() as db:
+        for start in range(0, len(stored), IMPORT_BATCH):
+            chunk = stored[start : start + IMPORT_BATCH]
+            db.execute(sql_delete(Demonstration).where(Demonstration.id.in_(chunk)))
+        used = set(
+            db.scalars(select(Demonstration.driver_id).where(Demonstration.driver_id.in_(created)))
+        )
+        unused = [driver_id for driver_id in created if driver_id not in used]
+        if unused:
+            db.execute(sql_delete(Driver).where(Driver.id.in_(unused)))
 
 
 def get(db: Session, account: Account, demo_id: str) -> Demonstration:

@@ -7,7 +7,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.body import read_limited
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
-from service.domain import demo_format, demonstrations, personas
+from service.domain import demo_format, demonstrations, drivers, personas
 from service.domain.schemas import (
     DemonstrationPublic,
     DemonstrationsPublic,
@@ -43,12 +43,25 @@ async def upload_demonstration(
 ) -> DemonstrationPublic:
     """Upload one demonstration as the raw body (CSV, Parquet or JSON records)."""
     settings = services.settings
+    quota = demonstrations.Quota.from_settings(settings)
+
+    def admit() -> None:
+        # Ownership and a full account are refused before the body is read or parsed: any
+        # key could otherwise make the server decode files for drivers it cannot see.
+        with services.read() as db:
+            drivers.get(db, account, driver_id)
+            demonstrations.check_quota(db, account, quota)
+
+    await run_in_threadpool(admit)
     data = await read_limited(request, settings.max_upload_bytes)
     fmt = format or demo_format.guess_format(None, request.headers.get("content-type"))
 
     def store() -> DemonstrationPublic:
         canonical = demonstrations.prepare_upload(
-            data, fmt=fmt, max_rows=settings.max_demonstration_rows
+            data,
+            fmt=fmt,
+            max_rows=settings.max_demonstration_rows,
+            max_json_bytes=settings.max_json_upload_bytes,
         )
         with services.tx() as db:
             demo = demonstrations.store(
@@ -60,6 +73,7 @@ async def upload_demonstration(
                 source="upload",
                 name=name,
                 meta={"format": fmt},
+                quota=quota,
             )
             return DemonstrationPublic.model_validate(demo)
 
@@ -76,23 +90,31 @@ async def import_multi_driver(
     """Import a multi-driver car-following file: one driver per ``driver_id``
     (reused by name), one demonstration per ``episode_id``. All or nothing."""
     settings = services.settings
+
+    def admit() -> None:
+        with services.read() as db:
+            demonstrations.check_quota(db, account, demonstrations.Quota.from_settings(settings))
+
+    await run_in_threadpool(admit)
     data = await read_limited(request, settings.max_upload_bytes)
     fmt = format or demo_format.guess_format(None, request.headers.get("content-type"))
 
     def store() -> ImportResult:
         prepared = demonstrations.prepare_import(
-            data, fmt=fmt, max_rows=settings.max_demonstration_rows
+            data,
+            fmt=fmt,
+            max_rows=settings.max_demonstration_rows,
+            max_json_bytes=settings.max_json_upload_bytes,
         )
-        with services.tx() as db:
-            imported = demonstrations.store_import(db, services.blobs, account, prepared, fmt=fmt)
-            items = [
-                ImportedDriver(
-                    driver=DriverPublic.model_validate(driver),
-                    demonstrations=[DemonstrationPublic.model_validate(d) for d in demos],
-                )
-                for driver, demos in imported
-            ]
-            return ImportResult(drivers=items, count=sum(len(i.demonstrations) for i in items))
+        imported = demonstrations.store_import(services, account, prepared, fmt=fmt)
+        items = [
+            ImportedDriver(
+                driver=DriverPublic.model_validate(driver),
+                demonstrations=[DemonstrationPublic.model_validate(d) for d in demos],
+            )
+            for driver, demos in imported
+        ]
+        return ImportResult(drivers=items, count=sum(len(i.demonstrations) for i in items))
 
     return await run_in_threadpool(store)
 
