@@ -13,6 +13,7 @@ match the documented 422 schema.
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,15 +29,21 @@ MAX_EXAMPLES = int(os.environ.get("PERSONA_FUZZ_EXAMPLES", "20"))
 
 # Operations whose 5xx belong to work in progress elsewhere: their failures are reported as
 # XFAIL with the failing request (not hidden), and an XPASS shows when one is fixed.
-KNOWN_ELSEWHERE: dict[str, str] = {}
+KNOWN_ELSEWHERE: dict[str, str] = {
+    "GET /v1/demonstrations/{demo_id}/download": "undocumented Content-Type of the Parquet/CSV "
+    "body (routes/demonstrations.py: responses= on the route)",
+}
 
 schema = fuzz.load_schema(MAX_EXAMPLES)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
+# The service, the keys of both accounts, real ids by path parameter name.
+Fuzzed = tuple[RunningService, dict[str, str], dict[str, str]]
+
 
 @pytest.fixture(scope="module")
-def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[RunningService, Any]]:
+def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
     data = tmp_path_factory.mktemp("fuzz") / "data"
     running = start_service(Path(data), env=dict(fuzz.FUZZ_ENV))
     try:
@@ -44,13 +51,18 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[RunningSe
             "admin": running.admin_key,
             "account": fuzz.second_account(running.url, running.admin_key),
         }
-        yield running, keys
+        yield running, keys, fuzz.real_ids(running.url, running.admin_key)
     finally:
         running.stop()
 
 
-def _call(case: Any, service: RunningService, key: str) -> None:
-    fuzz.bound_case(case)
+# Every other case names the admin's real driver, demonstration and job in its path (a random
+# id only reaches the lookup's 404); as the second account those must still be 404.
+_turn = itertools.count()
+
+
+def _call(case: Any, service: RunningService, key: str, ids: dict[str, str]) -> None:
+    fuzz.bound_case(case, ids if next(_turn) % 2 else None)
     headers = {"Authorization": f"Bearer {key}"}
     try:
         case.call_and_validate(
@@ -67,12 +79,12 @@ def _call(case: Any, service: RunningService, key: str) -> None:
 
 
 @schema.parametrize()
-def test_fuzz_as_admin(case: Any, fuzzed: tuple[RunningService, dict[str, str]]) -> None:
-    service, keys = fuzzed
-    _call(case, service, keys["admin"])
+def test_fuzz_as_admin(case: Any, fuzzed: Fuzzed) -> None:
+    service, keys, ids = fuzzed
+    _call(case, service, keys["admin"], ids)
 
 
 @schema.parametrize()
-def test_fuzz_as_another_account(case: Any, fuzzed: tuple[RunningService, dict[str, str]]) -> None:
-    service, keys = fuzzed
-    _call(case, service, keys["account"])
+def test_fuzz_as_another_account(case: Any, fuzzed: Fuzzed) -> None:
+    service, keys, ids = fuzzed
+    _call(case, service, keys["account"], ids)

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, Query, Response
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
@@ -49,8 +51,12 @@ def get_controller(
 
 
 # Downloads are bytes, not JSON: documented so, as schema checks compare the Content-Type.
-CONTROLLER_FILE = {200: {"content": {"application/octet-stream": {}}, "description": "The .npz"}}
-ARTIFACT_FILE = {200: {"content": {"*/*": {}}, "description": "The file, as its media_type."}}
+CONTROLLER_FILE: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/octet-stream": {}}, "description": "The .npz"}
+}
+ARTIFACT_FILE: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"*/*": {}}, "description": "The file, as its media_type."}
+}
 
 
 @router.get(
