@@ -13,6 +13,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.domain.ownership import get_owned, list_owned
+from service.errors import NotFound
+from service.storage.blobs import BlobStore, release_unreferenced
 from service.storage.models import Account, Artifact, Controller, Driver, new_id
 
 
@@ -36,6 +38,10 @@ def create_for_job(
     existing = for_job(db, job_id)
     if existing is not None:
         return existing
+    driver = db.get(Driver, driver_id)
+    if driver is None:
+        # Deleted while the job trained: say so, instead of a foreign-key error.
+        raise NotFound(f"driver {driver_id} was deleted; the controller was not stored")
     controller = Controller(
         id=new_id("ctl"),
         account_id=account_id,
@@ -48,10 +54,9 @@ def create_for_job(
         lineage=lineage,
     )
     db.add(controller)
-    driver = db.get(Driver, driver_id)
     # A driver's first controller becomes the one that drives for them; later ones wait
     # to be activated explicitly, so retraining never silently changes a live persona.
-    if driver is not None and driver.current_controller_id is None:
+    if driver.current_controller_id is None:
         driver.current_controller_id = controller.id
     db.flush()
     return controller
@@ -115,7 +120,8 @@ def activate(db: Session, account: Account, controller_id: str) -> Controller:
     return controller
 
 
-def delete(db: Session, account: Account, controller_id: str) -> None:
+def delete(db: Session, blobs: BlobStore, account: Account, controller_id: str) -> None:
+    """Delete the controller, and its blob once nothing else has the same bytes."""
     controller = get(db, account, controller_id)
     driver = db.get(Driver, controller.driver_id)
     if driver is not None and driver.current_controller_id == controller.id:
@@ -127,7 +133,9 @@ def delete(db: Session, account: Account, controller_id: str) -> None:
             .limit(1)
         )
         driver.current_controller_id = newer.id if newer else None
+    sha = controller.sha256
     db.delete(controller)
+    release_unreferenced(db, blobs, [sha])
 
 
 def is_current(db: Session, controller: Controller) -> bool:

@@ -21,7 +21,7 @@ from service.config import Settings
 from service.domain import demo_format, drivers
 from service.domain.ownership import get_owned, list_owned
 from service.errors import InvalidDemonstration, PayloadTooLarge
-from service.storage.blobs import BlobStore
+from service.storage.blobs import BlobStore, release_unreferenced
 from service.storage.models import Account, Demonstration, Driver, new_id
 
 if TYPE_CHECKING:
@@ -287,9 +287,13 @@ def list_(
     return list_owned(db, Demonstration, account, driver_id=driver_id, offset=offset, limit=limit)
 
 
-def delete(db: Session, account: Account, demo_id: str) -> None:
-    # The blob stays: another demonstration may share its bytes.
-    db.delete(get(db, account, demo_id))
+def delete(db: Session, blobs: BlobStore, account: Account, demo_id: str) -> None:
+    """Delete the row, and its blob once no other row shares those bytes (identical uploads,
+    by this or another account, are one blob)."""
+    demo = get(db, account, demo_id)
+    sha = demo.sha256
+    db.delete(demo)
+    release_unreferenced(db, blobs, [sha])
 
 
 def read_parquet(blobs: BlobStore, demo: Demonstration) -> bytes:

@@ -244,6 +244,7 @@ class SessionPool:
         # Wait for the call in flight (bounded by the per-message step cap), so the pipe is
         # never closed under a coroutine that awaits it.
         async with session.lock:
+            session.handle.detach()  # on the loop's thread, before the pipe closes
             await asyncio.to_thread(self._close_handle, session, reason)
 
     def _close_handle(self, session: LiveSession, reason: str) -> None:
@@ -258,22 +259,13 @@ class SessionPool:
 
     # Use -----------------------------------------------------------------------------------
 
-    async def call(
-        self, session: LiveSession, method: str, *, in_thread: bool = False, **kwargs: Any
-    ) -> Any:
-        """Run one request on the session's worker; a dead worker closes the session.
-
-        ``in_thread``: for a large reply (a recording), read in one worker thread rather than
-        on the loop; the lock still keeps it to one thread per session."""
+    async def call(self, session: LiveSession, method: str, **kwargs: Any) -> Any:
+        """Run one request on the session's worker; a dead worker closes the session."""
         async with session.lock:
             if session.id not in self._sessions:
                 raise NotFound(f"session {session.id} not found")
-            session.touch()
             try:
-                if in_thread:
-                    result = await asyncio.to_thread(session.handle.call, method, **kwargs)
-                else:
-                    result = await session.handle.acall(method, **kwargs)
+                result = await session.handle.acall(method, **kwargs)
             except SimulationError:
                 if not getattr(session.handle, "alive", False):
                     with self._guard:

@@ -118,6 +118,12 @@ def claim(
     return job
 
 
+def lock_owned(db: Session, job_id: str, owner: str) -> Job | None:
+    """The job, row-locked, if ``owner`` still holds its lease (an attempt about to commit
+    its results takes this first; see :func:`service.domain.drivers.delete`)."""
+    return _owned(db, job_id, owner)
+
+
 def _owned(db: Session, job_id: str, owner: str) -> Job | None:
     job = db.get(Job, job_id, with_for_update=True, populate_existing=True)
     if job is None or job.status != RUNNING or job.lease_owner != owner:
@@ -248,6 +254,23 @@ def _close(
         job.attempts,
         f" error={error!r}" if error else "",
     )
+
+
+def cancel_for(db: Session, job: Job, reason: str) -> None:
+    """Cancel an active job because something it needs went away (its driver was deleted).
+
+    A queued job ends now. A running one is flagged: its executor ends the process within
+    a second and marks it cancelled, and if the attempt reaches its commit first, the commit
+    sees the flag (see :mod:`service.jobs.worker`) and stores nothing.
+    """
+    if job.status not in ACTIVE:
+        return
+    job.cancel_requested = True
+    if job.status == QUEUED:
+        _close(db, job, CANCELLED, error=reason)
+    else:
+        add_event(db, job.id, "log", {"level": "warning", "message": f"cancelling: {reason}"})
+        db.flush()
 
 
 def release(db: Session, job: Job, reason: str, *, count_attempt: bool = True) -> str:

@@ -261,15 +261,18 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     fitted = fit(algorithm, episodes, config, progress=on_progress)
     controller = fitted.controller
     blob = controller.to_bytes()
-    sha = ctx.blobs.put(blob)
     metrics = jsonable(dict(fitted.metrics or {}))
     history = jsonable(dict(fitted.history or {}))
     history_bytes = json.dumps(history).encode()
-    history_sha = ctx.blobs.put(history_bytes)
     parameters = jsonable(dict(getattr(controller, "parameters", {}) or {}))
     ctx.progress("storing", 1.0, message="storing the controller")
 
     def commit(db: Session) -> dict[str, Any]:
+        # The blobs are written inside the transaction that references them: a deletion
+        # checks references under the same write lock, so it cannot remove bytes that this
+        # commit is about to point at (identical bytes share one blob).
+        sha = ctx.blobs.put(blob)
+        history_sha = ctx.blobs.put(history_bytes)
         row = controllers.create_for_job(
             db,
             account_id=ctx.account_id,

@@ -234,16 +234,48 @@ def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
             error = f"{type(exc).__name__}: {message}"[:4000]
             log.error("job.error id=%s %s\n%s", spec.job_id, error, traceback.format_exc())
         attempt.stop_heartbeat()
+        return _finish(attempt, status, commit, error)
+    finally:
+        attempt.stop_heartbeat()
+        attempt.engine.dispose()
+
+
+def _finish(attempt: Attempt, status: str, commit: Any, error: str | None) -> str:
+    """Commit the results with the final status, in one transaction, or end the job failed
+    with the reason when the results can no longer be stored."""
+    from sqlalchemy.exc import IntegrityError
+
+    from service.errors import PersonaError
+    from service.jobs import queue
+
+    spec = attempt.spec
+    try:
         with attempt.tx() as db:
+            # The job row first: whoever deletes what the results point at (a driver) locks
+            # it before deleting, so the two are ordered, and a cancel they set is seen here.
+            job = queue.lock_owned(db, spec.job_id, spec.owner)
+            if job is None:
+                return "lost"  # someone else owns the job now; nothing is written
+            if job.cancel_requested and status == queue.SUCCEEDED:
+                # Cancelled (by request, or because its driver was deleted) after the last
+                # progress call: the results are not wanted, and may point at deleted rows.
+                commit, status, error = None, queue.CANCELLED, "cancelled by request"
             result = commit(db) if commit is not None else None
             if queue.finish(db, spec.job_id, spec.owner, status, result=result, error=error):
                 return status
             # Lost the lease while finishing: undo the results with the transaction.
             db.rollback()
             return "lost"
-    finally:
-        attempt.stop_heartbeat()
-        attempt.engine.dispose()
+    except (IntegrityError, PersonaError) as exc:
+        # The results point at something deleted meanwhile. Retrying would fail the same
+        # way, so the job ends failed now, with the reason, and nothing of it is stored.
+        message = exc.message if isinstance(exc, PersonaError) else str(exc.orig)
+        reason = f"{type(exc).__name__}: could not store the results: {message}"[:4000]
+        log.error("job.commit_failed id=%s %s", spec.job_id, reason)
+        with attempt.tx() as db:
+            if queue.finish(db, spec.job_id, spec.owner, queue.FAILED, error=reason):
+                return queue.FAILED
+        return "lost"
 
 
 def _die_with_parent() -> None:

@@ -11,8 +11,10 @@ few tens of microseconds on top of SUMO's own work.
 
 :meth:`SessionProcess.acall` is the same round trip for an asyncio event loop: the request is
 written (a few hundred bytes, the socket never fills in a strict request/reply exchange) and
-the reply awaited with ``loop.add_reader`` on the pipe's file descriptor, so the loop serves
-other clients while SUMO steps and no thread is held.
+the reply read by a reader callback on the pipe's file descriptor (non-blocking from then on,
+watched for as long as the handle lives), so the loop serves other clients while SUMO steps
+and no thread is held. Replies are framed as ``multiprocessing.Connection`` frames them; a
+large one (a recording) is unpickled in a thread.
 
 No SUMO is ever left behind:
 
@@ -30,9 +32,12 @@ import asyncio
 import contextlib
 import multiprocessing as mp
 import os
+import pickle
+import struct
 import threading
 import time
 import weakref
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -115,9 +120,90 @@ def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
         conn.close()
 
 
-def _wake(ready: asyncio.Future[None]) -> None:
-    if not ready.done():
-        ready.set_result(None)
+# Replies larger than this are unpickled in a thread rather than on the event loop.
+_BIG_REPLY = 256 * 1024
+_CHUNK = 64 * 1024  # below malloc's mmap threshold: a read allocates this much
+
+
+class _AsyncReader:
+    """The worker's replies, read on an event loop as they arrive.
+
+    ``multiprocessing.Connection`` frames a message as a 4-byte big-endian length (or -1 and an
+    8-byte length) and the pickle; blocking ``recv`` cannot be used once the loop watches the
+    descriptor (uvloop makes it non-blocking), so the frames are cut here. The reader stays
+    registered for the handle's life on this loop: no registration cost per step.
+    """
+
+    def __init__(self, fd: int, loop: asyncio.AbstractEventLoop) -> None:
+        self.fd = fd
+        self.loop = loop
+        self.buf = bytearray()
+        self.frames: deque[bytes] = deque()
+        self.waiter: asyncio.Future[None] | None = None
+        self.eof = False
+        self.attached = True
+        os.set_blocking(fd, False)
+        loop.add_reader(fd, self._readable)
+
+    def _readable(self) -> None:
+        try:
+            while True:
+                chunk = os.read(self.fd, _CHUNK)
+                if not chunk:
+                    self._end()
+                    break
+                self.buf += chunk
+                if len(chunk) < _CHUNK:
+                    break
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._end()
+        self._cut()
+        waiter = self.waiter
+        if waiter is not None and not waiter.done() and (self.frames or self.eof):
+            waiter.set_result(None)
+
+    def _end(self) -> None:
+        # EOF (the worker died): stop watching, or the loop would spin on a readable EOF.
+        self.eof = True
+        self.detach()
+
+    def _cut(self) -> None:
+        buf = self.buf
+        while len(buf) >= 4:
+            (size,) = struct.unpack_from("!i", buf)
+            head = 4
+            if size == -1:
+                if len(buf) < 12:
+                    return
+                (size,) = struct.unpack_from("!Q", buf, 4)
+                head = 12
+            if len(buf) < head + size:
+                return
+            self.frames.append(bytes(buf[head : head + size]))
+            del buf[: head + size]
+
+    async def next(self) -> bytes:
+        while not self.frames:
+            if self.eof:
+                raise EOFError("the SUMO worker closed its pipe")
+            self.waiter = self.loop.create_future()
+            try:
+                await self.waiter
+            finally:
+                self.waiter = None
+        return self.frames.popleft()
+
+    def detach(self) -> None:
+        """Stop watching (on the loop's thread) and give the descriptor back its blocking mode."""
+        if not self.attached:
+            return
+        self.attached = False
+        with contextlib.suppress(Exception):
+            self.loop.remove_reader(self.fd)
+        with contextlib.suppress(OSError):
+            os.set_blocking(self.fd, True)
 
 
 # Error classes re-raised as themselves in the parent; anything else becomes SimulationError.
@@ -143,6 +229,7 @@ class SessionProcess:
         # Replies still in the pipe for calls whose caller went away (an awaiting coroutine
         # cancelled): read and dropped before the next call, so replies never shift by one.
         self._owed = 0
+        self._reader: _AsyncReader | None = None
         self._finalizer = weakref.finalize(self, _shutdown, proc, conn, 1.0)
 
     @classmethod
@@ -210,6 +297,8 @@ class SessionProcess:
         """Call ``Simulation.<method>(**kwargs)`` in the worker and return its result."""
         if self._closed:
             raise SimulationError("the session process is closed")
+        if self._reader is not None and self._reader.attached:
+            raise SimulationError("this session is driven by an event loop: use acall")
         try:
             while self._owed:
                 self._conn.recv()
@@ -226,39 +315,40 @@ class SessionProcess:
     async def acall(self, method: str, **kwargs: Any) -> Any:
         """:meth:`call` without blocking the running event loop (and without a thread).
 
-        Meant for small replies (a step's observation): once the reply's first bytes are
-        readable the rest is read at once. Large replies (a recording) go through
-        :meth:`call` in a thread. Callers serialise calls per handle, as for :meth:`call`.
+        The request must be small (it is written at once; the pipe is empty between calls).
+        Callers serialise calls per handle, as for :meth:`call`. Once used, the handle stays
+        with this loop: :meth:`detach` on the loop before :meth:`close` from elsewhere.
         """
         if self._closed:
             raise SimulationError("the session process is closed")
+        loop = asyncio.get_running_loop()
+        reader = self._reader
+        if reader is None or not reader.attached or reader.loop is not loop:
+            reader = self._reader = _AsyncReader(self._conn.fileno(), loop)
         try:
             while self._owed:
-                await self._reply()
+                await reader.next()
+                self._owed -= 1
             self._conn.send((method, kwargs))
             self._owed += 1
-            reply = await self._reply()
+            frame = await reader.next()
+            self._owed -= 1
         except (EOFError, OSError, BrokenPipeError) as exc:
+            self.detach()
             await asyncio.to_thread(self.close, 0.5)
             raise SimulationError(
                 f"the SUMO worker died (exit code {self._proc.exitcode})"
             ) from exc
+        if len(frame) > _BIG_REPLY:
+            reply = await asyncio.to_thread(pickle.loads, frame)
+        else:
+            reply = pickle.loads(frame)
         return self._result(reply)
 
-    async def _reply(self) -> Any:
-        conn = self._conn
-        if not conn.poll():
-            loop = asyncio.get_running_loop()
-            ready = loop.create_future()
-            fd = conn.fileno()
-            loop.add_reader(fd, _wake, ready)
-            try:
-                await ready
-            finally:
-                loop.remove_reader(fd)
-        reply = conn.recv()  # EOF (the worker died) raises here too
-        self._owed -= 1
-        return reply
+    def detach(self) -> None:
+        """Stop the event loop watching this handle's pipe (call it on the loop's thread)."""
+        if self._reader is not None:
+            self._reader.detach()
 
     @staticmethod
     def _result(reply: Any) -> Any:

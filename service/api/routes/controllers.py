@@ -88,7 +88,7 @@ def activate_controller(
 @router.delete("/controllers/{controller_id}", status_code=204)
 def delete_controller(controller_id: str, account: AccountDep, services: ServicesDep) -> Response:
     with services.tx() as db:
-        controllers.delete(db, account, controller_id)
+        controllers.delete(db, services.blobs, account, controller_id)
     return Response(status_code=204)
 
 

@@ -175,5 +175,5 @@ def download_demonstration(
 @router.delete("/demonstrations/{demo_id}", status_code=204)
 def delete_demonstration(demo_id: str, account: AccountDep, services: ServicesDep) -> Response:
     with services.tx() as db:
-        demonstrations.delete(db, account, demo_id)
+        demonstrations.delete(db, services.blobs, account, demo_id)
     return Response(status_code=204)

@@ -35,6 +35,10 @@ def get_driver(driver_id: str, account: AccountDep, services: ServicesDep) -> Dr
 
 @router.delete("/{driver_id}", status_code=204)
 def delete_driver(driver_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    """Delete the driver with its demonstrations, controllers and finished jobs (and their
+    artifacts); its queued and running jobs are cancelled."""
     with services.tx() as db:
-        drivers.delete(db, account, driver_id)
+        cancelled = drivers.delete(db, services.blobs, account, driver_id)
+    if cancelled and services.executor is not None:
+        services.executor.wake()  # running ones are ended now, not at the next poll
     return Response(status_code=204)

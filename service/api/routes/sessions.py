@@ -96,7 +96,7 @@ async def save_demonstration(
             drivers.get(db, account, body.driver_id)
 
     await run_in_threadpool(check_driver)
-    columns = await services.sessions.call(session, "recording", in_thread=True)
+    columns = await services.sessions.call(session, "recording")
 
     def store() -> DemonstrationPublic:
         canonical = demo_format.validate(
