@@ -225,8 +225,7 @@ def store_import(
         }
     # The blobs' writes (an fsync each) happen outside any transaction; _store's put inside
     # the batch is then a stat (and rewrites a blob a concurrent deletion released).
-    for _, _, canonical in prepared:
-        blobs.put(canonical.parquet)
+    written = [blobs.put(canonical.parquet) for _, _, canonical in prepared]
     created: list[str] = []
     stored: list[str] = []
     result: dict[str, tuple[Driver, list[Demonstration]]] = {}
@@ -251,15 +250,16 @@ def store_import(
                     demos.append(demo)
                     stored.append(demo.id)
     except BaseException:
-        _undo_import(services, stored, created)
+        _undo_import(services, stored, created, written)
         raise
     return list(result.values())
 
 
-def _undo_import(services: Services, stored: list[str], created: list[str]) -> None:
-    """Delete what a failed import stored: its rows and the drivers it created (unless
-    another upload used them meanwhile). Its blobs stay: content-addressed and unreferenced,
-    they are harmless, and a blob may only be released under the deletion's reference check."""
+def _undo_import(
+    services: Services, stored: list[str], created: list[str], shas: list[str]
+) -> None:
+    """Delete what a failed import stored: its rows, the drivers it created (unless another
+    upload used them meanwhile) and the blobs it wrote that nothing else references."""
     with services.tx() as db:
         for start in range(0, len(stored), IMPORT_BATCH):
             chunk = stored[start : start + IMPORT_BATCH]
@@ -270,6 +270,7 @@ def _undo_import(services: Services, stored: list[str], created: list[str]) -> N
         unused = [driver_id for driver_id in created if driver_id not in used]
         if unused:
             db.execute(sql_delete(Driver).where(Driver.id.in_(unused)))
+        release_unreferenced(db, services.blobs, shas)
 
 
 def get(db: Session, account: Account, demo_id: str) -> Demonstration:

@@ -29,10 +29,7 @@ MAX_EXAMPLES = int(os.environ.get("PERSONA_FUZZ_EXAMPLES", "20"))
 
 # Operations whose 5xx belong to work in progress elsewhere: their failures are reported as
 # XFAIL with the failing request (not hidden), and an XPASS shows when one is fixed.
-KNOWN_ELSEWHERE: dict[str, str] = {
-    "GET /v1/demonstrations/{demo_id}/download": "undocumented Content-Type of the Parquet/CSV "
-    "body (routes/demonstrations.py: responses= on the route)",
-}
+KNOWN_ELSEWHERE: dict[str, str] = {}
 
 schema = fuzz.load_schema(MAX_EXAMPLES)
 

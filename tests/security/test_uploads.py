@@ -233,6 +233,8 @@ def test_an_import_that_fails_midway_leaves_nothing(app_client, monkeypatch) -> 
         app_client.post("/v1/demonstrations/import", content=_multi_driver_csv(6), headers=CSV)
     assert app_client.get("/v1/demonstrations").json()["count"] == 0
     assert app_client.get("/v1/drivers").json()["count"] == 0
+    blobs = app_client.app.state.services.blobs.root
+    assert not [p for p in blobs.rglob("*") if p.is_file()], "the import's blobs stayed on disk"
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
@@ -152,7 +152,18 @@ def get_demonstration(
         return DemonstrationPublic.model_validate(demonstrations.get(db, account, demo_id))
 
 
-@router.get("/demonstrations/{demo_id}/download")
+# Bytes, not JSON: documented so, as schema checks compare the Content-Type.
+DEMONSTRATION_FILE: dict[int | str, dict[str, Any]] = {
+    200: {
+        "content": {"application/vnd.apache.parquet": {}, "text/csv": {}},
+        "description": "The demonstration as Parquet (canonical bytes, X-Content-SHA256) or CSV.",
+    }
+}
+
+
+@router.get(
+    "/demonstrations/{demo_id}/download", response_class=Response, responses=DEMONSTRATION_FILE
+)
 def download_demonstration(
     demo_id: str,
     account: AccountDep,
