@@ -6,7 +6,6 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -549,11 +548,12 @@ def bench_vdp(
     as_json: JsonOpt = False,
     plots: Annotated[Path | None, typer.Option(help="Directory for PNG figures.")] = None,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the pattern draws.")] = 0,
 ) -> None:
     """The thesis's Van der Pol reproduction (Table 4)."""
     from service.bench import vdp
 
-    _bench_output(vdp.run(plots=str(plots) if plots else None), as_json, out)
+    _bench_output(vdp.run(plots=str(plots) if plots else None, seed=seed), as_json, out)
 
 
 @bench_app.command("realdata")
@@ -572,6 +572,9 @@ def bench_realdata(
     ] = False,
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    algorithms: Annotated[
+        str | None, typer.Option(help="In one process: comma-separated algorithms to compare.")
+    ] = None,
 ) -> None:
     """Fit on 70 %, score closed-loop on 30 % of every episode: GBIRL vs baselines."""
     if via_service:
@@ -589,61 +592,9 @@ def bench_realdata(
     else:
         from service.bench import realdata
 
-        result = realdata.run(data=str(data), limit=limit, seed=seed)
+        chosen = tuple(algorithms.split(",")) if algorithms else realdata.DEFAULT_ALGORITHMS
+        result = realdata.run(data=str(data), limit=limit, seed=seed, algorithms=chosen)
     _bench_output(result, as_json, out)
-
-
-# The options of the benchmarks that choose a default on calibration data only.
-DataOpt = Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")]
-LimitOpt = Annotated[int | None, typer.Option(help="Episodes per file (random subset).")]
-WorkersOpt = Annotated[int | None, typer.Option(help="Processes (default: one per core).")]
-OutOpt = Annotated[Path | None, typer.Option(help="Also write the JSON here.")]
-
-
-def _nested_bench(
-    run: Callable[..., dict[str, Any]],
-    data: list[Path],
-    limit: int | None,
-    seed: int,
-    workers: int | None,
-) -> dict[str, Any]:
-    return run(
-        [str(d) for d in data],
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=lambda m: print(m, file=sys.stderr, flush=True),
-    )
-
-
-@bench_app.command("margin")
-def bench_margin(
-    data: DataOpt,
-    limit: LimitOpt = None,
-    seed: int = 0,
-    workers: WorkersOpt = None,
-    as_json: JsonOpt = False,
-    out: OutOpt = None,
-) -> None:
-    """GBIRL's selection margin chosen on calibration data only (nested time split)."""
-    from service.bench import margin
-
-    _bench_output(_nested_bench(margin.run, data, limit, seed, workers), as_json, out)
-
-
-@bench_app.command("intent-prior")
-def bench_intent_prior(
-    data: DataOpt,
-    limit: LimitOpt = None,
-    seed: int = 0,
-    workers: WorkersOpt = None,
-    as_json: JsonOpt = False,
-    out: OutOpt = None,
-) -> None:
-    """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
-    from service.bench import intent_prior
-
-    _bench_output(_nested_bench(intent_prior.run, data, limit, seed, workers), as_json, out)
 
 
 @bench_app.command("personas")
@@ -651,11 +602,17 @@ def bench_personas(
     recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the leaders and the fits.")] = 0,
+    algorithms: Annotated[
+        str | None, typer.Option(help="Comma-separated algorithms to compare.")
+    ] = None,
 ) -> None:
     """Three synthetic IDM personas: accuracy and personalisation."""
     from service.bench import personas
 
-    _bench_output(personas.run(record_fn=personas.RECORDERS[recorder]), as_json, out)
+    chosen = tuple(algorithms.split(",")) if algorithms else personas.DEFAULT_ALGORITHMS
+    record = personas.RECORDERS[recorder]
+    _bench_output(personas.run(seed=seed, algorithms=chosen, record_fn=record), as_json, out)
 
 
 @bench_app.command("sim")
@@ -678,11 +635,14 @@ def bench_jobs(
     ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    kind: Annotated[
+        str | None, typer.Option(help="train | record (default: what the executor can run).")
+    ] = None,
 ) -> None:
     """Throughput of N identical short jobs on 1 vs 2 workers."""
     from service.bench import jobs
 
-    _bench_output(jobs.run(n, executor, ray_address=ray_address), as_json, out)
+    _bench_output(jobs.run(n, executor, kind=kind, ray_address=ray_address), as_json, out)
 
 
 @bench_app.command("api")

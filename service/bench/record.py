@@ -68,12 +68,6 @@ def run_all(out_dir: Path, *, real_data: list[str], ray_address: str | None) -> 
     runs["sim"] = _bench("sim", [], out_dir)
     runs["vdp"] = _bench("vdp", ["--plots", str(out_dir / "vdp")], out_dir)
     runs["personas"] = _bench("personas", [], out_dir)
-    if real_data:
-        # GBIRL's defaults chosen on the calibration parts only (before the benchmarks that
-        # score on the validation parts): the intent's prior strength, the selection margin
-        data_args = [arg for path in real_data for arg in ("--data", path)]
-        runs["intent-prior"] = _bench("intent-prior", data_args, out_dir)
-        runs["margin"] = _bench("margin", data_args, out_dir)
     for path in real_data:
         # Through the service: train jobs fanned out over the workers, SUMO closed loop; the
         # cross-episode protocol runs where a driver has several runs (none on the ring).
@@ -123,58 +117,6 @@ def _algorithms(result: dict[str, Any], keys: list[str]) -> list[str]:
         for name, figures in result.get("algorithms", {}).items()
     ]
     return _table(["algorithm", *keys], rows)
-
-
-def _nested(
-    r: dict[str, Any], *, what: str, keys: list[str], per_file: str, label: str
-) -> list[str]:
-    """The table of a benchmark that chooses a default on calibration data only."""
-    files = r["files"]
-    rows = []
-    for key in keys:
-        row: list[Any] = [key]
-        for f in files.values():
-            m = f[per_file][key]
-            row += [
-                m["median_spacing_rmspe"],
-                m[f"median_ratio_to_{label}"],
-                f"{m[f'better_than_{label}']} / {m[f'worse_than_{label}']}",
-            ]
-        row.append(r[f"criterion_by_{what}"].get(key))
-        rows.append(row)
-    header = [what]
-    for name, f in files.items():
-        header += [f"{name} median ({f['episodes']})", "ratio", "better / worse"]
-    header.append("criterion")
-    return [
-        "Calibration parts only (nested time split); per file: median inner-validation "
-        f"spacing RMSPE, its ratio to the {label.replace('_', ' ')} candidate's, episodes "
-        f"better / worse than it. Criterion: {r['criterion']}. Recommended {what}: "
-        f"**{_fmt(r[f'recommended_{what}'])}**.",
-        "",
-        *_table(header, rows),
-    ]
-
-
-def _margin(r: dict[str, Any]) -> list[str]:
-    keys = ["intent", *(f"{m:g}" for m in r["margins"])]
-    return _nested(
-        r,
-        what="margin",
-        keys=keys,
-        per_file="margins",
-        label="intent",
-    )
-
-
-def _intent_prior(r: dict[str, Any]) -> list[str]:
-    return _nested(
-        r,
-        what="strength",
-        keys=[f"{s:g}" for s in r["strengths"]],
-        per_file="candidates",
-        label="no_prior",
-    )
 
 
 def _health(r: dict[str, Any]) -> list[str]:
@@ -256,10 +198,6 @@ def markdown(results: dict[str, Any]) -> str:
                 f"Personalisation win rate: {_fmt(r.get('personalisation_win_rate'))} "
                 "(target ≥ 0.9); GBIRL target spacing RMSPE < 0.10.",
             ]
-        elif name == "margin":
-            lines += _margin(r)
-        elif name == "intent-prior":
-            lines += _intent_prior(r)
         elif name.startswith("realdata"):
             lines += [
                 f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "

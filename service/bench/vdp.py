@@ -1,6 +1,6 @@
 """Van der Pol benchmark: thesis Table 4 ADHDP setup, then GBIRL from the expert's demonstration.
 
-    python -m service.bench.vdp --json [--plots DIR]
+    persona bench vdp --json [--plots DIR]
 
 RL: value iteration with 1000 random patterns in [-2, 2]^2 x [-10, 10], 17 monomials, 200
 iterations, threshold 1e-4 (on ||dW|| / ||W||, because W scales with Q), Q = diag(5000, 2500),
@@ -13,9 +13,6 @@ outside the training domain. The IRL inner loop draws its own patterns (another 
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 from typing import Any
 
@@ -26,7 +23,7 @@ from service.irl.adhdp import DTYPE, ValueIteration
 from service.irl.basis import BasisSpec, Standardizer, argmin_u
 from service.irl.config import VDPConfig
 from service.irl.dynamics import VanDerPol
-from service.irl.gbirl import OPTIMIZERS, implicit_grad
+from service.irl.gbirl import implicit_grad
 from service.irl.rewards import RegulationCost
 
 SPEC = BasisSpec(
@@ -115,7 +112,7 @@ def run(**options: Any) -> dict[str, Any]:
         return ((u - ud) ** 2).mean() / var_u
 
     raw = irl_cost.raw_from_values({"q1": cfg.q_init[0], "q2": cfg.q_init[1]}).requires_grad_(True)
-    opt = OPTIMIZERS["adam"]([raw], cfg.irl_lr)
+    opt = torch.optim.Adam([raw], lr=cfg.irl_lr)
     W = vi2.solve(cost(raw.detach()), iterations=cfg.iterations, tol=cfg.tol, relative_tol=True).W
     loss_hist, theta_hist = [], []
     for _ in range(cfg.irl_steps):
@@ -248,26 +245,3 @@ def _plots(
     ax[1].set(xlabel="outer step", title="policy loss")
     save(fig, "vdp_theta_history.png")
     return files
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", action="store_true", help="print the result as JSON")
-    ap.add_argument("--plots", default=None, help="directory for PNG plots")
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
-    res = run(plots=a.plots, seed=a.seed)
-    if a.json:
-        print(json.dumps(res, indent=2))
-    else:
-        print(
-            f"RL: {res['rl']['iterations']} iterations,"
-            f" final |x| {res['rl']['final_state_norm']:.2e}"
-            f"; IRL worst state RMSE {res['irl']['state_rmse']:.2e},"
-            f" control RMSE {res['irl']['control_rmse']:.2e}"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -16,7 +16,7 @@ an unknown algorithm raises ValueError; a foreign or newer artifact raises Value
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,14 +27,15 @@ from .baselines.bc import fit_bc
 from .baselines.idm import fit_idm, fit_idm_default
 from .config import BCConfig, GBIRLConfig, IDMConfig, IDMDefaultConfig
 from .episode import Episode, closed_loop, simulate, spacing_rmspe, speed_rmse
-from .gbirl import FitResult, ProgressEvent, fit_gbirl
+from .gbirl import fit_gbirl
+from .types import FitResult, Fitter, ProgressEvent, ProgressFn
 
 
 @dataclass(frozen=True)
 class Algorithm:
     name: str
     config: type[BaseModel]
-    fit: Callable[..., FitResult]
+    fit: Fitter
     description: str
 
 
@@ -67,7 +68,7 @@ def fit(
     episodes: Sequence[Episode],
     config: Mapping[str, Any] | BaseModel | None = None,
     *,
-    progress: Callable[[ProgressEvent], None] | None = None,
+    progress: ProgressFn | None = None,
 ) -> FitResult:
     """Fit one driver's controller on ``episodes`` (all of them are training data)."""
     cfg = make_config(algorithm, config)
@@ -87,10 +88,12 @@ __all__ = [
     "Controller",
     "Episode",
     "FitResult",
+    "Fitter",
     "GBIRLConfig",
     "IDMConfig",
     "IDMDefaultConfig",
     "ProgressEvent",
+    "ProgressFn",
     "closed_loop",
     "fit",
     "make_config",

@@ -24,7 +24,6 @@ from __future__ import annotations
 import io
 import json
 import os
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +31,7 @@ import numpy as np
 
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .episode import ObservationDelay, delay_steps, safety_cap
+from .idm import idm_accel
 
 FORMAT = "persona-controller"
 # 2: optional qpolicy "blend" with the reward's intent; 3: optional "reaction_delay_s".
@@ -40,21 +40,6 @@ VERSION = 3
 READABLE_VERSIONS = (1, 2, 3)
 KINDS = ("qpolicy", "idm", "mlp")
 _HEADER_KEY = "__header__"
-
-
-def idm_accel(
-    gap: np.ndarray,
-    speed: np.ndarray,
-    leader_speed: np.ndarray,
-    p: Mapping[str, Any],
-    max_decel: float = 9.0,
-) -> np.ndarray:
-    """IDM acceleration exactly as the reference protocol computes it."""
-    v0, T, smin, a, b = p["v0"], p["T"], p["s0"], p["a"], p["b"]
-    dv = speed - leader_speed
-    sstar = smin + np.maximum(0.0, speed * T + speed * dv / (2 * np.sqrt(a * b)))
-    acc = a * (1 - (speed / v0) ** 4 - (sstar / np.maximum(gap, 0.1)) ** 2)
-    return np.clip(acc, -max_decel, a)
 
 
 class _ActsOnOneState:

@@ -16,12 +16,30 @@ them with torch; a deployed controller evaluates them with numpy alone).
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+# Re-exported: the standardization was defined here before it got its own module.
+from .standardize import IDM_INTENT_KEYS, TRANSFORMS, Standardizer, state_transform
+
+__all__ = [
+    "BOX_MODES",
+    "IDM_INTENT_KEYS",
+    "TRANSFORMS",
+    "BasisSpec",
+    "BasisTables",
+    "Standardizer",
+    "argmin_u",
+    "control_monomials",
+    "features",
+    "grad_u",
+    "q_coefficients",
+    "state_monomials",
+    "state_transform",
+]
 
 BOX_MODES = ("clip", "projected")
 
@@ -312,90 +330,84 @@ def argmin_u(
     if box not in BOX_MODES:
         raise ValueError(f"box must be one of {BOX_MODES}")
     g, H = q_coefficients(tables, W, z, m)
-    nu = g.shape[-1]
-    torch_mode = _is_torch(g)
-    v: Any
-    a: Any
-    if torch_mode:
-        import torch
-
-        lo_t = torch.as_tensor(np.asarray(lo, dtype=float), dtype=g.dtype)
-        hi_t = torch.as_tensor(np.asarray(hi, dtype=float), dtype=g.dtype)
-    if nu == 1:
-        # A concave or flat parabola (possible while W is far from converged) has its minimum
-        # on the box boundary: take whichever bound has the lower Q.
-        a0, g0 = H[..., 0, 0], g[..., 0]
-        if torch_mode:
-            a = torch.clamp(a0, min=curvature_floor)
-            v = torch.minimum(torch.maximum(-g0 / a, lo_t[0]), hi_t[0])
-            q_lo = g0 * lo_t[0] + 0.5 * a0 * lo_t[0] ** 2
-            q_hi = g0 * hi_t[0] + 0.5 * a0 * hi_t[0] ** 2
-            edge = torch.where(q_lo <= q_hi, lo_t[0].expand_as(v), hi_t[0].expand_as(v))
-            return torch.where(a0 >= -curvature_floor, v, edge)[..., None]
-        lo0, hi0 = float(np.asarray(lo)[0]), float(np.asarray(hi)[0])
-        a = np.maximum(a0, curvature_floor)
-        v = np.clip(-g0 / a, lo0, hi0)
-        q_lo = g0 * lo0 + 0.5 * a0 * lo0**2
-        q_hi = g0 * hi0 + 0.5 * a0 * hi0**2
-        return np.where(a0 >= -curvature_floor, v, np.where(q_lo <= q_hi, lo0, hi0))[..., None]
-    xp: Any
-    Hs: Any
-    vc: Any
     lo_a: Any
     hi_a: Any
-    evals: Any
-    shift: Any
-    if torch_mode:
-        xp = torch
+    if _is_torch(g):
+        import torch
+
+        lo_a = torch.as_tensor(np.asarray(lo, dtype=float), dtype=g.dtype)
+        hi_a = torch.as_tensor(np.asarray(hi, dtype=float), dtype=g.dtype)
+    else:
+        lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
+    if g.shape[-1] == 1:
+        return _argmin_one_control(g, H, lo_a, hi_a, curvature_floor)
+    Hs, v = _convexified_solve(g, H, curvature_floor)
+    if box == "clip":
+        if _is_torch(g):
+            return torch.minimum(torch.maximum(v, lo_a), hi_a)
+        return np.clip(v, lo_a, hi_a)
+    return _argmin_active_sets(g, Hs, lo_a, hi_a)
+
+
+def _argmin_one_control(g: Any, H: Any, lo: Any, hi: Any, curvature_floor: float) -> Any:
+    """One control: the parabola's vertex clipped to the box. A concave or flat parabola
+    (possible while W is far from converged) has its minimum on the box boundary: take
+    whichever bound has the lower Q."""
+    a0, g0 = H[..., 0, 0], g[..., 0]
+    if _is_torch(g):
+        import torch
+
+        lo_t, hi_t = lo[0], hi[0]
+        a = torch.clamp(a0, min=curvature_floor)
+        v = torch.minimum(torch.maximum(-g0 / a, lo_t), hi_t)
+        q_lo = g0 * lo_t + 0.5 * a0 * lo_t**2
+        q_hi = g0 * hi_t + 0.5 * a0 * hi_t**2
+        edge = torch.where(q_lo <= q_hi, lo_t.expand_as(v), hi_t.expand_as(v))
+        return torch.where(a0 >= -curvature_floor, v, edge)[..., None]
+    lo0, hi0 = float(lo[0]), float(hi[0])
+    a = np.maximum(a0, curvature_floor)
+    v = np.clip(-g0 / a, lo0, hi0)
+    q_lo = g0 * lo0 + 0.5 * a0 * lo0**2
+    q_hi = g0 * hi0 + 0.5 * a0 * hi0**2
+    return np.where(a0 >= -curvature_floor, v, np.where(q_lo <= q_hi, lo0, hi0))[..., None]
+
+
+def _convexified_solve(g: Any, H: Any, curvature_floor: float) -> tuple[Any, Any]:
+    """The symmetrised H with its eigenvalues floored at ``curvature_floor``, and the
+    unconstrained minimiser of the quadratic with it."""
+    nu = g.shape[-1]
+    if _is_torch(g):
+        import torch
+
         Hs = 0.5 * (H + H.transpose(-1, -2))
         evals = torch.linalg.eigvalsh(Hs)
         shift = torch.clamp(curvature_floor - evals[..., :1], min=0.0)
         Hs = Hs + shift[..., None] * torch.eye(nu, dtype=g.dtype)
-        v = torch.linalg.solve(Hs, -g[..., None])[..., 0]
-        vc = torch.minimum(torch.maximum(v, lo_t), hi_t)
-        lo_a, hi_a = lo_t, hi_t
-    else:
-        xp = np
-        Hs = 0.5 * (H + np.swapaxes(H, -1, -2))
-        evals = np.linalg.eigvalsh(Hs)
-        shift = np.maximum(curvature_floor - evals[..., :1], 0.0)
-        Hs = Hs + shift[..., None] * np.eye(nu)
-        v = np.linalg.solve(Hs, -g[..., None])[..., 0]
-        lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
-        vc = np.clip(v, lo_a, hi_a)
-    if box == "clip":
-        return vc
-    # Exact box-constrained minimiser of the convex quadratic: enumerate the 3^n_u active sets
-    # (each control free, at its lower or at its upper bound), solve the reduced system, keep
-    # the feasible candidate of lowest Q. Cheap for the few controls a vehicle has.
-    best_q, best_v = None, None
-    bfull: Any
-    Hm: Any
-    rhs: Any
-    cand: Any
-    q: Any
-    for combo in itertools.product((0, 1, 2), repeat=nu):
+        return Hs, torch.linalg.solve(Hs, -g[..., None])[..., 0]
+    Hn = 0.5 * (H + np.swapaxes(H, -1, -2))
+    floor = np.maximum(curvature_floor - np.linalg.eigvalsh(Hn)[..., :1], 0.0)
+    Hn = Hn + floor[..., None] * np.eye(nu)
+    return Hn, np.linalg.solve(Hn, -g[..., None])[..., 0]
+
+
+def _argmin_active_sets(g: Any, Hs: Any, lo_a: Any, hi_a: Any) -> Any:
+    """Exact box-constrained minimiser of the convex quadratic: enumerate the 3^n_u active sets
+    (each control free, at its lower or at its upper bound), solve the reduced system, keep
+    the feasible candidate of lowest Q. Cheap for the few controls a vehicle has."""
+    torch_mode = _is_torch(g)
+    xp: Any = np
+    if torch_mode:
+        import torch
+
+        xp = torch
+    best_q: Any = None
+    best_v: Any = None
+    for combo in itertools.product((0, 1, 2), repeat=g.shape[-1]):
         free = np.array([c == 0 for c in combo])
         bvals = [0.0 if c == 0 else (lo_a[i] if c == 1 else hi_a[i]) for i, c in enumerate(combo)]
-        if torch_mode:
-            bfull = torch.stack([torch.as_tensor(b, dtype=g.dtype) for b in bvals])
-            fr = torch.as_tensor(free)
-            mask2 = fr[:, None] & fr[None, :]
-            Hm = torch.where(mask2, Hs, 0.0) + torch.diag((~fr).to(g.dtype))
-            rhs = torch.where(fr, -(g + Hs @ bfull), bfull)
-            cand = torch.linalg.solve(Hm, rhs[..., None])[..., 0]
-            ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
-            q = (g * cand).sum(-1) + 0.5 * torch.einsum("ni,nij,nj->n", cand, Hs, cand)
-            q = torch.where(ok, q, torch.full_like(q, float("inf")))
-        else:
-            bfull = np.array(bvals)
-            mask2 = free[:, None] & free[None, :]
-            Hm = np.where(mask2, Hs, 0.0) + np.diag((~free).astype(float))
-            rhs = np.where(free, -(g + Hs @ bfull), bfull)
-            cand = np.linalg.solve(Hm, rhs[..., None])[..., 0]
-            ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
-            q = (g * cand).sum(-1) + 0.5 * np.einsum("ni,nij,nj->n", cand, Hs, cand)
-            q = np.where(ok, q, np.inf)
+        cand, q = (_active_set_torch if torch_mode else _active_set_numpy)(
+            g, Hs, lo_a, hi_a, free, bvals
+        )
         if best_q is None:
             best_q, best_v = q, cand
         else:
@@ -405,136 +417,33 @@ def argmin_u(
     return xp.minimum(xp.maximum(best_v, lo_a), hi_a)
 
 
-TRANSFORMS = ("identity", "car_inv_gap", "car_idm_intent")
-IDM_INTENT_KEYS = ("v0", "T", "s0", "a", "b", "max_decel")
+def _active_set_torch(
+    g: Any, Hs: Any, lo_a: Any, hi_a: Any, free: np.ndarray, bvals: list[Any]
+) -> tuple[Any, Any]:
+    """Candidate and its Q for one active set (inf where it leaves the box), torch."""
+    import torch
+
+    bfull = torch.stack([torch.as_tensor(b, dtype=g.dtype) for b in bvals])
+    fr = torch.as_tensor(free)
+    mask2 = fr[:, None] & fr[None, :]
+    Hm = torch.where(mask2, Hs, 0.0) + torch.diag((~fr).to(g.dtype))
+    rhs = torch.where(fr, -(g + Hs @ bfull), bfull)
+    cand = torch.linalg.solve(Hm, rhs[..., None])[..., 0]
+    ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
+    q = (g * cand).sum(-1) + 0.5 * torch.einsum("ni,nij,nj->n", cand, Hs, cand)
+    return cand, torch.where(ok, q, torch.full_like(q, float("inf")))
 
 
-def idm_intent(s: Any, v: Any, vl: Any, p: dict[str, float]) -> Any:
-    """IDM's acceleration (numpy or torch), clipped to [-max_decel, a] as the baseline does."""
-    v0, T, s0, a, b = p["v0"], p["T"], p["s0"], p["a"], p["b"]
-    if _is_torch(s):
-        import torch
-
-        sstar = s0 + torch.clamp(v * T + v * (v - vl) / (2 * math.sqrt(a * b)), min=0.0)
-        acc = a * (1 - (v / v0) ** 4 - (sstar / torch.clamp(s, min=0.1)) ** 2)
-        return torch.clamp(acc, min=-p["max_decel"], max=a)
-    sstar = s0 + np.maximum(0.0, v * T + v * (v - vl) / (2 * math.sqrt(a * b)))
-    acc = a * (1 - (v / v0) ** 4 - (sstar / np.maximum(s, 0.1)) ** 2)
-    return np.clip(acc, -p["max_decel"], a)
-
-
-def state_transform(name: str, x: Any, params: dict[str, float] | None = None) -> Any:
-    """Feature map applied before standardizing.
-
-    "car_inv_gap" maps car states (gap, speed, leader_speed, prev_accel) to
-    (gap, 1/gap, speed, leader_speed - speed, prev_accel): with 1/gap in the basis the
-    argmin policy can brake ever harder as the gap closes (the nonlinearity IDM gets from its
-    (s*/s)^2 term), which a policy linear in the raw gap cannot.
-
-    "car_idm_intent" maps them to (a_IDM(x), speed, leader_speed - speed, prev_accel): with
-    IDM's acceleration for the given parameters as a coordinate, the argmin policy of a quadratic
-    Q can be IDM itself, IDM smoothed by the driver's jerk aversion, or IDM bent by speed and
-    relative-speed terms -- a policy class that contains the calibrated baseline instead of
-    competing with it from a near-affine one. The gap enters only through a_IDM: with gap or
-    1/gap monomials next to it the projected value iteration diverged on real ring-road data
-    (next-state gap monomials leave the patterns' range where IDM is steep).
-    """
-    if name == "identity":
-        return x
-    s, v, vl, ap = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-    torch_in = _is_torch(x)
-    if torch_in:
-        import torch
-    if name == "car_inv_gap":
-        if torch_in:
-            return torch.stack([s, 1.0 / torch.clamp(s, min=1.5), v, vl - v, ap], dim=-1)
-        return np.stack([s, 1.0 / np.maximum(s, 1.5), v, vl - v, ap], axis=-1)
-    if name == "car_idm_intent":
-        if not params or set(IDM_INTENT_KEYS) - set(params):
-            raise ValueError(f"car_idm_intent needs parameters {IDM_INTENT_KEYS}")
-        a = idm_intent(s, v, vl, params)
-        if torch_in:
-            return torch.stack([a, v, vl - v, ap], dim=-1)
-        return np.stack([a, v, vl - v, ap], axis=-1)
-    raise ValueError(f"unknown state transform {name!r}; expected one of {TRANSFORMS}")
-
-
-@dataclass(frozen=True)
-class Standardizer:
-    """x -> (f(x) - x_mean) / x_scale and u -> u / u_scale, stored with the controller.
-
-    Standardizing keeps monomials O(1) so the least-squares normal matrix is well conditioned
-    (raw gaps of 30 m cubed next to accelerations of 0.1 would not be). ``transform`` names an
-    optional feature map f applied first (see :func:`state_transform`).
-    """
-
-    x_mean: np.ndarray
-    x_scale: np.ndarray
-    u_scale: np.ndarray
-    transform: str = "identity"
-    transform_params: dict[str, float] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "x_mean": [float(a) for a in self.x_mean],
-            "x_scale": [float(a) for a in self.x_scale],
-            "u_scale": [float(a) for a in self.u_scale],
-            "transform": self.transform,
-        }
-        if self.transform_params:
-            out["transform_params"] = {k: float(v) for k, v in self.transform_params.items()}
-        return out
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Standardizer:
-        tr = str(d.get("transform", "identity"))
-        if tr not in TRANSFORMS:
-            raise ValueError(f"unknown state transform {tr!r}")
-        return cls(
-            np.asarray(d["x_mean"], float),
-            np.asarray(d["x_scale"], float),
-            np.asarray(d["u_scale"], float),
-            tr,
-            {str(k): float(v) for k, v in d.get("transform_params", {}).items()},
-        )
-
-    @classmethod
-    def identity(cls, n_x: int, n_u: int) -> Standardizer:
-        return cls(np.zeros(n_x), np.ones(n_x), np.ones(n_u))
-
-    @classmethod
-    def fit(
-        cls,
-        x: np.ndarray,
-        u_scale: np.ndarray,
-        transform: str = "identity",
-        transform_params: dict[str, float] | None = None,
-    ) -> Standardizer:
-        params = dict(transform_params or {})
-        f = np.asarray(state_transform(transform, x, params))
-        scale = f.std(0) + 0.05 * np.abs(f).mean(0) + 1e-3
-        return cls(f.mean(0), scale, u_scale, transform, params)
-
-    def z(self, x: Any) -> Any:
-        f = state_transform(self.transform, x, self.transform_params)
-        if _is_torch(f):
-            import torch
-
-            return (f - torch.as_tensor(self.x_mean, dtype=f.dtype)) / torch.as_tensor(
-                self.x_scale, dtype=f.dtype
-            )
-        return (f - self.x_mean) / self.x_scale
-
-    def v(self, u: Any) -> Any:
-        if _is_torch(u):
-            import torch
-
-            return u / torch.as_tensor(self.u_scale, dtype=u.dtype)
-        return u / self.u_scale
-
-    def u(self, v: Any) -> Any:
-        if _is_torch(v):
-            import torch
-
-            return v * torch.as_tensor(self.u_scale, dtype=v.dtype)
-        return v * self.u_scale
+def _active_set_numpy(
+    g: Any, Hs: Any, lo_a: Any, hi_a: Any, free: np.ndarray, bvals: list[Any]
+) -> tuple[Any, Any]:
+    """Candidate and its Q for one active set (inf where it leaves the box), numpy."""
+    bfull = np.array(bvals)
+    mask2 = free[:, None] & free[None, :]
+    Hm = np.where(mask2, Hs, 0.0) + np.diag((~free).astype(float))
+    rhs = np.where(free, -(g + Hs @ bfull), bfull)
+    cand = np.linalg.solve(Hm, rhs[..., None])[..., 0]
+    ok = ((cand >= lo_a - 1e-9) & (cand <= hi_a + 1e-9)).all(-1)
+    q = (g * cand).sum(-1) + 0.5 * np.einsum("ni,nij,nj->n", cand, Hs, cand)
+    q = np.where(ok, q, np.inf)
+    return cand, q

@@ -6,7 +6,8 @@ the jobs API can answer 422 straight from it. Each field's description is its do
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -23,46 +24,43 @@ class _Base(BaseModel):
     )
 
 
-class GBIRLConfig(_Base):
-    """Gradient-based IRL around ADHDP value iteration (car following)."""
+class _Group(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
-    # inner loop (thesis Eq. 16-18)
+
+class GBIRLInner(_Group):
+    """The inner loop: ADHDP value iteration on a polynomial Q (thesis Eq. 16-18)."""
+
     n_patterns: int = Field(
-        default=2000, ge=50, le=100_000, description="Random (x, u) patterns per value iteration."
+        default=2000,
+        ge=50,
+        le=100_000,
+        description="Random (x, u) patterns around the driver's states; the Q-function is "
+        "fitted on them.",
     )
     inner_iterations: int = Field(
-        default=200, ge=1, le=5000, description="Cap on value iterations per inner solve."
+        default=200,
+        ge=1,
+        le=5000,
+        description="Cap on value iterations per inner solve (a warm-started solve stops at 60).",
     )
     inner_tol: float = Field(
         default=1e-5, gt=0, description="Stop when ||W_{j+1}-W_j|| < inner_tol * ||W|| (relative)."
-    )
-    warm_iterations: int = Field(
-        default=60, ge=1, le=5000, description="Cap on value iterations after a warm start."
     )
     gamma: float | None = Field(
         default=None,
         gt=0,
         lt=1,
-        description=(
-            "Discount per planning step (default: 0.8 with intent='idm', whose projected value "
-            "iteration diverged at 0.95 on real episodes; else 0.95)."
-        ),
+        description="Discount per step of the inner dynamics (None: 0.8 with an IDM intent, "
+        "else 0.95; docs/irl.md says why).",
     )
     ridge: float = Field(
         default=1e-7, ge=0, description="Ridge on the least-squares weight update."
     )
-    plan_dt: float | None = Field(
-        default=None,
-        gt=0,
-        le=2.0,
-        description="Step of the inner dynamics model [s]; None = data dt.",
-    )
     dynamics: Literal["kinematics", "learned"] = Field(
-        default="kinematics", description="Next-state model: exact kinematics or a learned MLP."
-    )
-    state_features: Literal["raw", "inv_gap"] = Field(
-        default="inv_gap",
-        description="Basis coordinates: raw (gap, v, vl, a_prev) or with 1/gap and vl - v added.",
+        default="kinematics",
+        description="Next-state model: exact kinematics, or an MLP fitted on the recorded "
+        "transitions.",
     )
     state_degree: int = Field(
         default=2, ge=1, le=4, description="Max degree of state-only monomials."
@@ -71,23 +69,16 @@ class GBIRLConfig(_Base):
         default=1,
         ge=0,
         le=3,
-        description="Max degree of state monomials multiplying u (policy degree).",
+        description="Max degree of state monomials multiplying u (the policy's degree).",
     )
     u_quadratic_degree: int = Field(
         default=0, ge=0, le=2, description="Max degree of state monomials multiplying u^2."
     )
-    pattern_noise: float = Field(
-        default=0.5,
-        ge=0,
-        le=5,
-        description="Std of pattern perturbations around expert states [stds].",
-    )
-    pattern_uniform_fraction: float = Field(
-        default=0.3,
-        ge=0,
-        le=1,
-        description="Share of pattern controls drawn uniformly in the limits.",
-    )
+
+
+class GBIRLReward(_Group):
+    """The form of the learned reward."""
+
     intent: Literal["none", "idm"] = Field(
         default="idm",
         description=(
@@ -96,6 +87,13 @@ class GBIRLConfig(_Base):
             "adds a_IDM(x) as a basis coordinate."
         ),
     )
+    intent_prior_strength: float = Field(
+        default=0.3,
+        ge=0,
+        le=10,
+        description="With intent='idm': the intent's IDM is a MAP estimate under a prior of this "
+        "strength towards the textbook parameters (IDMConfig.prior_strength).",
+    )
     gap_form: Literal["linear", "ratio"] = Field(
         default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )
@@ -103,64 +101,47 @@ class GBIRLConfig(_Base):
         default=True,
         description="Learn a desired free speed v_free and its weight w_v in the reward.",
     )
-    safety_filter: bool = Field(
-        default=True,
-        description="Collision filter after the policy (trained with it, stored with it).",
-    )
-    safety_urgent_decel: float = Field(
-        default=2.0,
-        gt=0,
-        le=9,
-        description="Braking need [m/s^2] above which the filter takes over.",
-    )
-    # outer loop (thesis Eq. 19-32)
-    optimizer: Literal["adam", "sgd", "momentum", "nesterov", "adagrad", "rmsprop"] = Field(
-        default="adam", description="Outer optimiser on the raw reward parameters."
-    )
+
+
+class GBIRLOuter(_Group):
+    """The outer loop: Adam on the reward parameters through the inner fixed point."""
+
     lr: float = Field(
-        default=0.05, gt=0, le=10, description="Outer learning rate (raw parameter units)."
+        default=0.05, gt=0, le=10, description="Adam's learning rate (raw parameter units)."
     )
     outer_steps: int = Field(
-        default=10, ge=0, le=10_000, description="Outer steps per refined restart."
+        default=10, ge=0, le=10_000, description="Adam steps per refined restart."
     )
-    restarts: int = Field(default=8, ge=1, le=1000, description="Random initial thetas screened.")
+    restarts: int = Field(
+        default=8, ge=1, le=1000, description="Initial reward parameters screened."
+    )
     refine: int = Field(
-        default=2, ge=1, le=100, description="Best restarts refined by gradient steps."
+        default=2, ge=1, le=100, description="Best screened restarts refined by Adam."
     )
-    loss: Literal["closed_loop", "policy", "both"] = Field(
-        default="both",
-        description="Outer loss: closed-loop spacing, open-loop policy error, or sum.",
-    )
-    policy_loss: Literal["mse", "mae"] = Field(default="mse", description="Policy-error norm.")
     policy_weight: float = Field(
-        default=0.05, ge=0, description="Weight of the normalised policy error in loss='both'."
+        default=0.05,
+        ge=0,
+        description="Weight of the normalised open-loop policy error next to the closed-loop "
+        "spacing loss.",
     )
     window_s: float = Field(
         default=25.0,
         gt=0,
-        description="Multiple-shooting window length [s] of the closed-loop loss.",
-    )
-    window_stride_s: float = Field(
-        default=12.5, gt=0, description="Stride between window starts [s]."
+        description="Length [s] of the closed-loop loss's multiple-shooting windows (which "
+        "start every half window).",
     )
     max_windows: int = Field(default=40, ge=1, description="Cap on windows per outer step.")
-    comfort_limits: Literal["data", "vehicle"] = Field(
-        default="vehicle",
-        description="Policy box: the driver's observed acceleration range or the car's.",
-    )
-    comfort_quantile: float = Field(
-        default=0.995,
-        gt=0.5,
-        le=1,
-        description="Quantile of the driver's accelerations used as box.",
-    )
-    comfort_margin: float = Field(default=1.1, ge=1, le=5, description="Factor widening that box.")
     prior_weight: float = Field(
         default=0.01,
         ge=0,
         description="Weight of a weak prior pulling s0 to 2 m and T to 1.4 s (in the loss and the "
         "selection); decides the references when the data span too few speeds to identify them.",
     )
+
+
+class GBIRLSelection(_Group):
+    """How the fitted candidates are chosen on the calibration data alone."""
+
     selection_restarts: int = Field(
         default=0,
         ge=0,
@@ -170,6 +151,13 @@ class GBIRLConfig(_Base):
             "IDM baseline's objective uses (1/(n+1), 2/(n+1), ... with at least 60 s left)."
         ),
     )
+    tail_fraction: float = Field(
+        default=0.3,
+        ge=0,
+        lt=1,
+        description="Candidates are scored on the full calibration run plus a restart at this "
+        "fraction from the end (the protocol's restart, rehearsed on calibration data); 0 = off.",
+    )
     shrinkage: Literal["none", "holdout"] = Field(
         default="holdout",
         description=(
@@ -177,7 +165,7 @@ class GBIRLConfig(_Base):
             "on the first part of each calibration episode, scores blends u = w*u_GBIRL + "
             "(1-w)*u_intent (w in shrinkage_weights) on the rest, restarted from the observed "
             "state, and keeps the best w (see selection_margin) for the controller fitted on all "
-            "of it (a time-series cross-validation; costs a second fit). 'none': w = 1."
+            "of it (costs a second fit). 'none': w = 1."
         ),
     )
     shrinkage_weights: tuple[float, ...] = Field(
@@ -200,18 +188,6 @@ class GBIRLConfig(_Base):
             "held-out part (each in [0, 2]; see selection_margin)."
         ),
     )
-    intent_prior_strength: float = Field(
-        default=0.3,
-        ge=0,
-        le=10,
-        description=(
-            "With intent='idm': the intent's IDM is a MAP estimate under a prior towards the "
-            "textbook parameters, of this strength (IDMConfig.prior_strength). Calibrated per "
-            "episode without one, IDM validates worse than the textbook IDM on a third of the "
-            "real episodes. The default was chosen on calibration data only (persona bench "
-            "intent-prior)."
-        ),
-    )
     selection_margin: float = Field(
         default=0.1,
         ge=0,
@@ -219,28 +195,109 @@ class GBIRLConfig(_Base):
         description=(
             "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
             "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
-            "lower (relative): held-out parts are short, and a small gain there is mostly noise. "
-            "The default (10 %) was chosen on calibration data only (persona bench margin, "
-            "run with the intent's prior in place)."
+            "lower (relative)."
         ),
-    )
-    tail_fraction: float = Field(
-        default=0.3,
-        ge=0,
-        lt=1,
-        description="Candidates are selected on the full calibration run plus a restart at this "
-        "fraction from the end (the protocol's restart, rehearsed on calibration data); 0 = off.",
     )
 
     @model_validator(mode="after")
-    def _check(self) -> GBIRLConfig:
-        if self.refine > self.restarts:
-            raise ValueError("refine must be <= restarts")
+    def _check(self) -> GBIRLSelection:
         if any(not 0.0 <= w <= 1.0 for w in self.shrinkage_weights):
             raise ValueError("shrinkage_weights must lie in [0, 1]")
         if any(not 0.0 <= d <= 2.0 for d in self.reaction_delays_s):
             raise ValueError("reaction_delays_s must lie in [0, 2] s")
         return self
+
+
+_GROUPS: dict[str, type[_Group]] = {
+    "inner": GBIRLInner,
+    "reward": GBIRLReward,
+    "outer": GBIRLOuter,
+    "selection": GBIRLSelection,
+}
+# Options that only ever ran at these values; requests stored before they were removed still
+# carry them (a job stores its resolved config), so they are accepted at exactly that value.
+REMOVED_GBIRL_OPTIONS: dict[str, Any] = {
+    "warm_iterations": 60,
+    "plan_dt": None,
+    "state_features": "inv_gap",
+    "pattern_noise": 0.5,
+    "pattern_uniform_fraction": 0.3,
+    "optimizer": "adam",
+    "loss": "both",
+    "policy_loss": "mse",
+    "window_stride_s": 12.5,
+    "comfort_limits": "vehicle",
+    "comfort_quantile": 0.995,
+    "comfort_margin": 1.1,
+}
+
+
+class GBIRLConfig(_Base):
+    """Gradient-based IRL around ADHDP value iteration (car following).
+
+    Options are grouped by concern; a flat mapping (``{"restarts": 4}``, the form of requests
+    stored before the grouping) is accepted and sorted into the groups.
+    """
+
+    inner: GBIRLInner = Field(default_factory=GBIRLInner)
+    reward: GBIRLReward = Field(default_factory=GBIRLReward)
+    outer: GBIRLOuter = Field(default_factory=GBIRLOuter)
+    selection: GBIRLSelection = Field(default_factory=GBIRLSelection)
+    safety_filter: bool = Field(
+        default=True,
+        description="Collision filter after the policy (trained with it, stored with it).",
+    )
+    safety_urgent_decel: float = Field(
+        default=2.0,
+        gt=0,
+        le=9,
+        description="Braking need [m/s^2] above which the filter takes over.",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _group_flat_keys(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping):
+            return data
+        out: dict[str, Any] = {}
+        groups: dict[str, dict[str, Any]] = {}
+        for key, value in data.items():
+            if key in _GROUPS:
+                given = value.model_dump() if isinstance(value, BaseModel) else value
+                if not isinstance(given, Mapping):
+                    out[key] = value  # let the field's own validation say what is wrong
+                    continue
+                groups.setdefault(key, {}).update(given)
+            elif key in REMOVED_GBIRL_OPTIONS:
+                _check_removed(key, value)
+            else:
+                group = _GROUP_OF.get(key)
+                if group is None:
+                    out[key] = value  # a top-level field, or unknown (rejected by extra="forbid")
+                else:
+                    groups.setdefault(group, {})[key] = value
+        out.update(groups)
+        return out
+
+    @model_validator(mode="after")
+    def _check(self) -> GBIRLConfig:
+        if self.outer.refine > self.outer.restarts:
+            raise ValueError("refine must be <= restarts")
+        return self
+
+
+_GROUP_OF = {name: group for group, model in _GROUPS.items() for name in model.model_fields}
+
+
+def _check_removed(key: str, value: Any) -> None:
+    kept = REMOVED_GBIRL_OPTIONS[key]
+    same = (
+        value == kept
+        if not isinstance(kept, float) or isinstance(value, bool)
+        else isinstance(value, int | float) and abs(float(value) - kept) <= 1e-12 * abs(kept)
+    )
+    if not same:
+        raise ValueError(f"{key} was removed; only {kept!r}, the value it always had, is accepted")
 
 
 class IDMConfig(_Base):

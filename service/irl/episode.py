@@ -9,7 +9,7 @@ protocol's script (tools/idm_reference.py) holds the leader's speed over each st
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -137,6 +137,15 @@ class Episode:
     def prev_accel(self) -> np.ndarray:
         a = self.kinematic_accel()
         return np.concatenate([[a[0]], a[:-1]])
+
+
+def expert_arrays(episodes: Sequence[Episode]) -> tuple[np.ndarray, np.ndarray]:
+    """States (gap, speed, leader_speed, prev_accel) and kinematic accelerations, stacked."""
+    xs, us = [], []
+    for ep in episodes:
+        xs.append(np.stack([ep.gap, ep.speed, ep.leader_speed, ep.prev_accel()], axis=1))
+        us.append(ep.kinematic_accel()[:, None])
+    return np.concatenate(xs), np.concatenate(us)
 
 
 def safety_cap(

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .basis import idm_intent
+from .idm import idm_intent
 
 DTYPE = torch.float64
 INTENT_UNITS = {"v0": "m/s", "T": "s", "s0": "m", "a": "m/s^2", "b": "m/s^2", "max_decel": "m/s^2"}

@@ -2,26 +2,7 @@
 
 from __future__ import annotations
 
-from service.bench import intent_prior
-from service.bench.margin import summarise
 from service.bench.record import markdown
-
-
-def _margin_result() -> dict:
-    rows = [
-        {"episode": "e", "choices": {"intent": {"spacing_rmspe": 0.2}, "0": {"spacing_rmspe": 0.1}}}
-    ]
-    return {"margins": [0.0], **summarise({"ring.csv": rows}, margins=(0.0,))}
-
-
-def _intent_prior_result() -> dict:
-    rows = [
-        {"episode": "e", "strengths": {"0": {"spacing_rmspe": 0.2}, "0.1": {"spacing_rmspe": 0.1}}}
-    ]
-    return {
-        "strengths": [0.0, 0.1],
-        **intent_prior.summarise({"ring.csv": rows}, strengths=(0.0, 0.1)),
-    }
 
 
 def test_markdown_renders_each_benchmark() -> None:
@@ -97,8 +78,6 @@ def test_markdown_renders_each_benchmark() -> None:
                 },
             },
             "personas": {"command": "c", "seconds": 1.0, "error": "Traceback: boom"},
-            "margin": {"command": "c", "seconds": 1.0, "result": _margin_result()},
-            "intent-prior": {"command": "c", "seconds": 1.0, "result": _intent_prior_result()},
         },
     }
     text = markdown(results)
@@ -109,12 +88,8 @@ def test_markdown_renders_each_benchmark() -> None:
         "## api",
         "## jobs:local",
         "## personas",
-        "## margin",
-        "## intent-prior",
     ):
         assert heading in text
     assert "| gbirl | 0.2 |" in text and "boom" in text and "114" in text
     assert "calibrated IDM 0.222" in text and "at least as good: yes" in text
     assert "Cross-episode protocol (3 folds" in text and "| idm_calibrated | 0.25 |" in text
-    assert "Recommended margin: **0**" in text and "| 0 | 0.1 | 0.5 | 1 / 0 | 0.5 |" in text
-    assert "Recommended strength: **0.1**" in text and "| 0.1 | 0.1 | 0.5 | 1 / 0 | 0.5 |" in text

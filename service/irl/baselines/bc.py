@@ -15,12 +15,17 @@ import torch
 
 from ..artifact import Controller
 from ..config import BCConfig
-from ..episode import Episode
+from ..episode import Episode, expert_arrays
+from ..types import FitResult, ProgressEvent, ProgressFn
 
 
-def fit_bc(episodes: Sequence[Episode], cfg: BCConfig | None = None, progress=None):  # type: ignore[no-untyped-def]
-    from ..gbirl import FitResult, ProgressEvent, expert_arrays
-
+def fit_bc(
+    episodes: Sequence[Episode],
+    cfg: BCConfig | None = None,
+    *,
+    progress: ProgressFn | None = None,
+) -> FitResult:
+    """A tanh MLP regressing the expert's kinematic acceleration on the state (full batch)."""
     cfg = cfg or BCConfig()
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from service.irl import ALGORITHMS, closed_loop, fit, spacing_rmspe
-from service.irl.baselines.idm import IDM_DEFAULT, idm_spacing_errors
+from service.irl.idm import IDM_DEFAULT, idm_spacing_errors
 
 
 @pytest.mark.parametrize(

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from service.irl.artifact import idm_accel
 from service.irl.episode import leader_step_speeds, simulate
+from service.irl.idm import idm_accel
 
 IDM = {"v0": 25.0, "T": 1.3, "s0": 2.0, "a": 1.2, "b": 1.8}
 
@@ -28,15 +28,14 @@ def test_both_vehicles_move_ballistically() -> None:
 
 
 def test_held_leader_is_the_reference_scripts_loop() -> None:
-    """tools/idm_reference.py's idm_sim, written out: the leader held at vl[k] over a step."""
+    """tools/idm_reference.py's idm_sim, written out: the leader held at vl[k] over a step
+    (the model itself is the library's one IDM)."""
     vl, dt = _leader(), 0.1
     v, s, ref = 10.0, 20.0, []
     p = IDM
     for k in range(len(vl)):
         ref.append(s)
-        sstar = p["s0"] + max(0.0, v * p["T"] + v * (v - vl[k]) / (2 * np.sqrt(p["a"] * p["b"])))
-        acc = p["a"] * (1 - (v / p["v0"]) ** 4 - (sstar / max(s, 0.1)) ** 2)
-        acc = min(max(acc, -9.0), p["a"])
+        acc = float(idm_accel(s, v, vl[k], p, 9.0))
         vn = max(0.0, v + acc * dt)
         s = s + (vl[k] - 0.5 * (v + vn)) * dt
         v = vn

@@ -5,11 +5,10 @@ import pytest
 import torch
 
 from service.irl import Controller, closed_loop, fit, spacing_rmspe
-from service.irl.artifact import idm_accel
-from service.irl.baselines.idm import idm_spacing_errors
-from service.irl.basis import Standardizer, idm_intent, state_transform
+from service.irl.basis import Standardizer, state_transform
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import prefer_simplest
+from service.irl.idm import idm_accel, idm_intent, idm_spacing_errors
 
 INTENT = {"v0": 14.0, "T": 1.2, "s0": 2.5, "a": 1.2, "b": 1.8, "max_decel": 9.0}
 
@@ -145,7 +144,7 @@ def test_holdout_shrinkage_keeps_the_best_held_out_weight(episode, unshrunk):
     table = res.history["shrinkage"]
     assert [row["policy_weight"] for row in table] == [0.0, 0.25, 0.5, 0.75, 1.0]
     scores = [row["holdout_spacing_rmspe"] for row in table]
-    best = table[prefer_simplest(scores, GBIRLConfig().selection_margin)]
+    best = table[prefer_simplest(scores, GBIRLConfig().selection.selection_margin)]
     assert res.metrics["policy_weight"] == best["policy_weight"]
     assert res.controller.meta["blend"]["policy_weight"] == best["policy_weight"]
     # the fit on all of the calibration data is the unshrunk one (same seed, same data)

@@ -7,8 +7,9 @@ import pytest
 
 from service.bench.personas import PERSONAS, idm_record, stop_and_go
 from service.irl import Controller, Episode, closed_loop, fit, simulate
-from service.irl.artifact import DelayedController, idm_accel
+from service.irl.artifact import DelayedController
 from service.irl.episode import ObservationDelay
+from service.irl.idm import idm_accel
 
 from .test_intent import SMALL
 

@@ -1,64 +1,15 @@
-"""The prior on GBIRL's IDM intent, and the benchmark that chooses its strength on
-calibration data only."""
+"""The experiment that chose the strength of GBIRL's intent prior on calibration data only."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from service.bench.intent_prior import STRENGTHS, episode_scores, run, summarise
-from service.bench.margin import MARGINS
-from service.irl import fit
-from service.irl.baselines.idm import IDM_DEFAULT, NAMES, prior_penalty
+from experiments.intent_prior import STRENGTHS, episode_scores, run, summarise
+from experiments.margin import MARGINS
 from service.irl.config import GBIRLConfig
+from tests.unit.irl.conftest import make_episode
 
-from .conftest import make_episode
 from .test_margin import _with_other_validation_part
-
-QUICK_IDM = {"iterations": 8, "population": 64, "elite": 10}
-DEFAULT = np.array([IDM_DEFAULT[k] for k in NAMES])
-
-
-def _params(res) -> np.ndarray:
-    return np.array([res.controller.parameters[k]["value"] for k in NAMES])
-
-
-def test_the_penalty_is_zero_at_the_textbook_parameters_and_grows_away():
-    p = np.stack([DEFAULT, DEFAULT * [1, 2, 1, 1, 1], DEFAULT * [1, 2, 1, 2, 1]])
-    pen = prior_penalty(p)
-    assert pen[0] == 0.0 and 0 < pen[1] < pen[2]
-
-
-def test_a_strong_prior_pulls_the_calibration_to_the_textbook_parameters():
-    ep = make_episode("aggressive", 60.0)  # T = 0.8 s, far from the textbook 1.5 s
-    free = fit("idm", [ep], QUICK_IDM)
-    pulled = fit("idm", [ep], {**QUICK_IDM, "prior_strength": 10.0})
-    assert free.controller.parameters["T"]["value"] == pytest.approx(0.8, abs=0.3)
-    assert prior_penalty(_params(pulled)[None])[0] < prior_penalty(_params(free)[None])[0]
-    t_free, t_pulled = (r.controller.parameters["T"]["value"] for r in (free, pulled))
-    assert abs(t_pulled - 1.5) < abs(t_free - 1.5) - 0.2
-    # no prior: the classic calibration, draw for draw
-    again = fit("idm", [ep], {**QUICK_IDM, "prior_strength": 0.0})
-    np.testing.assert_array_equal(_params(again), _params(free))
-
-
-def test_gbirl_calibrates_its_intent_with_the_prior(episode):
-    cal, _ = episode.split()
-    small = {
-        "n_patterns": 300,
-        "restarts": 1,
-        "refine": 1,
-        "outer_steps": 1,
-        "shrinkage": "none",
-    }
-    none = fit("gbirl", [cal], {**small, "intent_prior_strength": 0.0})
-    strong = fit("gbirl", [cal], {**small, "intent_prior_strength": 10.0})
-    idm = fit("idm", [cal], {})
-
-    def intent(res) -> np.ndarray:
-        return np.array([res.controller.meta["reward"]["intent"][k] for k in NAMES])
-
-    np.testing.assert_allclose(intent(none), _params(idm))  # the baseline's own search
-    assert prior_penalty(intent(strong)[None])[0] < prior_penalty(intent(none)[None])[0]
 
 
 def test_the_prior_benchmark_never_looks_at_the_validation_part(episode):
@@ -98,7 +49,7 @@ def test_the_recommended_strength_has_the_lowest_median_ratio_and_ties_go_weaker
 
 
 def test_the_benchmark_runs_over_files_in_worker_processes(tmp_path):
-    """``persona bench intent-prior``'s JSON, end to end on two small files (one worker)."""
+    """``python -m experiments intent-prior``'s JSON, end to end on two small files (one worker)."""
     paths = []
     for name, persona in (("a.csv", "aggressive"), ("b.csv", "cautious")):
         ep = make_episode(persona, seed=2)
@@ -127,5 +78,5 @@ def test_the_benchmark_runs_over_files_in_worker_processes(tmp_path):
 
 def test_the_defaults_are_candidates_their_benchmarks_can_choose():
     cfg = GBIRLConfig()
-    assert cfg.intent_prior_strength in STRENGTHS
-    assert cfg.selection_margin in MARGINS
+    assert cfg.reward.intent_prior_strength in STRENGTHS
+    assert cfg.selection.selection_margin in MARGINS

@@ -1,6 +1,6 @@
 """GBIRL's selection margin, chosen on calibration data only.
 
-    persona bench margin --data A.csv --data B.csv [--limit N] [--workers K] [--json]
+    python -m experiments margin --data A.csv --data B.csv [--limit N] [--workers K] [--json]
 
 GBIRL leaves its simplest candidate (no reaction delay, policy weight 0: the calibrated IDM
 intent) only when a richer one is better on held-out data by ``selection_margin``. Held-out
@@ -26,13 +26,46 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from service.bench.nested import CALIBRATION_FRACTION, Row, compare, run_nested
-from service.irl import Episode
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, run_nested
+from service.irl import Episode, closed_loop, spacing_rmspe
+from service.irl.artifact import Controller
 from service.irl.config import GBIRLConfig
-from service.irl.gbirl import HoldoutSelection, blended, fit_with_delay, spacing_of
+from service.irl.gbirl import HoldoutSelection, blended, fit_once, prefer_simplest
 
 MARGINS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1)
 INTENT = "intent"  # the reference: never leave the simplest candidate
+
+
+class CachedSelection(HoldoutSelection):
+    """GBIRL's holdout selection with its per-delay fits kept, so that several margins are
+    compared at the cost of one fit per distinct delay they choose."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._held: dict[float, Any] = {}
+
+    def weight_scores(self, delay_s: float, progress: Any = None) -> Any:
+        if delay_s not in self._held:
+            self._held[delay_s] = super().weight_scores(delay_s, progress)
+        return self._held[delay_s]
+
+    def choose(self, margin: float) -> tuple[float, float]:
+        """(reaction time [s], policy weight) GBIRL chooses with ``margin``."""
+        delay_s = self.delay_for(margin)
+        scores = self.weight_scores(delay_s)
+        return delay_s, float(self.weights[prefer_simplest(scores, margin)])
+
+
+def fit_with_delay(episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float) -> Controller:
+    """The unblended controller GBIRL fits on all of ``episodes`` for the reaction time
+    ``delay_s``; :func:`blended` with the chosen policy weight, it is what a fit ships."""
+    return fit_once(episodes, cfg, None, None, delay_s=delay_s).controller
+
+
+def spacing_of(controller: Controller, ep: Episode) -> float:
+    """Closed-loop spacing RMSPE of ``controller`` behind ``ep``'s leader, from its start."""
+    sim = closed_loop(controller, ep.leader_speed, v0=ep.speed[0], s0=ep.gap[0], dt=ep.dt)
+    return spacing_rmspe(sim["gap"], ep.gap)
 
 
 def episode_scores(
@@ -40,11 +73,11 @@ def episode_scores(
 ) -> dict[str, Any]:
     """Inner-validation spacing RMSPE of GBIRL's choice with each margin on one episode."""
     t0 = time.perf_counter()
-    cfg = GBIRLConfig(**{"seed": 0, **(config or {})})
+    cfg = GBIRLConfig.model_validate({"seed": 0, **(config or {})})
     cal, _ = ep.split(CALIBRATION_FRACTION)  # the validation part is never touched
-    first, rest = cal.split(1 - cfg.holdout_fraction)
+    first, rest = cal.split(1 - cfg.selection.holdout_fraction)
     row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver, "n_calibration": len(cal)}
-    selection = HoldoutSelection.of([first], cfg)
+    selection = CachedSelection.of([first], cfg)
     if selection is None:
         row["skipped"] = "calibration part too short for a nested split"
         return row

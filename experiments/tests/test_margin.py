@@ -1,14 +1,11 @@
-"""GBIRL's holdout choices for any margin, and the benchmark that chooses the margin on
-calibration data only."""
+"""The experiment that chose GBIRL's selection margin on calibration data only."""
 
 import numpy as np
 import pytest
 
-from service.bench.margin import INTENT, episode_scores, summarise
+from experiments.margin import INTENT, CachedSelection, episode_scores, summarise
 from service.irl import Episode, fit, make_config
-from service.irl.gbirl import HoldoutSelection
-
-from .conftest import make_episode
+from tests.unit.irl.conftest import make_episode
 
 SMALL = {
     "n_patterns": 500,
@@ -19,23 +16,18 @@ SMALL = {
 }
 
 
-def test_the_selection_makes_the_fits_choice(episode):
+def test_the_cached_selection_makes_the_fits_choice(episode):
     cal, _ = episode.split()
     res = fit("gbirl", [cal], SMALL)
     cfg = make_config("gbirl", SMALL)
-    selection = HoldoutSelection.of([cal], cfg)
+    selection = CachedSelection.of([cal], cfg)
     assert selection is not None
-    delay_s, weight = selection.choose(cfg.selection_margin)  # type: ignore[attr-defined]
+    delay_s, weight = selection.choose(cfg.selection.selection_margin)
     assert res.metrics["reaction_delay_s"] == delay_s
     assert res.metrics["policy_weight"] == weight
     assert res.history["reaction_delay"] == selection.delay_table
     # A margin no candidate can clear keeps the intent, without a delay.
     assert selection.choose(0.999) == (0.0, 0.0)
-
-
-def test_too_short_episodes_have_no_selection():
-    short = make_episode(seconds=4.0)
-    assert HoldoutSelection.of([short], make_config("gbirl", {})) is None
 
 
 def _with_other_validation_part(ep: Episode, other: Episode) -> Episode:

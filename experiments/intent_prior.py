@@ -1,6 +1,6 @@
 """The strength of GBIRL's prior on its IDM intent, chosen on calibration data only.
 
-    persona bench intent-prior --data A.csv --data B.csv [--limit N] [--workers K] [--json]
+    python -m experiments intent-prior --data A.csv --data B.csv [--limit N] [--workers K] [--json]
 
 GBIRL's reward measures the driver's acceleration against an intended one, an IDM whose five
 parameters are calibrated per episode. Calibrated without a prior, that IDM validates worse
@@ -9,7 +9,7 @@ calibration part in a narrow speed band leaves the parameters poorly identified 
 search lands where the part fits, not where the driver is. A prior towards the textbook
 parameters (``GBIRLConfig.intent_prior_strength``, a MAP estimate) trades that against fit.
 
-As ``persona bench margin`` does, this benchmark never looks at a validation part: on every
+As the margin experiment does, this benchmark never looks at a validation part: on every
 episode's calibration part (the first 70 %) the intent is calibrated with each strength on
 its first 70 % and driven in closed loop behind the recorded leader on the rest, from the
 observed state. Recommended: the lowest mean over files of (median with the strength) /
@@ -22,12 +22,11 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
-
-from service.bench.nested import CALIBRATION_FRACTION, Row, compare, run_nested
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, run_nested
 from service.irl import Episode
-from service.irl.baselines.idm import NAMES, fit_idm, idm_spacing_errors
+from service.irl.baselines.idm import fit_idm
 from service.irl.config import IDMConfig
+from service.irl.idm import idm_spacing_errors, parameter_rows
 
 STRENGTHS = (0.0, 0.03, 0.1, 0.3, 1.0)
 NONE = "0"  # the reference: the classic calibration
@@ -44,9 +43,7 @@ def episode_scores(ep: Episode, strengths: Sequence[float] = STRENGTHS, seed: in
         cfg = IDMConfig(seed=seed, prior_strength=strength)
         res = fit_idm([first], cfg)
         par = {k: float(v["value"]) for k, v in res.controller.parameters.items()}
-        err = idm_spacing_errors(
-            np.array([[par[k] for k in NAMES]]), [rest], cfg.max_accel, cfg.max_decel
-        )[0]
+        err = idm_spacing_errors(parameter_rows([par]), [rest], cfg.max_accel, cfg.max_decel)[0]
         scores[f"{strength:g}"] = {"spacing_rmspe": float(err), "parameters": par}
     row["strengths"] = scores
     row["seconds"] = time.perf_counter() - t0

@@ -1,0 +1,1 @@
+"""Experiments that chose GBIRL's defaults; not part of the shipped package (see README.md)."""

@@ -1,0 +1,75 @@
+"""``python -m experiments margin|intent-prior --data A.csv [--data B.csv] ...``"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True)
+DataOpt = Annotated[list[Path], typer.Option(help="Car-following CSV (repeat for several).")]
+LimitOpt = Annotated[int | None, typer.Option(help="Episodes per file (random subset).")]
+WorkersOpt = Annotated[int | None, typer.Option(help="Processes (default: one per core).")]
+OutOpt = Annotated[Path | None, typer.Option(help="Also write the JSON here.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON.")]
+
+
+def _run(
+    run: Callable[..., dict[str, Any]],
+    data: list[Path],
+    limit: int | None,
+    seed: int,
+    workers: int | None,
+    as_json: bool,
+    out: Path | None,
+) -> None:
+    result = run(
+        [str(d) for d in data],
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        progress=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    text = json.dumps(result, indent=2, default=float)
+    if out:
+        out.write_text(text + "\n")
+    if as_json or not out:
+        sys.stdout.write(text + "\n")
+
+
+@app.command("margin")
+def margin(
+    data: DataOpt,
+    limit: LimitOpt = None,
+    seed: int = 0,
+    workers: WorkersOpt = None,
+    as_json: JsonOpt = False,
+    out: OutOpt = None,
+) -> None:
+    """GBIRL's selection margin chosen on calibration data only (nested time split)."""
+    from experiments import margin as experiment
+
+    _run(experiment.run, data, limit, seed, workers, as_json, out)
+
+
+@app.command("intent-prior")
+def intent_prior(
+    data: DataOpt,
+    limit: LimitOpt = None,
+    seed: int = 0,
+    workers: WorkersOpt = None,
+    as_json: JsonOpt = False,
+    out: OutOpt = None,
+) -> None:
+    """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
+    from experiments import intent_prior as experiment
+
+    _run(experiment.run, data, limit, seed, workers, as_json, out)
+
+
+if __name__ == "__main__":
+    app()

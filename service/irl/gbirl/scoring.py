@@ -1,0 +1,132 @@
+"""How candidates are scored on calibration data (closed loop behind the recorded leader,
+restarted from observed states), and the blend of a controller with its IDM intent."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..artifact import Controller
+from ..basis import BasisTables, Standardizer, argmin_u
+from ..config import GBIRLConfig
+from ..episode import Episode, PolicyFn, restart_points, safety_cap, simulate
+from ..idm import idm_accel
+
+
+def qpolicy_batch(
+    tables: BasisTables,
+    std: Standardizer,
+    Ws: np.ndarray,
+    max_accel: float,
+    max_decel: float,
+    safety: dict[str, float] | None = None,
+) -> PolicyFn:
+    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane."""
+    v_lo = np.array([-max_decel]) / std.u_scale
+    v_hi = np.array([max_accel]) / std.u_scale
+
+    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+        z = std.z(np.stack([s, v, vl, ap], axis=-1))
+        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+        return u if not safety else safety_cap(s, v, vl, u, **safety)
+
+    return pol
+
+
+def calibration_score(
+    tables: BasisTables,
+    std: Standardizer,
+    Ws: np.ndarray,
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    safety: dict[str, float] | None = None,
+    delay: int = 0,
+) -> np.ndarray:
+    """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
+
+    Each episode is run from its start and restarted from the observed state at
+    1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
+    it prefers candidates that recover from a fresh start over ones that only fit the single
+    long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
+    """
+    Ws = np.atleast_2d(Ws)
+    pol = qpolicy_batch(tables, std, Ws, cfg.max_accel, cfg.max_decel, safety)
+    return policy_score(pol, len(Ws), episodes, cfg, delay=delay)
+
+
+def policy_score(
+    pol: PolicyFn,
+    population: int,
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    *,
+    tail_fraction: float | None = None,
+    selection_restarts: int | None = None,
+    delay: int = 0,
+) -> np.ndarray:
+    """:func:`calibration_score` for any batched policy of ``population`` candidates
+    (``delay``: its reaction time in steps)."""
+    sel = cfg.selection
+    tail = sel.tail_fraction if tail_fraction is None else tail_fraction
+    extra = sel.selection_restarts if selection_restarts is None else selection_restarts
+    tot = np.zeros(population)
+    runs = 0
+    with np.errstate(all="ignore"):
+        for ep in episodes:
+            starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
+            m = int((1 - tail) * len(ep))
+            if tail > 0 and len(ep) - m > 10:
+                starts.add(m)
+            pa = ep.prev_accel()
+            for q in sorted(starts):
+                sim = simulate(
+                    pol,
+                    ep.leader_speed[q:],
+                    v0=np.full(population, ep.speed[q]),
+                    s0=ep.gap[q],
+                    dt=ep.dt,
+                    a0=pa[q],
+                    max_accel=cfg.max_accel,
+                    max_decel=cfg.max_decel,
+                    delay=delay,
+                )["gap"]
+                obs = ep.gap[q:]
+                err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+                tot += np.where(np.isfinite(err), err, 1e3)
+                runs += 1
+    return tot / max(runs, 1)
+
+
+def blended(controller: Controller, policy_weight: float) -> Controller:
+    """The same GBIRL controller with its output blended with its reward's IDM intent."""
+    intent = controller.meta["reward"]["intent"]
+    meta = {
+        **controller.meta,
+        "blend": {
+            "policy_weight": float(policy_weight),
+            "intent": {k: float(intent[k]) for k in ("v0", "T", "s0", "a", "b")},
+        },
+    }
+    return Controller(
+        algorithm=controller.algorithm,
+        kind=controller.kind,
+        parameters=controller.parameters,
+        arrays=controller.arrays,
+        meta=meta,
+        limits=controller.limits,
+    )
+
+
+def blend_policy(controller: Controller, weights: np.ndarray) -> PolicyFn:
+    """Batched policy: candidate i blends the (unblended) ``controller``'s output with its
+    intent at weight ``weights[i]``. The artifact (:func:`blended`) blends before its collision
+    filter, this after it: the two differ only where the filter acts."""
+    intent = controller.meta["reward"]["intent"]
+    max_decel = controller.limits["max_decel"]
+
+    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+        u = controller.act_batch(s, v, vl, ap)
+        return weights * u + (1.0 - weights) * idm_accel(s, v, vl, intent, max_decel)
+
+    return pol

@@ -1,0 +1,147 @@
+"""Holdout selection: how far a GBIRL controller may leave its IDM intent, and the driver's
+reaction time, chosen the way the evaluation will judge them (fit on the first part of each
+calibration episode, drive the rest from its observed state)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Self
+
+import numpy as np
+
+from ..config import GBIRLConfig
+from ..episode import Episode, delay_steps
+from ..idm import idm_spacing_errors, parameter_rows
+from ..types import FitResult, ProgressEvent, ProgressFn, scaled
+from .fit import fit_once
+from .problem import fit_intent
+from .scoring import blend_policy, blended, policy_score
+
+
+def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
+    """Index of the lowest held-out score, or 0 (the simplest candidate) unless the lowest
+    beats it by ``margin`` relative: held-out parts are a fifth of an episode, so small gains
+    there are noisy (docs/irl.md records how the margin was chosen)."""
+    scores = np.asarray(scores, float)
+    best = int(np.argmin(scores))  # the first among ties: the simpler one
+    return best if scores[best] < scores[0] * (1.0 - margin) else 0
+
+
+def delay_table(
+    firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+) -> tuple[list[dict[str, float]], dict[float, dict[str, float]]]:
+    """For each candidate reaction time (no delay first): the IDM intent calibrated with it
+    on the first parts, and its held-out spacing RMSPE on the rests."""
+    dt = float(firsts[0].dt)
+    # whole steps of the data, in seconds rounded so that JSON shows 0.6, not 0.5999999999999659
+    delays = cfg.selection.reaction_delays_s
+    candidates = sorted({round(delay_steps(d, dt) * dt, 6) for d in delays} | {0.0})
+    table, intents = [], {}
+    for d in candidates:
+        intents[d] = fit_intent(firsts, cfg, d)
+        err = idm_spacing_errors(
+            parameter_rows([intents[d]]), rests, cfg.max_accel, cfg.max_decel, delay_s=d
+        )[0]
+        table.append({"reaction_delay_s": d, "holdout_spacing_rmspe": float(err)})
+    return table, intents
+
+
+class HoldoutSelection:
+    """The held-out scores GBIRL's two choices are made from.
+
+    Each calibration episode is split in time (``holdout_fraction`` held out). The reaction
+    time is chosen first, from IDM intents calibrated with each candidate delay on the first
+    parts; the policy weight then from one GBIRL fit on the first parts with that delay.
+    """
+
+    def __init__(
+        self, firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+    ) -> None:
+        self.firsts, self.rests, self.cfg = list(firsts), list(rests), cfg
+        self.dt = float(firsts[0].dt)
+        # the intent (w = 0) first
+        self.weights = np.sort(np.asarray(cfg.selection.shrinkage_weights, float))
+        self.delay_table, self.intents = delay_table(self.firsts, self.rests, cfg)
+
+    @classmethod
+    def of(cls, episodes: Sequence[Episode], cfg: GBIRLConfig) -> Self | None:
+        """The selection on ``episodes`` split in time, or None when they are too short."""
+        pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
+        pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
+        if not pairs:
+            return None
+        return cls([a for a, _ in pairs], [b for _, b in pairs], cfg)
+
+    def delay_for(self, margin: float) -> float:
+        """The reaction time [s]: a delay is kept only if it beats none by ``margin``, so a
+        driver whose data do not clearly show one keeps the classic, memoryless intent."""
+        scores = [r["holdout_spacing_rmspe"] for r in self.delay_table]
+        return self.delay_table[prefer_simplest(scores, margin)]["reaction_delay_s"]
+
+    def weight_scores(self, delay_s: float, progress: ProgressFn | None = None) -> np.ndarray:
+        """Held-out spacing RMSPE of each policy weight, for GBIRL fitted with ``delay_s``."""
+        inner = fit_once(
+            self.firsts, self.cfg, progress, None, delay_s=delay_s, intent=self.intents[delay_s]
+        )
+        return policy_score(
+            blend_policy(inner.controller, self.weights),
+            len(self.weights),
+            self.rests,
+            self.cfg,
+            tail_fraction=0.0,
+            selection_restarts=0,
+            delay=delay_steps(delay_s, self.dt),
+        )
+
+
+def fit_shrunk(
+    episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None
+) -> FitResult:
+    """GBIRL, shrunk towards its IDM intent by as much as held-out data ask for.
+
+    What the IRL adds to the intent lowers the calibration score but, on real drivers, often
+    does not carry over to later data (docs/irl.md). So the reaction time and the policy
+    weight w of u = w*u_GBIRL + (1-w)*u_intent are chosen on held-out data
+    (:class:`HoldoutSelection`), and the controller is fitted on all of ``episodes``.
+    """
+    if progress is not None:  # the selection starts with the IDM searches per delay
+        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
+    selection = HoldoutSelection.of(episodes, cfg)
+    if selection is None:
+        res = fit_once(episodes, cfg, progress, None)
+        res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
+        return res
+    margin = cfg.selection.selection_margin
+    delay_s = selection.delay_for(margin)
+    held = selection.weight_scores(delay_s, scaled(progress, 0.05, 0.4))
+    best = prefer_simplest(held, margin)  # w = 0 is the first: the intent
+    full = fit_once(episodes, cfg, scaled(progress, 0.4, 1.0), None, delay_s=delay_s)
+    weights = selection.weights
+    w = float(weights[best])
+    score = float(
+        policy_score(
+            blend_policy(full.controller, weights[best : best + 1]),
+            1,
+            episodes,
+            cfg,
+            delay=delay_steps(delay_s, selection.dt),
+        )[0]
+    )
+    full.metrics.update(
+        {
+            "reaction_delay_s": delay_s,
+            "policy_weight": w,
+            "holdout_spacing_rmspe": float(held[best]),
+            "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
+            "calibration_spacing_rmspe": score,
+        }
+    )
+    full.history["reaction_delay"] = selection.delay_table
+    full.history["shrinkage"] = [
+        {"policy_weight": float(wi), "holdout_spacing_rmspe": float(h)}
+        for wi, h in zip(weights, held, strict=True)
+    ]
+    if progress is not None:
+        progress(ProgressEvent("done", 1.0, 0, score, f"finished (policy weight {w:g})"))
+    ctrl = blended(full.controller, w)
+    return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)

@@ -1,0 +1,84 @@
+"""GBIRL's holdout selection (reaction time, blend weight) and the prior on its IDM intent."""
+
+import numpy as np
+import pytest
+
+from service.irl import fit, make_config
+from service.irl.gbirl import HoldoutSelection, prefer_simplest
+from service.irl.idm import IDM_DEFAULT, NAMES, prior_penalty
+
+from .conftest import make_episode
+
+QUICK_IDM = {"iterations": 8, "population": 64, "elite": 10}
+DEFAULT = np.array([IDM_DEFAULT[k] for k in NAMES])
+SMALL = {
+    "n_patterns": 500,
+    "restarts": 2,
+    "refine": 1,
+    "outer_steps": 2,
+    "reaction_delays_s": (0.0, 0.4),
+}
+
+
+def _params(res) -> np.ndarray:
+    return np.array([res.controller.parameters[k]["value"] for k in NAMES])
+
+
+def test_the_fit_reports_the_selections_choice(episode):
+    cal, _ = episode.split()
+    res = fit("gbirl", [cal], SMALL)
+    cfg = make_config("gbirl", SMALL)
+    selection = HoldoutSelection.of([cal], cfg)
+    assert selection is not None
+    margin = cfg.selection.selection_margin
+    delay_s = selection.delay_for(margin)
+    weight = float(selection.weights[prefer_simplest(selection.weight_scores(delay_s), margin)])
+    assert res.metrics["reaction_delay_s"] == delay_s
+    assert res.metrics["policy_weight"] == weight
+    assert res.history["reaction_delay"] == selection.delay_table
+    # A margin no candidate can clear keeps the intent, without a delay.
+    assert selection.delay_for(0.999) == 0.0
+
+
+def test_too_short_episodes_have_no_selection():
+    short = make_episode(seconds=4.0)
+    assert HoldoutSelection.of([short], make_config("gbirl", {})) is None
+
+
+def test_the_penalty_is_zero_at_the_textbook_parameters_and_grows_away():
+    p = np.stack([DEFAULT, DEFAULT * [1, 2, 1, 1, 1], DEFAULT * [1, 2, 1, 2, 1]])
+    pen = prior_penalty(p)
+    assert pen[0] == 0.0 and 0 < pen[1] < pen[2]
+
+
+def test_a_strong_prior_pulls_the_calibration_to_the_textbook_parameters():
+    ep = make_episode("aggressive", 60.0)  # T = 0.8 s, far from the textbook 1.5 s
+    free = fit("idm", [ep], QUICK_IDM)
+    pulled = fit("idm", [ep], {**QUICK_IDM, "prior_strength": 10.0})
+    assert free.controller.parameters["T"]["value"] == pytest.approx(0.8, abs=0.3)
+    assert prior_penalty(_params(pulled)[None])[0] < prior_penalty(_params(free)[None])[0]
+    t_free, t_pulled = (r.controller.parameters["T"]["value"] for r in (free, pulled))
+    assert abs(t_pulled - 1.5) < abs(t_free - 1.5) - 0.2
+    # no prior: the classic calibration, draw for draw
+    again = fit("idm", [ep], {**QUICK_IDM, "prior_strength": 0.0})
+    np.testing.assert_array_equal(_params(again), _params(free))
+
+
+def test_gbirl_calibrates_its_intent_with_the_prior(episode):
+    cal, _ = episode.split()
+    small = {
+        "n_patterns": 300,
+        "restarts": 1,
+        "refine": 1,
+        "outer_steps": 1,
+        "shrinkage": "none",
+    }
+    none = fit("gbirl", [cal], {**small, "intent_prior_strength": 0.0})
+    strong = fit("gbirl", [cal], {**small, "intent_prior_strength": 10.0})
+    idm = fit("idm", [cal], {})
+
+    def intent(res) -> np.ndarray:
+        return np.array([res.controller.meta["reward"]["intent"][k] for k in NAMES])
+
+    np.testing.assert_allclose(intent(none), _params(idm))  # the baseline's own search
+    assert prior_penalty(intent(strong)[None])[0] < prior_penalty(intent(none)[None])[0]
