@@ -8,9 +8,7 @@ demonstration's metadata (``GET /v1/demonstrations/{id}``).
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import json
 import os
 import tempfile
 import time
@@ -86,17 +84,3 @@ def run(concurrency: int = 16, seconds: float = 8.0) -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "endpoints": results,
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--concurrency", type=int, default=16)
-    parser.add_argument("--seconds", type=float, default=8.0)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    print(json.dumps(run(args.concurrency, args.seconds), indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,7 +1,7 @@
 """Job throughput: N identical short jobs on 1 worker vs 2 workers.
 
-    python -m service.bench.jobs --json                      # embedded executor
-    python -m service.bench.jobs --executor ray --ray-address 127.0.0.1:6379 --json
+    persona bench jobs --json                              # embedded executor
+    persona bench jobs --executor ray --ray-address 127.0.0.1:6379 --json
 
 Each configuration gets a fresh data directory (SQLite), one account, one driver and one
 synthetic demonstration; the executor starts, and the clock runs from the first of the N
@@ -14,17 +14,18 @@ installed, else ``record`` (a short SUMO persona recording).
 
 from __future__ import annotations
 
-import argparse
 import io
-import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from service.irl.idm import idm_accel
+
+DEMO_IDM = {"v0": 30.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 2.0}
 
 
 def _demo_csv(seconds: float = 60.0, dt: float = 0.1) -> bytes:
@@ -35,8 +36,7 @@ def _demo_csv(seconds: float = 60.0, dt: float = 0.1) -> bytes:
     speed, gap = np.empty(n), np.empty(n)
     speed[0], gap[0] = 15.0, 25.0
     for k in range(n - 1):
-        s_star = 2.0 + max(0.0, speed[k] * 1.4 + speed[k] * (speed[k] - leader[k]) / 3.1)
-        accel = float(np.clip(1.2 * (1 - (speed[k] / 30.0) ** 4 - (s_star / gap[k]) ** 2), -9, 3))
+        accel = float(idm_accel(gap[k], speed[k], leader[k], DEMO_IDM))
         speed[k + 1] = max(0.0, speed[k] + accel * dt)
         gap[k + 1] = gap[k] + (leader[k] - (speed[k] + speed[k + 1]) / 2) * dt
     out = io.StringIO()
@@ -187,27 +187,3 @@ def run(
         "jobs_per_s_2": two["jobs_per_s"],
         "ratio": round(two["jobs_per_s"] / one["jobs_per_s"], 3),
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("-n", type=int, default=16, help="jobs per configuration")
-    parser.add_argument("--executor", choices=["local", "ray"], default="local")
-    parser.add_argument("--kind", choices=["train", "record"], default=None)
-    parser.add_argument("--ray-address", default=None)
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    result = run(args.n, args.executor, kind=args.kind, ray_address=args.ray_address)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(
-            f"{result['executor']} {result['kind']} x{result['n']}: "
-            f"1 worker {result['jobs_per_s_1']} jobs/s, 2 workers {result['jobs_per_s_2']} "
-            f"jobs/s, ratio {result['ratio']}"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Synthetic personas benchmark: can each learned controller tell three driving styles apart?
 
-    python -m service.bench.personas [--json] [--seed S]
+    persona bench personas [--json] [--seed S]
 
 Three IDM personas (aggressive T=0.8 s a=2.5; normal T=1.5 s; cautious T=2.2 s b=1.0) are each
 "recorded" for 5 min behind a stop-and-go leader. Every algorithm is fitted on each recording
@@ -12,9 +12,6 @@ controller learned from A must reproduce A's held-out behaviour better than B's 
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -22,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
-from service.irl.artifact import idm_accel
 from service.irl.episode import delay_steps, simulate
+from service.irl.idm import equilibrium_gap, idm_accel
 
 PERSONAS: dict[str, dict[str, float]] = {
     "aggressive": {"v0": 30.0, "T": 0.8, "s0": 2.0, "a": 2.5, "b": 1.5},
@@ -62,7 +59,7 @@ def idm_record(
     acting on what it perceived ``reaction_delay_s`` before (0: the classic IDM)."""
     p = {k: np.array([float(v)]) for k, v in params.items()}
     v0 = float(leader_speed[0])
-    s_eq = (p["s0"][0] + v0 * p["T"][0]) / np.sqrt(max(1 - (v0 / p["v0"][0]) ** 4, 1e-3))
+    s_eq = equilibrium_gap(v0, {k: x[0] for k, x in p.items()})
     sim = simulate(
         lambda s, v, vl, ap: idm_accel(s, v, vl, p),
         leader_speed,
@@ -89,7 +86,7 @@ def sumo_record(
     from service.sim.persona import record_persona
 
     v0 = float(leader_speed[0])
-    s_eq = (params["s0"] + v0 * params["T"]) / np.sqrt(max(1 - (v0 / params["v0"]) ** 4, 1e-3))
+    s_eq = equilibrium_gap(v0, params)
     sumo_params = {
         "tau": params["T"],
         "accel": params["a"],
@@ -194,29 +191,3 @@ def run(
         "personalisation_win_rate": head["personalisation_win_rate"],
         "targets": {"gbirl_spacing_rmspe": 0.10, "personalisation_win_rate": 0.9},
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Synthetic personas benchmark")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--algorithms", default=",".join(DEFAULT_ALGORITHMS))
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
-    res = run(
-        seed=a.seed,
-        algorithms=tuple(a.algorithms.split(",")),
-        progress=lambda m: print(m, file=sys.stderr, flush=True),
-    )
-    if a.json:
-        print(json.dumps(res, indent=2))
-    else:
-        for k, v in res["algorithms"].items():
-            print(
-                f"{k:15s} median spacing RMSPE {v['median_spacing_rmspe']:.3f}"
-                f"  win rate {v['personalisation_win_rate']:.2f}  {v['seconds_per_driver']:.1f} s"
-            )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

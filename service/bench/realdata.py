@@ -1,6 +1,6 @@
 """Real-data benchmark: GBIRL vs calibrated IDM, default IDM and behavioural cloning.
 
-    python -m service.bench.realdata --data FILE.csv [--limit N] [--seed S] [--json]
+    persona bench realdata --data FILE.csv [--limit N] [--seed S] [--json]
 
 Protocol of the reference script (tools/idm_reference.py): every episode is split at
 m = int(0.7 n); each algorithm is fitted on the first part; on the second part the follower is
@@ -12,10 +12,7 @@ swapped for a SUMO-backed closed loop.
 
 from __future__ import annotations
 
-import argparse
 import functools
-import json
-import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -166,33 +163,3 @@ def run(
     if "idm" in algorithms:
         add_reference(out, eps)
     return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="GBIRL and baselines on real car-following data")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--limit", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--algorithms", default=",".join(DEFAULT_ALGORITHMS))
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args(argv)
-    res = run(
-        a.data,
-        limit=a.limit,
-        seed=a.seed,
-        algorithms=tuple(a.algorithms.split(",")),
-        progress=lambda m: print(m, file=sys.stderr, flush=True),
-    )
-    if a.json:
-        print(json.dumps(res, indent=2))
-    else:
-        for k, v in res["algorithms"].items():
-            print(
-                f"{k:15s} median spacing RMSPE {v['median_spacing_rmspe']:.3f}"
-                f"  speed RMSE {v['median_speed_rmse']:.3f}  {v['seconds_per_episode']:.1f} s/ep"
-            )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -10,8 +10,6 @@ serve`` in a subprocess on 127.0.0.1 with a throw-away data directory.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import platform
 import tempfile
@@ -94,17 +92,3 @@ def run(scenario: str = "highway_straight", steps: int = 2000, rounds: int = 3) 
         },
         "targets": {"session_vs_libsumo": 0.8, "websocket_vs_traci": 1.0},
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scenario", default="highway_straight")
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    print(json.dumps(run(args.scenario, args.steps), indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

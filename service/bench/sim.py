@@ -1,6 +1,7 @@
 """Simulation step-rate benchmark: bare libsumo vs a Persona session vs SUMO's TraCI socket.
 
-``python -m service.bench.sim --json`` prints one JSON object::
+``run()`` returns one JSON object (``persona bench sim`` runs its rates next to the
+service's, :mod:`service.bench.service_sim`)::
 
     {"scenario": ..., "steps": n, "repeats": r,
      "steps_per_s": {"libsumo": ..., "session": ..., "session_process": ..., "traci": ...},
@@ -21,10 +22,8 @@ interleaved. The ego drives at a constant 15 m/s so it stays on the road for ~30
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
-import json
 import time
 from typing import Any
 
@@ -169,22 +168,3 @@ def run(scenario: str = "highway_straight", steps: int = 2000, repeats: int = 3)
             "traci_vs_libsumo": round(rates["traci"] / rates["libsumo"], 3),
         },
     }
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="SUMO step-rate benchmark")
-    parser.add_argument("--scenario", default="highway_straight")
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--repeats", type=int, default=3, help="best of N runs per rate")
-    parser.add_argument("--json", action="store_true", help="print only the JSON result")
-    args = parser.parse_args(argv)
-    result = run(args.scenario, args.steps, args.repeats)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(json.dumps(result, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
