@@ -11,9 +11,13 @@ import pytest
 pytestmark = pytest.mark.sumo
 
 
+# In a child process: libsumo holds one simulation per process, and pytest's is shared.
+RUN = "import json; from service.bench import sim; print(json.dumps(sim.run(steps=200, repeats=1)))"
+
+
 def test_bench_json_shape() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "service.bench.sim", "--json", "--steps", "200", "--repeats", "1"],
+        [sys.executable, "-c", RUN],
         capture_output=True,
         text=True,
         timeout=120,
