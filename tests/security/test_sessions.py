@@ -9,7 +9,8 @@ refusals were a bare HTTP 403.
 
 from __future__ import annotations
 
-import threading
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,6 +23,7 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from tests.conftest import ADMIN_KEY
+from tests.support import wait_until
 
 STEP_CAP = 1000
 
@@ -308,6 +310,10 @@ def _p99_ms(latencies: list[float]) -> float:
     return float(np.percentile(np.asarray(latencies) * 1000.0, 99))
 
 
+def _figures(latencies: list[float]) -> str:
+    return f"p99 {_p99_ms(latencies):.1f} ms, max {max(latencies) * 1e3:.1f} ms"
+
+
 def _probe(url: str, path: str, headers: dict[str, str], count: int) -> list[float]:
     latencies = []
     with httpx.Client(base_url=url, headers=headers, timeout=30) as http:
@@ -320,74 +326,103 @@ def _probe(url: str, path: str, headers: dict[str, str], count: int) -> list[flo
     return latencies
 
 
-def _streamer(service: Any, steps: int, stop: threading.Event, counted: list[int]) -> None:
-    with service.client() as client:
-        while not stop.is_set():
+# The load runs in its own process: client threads in the probing process would compete with
+# the probe for its GIL and inflate the latencies measured.
+LOAD = """
+import sys, threading, time
+from pathlib import Path
+import httpx
+from persona_client import Client
+
+url, key, mode, arg, progress = sys.argv[1:6]
+done = [0]
+
+def report():
+    while True:
+        Path(progress).write_text(str(done[0]))
+        time.sleep(0.05)
+
+threading.Thread(target=report, daemon=True).start()
+if mode == "ws":  # stream ring_road sessions lock-step, `arg` steps per message
+    steps = int(arg)
+    with Client(url, api_key=key) as client:
+        while True:
             session = client.create_session("ring_road")
-            try:
-                with client.stream(session.id) as stream:
-                    while not stop.is_set():
-                        observation = stream.step(acceleration=0.0, steps=steps)
-                        counted.append(steps)
-                        if observation["done"]:
-                            break
-            finally:
-                client.delete_session(session.id)
+            with client.stream(session.id) as stream:
+                while not stream.step(acceleration=0.0, steps=steps)["done"]:
+                    done[0] += 1
+            client.delete_session(session.id)
+else:  # 50 threads POST steps to the session `arg` (~50 ms of ring_road each)
+    def hammer():
+        with httpx.Client(base_url=url, headers={"Authorization": "Bearer " + key}) as http:
+            while True:
+                answer = http.post(f"/v1/sessions/{arg}/step", json={"steps": 500}, timeout=60)
+                assert answer.status_code == 200, answer.text
+                done[0] += 1
+    threads = [threading.Thread(target=hammer, daemon=True) for _ in range(50)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+"""
+
+
+def _load(
+    service: Any, tmp_path: Path, mode: str, arg: Any
+) -> tuple[subprocess.Popen[bytes], Path]:
+    progress = tmp_path / f"progress-{mode}-{arg}"
+    process = subprocess.Popen(
+        [sys.executable, "-c", LOAD, service.url, ADMIN_KEY, mode, str(arg), str(progress)]
+    )
+    return process, progress
+
+
+def _progress(progress: Path) -> int:
+    try:
+        return int(progress.read_text() or 0)
+    except (OSError, ValueError):
+        return 0
+
+
+def _stop(process: subprocess.Popen[bytes]) -> None:
+    process.terminate()
+    process.wait(30)
 
 
 @pytest.mark.sumo
 @pytest.mark.slow
-def test_health_stays_fast_while_clients_stream(service) -> None:  # type: ignore[no-untyped-def]
-    stop = threading.Event()
-    counted: list[int] = []
-    streams = [
-        threading.Thread(target=_streamer, args=(service, steps, stop, counted), daemon=True)
-        for steps in (1, STEP_CAP)  # one at full speed, one with the largest messages
-    ]
-    for thread in streams:
-        thread.start()
+def test_health_stays_fast_while_clients_stream(service, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # One client at full speed (one step a message), one with the largest messages.
+    loads = [_load(service, tmp_path, "ws", steps) for steps in (1, STEP_CAP)]
     try:
-        from tests.support import wait_until
-
-        wait_until(lambda: len(counted) > 50, timeout=60, every=0.05)
+        wait_until(lambda: all(_progress(p) > 5 for _, p in loads), timeout=60, every=0.05)
+        before = [_progress(p) for _, p in loads]
         latencies = _probe(service.url, "/v1/health", {}, 200)
+        after = [_progress(p) for _, p in loads]
     finally:
-        stop.set()
-        for thread in streams:
-            thread.join(60)
-    assert len(counted) > 100  # the streams really ran during the probes
+        for process, _ in loads:
+            _stop(process)
+    print(f"health while streaming: {_figures(latencies)}")
+    assert all(a > b for a, b in zip(after, before, strict=True))  # both streamed meanwhile
     assert _p99_ms(latencies) < 100, sorted(latencies)[-5:]
 
 
 @pytest.mark.sumo
 @pytest.mark.slow
-def test_fifty_rest_steps_on_one_session_do_not_hold_another_account(service) -> None:  # type: ignore[no-untyped-def]
+def test_fifty_rest_steps_on_one_session_do_not_hold_another_account(service, tmp_path) -> None:  # type: ignore[no-untyped-def]
     admin = service.client()
     bystander = {"Authorization": f"Bearer {admin.create_account('bystander').api_key}"}
     session = admin.create_session("ring_road")
-    stop = threading.Event()
-    done: list[int] = []
-
-    def hammer() -> None:
-        with httpx.Client(
-            base_url=service.url, headers={"Authorization": f"Bearer {ADMIN_KEY}"}, timeout=60
-        ) as http:
-            while not stop.is_set():
-                answer = http.post(f"/v1/sessions/{session.id}/step", json={"steps": 20})
-                done.append(answer.status_code)
-
-    threads = [threading.Thread(target=hammer, daemon=True) for _ in range(50)]
-    for thread in threads:
-        thread.start()
+    process, progress = _load(service, tmp_path, "rest", session.id)
     try:
-        from tests.support import wait_until
-
-        wait_until(lambda: len(done) > 100, timeout=60, every=0.05)
+        wait_until(lambda: _progress(progress) > 20, timeout=60, every=0.05)
+        before = _progress(progress)
         latencies = _probe(service.url, "/v1/me", bystander, 100)
+        assert process.poll() is None  # every step answered 200 so far
+        after = _progress(progress)
     finally:
-        stop.set()
-        for thread in threads:
-            thread.join(60)
+        _stop(process)
         admin.delete_session(session.id)
-    assert set(done) == {200}
+    print(f"/v1/me under 50 REST steppers: {_figures(latencies)}")
+    assert after > before
     assert max(latencies) < 0.5, sorted(latencies)[-5:]
