@@ -52,6 +52,8 @@ def check_duration(body: PersonaRecord) -> None:
     from service.sim.scenarios import get_scenario
 
     info = get_scenario(body.scenario)
+    if body.leader_profile is not None and info.leader is None:
+        raise InvalidInput(f"leader_profile: scenario {info.name!r} has no replayed leader")
     if info.leader is not None:
         _check_leader_road(info, body)
     if body.duration_s > info.end_time:

@@ -129,6 +129,8 @@ def test_persona_leader_profile_and_duration_are_checked_before_sumo(app_client)
     assert time.perf_counter() - started < 5  # refused before any SUMO ran
     beyond_end = app_client.post(url, json={"duration_s": 7200, "scenario": "highway_straight"})
     assert beyond_end.status_code == 422 and "duration_s" in beyond_end.text
+    no_leader = app_client.post(url, json={"scenario": "ring_road", "leader_profile": [10]})
+    assert no_leader.status_code == 422 and "leader_profile" in no_leader.text
 
 
 @pytest.mark.sumo
