@@ -98,6 +98,10 @@ def record(
 ) -> Demonstration:
     with services.tx() as db:
         drivers.get(db, account, driver_id)  # 404 before minutes of simulation
+        # And 413 before them when the recording could not be stored.
+        quota = demonstrations.Quota.from_settings(services.settings)
+        rows = max(1, round(body.duration_s / body.step_length))
+        demonstrations.check_quota(db, account, quota, demonstrations=1, rows=rows, stored_bytes=0)
     # A recording is a SUMO like a session: it takes one of the account's places (429 when
     # full) instead of starting outside the limit.
     with services.sessions.reserve(account.id, "persona recording"):
@@ -119,4 +123,5 @@ def record(
             source="persona",
             name=body.name or f"{body.model} persona",
             meta=meta,
+            quota=quota,
         )

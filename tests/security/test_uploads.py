@@ -372,3 +372,28 @@ def test_a_missing_driver_is_404_before_the_body_is_parsed(app_client, monkeypat
         "/v1/drivers/drv_missing/demonstrations", content=b"\x00garbage", headers=PARQUET
     )
     assert response.status_code == 404 and response.json()["error"] == "not_found"
+
+
+@pytest.mark.sumo
+def test_session_saves_and_persona_recordings_count_against_the_quota(small_quota) -> None:  # type: ignore[no-untyped-def]
+    client = small_quota
+    driver = client.post("/v1/drivers", json={"name": "q"}).json()["id"]
+    for seed in range(3):  # fill the cap of three demonstrations
+        answer = client.post(
+            f"/v1/drivers/{driver}/demonstrations",
+            content=idm_follower(50, seed=seed).to_csv(index=False),
+            headers=CSV,
+        )
+        assert answer.status_code == 201, answer.text
+    before = _state(client)
+    # A persona recording is refused before its simulation, a session save at storing.
+    persona = client.post(f"/v1/drivers/{driver}/demonstrations/persona", json={"duration_s": 5})
+    assert persona.status_code == 413, persona.text
+    session = client.post("/v1/sessions", json={"scenario": "leader_replay"}).json()["id"]
+    try:
+        client.post(f"/v1/sessions/{session}/step", json={"acceleration": 0.0, "steps": 20})
+        saved = client.post(f"/v1/sessions/{session}/demonstration", json={"driver_id": driver})
+        assert saved.status_code == 413, saved.text
+    finally:
+        client.delete(f"/v1/sessions/{session}")
+    assert _state(client) == before

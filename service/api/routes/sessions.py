@@ -120,6 +120,7 @@ async def save_demonstration(
                 source="session",
                 name=body.name or f"{session.scenario} session",
                 meta=meta,
+                quota=demonstrations.Quota.from_settings(services.settings),
             )
             return DemonstrationPublic.model_validate(demo)
 
