@@ -48,8 +48,9 @@ AdminDep = Annotated[Account, Depends(get_admin)]
 # database driver, which raises OverflowError (a 500) past 2**63; these bounds answer 422 first.
 MAX_OFFSET = 10**9
 MAX_LIMIT = 1000
-# Event ids are the database's 64-bit integer keys: nothing larger can exist.
-MAX_EVENT_ID = 2**63 - 1
+# Event ids are the job_events table's INTEGER key: 32 bits on PostgreSQL (a larger value in
+# the query is an "integer out of range" error there), so nothing larger can exist.
+MAX_EVENT_ID = 2**31 - 1
 
 Offset = Annotated[int, Query(ge=0, le=MAX_OFFSET, description=f"Rows to skip (0..{MAX_OFFSET}).")]
 Limit = Annotated[int, Query(ge=1, le=MAX_LIMIT, description=f"Rows to return (1..{MAX_LIMIT}).")]

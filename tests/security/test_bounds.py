@@ -17,6 +17,7 @@ from typing import Any
 import httpx
 import pytest
 
+from service.api.deps import MAX_EVENT_ID
 from service.domain.schemas import ErrorBody
 from tests.conftest import RunningService
 
@@ -59,10 +60,10 @@ def test_list_routes_bound_offset_and_limit(app_client: Any, route: str, name: s
 def test_job_events_bound_after_and_last_event_id(app_client: Any) -> None:
     job_id = _record_job(app_client)
     url = f"/v1/jobs/{job_id}/events"
-    for value in (str(2**63), "9" * 400, "-1"):
+    for value in (str(MAX_EVENT_ID + 1), str(2**63), "9" * 400, "-1"):
         response = app_client.get(url, params={"after": value, "follow": False})
         _assert_error(response, 422, "invalid_input", "query.after")
-    for value in (str(2**64), str(2**63), "-1", "abc", "1.5", "9" * 400):
+    for value in (str(2**64), str(MAX_EVENT_ID + 1), "-1", "abc", "1.5", "9" * 400):
         response = app_client.get(url, params={"follow": False}, headers={"Last-Event-ID": value})
         _assert_error(response, 422, "invalid_input", "header.Last-Event-ID")
 
@@ -70,11 +71,11 @@ def test_job_events_bound_after_and_last_event_id(app_client: Any) -> None:
     everything = app_client.get(url, params={"follow": False}, headers={"Last-Event-ID": "0"})
     assert everything.status_code == 200 and "event: status" in everything.text
     newest = app_client.get(
-        url, params={"follow": False}, headers={"Last-Event-ID": str(2**63 - 1)}
+        url, params={"follow": False}, headers={"Last-Event-ID": str(MAX_EVENT_ID)}
     )
     assert newest.status_code == 200 and "event: status" not in newest.text
     assert "event: end" in newest.text
-    after_max = app_client.get(url, params={"follow": False, "after": 2**63 - 1})
+    after_max = app_client.get(url, params={"follow": False, "after": MAX_EVENT_ID})
     assert after_max.status_code == 200 and "event: status" not in after_max.text
 
 
