@@ -217,7 +217,10 @@ class _Bad:
         self.error = error
 
 
-async def _lock_step(websocket: WebSocket, pool: Any, session: Any) -> None:
+async def _next_message(websocket: WebSocket, session: Any) -> tuple[bool, Any]:
+    """The next usable message: ``(True, rate)`` for a ``realtime`` switch (rate None means
+    lock-step) or ``(False, message)`` for a step command. A frame that is neither gets its
+    error message here and the connection waits for the next one."""
     while True:
         message = await _receive(websocket)
         if isinstance(message, _Bad):
@@ -225,12 +228,19 @@ async def _lock_step(websocket: WebSocket, pool: Any, session: Any) -> None:
             continue
         if isinstance(message, dict) and "realtime" in message:
             try:
-                rate = _realtime_rate(message, session)
+                return True, _realtime_rate(message, session)
             except PersonaError as exc:
                 await _send(websocket, _error(exc))
                 continue
-            if rate is not None:
-                await _realtime(websocket, pool, session, rate)
+        return False, message
+
+
+async def _lock_step(websocket: WebSocket, pool: Any, session: Any) -> None:
+    while True:
+        is_switch, message = await _next_message(websocket, session)
+        if is_switch:
+            if message is not None:
+                await _realtime(websocket, pool, session, message)
             continue
         try:
             # The worker steps in its own process; the loop awaits the reply on the pipe and
@@ -286,17 +296,9 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, rate: float) 
     async def receive() -> None:
         nonlocal latest
         while not stop.is_set():
-            message = await _receive(websocket)
-            if isinstance(message, _Bad):
-                await _send(websocket, _error(message.error))
-                continue
-            if isinstance(message, dict) and "realtime" in message:
-                try:
-                    new_rate = _realtime_rate(message, session)
-                except PersonaError as exc:
-                    await _send(websocket, _error(exc))
-                    continue
-                if new_rate is None:
+            is_switch, message = await _next_message(websocket, session)
+            if is_switch:
+                if message is None:
                     stop.set()
                     return
                 await _send(websocket, _error(BadRequest("already real time; send null first")))
