@@ -24,6 +24,8 @@ from service.errors import InvalidInput, NotFound, SumoNotFound
 __all__ = [
     "EdgeInfo",
     "EgoSpec",
+    "NetGeometry",
+    "net_geometry",
     "check_start",
     "start_edge",
     "LeaderSpec",
@@ -201,6 +203,80 @@ def _edge(net_file: Path, edge_id: str) -> EdgeInfo:
                 speed=tuple(float(lane.get("speed", "0")) for lane in lanes),
             )
     raise ValueError(f"edge {edge_id!r} is not in {net_file.name}")
+
+
+# A drawing needs the lanes' centre lines, not every vertex of a large imported net: past these
+# bounds the geometry is cut (and says so) rather than sent as megabytes of JSON.
+MAX_GEOMETRY_LANES = 2000
+MAX_GEOMETRY_POINTS = 50_000
+DEFAULT_LANE_WIDTH = 3.2  # SUMO's default when a lane has no width attribute
+
+
+@dataclass(frozen=True)
+class NetGeometry:
+    """The lanes of a scenario's network as polylines in SUMO's x, y (metres), for drawing."""
+
+    boundary: tuple[float, float, float, float]
+    """xmin, ymin, xmax, ymax of the network (``convBoundary``)."""
+    lanes: tuple[dict[str, Any], ...]
+    truncated: bool = False
+
+    def to_public(self) -> dict[str, Any]:
+        return {
+            "boundary": list(self.boundary),
+            "lanes": list(self.lanes),
+            "truncated": self.truncated,
+        }
+
+
+def _points(shape: str) -> list[list[float]]:
+    points = []
+    for pair in shape.split():
+        x, _, y = pair.partition(",")
+        points.append([round(float(x), 2), round(float(y), 2)])
+    return points
+
+
+@lru_cache(maxsize=16)
+def _net_geometry(net_file: Path) -> NetGeometry:
+    root = ET.parse(net_file).getroot()
+    lanes: list[dict[str, Any]] = []
+    total = 0
+    truncated = False
+    for edge in root.iter("edge"):
+        for lane in edge.iter("lane"):
+            shape = _points(lane.get("shape", ""))
+            if len(shape) < 2:
+                continue
+            if len(lanes) >= MAX_GEOMETRY_LANES or total + len(shape) > MAX_GEOMETRY_POINTS:
+                truncated = True
+                break
+            total += len(shape)
+            lanes.append(
+                {
+                    "id": lane.get("id", ""),
+                    "edge": edge.get("id", ""),
+                    "index": int(lane.get("index", "0")),
+                    # Junction-internal lanes join the edges; a drawing shows them as road too.
+                    "internal": edge.get("function") == "internal",
+                    "width": float(lane.get("width", DEFAULT_LANE_WIDTH)),
+                    "shape": shape,
+                }
+            )
+    location = root.find("location")
+    raw = location.get("convBoundary", "") if location is not None else ""
+    try:
+        xmin, ymin, xmax, ymax = (float(v) for v in raw.split(","))
+    except ValueError:
+        xs = [p[0] for lane in lanes for p in lane["shape"]] or [0.0]
+        ys = [p[1] for lane in lanes for p in lane["shape"]] or [0.0]
+        xmin, ymin, xmax, ymax = min(xs), min(ys), max(xs), max(ys)
+    return NetGeometry((xmin, ymin, xmax, ymax), tuple(lanes), truncated)
+
+
+def net_geometry(info: ScenarioInfo) -> NetGeometry:
+    """Lane shapes of the scenario's net, parsed once per process with ElementTree (no SUMO)."""
+    return _net_geometry(info.net_file)
 
 
 def start_edge(info: ScenarioInfo) -> EdgeInfo:

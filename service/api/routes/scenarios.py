@@ -21,4 +21,7 @@ def list_scenarios(_: AccountDep) -> ScenariosPublic:
 def get_scenario(
     name: Annotated[str, Path(max_length=100, description="A scenario's name.")], _: AccountDep
 ) -> dict[str, Any]:
-    return scenarios.get_scenario(name).to_public()
+    """The scenario's metadata and ``geometry``: its lanes as polylines (x, y in metres, as
+    the observations' ``x``/``y``), so a client can draw the road."""
+    info = scenarios.get_scenario(name)
+    return {**info.to_public(), "geometry": scenarios.net_geometry(info).to_public()}
