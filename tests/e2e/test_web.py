@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -21,8 +25,9 @@ def chromium() -> tuple[str, str]:
     return browser, driver
 
 
-@pytest.fixture
-def browser(tmp_path):  # type: ignore[no-untyped-def]
+@contextlib.contextmanager
+def headless_chromium(profile: Path, size: str = "1280,900") -> Iterator[Any]:
+    """A headless Chromium driven by selenium, with its profile in ``profile``."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -38,8 +43,8 @@ def browser(tmp_path):  # type: ignore[no-untyped-def]
         "--disable-background-networking",
         "--disable-component-update",
         "--disable-sync",
-        "--window-size=1280,900",
-        f"--user-data-dir={tmp_path / 'chrome'}",
+        f"--window-size={size}",
+        f"--user-data-dir={profile}",
     ):
         options.add_argument(flag)
     web = webdriver.Chrome(service=Service(driver), options=options)
@@ -48,6 +53,12 @@ def browser(tmp_path):  # type: ignore[no-untyped-def]
         yield web
     finally:
         web.quit()
+
+
+@pytest.fixture
+def browser(tmp_path):  # type: ignore[no-untyped-def]
+    with headless_chromium(tmp_path / "chrome") as web:
+        yield web
 
 
 def wait_for(predicate, timeout: float = 20.0):  # type: ignore[no-untyped-def]
@@ -68,17 +79,18 @@ def test_drive_in_the_browser(service, browser, tmp_path) -> None:  # type: igno
 
     browser.get(service.url + "/")
     browser.find_element(By.ID, "api-key").send_keys(ADMIN_KEY)
-    browser.find_element(By.CSS_SELECTOR, "#login button").click()
+    browser.find_element(By.ID, "sign-in").click()
     wait_for(lambda: "admin" in browser.find_element(By.ID, "whoami").text)
 
     browser.find_element(By.ID, "driver-name").send_keys("browser-driver")
     browser.find_element(By.CSS_SELECTOR, "#new-driver button").click()
     wait_for(lambda: "browser-driver" in browser.find_element(By.ID, "drivers").text)
+    browser.find_element(By.ID, "tab-drive").click()
     wait_for(lambda: len(Select(browser.find_element(By.ID, "scenario")).options) >= 5)
     Select(browser.find_element(By.ID, "scenario")).select_by_value("leader_replay")
     Select(browser.find_element(By.ID, "session-driver")).select_by_visible_text("browser-driver")
     browser.find_element(By.ID, "start").click()
-    wait_for(lambda: "driving" in browser.find_element(By.ID, "status").text, timeout=60)
+    wait_for(lambda: "driving" in browser.find_element(By.ID, "drive-status").text, timeout=60)
 
     body = browser.find_element(By.TAG_NAME, "body")
     ActionChains(browser).key_down(Keys.ARROW_UP, body).perform()
@@ -89,7 +101,7 @@ def test_drive_in_the_browser(service, browser, tmp_path) -> None:  # type: igno
     browser.save_screenshot(str(tmp_path / "drive.png"))
 
     browser.find_element(By.ID, "save").click()
-    wait_for(lambda: "saved demonstration" in browser.find_element(By.ID, "status").text)
+    wait_for(lambda: "saved demonstration" in browser.find_element(By.ID, "drive-status").text)
     demos = service.client().list_demonstrations()
     assert demos.count == 1 and demos.data[0].source == "session" and demos.data[0].rows >= 15
     browser.find_element(By.ID, "stop").click()
