@@ -174,7 +174,7 @@ function clearScreen(forget = true) {
   document.querySelectorAll("canvas").forEach((c) => c.getContext("2d").clearRect(0, 0, c.width, c.height));
   document.querySelectorAll("#readout dd").forEach((d) => { d.textContent = "–"; });
   document.querySelectorAll(".message").forEach((m) => say(m, ""));
-  ["#job-live", "#controller-detail", "#result-progress", "#result-warning"].forEach((s) => { $(s).hidden = true; });
+  ["#job-live", "#controller-detail", "#result-progress", "#result-warning", "#result-more"].forEach((s) => { $(s).hidden = true; });
   $("#result-plots").replaceChildren(); $("#result-files").replaceChildren();
   say("#result-status", "Open an evaluation or a run."); $("#result-title").textContent = "Result";
   $("#demos-filter").textContent = ""; say("#demo-plot-note", "Choose “plot” on a demonstration.");
@@ -188,6 +188,7 @@ function refused(error) {
   state.key = ""; sessionStorage.removeItem("persona.key");
   $("#sign-out").hidden = true;
   say("#whoami", "not signed in");
+  $("#api-key").value = "";
   say("#status", `That key was refused (${error.message}); nothing is shown until a valid key signs in.`, "error");
 }
 
@@ -419,13 +420,13 @@ async function plotDemo(demo) {
 }
 
 // One panel of a line plot: axes, a few round ticks, the line (gaps where a value is missing).
-function linePlot(ctx, box, xs, ys, { label, color, xLabel }) {
+function linePlot(ctx, box, xs, ys, { label, color, xLabel, empty = "no data" }) {
   const left = box.x + 58, right = box.x + box.w - 12, top = box.y + 18, bottom = box.y + box.h - (xLabel ? 30 : 14);
   const finite = ys.filter((v) => Number.isFinite(v));
   ctx.save();
   ctx.font = "12px system-ui, sans-serif"; ctx.fillStyle = "#1d2330";
   ctx.fillText(label, left, box.y + 13);
-  if (!finite.length || xs.length < 2) { ctx.fillStyle = "#6b7385"; ctx.fillText("no data", left + 4, (top + bottom) / 2); ctx.restore(); return; }
+  if (!finite.length || xs.length < 2) { ctx.fillStyle = "#6b7385"; ctx.fillText(empty, left + 4, (top + bottom) / 2); ctx.restore(); return; }
   let lo = Math.min(...finite), hi = Math.max(...finite);
   if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
   const x0 = xs[0], x1 = xs[xs.length - 1] === x0 ? x0 + 1 : xs[xs.length - 1];
@@ -686,6 +687,7 @@ async function followJob(jobId) {
   const live = { id: jobId, abort: new AbortController(), losses: [], status: "" };
   state.live = live;
   $("#job-live").hidden = false; $("#job-title").textContent = `Job ${jobId}`; say("#job-result", "");
+  $("#job-live").scrollIntoView({ block: "nearest" });
   $("#cancel-job").disabled = false;
   setProgress(0, "waiting for a worker");
   drawLoss(live);
@@ -736,7 +738,7 @@ function drawLoss(live) {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   const points = live.losses;
   linePlot(ctx, { x: 0, y: 0, w: canvas.width, h: canvas.height }, points.map((p, i) => (p[0] || i)), points.map((p) => p[1]),
-    { label: "loss", color: "#7b4bd6", xLabel: "iteration" });
+    { label: "loss", color: "#7b4bd6", xLabel: "iteration", empty: "no loss reported yet" });
 }
 
 function finishJob(live, job) {
@@ -839,7 +841,7 @@ async function openResult(jobId) {
   state.result = shown;
   state.blobUrls.forEach((u) => URL.revokeObjectURL(u)); state.blobUrls = [];
   $("#result-plots").replaceChildren(); $("#result-files").replaceChildren(); $("#result-warning").hidden = true;
-  $("#result-metrics tbody").replaceChildren();
+  $("#result-metrics tbody").replaceChildren(); $("#result-all-metrics tbody").replaceChildren(); $("#result-more").hidden = true;
   const poll = async () => {
     try {
       const job = await api("GET", `/v1/jobs/${jobId}`);
@@ -868,6 +870,17 @@ function warningsOf(result) {
   return [...new Set(found)];
 }
 
+// The figures a run is judged by; every other metric is one click away.
+const RUN_HEADLINES = [
+  ["vehicles_controlled", "vehicles controlled"], ["vehicles_seen", "vehicles seen"],
+  ["mean_speed.all", "mean speed, all [m/s]"], ["mean_speed.controlled", "mean speed, controlled [m/s]"],
+  ["throughput.veh_per_h", "throughput [veh/h]"], ["time_headway_s.all.p50", "median time headway [s]"],
+  ["ttc_s.all.share_below_3s", "share of TTC below 3 s"], ["collisions.total", "collisions"],
+  ["collisions.involving_controlled", "collisions involving controlled"],
+  ["interventions.total", "safety interventions"], ["wave.speed_std_mean", "stop-and-go: speed std [m/s]"],
+  ["wave.speed_std_controlled", "stop-and-go: speed std, controlled [m/s]"],
+];
+
 async function renderResult(shown, job) {
   if (job.status !== "succeeded") { say("#result-status", `${job.status}: ${job.error || ""}`, job.status === "failed" ? "error" : ""); return; }
   const result = job.result || {};
@@ -882,7 +895,10 @@ async function renderResult(shown, job) {
     rows.push(["closed loop", result.closed_loop], ["split", result.split]);
     fillKv($("#result-metrics"), rows);
   } else {
-    fillKv($("#result-metrics"), Object.entries(flatten(result.metrics)).filter(([, v]) => typeof v !== "object" || v === null).slice(0, 24));
+    const all = flatten(result.metrics);
+    fillKv($("#result-metrics"), RUN_HEADLINES.filter(([key]) => key in all).map(([key, label]) => [label, all[key]]));
+    fillKv($("#result-all-metrics"), Object.entries(all).filter(([, v]) => typeof v !== "object" || v === null));
+    $("#result-more").hidden = false;
   }
   let artifacts;
   try { artifacts = await api("GET", `/v1/jobs/${job.id}/artifacts`); } catch (e) { fail("#result-status", e); return; }

@@ -112,7 +112,13 @@ def account(web_service: Any, request: pytest.FixtureRequest) -> Iterator[Accoun
         made.http.close()
 
 
-def screenshot(web: Any, tmp_path: Path, name: str) -> Path:
+def screenshot(web: Any, tmp_path: Path, name: str, show: str | None = None) -> Path:
+    """A PNG of the window; ``show`` (a CSS selector) is scrolled into view first."""
+    if show:
+        web.execute_script(
+            "document.querySelector(arguments[0]).scrollIntoView({block: 'center'})", show
+        )
+        time.sleep(0.2)
     folder = tmp_path / "screenshots"
     folder.mkdir(exist_ok=True)
     path = folder / f"{name}.png"
@@ -194,6 +200,7 @@ def test_sign_in_and_a_wrong_key_clears_the_screen(  # type: ignore[no-untyped-d
     wait_for(lambda: "refused" in text(browser, "status"))
     assert rows(browser, "drivers") == [] and rows(browser, "demos") == []
     assert text(browser, "whoami") == "not signed in"
+    assert by_id(browser, "api-key").get_attribute("value") == ""
     assert browser.execute_script("return sessionStorage.getItem('persona.key')") is None
     screenshot(browser, tmp_path, "sign_in_wrong_key")
 
@@ -333,7 +340,7 @@ def test_train_and_see_progress_reach_100(  # type: ignore[no-untyped-def]
     wait_for(lambda: by_id(browser, "controller-detail").is_displayed())
     assert "idm" in text(browser, "controller-title")
     assert len(browser.execute_script("return state.live.losses")) >= 1
-    screenshot(browser, tmp_path, "train_done")
+    screenshot(browser, tmp_path, "train_done", show="#job-live")
 
 
 def test_cancel_a_training(  # type: ignore[no-untyped-def]
@@ -368,7 +375,7 @@ def test_open_an_evaluation_and_see_its_plots(  # type: ignore[no-untyped-def]
     wait_for(lambda: image_loaded(browser, "#result-plots img"), timeout=120)
     assert "spacing RMSPE" in text(browser, "result-metrics")
     wait_for(lambda: "plot(s)" in text(browser, "result-status"))
-    screenshot(browser, tmp_path, "evaluation_plots")
+    screenshot(browser, tmp_path, "evaluation_plots", show="#result-plots img")
 
 
 def test_start_a_run_and_see_its_space_time_plot(  # type: ignore[no-untyped-def]
@@ -387,5 +394,28 @@ def test_start_a_run_and_see_its_space_time_plot(  # type: ignore[no-untyped-def
     duration.send_keys("30")
     by_id(browser, "run-button").click()
     wait_for(lambda: image_loaded(browser, 'img[data-name="space_time.png"]'), timeout=120)
-    assert "mean_speed" in text(browser, "result-metrics")
-    screenshot(browser, tmp_path, "run_space_time")
+    assert "mean speed" in text(browser, "result-metrics")
+    screenshot(browser, tmp_path, "run_space_time", show='img[data-name="space_time.png"]')
+
+
+def test_drive_with_a_gamepad(  # type: ignore[no-untyped-def]
+    web_service, account, browser, tmp_path
+) -> None:
+    sign_in(browser, web_service.url, account.key)
+    # Headless Chromium has no gamepad: the Gamepad API is stood in for by a pad whose left
+    # stick is pushed fully forward (axis 1 at -1 is throttle).
+    browser.execute_script(
+        "const pad = {id: 'test pad', connected: true, axes: [0, -1, 0, 0],"
+        " buttons: Array.from({length: 17}, () => ({pressed: false, value: 0}))};"
+        "navigator.getGamepads = () => [pad];"
+    )
+    tab(browser, "drive")
+    choose(browser, "scenario", value="leader_replay")
+    by_id(browser, "start").click()
+    wait_for(lambda: "driving" in text(browser, "drive-status"), timeout=60)
+    wait_for(lambda: "test pad" in text(browser, "gamepad"))
+    start = float(text(browser, "r-speed").split()[0])
+    wait_for(lambda: float(text(browser, "r-speed").split()[0]) > start + 1.0)
+    screenshot(browser, tmp_path, "drive_gamepad")
+    by_id(browser, "stop").click()
+    wait_for(lambda: account.http.get("/v1/sessions").json()["count"] == 0)
