@@ -108,6 +108,7 @@ function actionButton(td, label, aria, onClick) {
 
 function renderPager(name, count, reload) {
   const el = document.querySelector(`.pager[data-list="${name}"]`);
+  if (!changed(el, [count, state.pages[name]])) return;
   el.replaceChildren();
   const offset = state.pages[name] * PAGE_SIZE;
   if (offset > 0 && offset >= count) { state.pages[name] = Math.max(0, Math.ceil(count / PAGE_SIZE) - 1); reload(); return; }
@@ -121,6 +122,29 @@ function renderPager(name, count, reload) {
   next.setAttribute("aria-label", `next page of ${name}`); next.disabled = offset + PAGE_SIZE >= count;
   next.addEventListener("click", () => { state.pages[name] += 1; reload(); });
   el.append(prev, text, next);
+}
+
+// Rebuilds an element only when what it shows changed: the periodic refresh would otherwise
+// take the keyboard focus away from a button in a table every five seconds.
+function changed(el, data) {
+  const signature = JSON.stringify(data);
+  if (el.dataset.signature === signature) return false;
+  el.dataset.signature = signature;
+  return true;
+}
+
+// When a table is rebuilt under the keyboard focus, the focus returns to the same button of
+// the same row (by its id), instead of falling back to the page's start.
+function focusMemo(tbody) {
+  const active = document.activeElement;
+  const row = active && tbody.contains(active) ? active.closest("tr") : null;
+  if (!row) return () => {};
+  const index = [...row.querySelectorAll("button")].indexOf(active), id = row.dataset.id;
+  return () => {
+    const again = [...tbody.querySelectorAll("tr")].find((tr) => tr.dataset.id === id);
+    const button = again && again.querySelectorAll("button")[index];
+    if (button) button.focus();
+  };
 }
 
 function page(name) { return `offset=${state.pages[name] * PAGE_SIZE}&limit=${PAGE_SIZE}`; }
@@ -163,8 +187,8 @@ function clearScreen(forget = true) {
   state.live = null; state.result = null; state.account = null; state.driver = ""; state.drivers = [];
   state.geometry = {}; state.scenarios = {};
   Object.keys(state.pages).forEach((k) => { state.pages[k] = 0; });
-  document.querySelectorAll("tbody").forEach((t) => t.replaceChildren());
-  document.querySelectorAll(".pager").forEach((p) => p.replaceChildren());
+  document.querySelectorAll("tbody").forEach((t) => { t.replaceChildren(); delete t.dataset.signature; });
+  document.querySelectorAll(".pager").forEach((p) => { p.replaceChildren(); delete p.dataset.signature; });
   document.querySelectorAll("select").forEach((s) => {
     delete s.dataset.signature;
     if (["session-rate", "train-algorithm", "eval-loop"].includes(s.id)) return;
@@ -233,7 +257,11 @@ async function loadDrivers() {
   fillSelect($("#session-driver"), items, "(no driver)");
   fillSelect($("#train-driver"), items, "(choose a driver)");
   if (state.driver && !$("#train-driver").value) { $("#train-driver").value = state.driver; }
-  const tbody = $("#drivers tbody"); tbody.replaceChildren();
+  renderPager("drivers", shown.count, () => loadDrivers().catch((e) => fail("#status", e)));
+  const tbody = $("#drivers tbody");
+  if (!changed(tbody, [shown.data, state.driver])) { paintDriverCounts(); return; }
+  const refocus = focusMemo(tbody);
+  tbody.replaceChildren();
   shown.data.forEach((d) => {
     const tr = document.createElement("tr"); tr.dataset.id = d.id;
     if (d.id === state.driver) tr.classList.add("selected");
@@ -245,7 +273,7 @@ async function loadDrivers() {
     () => chooseDriver(chosen ? "" : d.id));
     tbody.appendChild(tr);
   });
-  renderPager("drivers", shown.count, () => loadDrivers().catch((e) => fail("#status", e)));
+  refocus();
   paintDriverCounts();
 }
 
@@ -264,7 +292,11 @@ async function loadDemos() {
   const demos = await api("GET", `/v1/demonstrations?${page("demos")}${filter}`);
   $("#demos-filter").textContent = state.driver ? `of ${driverName(state.driver)}` : "of every driver";
   $("#upload-driver").textContent = state.driver ? driverName(state.driver) : "the chosen driver (none chosen yet)";
-  const tbody = $("#demos tbody"); tbody.replaceChildren();
+  renderPager("demos", demos.count, () => loadDemos().catch((e) => fail("#status", e)));
+  const tbody = $("#demos tbody");
+  if (!changed(tbody, demos.data)) return;
+  const refocus = focusMemo(tbody);
+  tbody.replaceChildren();
   demos.data.forEach((d) => {
     const tr = document.createElement("tr"); tr.dataset.id = d.id;
     cell(tr, d.name || "(unnamed)"); cell(tr, d.id, "id"); cell(tr, d.source); cell(tr, String(d.rows));
@@ -274,7 +306,7 @@ async function loadDemos() {
     actionButton(actions, "csv", `download ${d.name || d.id} as CSV`, () => downloadDemo(d));
     tbody.appendChild(tr);
   });
-  renderPager("demos", demos.count, () => loadDemos().catch((e) => fail("#status", e)));
+  refocus();
 }
 
 // Every demonstration (up to the API's page bound of 1000) feeds the pickers and the counts.
@@ -314,7 +346,11 @@ async function loadScenarios() {
 
 async function loadJobs() {
   const jobs = await api("GET", `/v1/jobs?${page("jobs")}`);
-  const tbody = $("#jobs tbody"); tbody.replaceChildren();
+  const tbody = $("#jobs tbody");
+  renderPager("jobs", jobs.count, () => loadJobs().catch((e) => fail("#status", e)));
+  if (!changed(tbody, [jobs.data.map((j) => [j.id, j.status, j.progress, j.loss]), state.live && state.live.id])) return;
+  const refocus = focusMemo(tbody);
+  tbody.replaceChildren();
   jobs.data.forEach((j) => {
     const tr = document.createElement("tr"); tr.dataset.id = j.id;
     if (state.live && state.live.id === j.id) tr.classList.add("selected");
@@ -324,7 +360,7 @@ async function loadJobs() {
     actionButton(actions, "open", `open ${j.kind} job ${j.id}`, () => openJob(j));
     tbody.appendChild(tr);
   });
-  renderPager("jobs", jobs.count, () => loadJobs().catch((e) => fail("#status", e)));
+  refocus();
 }
 
 function openJob(job) {
@@ -335,7 +371,14 @@ function openJob(job) {
 async function loadControllers() {
   const [shown, all] = await Promise.all([
     api("GET", `/v1/controllers?${page("controllers")}`), api("GET", "/v1/controllers?limit=1000")]);
-  const tbody = $("#controllers tbody"); tbody.replaceChildren();
+  renderPager("controllers", shown.count, () => loadControllers().catch((e) => fail("#status", e)));
+  const items = all.data.map((c) => ({ value: c.id, label: `${c.algorithm} · ${driverName(c.driver_id)} · ${c.id}` }));
+  fillSelect($("#eval-controllers"), items);
+  fillSelect($("#run-controller"), items, "(choose a controller)");
+  const tbody = $("#controllers tbody");
+  if (!changed(tbody, [shown.data, state.controller])) return;
+  const refocus = focusMemo(tbody);
+  tbody.replaceChildren();
   shown.data.forEach((c) => {
     const tr = document.createElement("tr"); tr.dataset.id = c.id;
     if (state.controller === c.id) tr.classList.add("selected");
@@ -344,10 +387,7 @@ async function loadControllers() {
     actionButton(actions, "details", `details of controller ${c.id}`, () => openController(c.id));
     tbody.appendChild(tr);
   });
-  renderPager("controllers", shown.count, () => loadControllers().catch((e) => fail("#status", e)));
-  const items = all.data.map((c) => ({ value: c.id, label: `${c.algorithm} · ${driverName(c.driver_id)} · ${c.id}` }));
-  fillSelect($("#eval-controllers"), items);
-  fillSelect($("#run-controller"), items, "(choose a controller)");
+  refocus();
 }
 
 async function loadEvaluations() {
@@ -361,7 +401,11 @@ async function loadRuns() {
 }
 
 function fillResults(name, jobs, describe, reload) {
-  const tbody = $(`#${name} tbody`); tbody.replaceChildren();
+  const tbody = $(`#${name} tbody`);
+  renderPager(name, jobs.count, () => reload().catch((e) => fail("#status", e)));
+  if (!changed(tbody, [jobs.data.map((j) => [j.id, j.status, j.progress]), state.result && state.result.id])) return;
+  const refocus = focusMemo(tbody);
+  tbody.replaceChildren();
   jobs.data.forEach((j) => {
     const tr = document.createElement("tr"); tr.dataset.id = j.id;
     if (state.result && state.result.id === j.id) tr.classList.add("selected");
@@ -370,7 +414,7 @@ function fillResults(name, jobs, describe, reload) {
     actionButton(actions, "open", `open ${j.kind} ${j.id}`, () => openResult(j.id));
     tbody.appendChild(tr);
   });
-  renderPager(name, jobs.count, () => reload().catch((e) => fail("#status", e)));
+  refocus();
 }
 
 // Demonstrations: plot, download, upload ----------------------------------------------------
@@ -427,7 +471,7 @@ function linePlot(ctx, box, xs, ys, { label, color, xLabel, empty = "no data" })
   ctx.font = "12px system-ui, sans-serif"; ctx.fillStyle = "#1d2330";
   ctx.fillText(label, left, box.y + 13);
   if (!finite.length || xs.length < 2) { ctx.fillStyle = "#6b7385"; ctx.fillText(empty, left + 4, (top + bottom) / 2); ctx.restore(); return; }
-  let lo = Math.min(...finite), hi = Math.max(...finite);
+  let [lo, hi] = range(finite);
   if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
   const x0 = xs[0], x1 = xs[xs.length - 1] === x0 ? x0 + 1 : xs[xs.length - 1];
   const px = (x) => left + (x - x0) / (x1 - x0) * (right - left);
@@ -452,6 +496,13 @@ function linePlot(ctx, box, xs, ys, { label, color, xLabel, empty = "no data" })
   });
   ctx.stroke();
   ctx.restore();
+}
+
+// Math.min(...values) overflows the call stack on a long demonstration; a loop does not.
+function range(values) {
+  let lo = Infinity, hi = -Infinity;
+  for (const v of values) { if (v < lo) lo = v; if (v > hi) hi = v; }
+  return [lo, hi];
 }
 
 function niceTicks(lo, hi, count) {
@@ -487,8 +538,9 @@ async function geometryOf(name) {
   if (!state.geometry[name]) {
     const info = await api("GET", `/v1/scenarios/${encodeURIComponent(name)}`);
     const lanes = (info.geometry && info.geometry.lanes) || [];
-    const xs = lanes.flatMap((l) => l.shape.map((p) => p[0])), ys = lanes.flatMap((l) => l.shape.map((p) => p[1]));
-    state.geometry[name] = { lanes, box: xs.length ? [Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys)] : [0, 0, 1, 1] };
+    const [x0, x1] = range(lanes.flatMap((l) => l.shape.map((p) => p[0])));
+    const [y0, y1] = range(lanes.flatMap((l) => l.shape.map((p) => p[1])));
+    state.geometry[name] = { lanes, box: lanes.length ? [x0, y0, x1, y1] : [0, 0, 1, 1] };
   }
   return state.geometry[name];
 }

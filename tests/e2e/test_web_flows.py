@@ -419,3 +419,47 @@ def test_drive_with_a_gamepad(  # type: ignore[no-untyped-def]
     screenshot(browser, tmp_path, "drive_gamepad")
     by_id(browser, "stop").click()
     wait_for(lambda: account.http.get("/v1/sessions").json()["count"] == 0)
+
+
+def test_lists_are_paginated_and_keep_the_keyboard_focus(  # type: ignore[no-untyped-def]
+    web_service, account, browser, tmp_path
+) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    for i in range(12):
+        account.driver(f"driver-{i:02d}")
+    sign_in(browser, web_service.url, account.key)
+    pager = '.pager[data-list="drivers"]'
+    wait_for(lambda: "1–10 of 12" in browser.find_element(By.CSS_SELECTOR, pager).text)
+    assert len(rows(browser, "drivers")) == 10
+
+    # Keyboard only: focus "next page", press Enter.
+    following = browser.find_element(By.CSS_SELECTOR, f"{pager} button[aria-label^='next']")
+    browser.execute_script("arguments[0].focus()", following)
+    following.send_keys(Keys.ENTER)
+    wait_for(lambda: "11–12 of 12" in browser.find_element(By.CSS_SELECTOR, pager).text)
+    assert len(rows(browser, "drivers")) == 2
+
+    # A button in a list keeps the focus through the page's periodic refresh.
+    choose_button = browser.find_element(By.CSS_SELECTOR, "#drivers tbody tr button")
+    browser.execute_script("arguments[0].focus()", choose_button)
+    time.sleep(5.5)
+    assert browser.execute_script("return document.activeElement === arguments[0]", choose_button)
+    choose_button.send_keys(Keys.ENTER)
+    wait_for(lambda: "driver-" in text(browser, "demos-filter"))
+    # The table is rebuilt to mark the chosen row; the focus stays on that row's button.
+    wait_for(
+        lambda: browser.execute_script(
+            "const a = document.activeElement;"
+            "return a.tagName === 'BUTTON' && a.closest('#drivers tbody tr') !== null"
+        )
+    )
+    screenshot(browser, tmp_path, "pagination")
+
+    # Every form control has a label the screen reader can read.
+    unlabelled = browser.execute_script(
+        "return [...document.querySelectorAll('input, select')].filter((e) =>"
+        " !(e.labels && e.labels.length) && !e.getAttribute('aria-label')).map((e) => e.id)"
+    )
+    assert unlabelled == []
