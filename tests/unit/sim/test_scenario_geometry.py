@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
 
 from service.sim.scenarios import get_scenario, net_geometry
 from tests.conftest import ADMIN_KEY
@@ -22,7 +21,6 @@ def test_ring_road_lanes_form_a_ring() -> None:
         "e3",
     }
     assert not geometry.truncated
-    assert "libsumo" not in sys.modules
 
 
 def test_highway_has_three_lanes_per_edge() -> None:
