@@ -12,6 +12,14 @@ from persona_client._client import (
     SessionStream,
     default_api_key,
 )
+from persona_client._config import (
+    Credentials,
+    config_path,
+    find_credentials,
+    read_config,
+    remove_config,
+    write_config,
+)
 from persona_client.errors import (
     APIError,
     AuthenticationError,
@@ -34,6 +42,7 @@ __all__ = [
     "BadRequestError",
     "Client",
     "ConflictError",
+    "Credentials",
     "NotFoundError",
     "PayloadTooLargeError",
     "PersonaError",
@@ -42,5 +51,10 @@ __all__ = [
     "SessionStream",
     "TransportError",
     "ValidationError",
+    "config_path",
     "default_api_key",
+    "find_credentials",
+    "read_config",
+    "remove_config",
+    "write_config",
 ]

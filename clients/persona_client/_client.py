@@ -4,10 +4,11 @@ in tests, ``httpx.MockTransport`` for offline code)."""
 
 from __future__ import annotations
 
+import asyncio
+import inspect
 import json
-import os
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 from typing import Any
@@ -16,23 +17,59 @@ import httpx
 import orjson
 
 from persona_client import _ops as ops
-from persona_client.errors import PersonaError, TransportError, error_for
+from persona_client._config import DEFAULT_URL as DEFAULT_URL
+from persona_client._config import Credentials, default_url, find_credentials
+from persona_client.errors import AuthenticationError, PersonaError, TransportError, error_for
 from service.domain import schemas as s
+from service.jobs.schemas import JobPublic, JobsPublic
 
-DEFAULT_URL = "http://127.0.0.1:8000"
 TERMINAL_JOB_STATES = frozenset({"succeeded", "failed", "cancelled"})
 
+# What ``wait_for`` accepts as a job: its id, its JSON (dict) or its typed model.
+JobRef = str | dict[str, Any] | JobPublic
+ProgressCallback = Callable[[JobPublic], Any]
 
-def default_api_key(data_dir: str | Path | None = None) -> str | None:
-    """``PERSONA_API_KEY``, else the admin key that a local ``persona serve`` wrote."""
-    key = os.environ.get("PERSONA_API_KEY") or os.environ.get("PERSONA_ADMIN_KEY")
-    if key:
-        return key
-    directory = Path(data_dir or os.environ.get("PERSONA_DATA_DIR", "persona-data"))
-    key_file = directory.expanduser() / "admin.key"
-    if key_file.is_file():
-        return key_file.read_text().strip() or None
-    return None
+
+def default_api_key(data_dir: str | Path | None = None, url: str | None = None) -> str | None:
+    """The first key found: ``PERSONA_API_KEY`` (or ``PERSONA_ADMIN_KEY``), the user's
+    config file (for its URL), then the admin key a local ``persona serve`` wrote."""
+    return find_credentials(url, data_dir).api_key
+
+
+def _credentials(base_url: str | None, api_key: str | None) -> Credentials:
+    url = (base_url or default_url()).rstrip("/")
+    if api_key is not None:
+        return Credentials(url, api_key, "the api_key argument", ["the api_key argument"])
+    return find_credentials(url)
+
+
+def _explain(exc: PersonaError, credentials: Credentials) -> PersonaError:
+    """Say where the key came from (or where none was found) on a 401."""
+    if isinstance(exc, AuthenticationError):
+        if credentials.api_key is None:
+            hint = (
+                f"no API key found; looked in {credentials.where()}. "
+                f"Run `persona login {credentials.url}` or set PERSONA_API_KEY"
+            )
+        else:
+            hint = f"the key from {credentials.source} was refused by {credentials.url}"
+        exc.args = (f"{exc.args[0]} ({hint})",)
+    return exc
+
+
+def _unreachable(method: str, base_url: str, path: str, exc: Exception) -> TransportError:
+    return TransportError(
+        f"the service is not reachable at {base_url} ({method} {path}: {exc}); "
+        "start it with `persona serve`, or point PERSONA_URL at it"
+    )
+
+
+def _job_id(job: JobRef) -> str:
+    if isinstance(job, str):
+        return job
+    if isinstance(job, dict):
+        return str(job["id"])
+    return job.id
 
 
 def _headers(api_key: str | None) -> dict[str, str]:
@@ -47,10 +84,22 @@ def _answer(op: ops.Op, response: httpx.Response) -> Any:
             body = response.text
         raise error_for(response.status_code, body)
     if op.raw:
+        if op.named:
+            return _file_name(response), response.content
         return response.content
     if response.status_code == 204 or not response.content:
         return None
     return op.read(response.json())
+
+
+def _file_name(response: httpx.Response) -> str:
+    """The file name the service gave (Content-Disposition), reduced to a bare name."""
+    from email.message import Message
+
+    header = Message()
+    header["content-disposition"] = response.headers.get("content-disposition", "")
+    name = header.get_param("filename", header="content-disposition")
+    return Path(str(name)).name if isinstance(name, str) and name else "download"
 
 
 def _ws_url(base_url: str, path: str) -> str:
@@ -62,14 +111,15 @@ class Client:
 
     def __init__(
         self,
-        base_url: str = DEFAULT_URL,
+        base_url: str | None = None,
         api_key: str | None = None,
         *,
         timeout: float = 60.0,
         transport: httpx.BaseTransport | None = None,
     ) -> None:
-        self.base_url = base_url.rstrip("/")
-        self.api_key = api_key if api_key is not None else default_api_key()
+        self.credentials = _credentials(base_url, api_key)
+        self.base_url = self.credentials.url
+        self.api_key = self.credentials.api_key
         self._http = httpx.Client(
             base_url=self.base_url,
             headers=_headers(self.api_key),
@@ -91,8 +141,11 @@ class Client:
         try:
             response = self._http.request(**op.request_kwargs())
         except httpx.TransportError as exc:
-            raise TransportError(f"{op.method} {self.base_url}{op.path}: {exc}") from exc
-        return _answer(op, response)
+            raise _unreachable(op.method, self.base_url, op.path, exc) from exc
+        try:
+            return _answer(op, response)
+        except PersonaError as exc:
+            raise _explain(exc, self.credentials) from None
 
     def health(self) -> dict[str, Any]:
         return self._send(ops.health())  # type: ignore[no-any-return]
@@ -197,6 +250,125 @@ class Client:
     def get_controller(self, controller_id: str) -> dict[str, Any]:
         return self._send(ops.get_controller(controller_id))  # type: ignore[no-any-return]
 
+    # Typed: jobs, controllers, evaluations, runs and artifacts as the service's models ------
+
+    def job(self, job_id: str) -> JobPublic:
+        return self._send(ops.job(job_id))  # type: ignore[no-any-return]
+
+    def jobs(self, **filters: Any) -> JobsPublic:
+        """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
+        return self._send(ops.jobs(**filters))  # type: ignore[no-any-return]
+
+    def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+        """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
+        return self._send(ops.submit_job(body, idempotency_key))  # type: ignore[no-any-return]
+
+    def train(
+        self,
+        driver_id: str,
+        demonstration_ids: list[str],
+        *,
+        algorithm: str = "gbirl",
+        config: dict[str, Any] | None = None,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        op = ops.train(
+            driver_id,
+            demonstration_ids,
+            algorithm=algorithm,
+            config=config,
+            idempotency_key=idempotency_key,
+        )
+        return self._send(op)  # type: ignore[no-any-return]
+
+    def controller(self, controller_id: str) -> s.ControllerPublic:
+        return self._send(ops.controller(controller_id))  # type: ignore[no-any-return]
+
+    def controllers(
+        self, driver_id: str | None = None, offset: int = 0, limit: int = 100
+    ) -> s.ControllersPublic:
+        return self._send(ops.controllers(driver_id, offset, limit))  # type: ignore[no-any-return]
+
+    def download_controller(self, controller_id: str) -> bytes:
+        """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
+        return self._send(ops.download_controller(controller_id))  # type: ignore[no-any-return]
+
+    def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+        """Make it the controller that drives for its driver."""
+        return self._send(ops.activate_controller(controller_id))  # type: ignore[no-any-return]
+
+    def delete_controller(self, controller_id: str) -> None:
+        return self._send(ops.delete_controller(controller_id))  # type: ignore[no-any-return]
+
+    def create_evaluation(
+        self,
+        controller_ids: list[str],
+        demonstration_ids: list[str],
+        *,
+        split: float | None = 0.7,
+        closed_loop: str = "sumo",
+        plots: bool = True,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        """Score controllers against demonstrations in closed loop (a job; see ``wait_for``)."""
+        op = ops.create_evaluation(
+            controller_ids,
+            demonstration_ids,
+            split=split,
+            closed_loop=closed_loop,
+            plots=plots,
+            idempotency_key=idempotency_key,
+        )
+        return self._send(op)  # type: ignore[no-any-return]
+
+    def get_evaluation(self, job_id: str) -> JobPublic:
+        return self._send(ops.get_evaluation(job_id))  # type: ignore[no-any-return]
+
+    def create_run(
+        self, scenario: str, controller_ids: list[str], *, duration_s: float, **options: Any
+    ) -> JobPublic:
+        """Controllers driving ``count`` vehicles (or a ``share`` of the flow) in traffic."""
+        op = ops.create_run(scenario, controller_ids, duration_s=duration_s, **options)
+        return self._send(op)  # type: ignore[no-any-return]
+
+    def list_runs(self, status: str | None = None, offset: int = 0, limit: int = 100) -> JobsPublic:
+        return self._send(ops.list_runs(status, offset, limit))  # type: ignore[no-any-return]
+
+    def get_run(self, job_id: str) -> JobPublic:
+        return self._send(ops.get_run(job_id))  # type: ignore[no-any-return]
+
+    def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+        """The files a job produced (plots, FCD, metrics)."""
+        return self._send(ops.list_artifacts(job_id))  # type: ignore[no-any-return]
+
+    def download_artifact(self, artifact_id: str) -> bytes:
+        return self._send(ops.download_artifact(artifact_id))  # type: ignore[no-any-return]
+
+    def download_artifact_file(self, artifact_id: str) -> tuple[str, bytes]:
+        """The artifact's file name (as the service names it) and its bytes."""
+        return self._send(ops.download_artifact(artifact_id, named=True))  # type: ignore[no-any-return]
+
+    def wait_for(
+        self,
+        job: JobRef,
+        *,
+        progress: ProgressCallback | None = None,
+        timeout: float = 3600.0,
+        poll: float = 0.5,
+    ) -> JobPublic:
+        """Poll a job until it ends; ``progress(job)`` is called with every state seen."""
+        job_id = _job_id(job)
+        deadline = time.monotonic() + timeout
+        while True:
+            state = self.job(job_id)
+            if progress is not None:
+                progress(state)
+            if state.status in TERMINAL_JOB_STATES:
+                return state
+            if time.monotonic() > deadline:
+                raise PersonaError(f"job {job_id} still {state.status} after {timeout} s")
+            time.sleep(poll)
+
     # Helpers over several calls -----------------------------------------------------------
 
     def wait_job(
@@ -294,14 +466,15 @@ class AsyncClient:
 
     def __init__(
         self,
-        base_url: str = DEFAULT_URL,
+        base_url: str | None = None,
         api_key: str | None = None,
         *,
         timeout: float = 60.0,
         transport: httpx.AsyncBaseTransport | None = None,
     ) -> None:
-        self.base_url = base_url.rstrip("/")
-        self.api_key = api_key if api_key is not None else default_api_key()
+        self.credentials = _credentials(base_url, api_key)
+        self.base_url = self.credentials.url
+        self.api_key = self.credentials.api_key
         self._http = httpx.AsyncClient(
             base_url=self.base_url,
             headers=_headers(self.api_key),
@@ -322,8 +495,11 @@ class AsyncClient:
         try:
             response = await self._http.request(**op.request_kwargs())
         except httpx.TransportError as exc:
-            raise TransportError(f"{op.method} {self.base_url}{op.path}: {exc}") from exc
-        return _answer(op, response)
+            raise _unreachable(op.method, self.base_url, op.path, exc) from exc
+        try:
+            return _answer(op, response)
+        except PersonaError as exc:
+            raise _explain(exc, self.credentials) from None
 
     async def health(self) -> dict[str, Any]:
         return await self._send(ops.health())  # type: ignore[no-any-return]
@@ -424,6 +600,129 @@ class AsyncClient:
 
     async def get_controller(self, controller_id: str) -> dict[str, Any]:
         return await self._send(ops.get_controller(controller_id))  # type: ignore[no-any-return]
+
+    # Typed: jobs, controllers, evaluations, runs and artifacts as the service's models ------
+
+    async def job(self, job_id: str) -> JobPublic:
+        return await self._send(ops.job(job_id))  # type: ignore[no-any-return]
+
+    async def jobs(self, **filters: Any) -> JobsPublic:
+        """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
+        return await self._send(ops.jobs(**filters))  # type: ignore[no-any-return]
+
+    async def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+        """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
+        return await self._send(ops.submit_job(body, idempotency_key))  # type: ignore[no-any-return]
+
+    async def train(
+        self,
+        driver_id: str,
+        demonstration_ids: list[str],
+        *,
+        algorithm: str = "gbirl",
+        config: dict[str, Any] | None = None,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        op = ops.train(
+            driver_id,
+            demonstration_ids,
+            algorithm=algorithm,
+            config=config,
+            idempotency_key=idempotency_key,
+        )
+        return await self._send(op)  # type: ignore[no-any-return]
+
+    async def controller(self, controller_id: str) -> s.ControllerPublic:
+        return await self._send(ops.controller(controller_id))  # type: ignore[no-any-return]
+
+    async def controllers(
+        self, driver_id: str | None = None, offset: int = 0, limit: int = 100
+    ) -> s.ControllersPublic:
+        return await self._send(ops.controllers(driver_id, offset, limit))  # type: ignore[no-any-return]
+
+    async def download_controller(self, controller_id: str) -> bytes:
+        """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
+        return await self._send(ops.download_controller(controller_id))  # type: ignore[no-any-return]
+
+    async def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+        """Make it the controller that drives for its driver."""
+        return await self._send(ops.activate_controller(controller_id))  # type: ignore[no-any-return]
+
+    async def delete_controller(self, controller_id: str) -> None:
+        return await self._send(ops.delete_controller(controller_id))  # type: ignore[no-any-return]
+
+    async def create_evaluation(
+        self,
+        controller_ids: list[str],
+        demonstration_ids: list[str],
+        *,
+        split: float | None = 0.7,
+        closed_loop: str = "sumo",
+        plots: bool = True,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        """Score controllers against demonstrations in closed loop (a job; see ``wait_for``)."""
+        op = ops.create_evaluation(
+            controller_ids,
+            demonstration_ids,
+            split=split,
+            closed_loop=closed_loop,
+            plots=plots,
+            idempotency_key=idempotency_key,
+        )
+        return await self._send(op)  # type: ignore[no-any-return]
+
+    async def get_evaluation(self, job_id: str) -> JobPublic:
+        return await self._send(ops.get_evaluation(job_id))  # type: ignore[no-any-return]
+
+    async def create_run(
+        self, scenario: str, controller_ids: list[str], *, duration_s: float, **options: Any
+    ) -> JobPublic:
+        """Controllers driving ``count`` vehicles (or a ``share`` of the flow) in traffic."""
+        op = ops.create_run(scenario, controller_ids, duration_s=duration_s, **options)
+        return await self._send(op)  # type: ignore[no-any-return]
+
+    async def list_runs(
+        self, status: str | None = None, offset: int = 0, limit: int = 100
+    ) -> JobsPublic:
+        return await self._send(ops.list_runs(status, offset, limit))  # type: ignore[no-any-return]
+
+    async def get_run(self, job_id: str) -> JobPublic:
+        return await self._send(ops.get_run(job_id))  # type: ignore[no-any-return]
+
+    async def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+        """The files a job produced (plots, FCD, metrics)."""
+        return await self._send(ops.list_artifacts(job_id))  # type: ignore[no-any-return]
+
+    async def download_artifact(self, artifact_id: str) -> bytes:
+        return await self._send(ops.download_artifact(artifact_id))  # type: ignore[no-any-return]
+
+    async def download_artifact_file(self, artifact_id: str) -> tuple[str, bytes]:
+        """The artifact's file name (as the service names it) and its bytes."""
+        return await self._send(ops.download_artifact(artifact_id, named=True))  # type: ignore[no-any-return]
+
+    async def wait_for(
+        self,
+        job: JobRef,
+        *,
+        progress: ProgressCallback | None = None,
+        timeout: float = 3600.0,
+        poll: float = 0.5,
+    ) -> JobPublic:
+        """Poll a job until it ends; ``progress(job)`` (or an async one) sees every state."""
+        job_id = _job_id(job)
+        deadline = time.monotonic() + timeout
+        while True:
+            state = await self.job(job_id)
+            if progress is not None:
+                outcome = progress(state)
+                if inspect.isawaitable(outcome):
+                    await outcome
+            if state.status in TERMINAL_JOB_STATES:
+                return state
+            if time.monotonic() > deadline:
+                raise PersonaError(f"job {job_id} still {state.status} after {timeout} s")
+            await asyncio.sleep(poll)
 
     @asynccontextmanager
     async def stream(self, session_id: str) -> AsyncIterator[AsyncSessionStream]:

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from service.domain import schemas as s
+from service.jobs.schemas import JobPublic, JobsPublic
 
 CONTENT_TYPES = {
     "csv": "text/csv",
@@ -29,6 +30,8 @@ class Op:
     headers: dict[str, str] = field(default_factory=dict)
     parse: Callable[[Any], Any] | None = None  # None: JSON as is; "bytes" via raw=True
     raw: bool = False
+    # With raw: answer (file name from Content-Disposition, bytes) instead of the bytes alone.
+    named: bool = False
 
     def read(self, body: Any) -> Any:
         return self.parse(body) if self.parse else body
@@ -195,9 +198,19 @@ def save_session_demonstration(session_id: str, driver_id: str, name: str = "") 
 # schemas settle.
 
 
-def create_job(body: dict[str, Any], idempotency_key: str | None = None) -> Op:
-    headers = {"Idempotency-Key": idempotency_key} if idempotency_key else {}
-    return Op("POST", "/v1/jobs", json=body, headers=headers)
+def _idempotency(key: str | None) -> dict[str, str]:
+    return {"Idempotency-Key": key} if key else {}
+
+
+def _body(body: Any) -> Any:
+    """A request body given as a dict or as a pydantic model (e.g. a typed job request)."""
+    if hasattr(body, "model_dump"):
+        return body.model_dump(mode="json", exclude_none=True)
+    return body
+
+
+def create_job(body: Any, idempotency_key: str | None = None) -> Op:
+    return Op("POST", "/v1/jobs", json=_body(body), headers=_idempotency(idempotency_key))
 
 
 def get_job(job_id: str) -> Op:
@@ -212,9 +225,153 @@ def cancel_job(job_id: str) -> Op:
     return Op("POST", f"/v1/jobs/{job_id}/cancel")
 
 
-def list_controllers(driver_id: str | None = None) -> Op:
-    return Op("GET", "/v1/controllers", params=_clean({"driver_id": driver_id}))
+def list_controllers(driver_id: str | None = None, offset: int = 0, limit: int = 100) -> Op:
+    params = _clean({"driver_id": driver_id, "offset": offset, "limit": limit})
+    return Op("GET", "/v1/controllers", params=params)
 
 
 def get_controller(controller_id: str) -> Op:
     return Op("GET", f"/v1/controllers/{controller_id}")
+
+
+# Typed twins: the same routes, answers read into the service's wire models.
+
+
+def job(job_id: str) -> Op:
+    return Op("GET", f"/v1/jobs/{job_id}", parse=JobPublic.model_validate)
+
+
+def jobs(**filters: Any) -> Op:
+    return Op("GET", "/v1/jobs", params=_clean(filters), parse=JobsPublic.model_validate)
+
+
+def submit_job(body: Any, idempotency_key: str | None = None) -> Op:
+    return Op(
+        "POST",
+        "/v1/jobs",
+        json=_body(body),
+        headers=_idempotency(idempotency_key),
+        parse=JobPublic.model_validate,
+    )
+
+
+def train(
+    driver_id: str,
+    demonstration_ids: list[str],
+    *,
+    algorithm: str = "gbirl",
+    config: dict[str, Any] | None = None,
+    idempotency_key: str | None = None,
+) -> Op:
+    body = {
+        "kind": "train",
+        "driver_id": driver_id,
+        "demonstration_ids": list(demonstration_ids),
+        "algorithm": algorithm,
+        "config": config or {},
+    }
+    return submit_job(body, idempotency_key)
+
+
+def controllers(driver_id: str | None = None, offset: int = 0, limit: int = 100) -> Op:
+    params = _clean({"driver_id": driver_id, "offset": offset, "limit": limit})
+    return Op("GET", "/v1/controllers", params=params, parse=s.ControllersPublic.model_validate)
+
+
+def controller(controller_id: str) -> Op:
+    return Op("GET", f"/v1/controllers/{controller_id}", parse=s.ControllerPublic.model_validate)
+
+
+def download_controller(controller_id: str) -> Op:
+    return Op("GET", f"/v1/controllers/{controller_id}/download", raw=True)
+
+
+def activate_controller(controller_id: str) -> Op:
+    return Op(
+        "POST",
+        f"/v1/controllers/{controller_id}/activate",
+        parse=s.ControllerPublic.model_validate,
+    )
+
+
+def delete_controller(controller_id: str) -> Op:
+    return Op("DELETE", f"/v1/controllers/{controller_id}")
+
+
+def create_evaluation(
+    controller_ids: list[str],
+    demonstration_ids: list[str],
+    *,
+    split: float | None = 0.7,
+    closed_loop: str = "sumo",
+    plots: bool = True,
+    idempotency_key: str | None = None,
+) -> Op:
+    body = {
+        "controller_ids": list(controller_ids),
+        "demonstration_ids": list(demonstration_ids),
+        "split": split,
+        "closed_loop": closed_loop,
+        "plots": plots,
+    }
+    return Op(
+        "POST",
+        "/v1/evaluations",
+        json=body,
+        headers=_idempotency(idempotency_key),
+        parse=JobPublic.model_validate,
+    )
+
+
+def get_evaluation(job_id: str) -> Op:
+    return Op("GET", f"/v1/evaluations/{job_id}", parse=JobPublic.model_validate)
+
+
+def create_run(
+    scenario: str,
+    controller_ids: list[str],
+    *,
+    duration_s: float,
+    count: int | None = None,
+    share: float | None = None,
+    seed: int = 0,
+    step_length: float | None = None,
+    fcd_period_s: float | None = None,
+    idempotency_key: str | None = None,
+) -> Op:
+    body = _clean(
+        {
+            "scenario": scenario,
+            "controller_ids": list(controller_ids),
+            "count": count,
+            "share": share,
+            "duration_s": duration_s,
+            "seed": seed,
+            "step_length": step_length,
+            "fcd_period_s": fcd_period_s,
+        }
+    )
+    return Op(
+        "POST",
+        "/v1/runs",
+        json=body,
+        headers=_idempotency(idempotency_key),
+        parse=JobPublic.model_validate,
+    )
+
+
+def list_runs(status: str | None = None, offset: int = 0, limit: int = 100) -> Op:
+    params = _clean({"status": status, "offset": offset, "limit": limit})
+    return Op("GET", "/v1/runs", params=params, parse=JobsPublic.model_validate)
+
+
+def get_run(job_id: str) -> Op:
+    return Op("GET", f"/v1/runs/{job_id}", parse=JobPublic.model_validate)
+
+
+def list_artifacts(job_id: str) -> Op:
+    return Op("GET", f"/v1/jobs/{job_id}/artifacts", parse=s.ArtifactsPublic.model_validate)
+
+
+def download_artifact(artifact_id: str, *, named: bool = False) -> Op:
+    return Op("GET", f"/v1/artifacts/{artifact_id}/download", raw=True, named=named)
