@@ -12,9 +12,11 @@ import logging
 
 from sqlalchemy import delete as sql_delete
 from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.domain.ownership import get_owned, page
+from service.errors import Conflict
 from service.jobs import queue
 from service.storage.blobs import BlobStore, release_unreferenced
 from service.storage.models import (
@@ -30,10 +32,28 @@ from service.storage.models import (
 log = logging.getLogger("persona.drivers")
 
 
+def _name_taken(existing: Driver) -> Conflict:
+    return Conflict(f"a driver named {existing.name!r} already exists: {existing.id}")
+
+
 def create(db: Session, account: Account, name: str, description: str = "") -> Driver:
+    """A new driver; names are unique per account (commands and the import find drivers by
+    name, so two of one name made them pick one silently): an existing name is a 409."""
+    existing = find_by_name(db, account, name)
+    if existing is not None:
+        raise _name_taken(existing)
     driver = Driver(id=new_id("drv"), account_id=account.id, name=name, description=description)
     db.add(driver)
-    db.flush()
+    try:
+        # A savepoint: a concurrent create of the same name fails here (the unique index),
+        # and the caller's transaction stays usable.
+        with db.begin_nested():
+            db.flush()
+    except IntegrityError:
+        raced = find_by_name(db, account, name)
+        if raced is None:
+            raise
+        raise _name_taken(raced) from None
     return driver
 
 

@@ -65,6 +65,9 @@ class ApiKey(Base):
 
 class Driver(Base):
     __tablename__ = "drivers"
+    # Names are unique per account (migration 0004 renamed older duplicates). A unique index
+    # rather than a table constraint: SQLite adds it without rebuilding the table.
+    __table_args__ = (Index("uq_drivers_account_id_name", "account_id", "name", unique=True),)
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True)
     account_id: Mapped[str] = mapped_column(

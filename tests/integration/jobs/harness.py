@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +133,9 @@ def idm_follower_csv(seconds: float = 60.0, *, dt: float = 0.1, seed: int = 0) -
 
 
 def new_driver_with_demo(client: httpx.Client, seconds: float = 60.0) -> tuple[str, str]:
-    response = client.post("/v1/drivers", json={"name": "test driver"})
+    # Driver names are unique per account: tests call this several times on one account.
+    name = f"test driver {uuid.uuid4().hex[:8]}"
+    response = client.post("/v1/drivers", json={"name": name})
     assert response.status_code == 201, response.text
     driver_id = response.json()["id"]
     response = client.post(
