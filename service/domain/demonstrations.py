@@ -8,6 +8,7 @@ its data.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -153,6 +154,40 @@ def store(
     return _store(db, blobs, driver, canonical, source=source, name=name, meta=meta or {})
 
 
+def same_content(db: Session, driver_id: str, sha256: str) -> Demonstration | None:
+    """The driver's demonstration with exactly these canonical bytes, if it has one."""
+    return db.scalar(
+        select(Demonstration)
+        .where(Demonstration.driver_id == driver_id, Demonstration.sha256 == sha256)
+        .order_by(Demonstration.created_at, Demonstration.id)
+        .limit(1)
+    )
+
+
+def store_once(
+    db: Session,
+    blobs: BlobStore,
+    account: Account,
+    driver_id: str,
+    canonical: demo_format.CanonicalDemonstration,
+    *,
+    source: str,
+    name: str = "",
+    meta: dict[str, Any] | None = None,
+    quota: Quota | None = None,
+) -> tuple[Demonstration, bool]:
+    """Like :func:`store`, but content the driver already has (the same sha256 of the
+    canonical bytes) is not stored twice: returns (the existing demonstration, False)."""
+    driver = drivers.get(db, account, driver_id)
+    existing = same_content(db, driver.id, hashlib.sha256(canonical.parquet).hexdigest())
+    if existing is not None:
+        return existing, False
+    demo = store(
+        db, blobs, account, driver_id, canonical, source=source, name=name, meta=meta, quota=quota
+    )
+    return demo, True
+
+
 def prepare_upload(
     data: bytes, *, fmt: str, max_rows: int, max_json_bytes: int | None = None
 ) -> demo_format.CanonicalDemonstration:
@@ -194,11 +229,25 @@ def prepare_import(
     return prepared
 
 
+@dataclass
+class ImportedDemonstrations:
+    """What an import stored (or found already stored) for one driver."""
+
+    driver: Driver
+    demonstrations: list[Demonstration]
+    new: int = 0  # how many of them this import stored; the rest the driver already had
+
+    def __iter__(self) -> Any:  # unpacks as (driver, demonstrations), as before
+        return iter((self.driver, self.demonstrations))
+
+
 def store_import(
     services: Services, account: Account, prepared: PreparedImport, *, fmt: str
-) -> list[tuple[Driver, list[Demonstration]]]:
+) -> list[ImportedDemonstrations]:
     """One driver per ``driver_id`` (reused when the account has one of that name),
-    one demonstration per episode.
+    one demonstration per episode. An episode whose content the driver already has (the
+    same sha256, from an earlier import or upload or earlier in this file) is not stored
+    again: the existing demonstration is listed instead.
 
     Nothing is written unless the whole import fits the account's quota. Rows then go in
     short transactions of :data:`IMPORT_BATCH` (one long one held SQLite's write lock for
@@ -208,27 +257,49 @@ def store_import(
     blobs = services.blobs
     quota = Quota.from_settings(services.settings)
     names = list(dict.fromkeys(driver_name for driver_name, _, _ in prepared))
+    shas = [hashlib.sha256(canonical.parquet).hexdigest() for _, _, canonical in prepared]
     with services.tx() as db:
-        check_quota(
-            db,
-            account,
-            quota,
-            demonstrations=len(prepared),
-            rows=sum(c.rows for _, _, c in prepared),
-            stored_bytes=sum(len(c.parquet) for _, _, c in prepared),
-        )
         existing = {
             d.name: d
             for d in db.scalars(
                 select(Driver).where(Driver.account_id == account.id, Driver.name.in_(names))
             )
         }
+        # (driver name, sha256) -> the demonstration an existing driver already has.
+        known: dict[tuple[str, str], Demonstration] = {}
+        by_driver = {d.id: name for name, d in existing.items()}
+        if by_driver:
+            for earlier in db.scalars(
+                select(Demonstration)
+                .where(
+                    Demonstration.driver_id.in_(list(by_driver)),
+                    Demonstration.sha256.in_(sorted(set(shas))),
+                )
+                .order_by(Demonstration.created_at, Demonstration.id)
+            ):
+                known.setdefault((by_driver[earlier.driver_id], earlier.sha256), earlier)
+        # Only what is new counts against the quota (and is written): the first episode of
+        # each (driver, content) that the driver does not have yet.
+        fresh: list[int] = []
+        seen = set(known)
+        for i, (driver_name, _, _) in enumerate(prepared):
+            if (driver_name, shas[i]) not in seen:
+                seen.add((driver_name, shas[i]))
+                fresh.append(i)
+        check_quota(
+            db,
+            account,
+            quota,
+            demonstrations=len(fresh),
+            rows=sum(prepared[i][2].rows for i in fresh),
+            stored_bytes=sum(len(prepared[i][2].parquet) for i in fresh),
+        )
     # The blobs' writes (an fsync each) happen outside any transaction; _store's put inside
     # the batch is then a stat (and rewrites a blob a concurrent deletion released).
-    written = [blobs.put(canonical.parquet) for _, _, canonical in prepared]
+    written = [blobs.put(prepared[i][2].parquet) for i in fresh]
     created: list[str] = []
     stored: list[str] = []
-    result: dict[str, tuple[Driver, list[Demonstration]]] = {}
+    result: dict[str, ImportedDemonstrations] = {}
     try:
         with services.tx() as db:
             for driver_name in names:
@@ -238,17 +309,30 @@ def store_import(
                         db, account, driver_name, "imported from a multi-driver car-following file"
                     )
                     created.append(driver.id)
-                result[driver_name] = (driver, [])
+                result[driver_name] = ImportedDemonstrations(driver, [])
         for start in range(0, len(prepared), IMPORT_BATCH):
             with services.tx() as db:
-                for driver_name, episode, canonical in prepared[start : start + IMPORT_BATCH]:
-                    driver, demos = result[driver_name]
-                    meta = {"format": fmt, "episode_id": episode, "driver_id": driver_name}
-                    demo = _store(
-                        db, blobs, driver, canonical, source="upload", name=episode, meta=meta
-                    )
-                    demos.append(demo)
-                    stored.append(demo.id)
+                for offset, (driver_name, episode, canonical) in enumerate(
+                    prepared[start : start + IMPORT_BATCH]
+                ):
+                    entry = result[driver_name]
+                    sha = shas[start + offset]
+                    demo = known.get((driver_name, sha))
+                    if demo is None:
+                        meta = {"format": fmt, "episode_id": episode, "driver_id": driver_name}
+                        demo = _store(
+                            db,
+                            blobs,
+                            entry.driver,
+                            canonical,
+                            source="upload",
+                            name=episode,
+                            meta=meta,
+                        )
+                        known[(driver_name, sha)] = demo
+                        stored.append(demo.id)
+                        entry.new += 1
+                    entry.demonstrations.append(demo)
     except BaseException:
         _undo_import(services, stored, created, written)
         raise

@@ -132,7 +132,14 @@ class ImportedDriver(Model):
 
 class ImportResult(Model):
     drivers: list[ImportedDriver]
-    count: int = Field(description="Number of demonstrations created.")
+    count: int = Field(
+        description="Number of demonstrations in the file's episodes (new or already stored)."
+    )
+    new: int = Field(
+        0,
+        description="How many of them were stored now; the others the driver already had "
+        "(the same content, by sha256) and are listed, not copied.",
+    )
 
 
 # Scenarios -------------------------------------------------------------------------------------

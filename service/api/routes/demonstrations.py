@@ -32,16 +32,32 @@ UPLOAD_BODY = {
 Format = Literal["csv", "parquet", "json"]
 
 
-@router.post("/drivers/{driver_id}/demonstrations", status_code=201, openapi_extra=UPLOAD_BODY)
+ALREADY_STORED: dict[int | str, dict[str, Any]] = {
+    200: {
+        "model": DemonstrationPublic,
+        "description": "The driver already had this content (same sha256): the existing "
+        "demonstration, not a copy.",
+    }
+}
+
+
+@router.post(
+    "/drivers/{driver_id}/demonstrations",
+    status_code=201,
+    openapi_extra=UPLOAD_BODY,
+    responses=ALREADY_STORED,
+)
 async def upload_demonstration(
     driver_id: str,
     request: Request,
     account: AccountDep,
     services: ServicesDep,
+    response: Response,
     format: Format | None = Query(None, description="Default: from Content-Type, else csv."),
     name: str = Query("", max_length=200),
 ) -> DemonstrationPublic:
-    """Upload one demonstration as the raw body (CSV, Parquet or JSON records)."""
+    """Upload one demonstration as the raw body (CSV, Parquet or JSON records). 201 with
+    the new demonstration; 200 with the existing one if the driver already has this content."""
     settings = services.settings
     quota = demonstrations.Quota.from_settings(settings)
 
@@ -64,7 +80,7 @@ async def upload_demonstration(
             max_json_bytes=settings.max_json_upload_bytes,
         )
         with services.tx() as db:
-            demo = demonstrations.store(
+            demo, created = demonstrations.store_once(
                 db,
                 services.blobs,
                 account,
@@ -75,6 +91,8 @@ async def upload_demonstration(
                 meta={"format": fmt},
                 quota=quota,
             )
+            if not created:
+                response.status_code = 200
             return DemonstrationPublic.model_validate(demo)
 
     return await run_in_threadpool(store)
@@ -88,7 +106,8 @@ async def import_multi_driver(
     format: Format | None = Query(None),
 ) -> ImportResult:
     """Import a multi-driver car-following file: one driver per ``driver_id``
-    (reused by name), one demonstration per ``episode_id``. All or nothing."""
+    (reused by name), one demonstration per ``episode_id``. All or nothing. Episodes a
+    driver already has (the same content) are listed, not copied: ``new`` counts the rest."""
     settings = services.settings
 
     def admit() -> None:
@@ -109,12 +128,18 @@ async def import_multi_driver(
         imported = demonstrations.store_import(services, account, prepared, fmt=fmt)
         items = [
             ImportedDriver(
-                driver=DriverPublic.model_validate(driver),
-                demonstrations=[DemonstrationPublic.model_validate(d) for d in demos],
+                driver=DriverPublic.model_validate(entry.driver),
+                demonstrations=[
+                    DemonstrationPublic.model_validate(d) for d in entry.demonstrations
+                ],
             )
-            for driver, demos in imported
+            for entry in imported
         ]
-        return ImportResult(drivers=items, count=sum(len(i.demonstrations) for i in items))
+        return ImportResult(
+            drivers=items,
+            count=sum(len(i.demonstrations) for i in items),
+            new=sum(entry.new for entry in imported),
+        )
 
     return await run_in_threadpool(store)
 

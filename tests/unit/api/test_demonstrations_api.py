@@ -52,8 +52,9 @@ def test_upload_round_trip_in_every_format(app_client, driver) -> None:  # type:
     shas = set()
     for fmt, body in bodies.items():
         response = upload(app_client, driver, body, fmt)
-        assert response.status_code == 201, response.text
         demo = response.json()
+        # The same canonical content twice for one driver is one demonstration (200).
+        assert response.status_code == (200 if demo["sha256"] in shas else 201), response.text
         shas.add(demo["sha256"])
         assert demo["rows"] == 200 and demo["dt"] == pytest.approx(0.1)
         assert demo["stats"]["speed"]["max"] == pytest.approx(frame.speed.max(), abs=1e-6)
