@@ -67,6 +67,30 @@ def _label(controller: Controller, driver_names: dict[str, str]) -> str:
     return f"{controller.algorithm}:{driver_names.get(controller.driver_id, controller.driver_id)}"
 
 
+def on_training_data(controller: Controller, demo_id: str, split: float | None) -> bool:
+    """Whether scoring this controller on this demonstration scores it on what it was trained
+    on: the demonstration is in its lineage, and the scored part (after ``split``) is not
+    beyond the part it trained on (``train_fraction``, the 70/30 protocol)."""
+    lineage = controller.lineage or {}
+    if demo_id not in (lineage.get("demonstration_ids") or []):
+        return False
+    train_fraction = lineage.get("train_fraction")
+    return not (train_fraction and split and split >= train_fraction)
+
+
+def training_data_warnings(pairs: list[dict[str, Any]]) -> list[str]:
+    """One sentence per controller that was scored on its own training data."""
+    seen: dict[str, list[str]] = defaultdict(list)
+    for pair in pairs:
+        if pair.get("on_training_data"):
+            seen[pair["controller_id"]].append(pair["demonstration_id"])
+    return [
+        f"controller {controller_id} was trained on {', '.join(demos)}: its scores there "
+        "measure the fit, not how it drives on data it has not seen"
+        for controller_id, demos in seen.items()
+    ]
+
+
 def _rollout(
     mode: str,
     controller: Any,
@@ -215,6 +239,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                     "demonstration_id": demo.id,
                     "driver_id": demo.driver_id,
                     **result,
+                    "on_training_data": on_training_data(row, demo.id, split),
                 }
             )
             scores[(row.id, demo.driver_id)].append(result["spacing_rmspe"])
@@ -249,6 +274,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             "min_ttc_s": float(min(p["min_ttc_s"] for p in mine)),
             "collisions": int(sum(p["collision"] for p in mine)),
             "scored_on": "own driver" if own else "other drivers",
+            "on_training_data": any(p["on_training_data"] for p in mine),
         }
     if request["plots"]:
         names = [driver_names.get(d, d) for d in drivers]
@@ -276,6 +302,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             "summary": summary,
             "personalisation": matrix,
             "pairs": pairs,
+            "warnings": training_data_warnings(pairs),
         }
     )
     report_bytes = json.dumps(report).encode()
@@ -301,7 +328,10 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             )
             artifacts[name] = f"/v1/artifacts/{row.id}/download"
         return {
-            **{k: report[k] for k in ("closed_loop", "split", "summary", "personalisation")},
+            **{
+                k: report[k]
+                for k in ("closed_loop", "split", "summary", "personalisation", "warnings")
+            },
             "pairs": report["pairs"][:500],
             "artifacts": artifacts,
         }
