@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -13,8 +14,55 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 from rich.table import Table
+from typer._click import ClickException
+from typer._click import Context as ClickContext
+from typer.core import TyperGroup
+
+
+class CliError(Exception):
+    """A user's mistake the CLI explains in one line (exit code 1, no traceback)."""
+
+
+class PersonaGroup(TyperGroup):
+    """The top-level command: every error that is not a bug in the CLI ends as one line
+    ``error: ...`` on stderr with exit code 1; ``persona --debug ...`` shows tracebacks."""
+
+    def invoke(self, context: ClickContext) -> Any:
+        try:
+            return super().invoke(context)
+        except (typer.Exit, typer.Abort, ClickException):
+            raise
+        except Exception as exc:
+            if ctx.debug:
+                raise
+            err.print(f"error: {one_line(exc)}", markup=False, highlight=False, soft_wrap=True)
+            raise typer.Exit(1) from None
+
+
+def one_line(exc: BaseException) -> str:
+    """A user-facing sentence for an exception (pydantic's errors shortened to loc: msg)."""
+    from pydantic import ValidationError as PydanticValidationError
+
+    if isinstance(exc, PydanticValidationError):
+        return "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'input'}: {e['msg']}" for e in exc.errors()
+        )
+    if isinstance(exc, FileNotFoundError):
+        return f"no such file: {exc.filename}"
+    if isinstance(exc, IsADirectoryError | PermissionError):
+        return f"cannot read {exc.filename}: {exc.strerror}"
+    if isinstance(exc, CliError):
+        return str(exc)
+    from persona_client import PersonaError
+
+    if isinstance(exc, PersonaError):
+        return " ".join(str(exc).split())
+    name = type(exc).__name__
+    return f"{name}: {' '.join(str(exc).split())} (run `persona --debug ...` for the traceback)"
+
 
 app = typer.Typer(
+    cls=PersonaGroup,
     help="Persona: learn how one person drives, drive like them in SUMO.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -31,6 +79,10 @@ keys_app = typer.Typer(
     no_args_is_help=True,
 )
 bench_app = typer.Typer(help="Benchmarks that print JSON.", no_args_is_help=True)
+controllers_app = typer.Typer(
+    help="Trained controllers: list, show, download, activate, delete.", no_args_is_help=True
+)
+artifacts_app = typer.Typer(help="Files that jobs produced (plots, FCD).", no_args_is_help=True)
 app.add_typer(drivers_app, name="drivers")
 app.add_typer(demos_app, name="demos")
 app.add_typer(sessions_app, name="sessions")
@@ -38,6 +90,8 @@ app.add_typer(jobs_app, name="jobs")
 app.add_typer(accounts_app, name="accounts")
 app.add_typer(keys_app, name="keys")
 app.add_typer(bench_app, name="bench")
+app.add_typer(controllers_app, name="controllers")
+app.add_typer(artifacts_app, name="artifacts")
 
 console = Console()
 err = Console(stderr=True)
@@ -46,9 +100,11 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON.")]
 
 
 class Context:
-    url: str = os.environ.get("PERSONA_URL", "http://127.0.0.1:8000")
+    # None: PERSONA_URL, else the URL ``persona login`` stored, else the local default.
+    url: str | None = None
     api_key: str | None = None
     data_dir: str | None = None
+    debug: bool = False
 
 
 ctx = Context()
@@ -56,20 +112,36 @@ ctx = Context()
 
 @app.callback()
 def main_options(
-    url: Annotated[str, typer.Option(envvar="PERSONA_URL", help="Service URL.")] = ctx.url,
+    url: Annotated[
+        str | None,
+        typer.Option(
+            envvar="PERSONA_URL",
+            help="Service URL (default: the one `persona login` stored, else "
+            "http://127.0.0.1:8000).",
+        ),
+    ] = None,
     api_key: Annotated[str | None, typer.Option(envvar="PERSONA_API_KEY", help="API key.")] = None,
     data_dir: Annotated[
         str | None,
         typer.Option(envvar="PERSONA_DATA_DIR", help="Where a local service keeps its key."),
     ] = None,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of errors.")] = False,
 ) -> None:
-    ctx.url, ctx.api_key, ctx.data_dir = url, api_key, data_dir
+    ctx.url, ctx.api_key, ctx.data_dir, ctx.debug = url, api_key, data_dir, debug
 
 
 def client() -> Any:
-    from persona_client import Client, default_api_key
+    from persona_client import Client, Credentials, find_credentials
 
-    return Client(ctx.url, api_key=ctx.api_key or default_api_key(ctx.data_dir))
+    if ctx.api_key:
+        c = Client(ctx.url, api_key=ctx.api_key)
+        given = "--api-key (or PERSONA_API_KEY)"
+        c.credentials = Credentials(c.base_url, ctx.api_key, given, [given])
+        return c
+    credentials = find_credentials(ctx.url, ctx.data_dir)
+    c = Client(credentials.url, api_key=credentials.api_key)
+    c.credentials = credentials  # a 401 then says where keys were looked for
+    return c
 
 
 def emit(data: Any, as_json: bool, table: Table | None = None, text: str | None = None) -> None:
@@ -92,33 +164,82 @@ def _plain(data: Any) -> Any:
 
 
 def run_client(fn: Any) -> Any:
-    from persona_client import PersonaError
+    """Call the service; its errors end the command as one line (see PersonaGroup)."""
+    return fn()
 
-    try:
-        return fn()
-    except PersonaError as exc:
-        err.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+
+def fail(message: str) -> None:
+    raise CliError(message)
+
+
+# A full id: the kind's prefix and 16 hex digits (service.storage.models.new_id).
+FULL_ID = re.compile(r"^[a-z]{3}_[0-9a-f]{16}$")
+KINDS = {"drv": "driver", "dem": "demonstration", "ctl": "controller", "job": "job"}
+PAGE = 1000  # the service's largest page
+
+
+def _all_ids(c: Any, prefix: str) -> list[str]:
+    listing = {
+        "drv": lambda offset: c.list_drivers(offset=offset, limit=PAGE),
+        "dem": lambda offset: c.list_demonstrations(offset=offset, limit=PAGE),
+        "ctl": lambda offset: c.controllers(offset=offset, limit=PAGE),
+        "job": lambda offset: c.jobs(offset=offset, limit=PAGE),
+    }[prefix]
+    ids: list[str] = []
+    while True:
+        page = listing(len(ids))
+        ids += [str(item.id) for item in page.data]
+        if not page.data or len(ids) >= page.count:
+            return ids
+
+
+def resolve_id(c: Any, prefix: str, value: str) -> str:
+    """A full id as given; else the one id of this kind that starts with ``value`` (with or
+    without the kind's prefix, like git's abbreviated hashes). None or several is an error."""
+    value = value.strip()
+    if FULL_ID.match(value):
+        return value
+    if not value:
+        fail(f"an empty {KINDS[prefix]} id")
+    wanted = value if value.startswith(f"{prefix}_") else f"{prefix}_{value}"
+    matches = [i for i in _all_ids(c, prefix) if i.startswith(wanted)]
+    if not matches:
+        fail(f"no {KINDS[prefix]} id starts with {value!r}")
+    if len(matches) > 1:
+        shown = ", ".join(matches[:5]) + (", ..." if len(matches) > 5 else "")
+        fail(f"{value!r} is ambiguous: {len(matches)} {KINDS[prefix]}s match ({shown})")
+    return matches[0]
+
+
+def resolve_ids(c: Any, prefix: str, values: list[str]) -> list[str]:
+    return [resolve_id(c, prefix, v) for v in values]
 
 
 def resolve_driver(c: Any, driver: str) -> str:
-    """A driver id, or the name of one of the account's drivers."""
-    if driver.startswith("drv_"):
+    """A driver id (or a unique prefix of one), or the name of one of the account's drivers."""
+    if FULL_ID.match(driver) and driver.startswith("drv_"):
         return driver
-    for d in c.list_drivers(limit=1000).data:
-        if d.name == driver:
-            return str(d.id)
-    err.print(f"[red]error:[/red] no driver named {driver!r}")
-    raise typer.Exit(1)
+    named = [d for d in c.list_drivers(limit=PAGE).data if d.name == driver]
+    if len(named) == 1:
+        return str(named[0].id)
+    if len(named) > 1:  # only drivers from before names were unique
+        fail(f"{len(named)} drivers are named {driver!r}: use an id ({named[0].id}, ...)")
+    if driver.startswith("drv_"):
+        return resolve_id(c, "drv", driver)
+    fail(f"no driver named {driver!r} (see `persona drivers list`)")
+    return ""  # unreachable: fail raised
 
 
 def parse_params(values: list[str]) -> dict[str, float]:
     params = {}
     for item in values:
         key, sep, value = item.partition("=")
-        if not sep:
-            raise typer.BadParameter(f"{item!r}: use NAME=VALUE")
-        params[key] = float(value)
+        if not sep or not key:
+            fail(f"--param {item!r}: use NAME=VALUE, e.g. tau=1.5")
+        try:
+            params[key] = float(value)
+        except ValueError:
+            fail(f"--param {item!r}: {value!r} is not a number")
     return params
 
 
@@ -205,6 +326,55 @@ def _settings_or_exit(factory: Any) -> Any:
         raise typer.Exit(2) from exc
 
 
+def id_table(*columns: str) -> Table:
+    """A table whose first column holds ids: never wrapped or cut, so they can be pasted."""
+    table = Table()
+    table.add_column(columns[0], no_wrap=True, min_width=20)
+    for column in columns[1:]:
+        table.add_column(column)
+    return table
+
+
+# Finding the service ---------------------------------------------------------------------------
+
+
+@app.command()
+def login(
+    url: Annotated[str, typer.Argument(help="The service, e.g. http://127.0.0.1:8000")],
+    key: Annotated[
+        str | None, typer.Option("--key", help="API key (asked for when not given).")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Check a key against URL (GET /v1/me) and store both in your config file (0600)."""
+    from persona_client import Client, write_config
+
+    if key is None:
+        key = typer.prompt("API key", hide_input=True)
+    key = key.strip()
+    with Client(url, api_key=key) as c:
+        who = c.me()
+    path = write_config(c.base_url, key)
+    emit(
+        {"url": c.base_url, "config": str(path), "account": _plain(who)},
+        as_json,
+        text=f"logged in to {c.base_url} as {who.account.name}; key stored in {path}",
+    )
+
+
+@app.command()
+def logout(as_json: JsonOpt = False) -> None:
+    """Forget the URL and key that `persona login` stored."""
+    from persona_client import config_path, remove_config
+
+    removed = remove_config()
+    emit(
+        {"removed": removed, "config": str(config_path())},
+        as_json,
+        text=f"removed {config_path()}" if removed else "no stored login",
+    )
+
+
 @app.command()
 def health(as_json: JsonOpt = False) -> None:
     """Is the service up?"""
@@ -269,7 +439,7 @@ def keys_revoke(key_id: str) -> None:
 @drivers_app.command("list")
 def drivers_list(as_json: JsonOpt = False) -> None:
     result = run_client(lambda: client().list_drivers(limit=1000))
-    table = Table("id", "name", "current controller", "created")
+    table = id_table("id", "name", "current controller", "created")
     for d in result.data:
         table.add_row(d.id, d.name, d.current_controller_id or "", str(d.created_at)[:19])
     emit(result, as_json, table)
@@ -298,19 +468,40 @@ def drivers_delete(driver: str) -> None:
 
 @demos_app.command("import")
 def demos_import(file: Path, as_json: JsonOpt = False) -> None:
-    """Import a multi-driver car-following file: one driver per driver_id."""
+    """Import a multi-driver car-following file: one driver per driver_id, one demonstration
+    per episode_id. Episodes a driver already has (the same content) are not stored twice."""
     result = run_client(lambda: client().import_demonstrations(file))
+    if as_json:
+        emit(result, True)
+        return
     table = Table("driver", "driver id", "demonstrations")
+    table.columns[1].no_wrap = True
     for item in result.drivers:
         table.add_row(item.driver.name, item.driver.id, str(len(item.demonstrations)))
-    emit(result, as_json, table)
+    console.print(table)
+    already = result.count - result.new
+    console.print(
+        f"{result.count} demonstrations: {result.new} new"
+        + (f", {already} already stored (not copied)" if already else "")
+    )
 
 
 @demos_app.command("upload")
 def demos_upload(driver: str, file: Path, name: str = "", as_json: JsonOpt = False) -> None:
     """Upload one demonstration (CSV, Parquet or JSON) for a driver."""
+    from persona_client import ValidationError
+
     c = client()
-    result = run_client(lambda: c.upload_demonstration(resolve_driver(c, driver), file, name=name))
+    driver_id = resolve_driver(c, driver)
+    try:
+        result = c.upload_demonstration(driver_id, file, name=name)
+    except ValidationError as exc:
+        if "driver_id/episode_id" in str(exc.detail):
+            fail(
+                f"{file} has driver_id/episode_id columns (several drivers or episodes): "
+                f"import it with `persona demos import {file}`"
+            )
+        raise
     emit(result, as_json, text=result.id)
 
 
@@ -325,12 +516,13 @@ def demos_record(
     as_json: JsonOpt = False,
 ) -> None:
     """Record a synthetic persona: SUMO's car-following model drives the ego."""
+    params = parse_params(param or [])  # a typo fails before anything is sent
     c = client()
     result = run_client(
         lambda: c.record_persona(
             resolve_driver(c, driver),
             model=model,
-            params=parse_params(param or []),
+            params=params,
             duration_s=duration,
             scenario=scenario,
             seed=seed,
@@ -347,7 +539,8 @@ def demos_list(
     result = run_client(
         lambda: c.list_demonstrations(resolve_driver(c, driver) if driver else None, limit=1000)
     )
-    table = Table("id", "driver", "name", "source", "rows", "duration [s]")
+    table = id_table("id", "driver", "name", "source", "rows", "duration [s]")
+    table.columns[1].no_wrap = True
     for d in result.data:
         table.add_row(d.id, d.driver_id, d.name, d.source, str(d.rows), f"{d.duration_s:.1f}")
     emit(result, as_json, table)
@@ -355,7 +548,24 @@ def demos_list(
 
 @demos_app.command("show")
 def demos_show(demo_id: str, as_json: JsonOpt = False) -> None:
-    emit(run_client(lambda: client().get_demonstration(demo_id)), as_json)
+    c = client()
+    emit(c.get_demonstration(resolve_id(c, "dem", demo_id)), as_json)
+
+
+DEMO_FORMATS = ("parquet", "csv")
+
+
+def _download_demo(demo_id: str, output: Path | None, format: str) -> None:
+    if format not in DEMO_FORMATS:
+        fail(f"unknown format {format!r}: use {' or '.join(DEMO_FORMATS)}")
+    c = client()
+    demo_id = resolve_id(c, "dem", demo_id)
+    data = c.download_demonstration(demo_id, format)
+    output = output or Path(f"{demo_id}.{format}")
+    if output.is_dir():
+        output = output / f"{demo_id}.{format}"
+    output.write_bytes(data)
+    err.print(f"wrote {len(data)} bytes to {output}")
 
 
 @demos_app.command("export")
@@ -364,14 +574,25 @@ def demos_export(
     output: Annotated[Path, typer.Option("--output", "-o", help="File to write.")],
     format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
 ) -> None:
-    data = run_client(lambda: client().download_demonstration(demo_id, format))
-    output.write_bytes(data)
-    err.print(f"wrote {len(data)} bytes to {output}")
+    _download_demo(demo_id, output, format)
+
+
+@demos_app.command("download")
+def demos_download(
+    demo_id: str,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="File or directory (default: ID.FORMAT).")
+    ] = None,
+    format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
+) -> None:
+    """Download a demonstration as Parquet (its stored bytes) or CSV."""
+    _download_demo(demo_id, output, format)
 
 
 @demos_app.command("delete")
 def demos_delete(demo_id: str) -> None:
-    run_client(lambda: client().delete_demonstration(demo_id))
+    c = client()
+    c.delete_demonstration(resolve_id(c, "dem", demo_id))
 
 
 # Sessions --------------------------------------------------------------------------------------
@@ -447,6 +668,7 @@ def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
 
     if quiet:
         return dict(c.wait_job(job_id))
+    job = c.get_job(job_id)  # a wrong id is a 404 before any progress bar is drawn
     columns = (
         TextColumn("[bold]{task.fields[phase]}"),
         BarColumn(),
@@ -457,7 +679,6 @@ def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
     with Progress(*columns, console=err, transient=False) as progress:
         task = progress.add_task(job_id, total=1.0, phase="queued", loss="–")
         while True:
-            job = c.get_job(job_id)
             loss = "–" if job.get("loss") is None else f"{job['loss']:.4g}"
             progress.update(
                 task,
@@ -468,6 +689,36 @@ def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
             if job["status"] in ("succeeded", "failed", "cancelled"):
                 return dict(job)
             time.sleep(0.5)
+            job = c.get_job(job_id)
+
+
+def _figure(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, int | float) else str(value)
+
+
+# The controller's own quality figures after training, in the order they are printed.
+TRAINING_FIGURES = (
+    ("calibration_spacing_rmspe", "calibration spacing RMSPE"),
+    ("holdout_spacing_rmspe", "holdout spacing RMSPE"),
+    ("unshrunk_calibration_spacing_rmspe", "calibration spacing RMSPE before shrinkage"),
+)
+
+
+def training_summary(result: dict[str, Any]) -> list[str]:
+    """Lines that tell how well the trained controller fits: calibration and holdout."""
+    metrics = result.get("metrics") or {}
+    lines = [f"controller {result.get('controller_id')} ({result.get('algorithm', '')})"]
+    for key, label in TRAINING_FIGURES:
+        if metrics.get(key) is not None:
+            lines.append(f"  {label}: {_figure(metrics[key])}")
+    if not any(metrics.get(key) is not None for key, _ in TRAINING_FIGURES[:2]):
+        lines.append("  (no calibration or holdout figure: see `persona controllers show`)")
+    return lines
+
+
+def _end_of_job(job: dict[str, Any]) -> None:
+    if job["status"] != "succeeded":
+        fail(f"job {job['id']} {job['status']}: {job.get('error') or ''}".rstrip(": "))
 
 
 @app.command()
@@ -478,17 +729,27 @@ def train(
     config: Annotated[str | None, typer.Option(help="Algorithm config as JSON.")] = None,
     wait: Annotated[bool, typer.Option("--wait", help="Follow the job to its end.")] = False,
     idempotency_key: Annotated[str | None, typer.Option(help="Idempotency-Key header.")] = None,
+    train_fraction: Annotated[
+        float | None,
+        typer.Option(help="Train on this first fraction of each demonstration only (0..1)."),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train a personal controller for DRIVER from demonstrations (a background job)."""
     c = client()
-    body = {
+    try:
+        algorithm_config = json.loads(config) if config else {}
+    except ValueError as exc:
+        fail(f"--config is not JSON: {exc}")
+    body: dict[str, Any] = {
         "kind": "train",
         "driver_id": resolve_driver(c, driver),
-        "demonstration_ids": demo,
+        "demonstration_ids": resolve_ids(c, "dem", demo),
         "algorithm": algorithm,
-        "config": json.loads(config) if config else {},
+        "config": algorithm_config,
     }
+    if train_fraction is not None:
+        body["train_fraction"] = train_fraction
     job = run_client(lambda: c.create_job(body, idempotency_key))
     if not wait:
         emit(job, as_json, text=job["id"])
@@ -497,11 +758,11 @@ def train(
     if as_json:
         emit(job, True)
     elif job["status"] == "succeeded":
-        console.print(f"controller {job['result'].get('controller_id')}")
-    else:
-        err.print(f"[red]job {job['id']} {job['status']}:[/red] {job.get('error') or ''}")
+        console.print("\n".join(training_summary(job["result"])), markup=False, highlight=False)
     if job["status"] != "succeeded":
-        raise typer.Exit(1)
+        if as_json:
+            raise typer.Exit(1)
+        _end_of_job(job)
 
 
 @jobs_app.command("list")
@@ -514,14 +775,15 @@ def jobs_list(
 
 @jobs_app.command("show")
 def jobs_show(job_id: str, as_json: JsonOpt = False) -> None:
-    emit(run_client(lambda: client().get_job(job_id)), as_json)
+    c = client()
+    emit(c.get_job(resolve_id(c, "job", job_id)), as_json)
 
 
 @jobs_app.command("watch")
 def jobs_watch(job_id: str, as_json: JsonOpt = False) -> None:
     """Follow a job until it ends; exit code 1 unless it succeeded."""
     c = client()
-    job = run_client(lambda: watch_job(c, job_id, quiet=as_json))
+    job = run_client(lambda: watch_job(c, resolve_id(c, "job", job_id), quiet=as_json))
     emit(job, as_json, text=f"{job['id']} {job['status']} {job.get('error') or ''}")
     if job["status"] != "succeeded":
         raise typer.Exit(1)
@@ -529,8 +791,288 @@ def jobs_watch(job_id: str, as_json: JsonOpt = False) -> None:
 
 @jobs_app.command("cancel")
 def jobs_cancel(job_id: str, as_json: JsonOpt = False) -> None:
-    job = run_client(lambda: client().cancel_job(job_id))
+    c = client()
+    job = c.cancel_job(resolve_id(c, "job", job_id))
     emit(job, as_json, text=f"{job['id']} {job['status']}")
+
+
+# Controllers -----------------------------------------------------------------------------------
+
+
+@controllers_app.command("list")
+def controllers_list(
+    driver: Annotated[str | None, typer.Option(help="A driver's name or id.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Your controllers (newest last); * marks the one that drives for its driver."""
+    c = client()
+    driver_id = resolve_driver(c, driver) if driver else None
+    result = c.controllers(driver_id, limit=PAGE)
+    table = id_table("id", "driver", "algorithm", "current", "calibration", "holdout", "created")
+    table.columns[1].no_wrap = True
+    for row in result.data:
+        metrics = row.metrics or {}
+        table.add_row(
+            row.id,
+            row.driver_id,
+            row.algorithm,
+            "*" if row.current else "",
+            _figure(metrics.get("calibration_spacing_rmspe", "")),
+            _figure(metrics.get("holdout_spacing_rmspe", "")),
+            str(row.created_at)[:19],
+        )
+    emit(result, as_json, table)
+
+
+@controllers_app.command("show")
+def controllers_show(controller: str, as_json: JsonOpt = False) -> None:
+    """A controller: parameters, metrics and lineage (demonstrations, job, config)."""
+    c = client()
+    emit(c.controller(resolve_id(c, "ctl", controller)), as_json)
+
+
+@controllers_app.command("download")
+def controllers_download(
+    controller: str,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="File or directory (default: ID.npz).")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """The controller's .npz (JSON header and arrays; numpy alone runs it)."""
+    c = client()
+    controller_id = resolve_id(c, "ctl", controller)
+    data = c.download_controller(controller_id)
+    path = output or Path(f"{controller_id}.npz")
+    if path.is_dir():
+        path = path / f"{controller_id}.npz"
+    path.write_bytes(data)
+    emit(
+        {"controller_id": controller_id, "path": str(path), "bytes": len(data)},
+        as_json,
+        text=f"wrote {len(data)} bytes to {path}",
+    )
+
+
+@controllers_app.command("activate")
+def controllers_activate(controller: str, as_json: JsonOpt = False) -> None:
+    """Make it the controller that drives for its driver."""
+    c = client()
+    row = c.activate_controller(resolve_id(c, "ctl", controller))
+    emit(row, as_json, text=f"{row.id} now drives for {row.driver_id}")
+
+
+@controllers_app.command("delete")
+def controllers_delete(controller: str, as_json: JsonOpt = False) -> None:
+    c = client()
+    controller_id = resolve_id(c, "ctl", controller)
+    c.delete_controller(controller_id)
+    emit({"deleted": controller_id}, as_json, text=f"deleted {controller_id}")
+
+
+# Evaluations, runs, artifacts ------------------------------------------------------------------
+
+OutDirOpt = Annotated[
+    Path, typer.Option("--output-dir", "-o", help="Where plots and files are saved.")
+]
+WaitOpt = Annotated[bool, typer.Option("--wait", help="Follow the job and show its result.")]
+
+
+def save_artifacts(c: Any, job_id: str, directory: Path, *, only: str = "") -> list[Path]:
+    """Download a job's artifacts (those whose name ends with ``only``) into ``directory``."""
+    directory.mkdir(parents=True, exist_ok=True)
+    saved = []
+    for artifact in c.list_artifacts(job_id).data:
+        if not artifact.name.endswith(only):
+            continue
+        # The service names artifacts itself, but a name is never trusted as a path.
+        path = directory / Path(artifact.name).name
+        path.write_bytes(c.download_artifact(artifact.id))
+        saved.append(path)
+    return saved
+
+
+def _follow(c: Any, job: Any, as_json: bool) -> dict[str, Any]:
+    state = watch_job(c, job.id, quiet=as_json)
+    if state["status"] != "succeeded":
+        if as_json:
+            emit(state, True)
+            raise typer.Exit(1)
+        _end_of_job(state)
+    return state
+
+
+# The rows of the evaluation table: (summary key, label). One column per controller keeps the
+# table readable at 80 columns (controllers are few, metrics many).
+EVALUATION_ROWS = (
+    ("scored_on", "scored on"),
+    ("median_spacing_rmspe", "spacing RMSPE (median)"),
+    ("median_speed_rmse", "speed RMSE [m/s] (median)"),
+    ("median_accel_ks", "accel KS (median)"),
+    ("median_jerk_ks", "jerk KS (median)"),
+    ("min_ttc_s", "min TTC [s]"),
+    ("collisions", "collisions"),
+    ("on_training_data", "on its training data"),
+)
+
+
+def evaluation_table(result: dict[str, Any]) -> Table:
+    summary = result.get("summary") or {}
+    table = Table("metric")
+    for controller_id, row in summary.items():
+        table.add_column(f"{row.get('label', '')}\n{controller_id}", no_wrap=True)
+    for key, label in EVALUATION_ROWS:
+        cells = []
+        for row in summary.values():
+            value = row.get(key, "")
+            cells.append(("yes" if value else "no") if isinstance(value, bool) else _figure(value))
+        table.add_row(label, *cells)
+    return table
+
+
+@app.command()
+def evaluate(
+    controllers: Annotated[list[str], typer.Argument(help="Controller ids (or prefixes).")],
+    demo: Annotated[list[str], typer.Option("--demo", help="Demonstration id (repeat).")],
+    closed_loop: Annotated[str, typer.Option(help="sumo | numpy")] = "sumo",
+    split: Annotated[
+        float, typer.Option(help="Score the part after this fraction; 0 scores all of it.")
+    ] = 0.7,
+    wait: WaitOpt = False,
+    output_dir: OutDirOpt = Path("."),
+    idempotency_key: Annotated[str | None, typer.Option(help="Idempotency-Key header.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Score controllers against demonstrations in closed loop (a background job).
+
+    With --wait: the metrics table, and the plots saved into --output-dir."""
+    if closed_loop not in ("sumo", "numpy"):
+        fail(f"--closed-loop {closed_loop!r}: use sumo or numpy")
+    c = client()
+    job = c.create_evaluation(
+        resolve_ids(c, "ctl", controllers),
+        resolve_ids(c, "dem", demo),
+        split=split or None,
+        closed_loop=closed_loop,
+        idempotency_key=idempotency_key,
+    )
+    if not wait:
+        emit(job, as_json, text=job.id)
+        return
+    state = _follow(c, job, as_json)
+    result = state.get("result") or {}
+    plots = save_artifacts(c, job.id, output_dir, only=".png")
+    warnings = list(result.get("warnings") or [])
+    if as_json:
+        emit({**state, "saved": [str(p) for p in plots]}, True)
+        return
+    console.print(evaluation_table(result))
+    for warning in warnings:
+        err.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)
+    for path in plots:
+        console.print(f"plot {path}", markup=False, highlight=False, soft_wrap=True)
+    console.print(f"evaluation {job.id}", markup=False, highlight=False)
+
+
+def run_table(metrics: dict[str, Any]) -> Table:
+    """The run's aggregate figures: one row per number (nested keys joined by dots)."""
+    table = Table("metric", "value")
+
+    def add(prefix: str, value: Any) -> None:
+        if isinstance(value, dict):
+            for key, inner in value.items():
+                add(f"{prefix}.{key}" if prefix else str(key), inner)
+        elif isinstance(value, int | float | str | bool) or value is None:
+            table.add_row(prefix, _figure(value))
+
+    for key, value in metrics.items():
+        if key not in ("vehicles", "controller_ids"):
+            add(str(key), value)
+    return table
+
+
+@app.command("run")
+def run_(
+    scenario: Annotated[str, typer.Argument(help="A scenario (see `persona scenarios`).")],
+    controller: Annotated[
+        list[str], typer.Option("--controller", help="Controller id (repeat: round robin).")
+    ],
+    duration: Annotated[float, typer.Option(help="Measured seconds of simulation.")],
+    vehicles: Annotated[
+        int | None, typer.Option(help="Drive the first N vehicles that appear.")
+    ] = None,
+    share: Annotated[
+        float | None, typer.Option(help="Drive each appearing vehicle with this probability.")
+    ] = None,
+    seed: int = 0,
+    wait: WaitOpt = False,
+    output_dir: OutDirOpt = Path("."),
+    idempotency_key: Annotated[str | None, typer.Option(help="Idempotency-Key header.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Controllers driving vehicles among SUMO traffic (a background job).
+
+    With --wait: the metrics, and the FCD output and plots saved into --output-dir."""
+    if (vehicles is None) == (share is None):
+        fail("give exactly one of --vehicles N or --share F")
+    c = client()
+    job = c.create_run(
+        scenario,
+        resolve_ids(c, "ctl", controller),
+        duration_s=duration,
+        count=vehicles,
+        share=share,
+        seed=seed,
+        idempotency_key=idempotency_key,
+    )
+    if not wait:
+        emit(job, as_json, text=job.id)
+        return
+    state = _follow(c, job, as_json)
+    saved = save_artifacts(c, job.id, output_dir)
+    if as_json:
+        emit({**state, "saved": [str(p) for p in saved]}, True)
+        return
+    console.print(run_table((state.get("result") or {}).get("metrics") or {}))
+    for path in saved:
+        what = "fcd" if path.name.endswith(".xml") else "plot" if path.suffix == ".png" else "file"
+        console.print(f"{what} {path}", markup=False, highlight=False, soft_wrap=True)
+    console.print(f"run {job.id}", markup=False, highlight=False)
+
+
+@artifacts_app.command("list")
+def artifacts_list(job: str, as_json: JsonOpt = False) -> None:
+    """The files a job produced."""
+    c = client()
+    result = c.list_artifacts(resolve_id(c, "job", job))
+    table = id_table("id", "name", "type", "bytes")
+    for artifact in result.data:
+        table.add_row(artifact.id, artifact.name, artifact.media_type, str(artifact.size))
+    emit(result, as_json, table)
+
+
+@artifacts_app.command("download")
+def artifacts_download(
+    artifact: Annotated[str, typer.Argument(help="An artifact id, or a job id for all of them.")],
+    output_dir: OutDirOpt = Path("."),
+    as_json: JsonOpt = False,
+) -> None:
+    """Download an artifact (or every artifact of a job) into a directory."""
+    c = client()
+    if artifact.startswith("art_"):
+        # Artifacts are listed per job only: the file name comes with the download itself.
+        name, data = c.download_artifact_file(artifact)
+        output_dir.mkdir(parents=True, exist_ok=True)
+        path = output_dir / name
+        path.write_bytes(data)
+        saved = [path]
+    else:
+        saved = save_artifacts(c, resolve_id(c, "job", artifact), output_dir)
+    emit(
+        {"saved": [str(p) for p in saved]},
+        as_json,
+        text="\n".join(f"wrote {p}" for p in saved) or "no artifacts",
+    )
 
 
 # Benchmarks ------------------------------------------------------------------------------------
