@@ -150,7 +150,7 @@ def emit(data: Any, as_json: bool, table: Table | None = None, text: str | None 
     elif table is not None:
         console.print(table)
     elif text is not None:
-        console.print(text)
+        console.print(text, soft_wrap=True)
     else:
         console.print_json(json.dumps(_plain(data), default=str))
 
@@ -917,6 +917,8 @@ EVALUATION_ROWS = (
 
 
 def evaluation_table(result: dict[str, Any]) -> Table:
+    from rich.markup import escape
+
     summary = result.get("summary") or {}
     table = Table("metric")
     for controller_id, row in summary.items():
@@ -926,7 +928,7 @@ def evaluation_table(result: dict[str, Any]) -> Table:
         for row in summary.values():
             value = row.get(key, "")
             cells.append(("yes" if value else "no") if isinstance(value, bool) else _figure(value))
-        table.add_row(label, *cells)
+        table.add_row(escape(label), *cells)
     return table
 
 
@@ -974,20 +976,36 @@ def evaluate(
     console.print(f"evaluation {job.id}", markup=False, highlight=False)
 
 
+def _dig(data: dict[str, Any], path: str) -> Any:
+    for key in path.split("."):
+        if not isinstance(data, dict):
+            return None
+        data = data.get(key)  # type: ignore[assignment]
+    return data
+
+
+# The run table: (label, path for all vehicles, path for the controlled ones) in the run's
+# metrics; metrics.json (saved with --wait) holds every figure and every vehicle.
+RUN_ROWS = (
+    ("vehicles", "vehicles_seen", "vehicles_controlled"),
+    ("mean speed [m/s]", "mean_speed.all", "mean_speed.controlled"),
+    ("time headway p50 [s]", "time_headway_s.all.p50", "time_headway_s.controlled.p50"),
+    ("TTC p5 [s]", "ttc_s.all.p5", "ttc_s.controlled.p5"),
+    ("share of TTC below 3 s", "ttc_s.all.share_below_3s", "ttc_s.controlled.share_below_3s"),
+    ("collisions", "collisions.total", "collisions.involving_controlled"),
+    ("interventions", "", "interventions.total"),
+    ("throughput [veh/h]", "throughput.veh_per_h", ""),
+)
+
+
 def run_table(metrics: dict[str, Any]) -> Table:
-    """The run's aggregate figures: one row per number (nested keys joined by dots)."""
-    table = Table("metric", "value")
+    """The run's headline figures, all vehicles against the controlled ones."""
+    from rich.markup import escape
 
-    def add(prefix: str, value: Any) -> None:
-        if isinstance(value, dict):
-            for key, inner in value.items():
-                add(f"{prefix}.{key}" if prefix else str(key), inner)
-        elif isinstance(value, int | float | str | bool) or value is None:
-            table.add_row(prefix, _figure(value))
-
-    for key, value in metrics.items():
-        if key not in ("vehicles", "controller_ids"):
-            add(str(key), value)
+    table = Table("metric", "all vehicles", "controlled")
+    for label, everyone, controlled in RUN_ROWS:
+        cells = [_dig(metrics, path) if path else None for path in (everyone, controlled)]
+        table.add_row(escape(label), *("" if c is None else _figure(c) for c in cells))
     return table
 
 
