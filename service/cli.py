@@ -32,6 +32,10 @@ class PersonaGroup(TyperGroup):
             return super().invoke(context)
         except (typer.Exit, typer.Abort, ClickException):
             raise
+        except KeyboardInterrupt:
+            # The job (if one was being watched) goes on: only the watching stops.
+            err.print("interrupted", markup=False, highlight=False)
+            raise typer.Exit(130) from None
         except Exception as exc:
             if ctx.debug:
                 raise
@@ -458,9 +462,13 @@ def drivers_show(driver: str, as_json: JsonOpt = False) -> None:
 
 
 @drivers_app.command("delete")
-def drivers_delete(driver: str) -> None:
+def drivers_delete(driver: str, as_json: JsonOpt = False) -> None:
+    """Delete a driver with everything learned from them."""
     c = client()
-    run_client(lambda: c.delete_driver(resolve_driver(c, driver)))
+    driver_id = resolve_driver(c, driver)
+    c.delete_driver(driver_id)
+    if as_json:
+        emit({"deleted": driver_id}, True)
 
 
 # Demonstrations --------------------------------------------------------------------------------
@@ -555,7 +563,7 @@ def demos_show(demo_id: str, as_json: JsonOpt = False) -> None:
 DEMO_FORMATS = ("parquet", "csv")
 
 
-def _download_demo(demo_id: str, output: Path | None, format: str) -> None:
+def _download_demo(demo_id: str, output: Path | None, format: str, as_json: bool) -> None:
     if format not in DEMO_FORMATS:
         fail(f"unknown format {format!r}: use {' or '.join(DEMO_FORMATS)}")
     c = client()
@@ -565,7 +573,10 @@ def _download_demo(demo_id: str, output: Path | None, format: str) -> None:
     if output.is_dir():
         output = output / f"{demo_id}.{format}"
     output.write_bytes(data)
-    err.print(f"wrote {len(data)} bytes to {output}")
+    if as_json:
+        emit({"demonstration_id": demo_id, "path": str(output), "bytes": len(data)}, True)
+    else:
+        err.print(f"wrote {len(data)} bytes to {output}")
 
 
 @demos_app.command("export")
@@ -573,8 +584,9 @@ def demos_export(
     demo_id: str,
     output: Annotated[Path, typer.Option("--output", "-o", help="File to write.")],
     format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
+    as_json: JsonOpt = False,
 ) -> None:
-    _download_demo(demo_id, output, format)
+    _download_demo(demo_id, output, format, as_json)
 
 
 @demos_app.command("download")
@@ -584,15 +596,19 @@ def demos_download(
         Path | None, typer.Option("--output", "-o", help="File or directory (default: ID.FORMAT).")
     ] = None,
     format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
+    as_json: JsonOpt = False,
 ) -> None:
     """Download a demonstration as Parquet (its stored bytes) or CSV."""
-    _download_demo(demo_id, output, format)
+    _download_demo(demo_id, output, format, as_json)
 
 
 @demos_app.command("delete")
-def demos_delete(demo_id: str) -> None:
+def demos_delete(demo_id: str, as_json: JsonOpt = False) -> None:
     c = client()
-    c.delete_demonstration(resolve_id(c, "dem", demo_id))
+    demo_id = resolve_id(c, "dem", demo_id)
+    c.delete_demonstration(demo_id)
+    if as_json:
+        emit({"deleted": demo_id}, True)
 
 
 # Sessions --------------------------------------------------------------------------------------

@@ -123,3 +123,16 @@ def test_finding_the_service(cli: Cli, tmp_path: Path) -> None:
 def test_debug_shows_the_traceback(cli: Cli) -> None:
     with pytest.raises(FileNotFoundError):
         cli("--debug", "demos", "import", "missing.csv")
+
+
+def test_deleting_answers_json_and_forgets(cli: Cli) -> None:
+    cli.key = account_key(cli, "cli-delete")
+    driver = _driver(cli, "dora")
+    body = cli.home / "d.csv"
+    body.write_bytes(idm_follower_csv(5))
+    demo = cli("demos", "upload", "dora", str(body)).stdout.strip()
+    csv = cli("demos", "download", demo, "--format", "csv", "-o", str(cli.home), "--json")
+    assert json.loads(csv.stdout)["path"] == str(cli.home / f"{demo}.csv")
+    assert json.loads(cli("demos", "delete", demo[:10], "--json").stdout) == {"deleted": demo}
+    assert json.loads(cli("drivers", "delete", "dora", "--json").stdout) == {"deleted": driver}
+    assert_one_line_error(cli("drivers", "show", "dora"), "no driver named 'dora'")
