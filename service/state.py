@@ -1,4 +1,9 @@
-"""What the running service holds: settings, database, blobs, live sessions, jobs."""
+"""What the running service holds: settings, database, blobs, live sessions, jobs.
+
+This is where the service is put together from its layers; the domain sees it through
+:class:`service.domain.context.ServiceContext` and the executors through
+:class:`service.jobs.slots.ExecutorHost`, so neither imports this module.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,9 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
+from service.domain.kinds import KINDS
 from service.domain.sessions import SessionPool
+from service.jobs.kinds import KindRegistry
 from service.storage import db as storage_db
 from service.storage.blobs import BlobStore
 
@@ -25,6 +32,8 @@ class Services:
     sessions: SessionPool
     executor: Any = None
     extras: dict[str, Any] = field(default_factory=dict)
+    # The job kinds this service accepts and its executor runs (the domain's list).
+    kinds: KindRegistry = field(default_factory=lambda: KINDS)
 
     @classmethod
     def create(cls, settings: Settings, *, migrate: bool = True) -> Services:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import pandas as pd
 from sqlalchemy import delete as sql_delete
@@ -19,13 +19,11 @@ from sqlalchemy.orm import Session
 
 from service.config import Settings
 from service.domain import demo_format, drivers
+from service.domain.context import ServiceContext
 from service.domain.ownership import get_owned, list_owned
 from service.errors import InvalidDemonstration, PayloadTooLarge
 from service.storage.blobs import BlobStore, release_unreferenced
 from service.storage.models import Account, Demonstration, Driver, new_id
-
-if TYPE_CHECKING:
-    from service.state import Services
 
 
 @dataclass(frozen=True)
@@ -195,7 +193,7 @@ def prepare_import(
 
 
 def store_import(
-    services: Services, account: Account, prepared: PreparedImport, *, fmt: str
+    services: ServiceContext, account: Account, prepared: PreparedImport, *, fmt: str
 ) -> list[tuple[Driver, list[Demonstration]]]:
     """One driver per ``driver_id`` (reused when the account has one of that name),
     one demonstration per episode.
@@ -256,7 +254,7 @@ def store_import(
 
 
 def _undo_import(
-    services: Services, stored: list[str], created: list[str], shas: list[str]
+    services: ServiceContext, stored: list[str], created: list[str], shas: list[str]
 ) -> None:
     """Delete what a failed import stored: its rows, the drivers it created (unless another
     upload used them meanwhile) and the blobs it wrote that nothing else references."""

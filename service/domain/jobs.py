@@ -10,17 +10,20 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Mapping
 from typing import Any
 
+from pydantic import BaseModel
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.domain.context import ServiceContext
+from service.domain.job_schemas import JobEventPublic, JobPublic, JobWorker
 from service.domain.ownership import get_owned, page
 from service.errors import Conflict, InvalidInput, NotFound, TooManyRequests
-from service.jobs import queue, tasks
-from service.jobs.schemas import JobEventPublic, JobPublic, JobWorker
-from service.state import Services
+from service.jobs import queue
+from service.jobs.kinds import KindRegistry
 from service.storage.models import Account, Job, JobEvent, new_id
 
 log = logging.getLogger("persona.jobs")
@@ -28,7 +31,7 @@ log = logging.getLogger("persona.jobs")
 MAX_IDEMPOTENCY_KEY = 200
 
 
-def request_hash(body: dict[str, Any]) -> str:
+def request_hash(body: Mapping[str, Any]) -> str:
     """Canonical JSON of the body as sent: key order and whitespace do not matter."""
     canonical = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(canonical.encode()).hexdigest()
@@ -47,7 +50,7 @@ def _replay(job: Job, digest: str, key: str) -> Job:
     return job
 
 
-def _check_quota(db: Session, services: Services, account: Account) -> None:
+def _check_quota(db: Session, services: ServiceContext, account: Account) -> None:
     settings = services.settings
     # Concurrent submissions of one account count one after the other (PostgreSQL; SQLite's
     # write transactions are serial anyway), so none slips past the limit.
@@ -74,27 +77,40 @@ def _check_quota(db: Session, services: Services, account: Account) -> None:
         )
 
 
+def _as_sent(kinds: KindRegistry, body: Mapping[str, Any] | BaseModel) -> Mapping[str, Any]:
+    if isinstance(body, BaseModel):
+        # The fields the caller gave (defaults they left out stay out), plus the kind.
+        return {**body.model_dump(mode="json", exclude_unset=True), "kind": kinds.of(body).name}
+    return body
+
+
 def submit(
-    services: Services,
+    services: ServiceContext,
     account: Account,
-    body: dict[str, Any],
+    body: Mapping[str, Any] | BaseModel,
     *,
     idempotency_key: str | None = None,
+    as_sent: Mapping[str, Any] | None = None,
 ) -> tuple[Job, bool]:
     """Validate and queue a job. Returns ``(job, created)``; ``created`` is False when the
-    Idempotency-Key named an earlier job with the same body."""
+    Idempotency-Key named an earlier job with the same body.
+
+    ``body`` is a body as sent (validated here) or a request model the API already
+    validated; ``as_sent`` is then the JSON body it was read from. The Idempotency-Key
+    compares bodies as sent, so a replay matches jobs submitted before the API typed its
+    bodies, and a body that differs only in ``1`` against ``1.0`` is another body, as ever."""
     if idempotency_key is not None:
         idempotency_key = idempotency_key.strip()
         if not idempotency_key or len(idempotency_key) > MAX_IDEMPOTENCY_KEY:
             raise InvalidInput(f"Idempotency-Key must be 1..{MAX_IDEMPOTENCY_KEY} characters")
-    digest = request_hash(body)
+    digest = request_hash(as_sent if as_sent is not None else _as_sent(services.kinds, body))
     if idempotency_key:
         with services.tx() as db:
             earlier = _by_key(db, account, idempotency_key)
             if earlier is not None:
                 return _replay(earlier, digest, idempotency_key), False
     # Slow validation (the algorithm's config, scenario files) before the write lock is taken.
-    kind, request = tasks.parse_request(body)
+    kind, request = services.kinds.parse(body)
     try:
         with services.tx() as db:
             if idempotency_key:
@@ -166,7 +182,7 @@ def list_(
     return page(db, query, Job.created_at.desc(), Job.id.desc(), offset=offset, limit=limit)
 
 
-def cancel(services: Services, account: Account, job_id: str) -> Job:
+def cancel(services: ServiceContext, account: Account, job_id: str) -> Job:
     """A queued job is cancelled at once; a running one is flagged and its executor ends
     its process (within a few seconds) and marks it cancelled. Cancelling a cancelled job
     is a no-op; a job that already succeeded or failed cannot be cancelled (409)."""
@@ -234,16 +250,24 @@ def public(job: Job) -> JobPublic:
 
 
 def submit_as(
-    services: Services,
+    services: ServiceContext,
     account: Account,
     body: Any,
     kind: str,
     *,
     idempotency_key: str | None = None,
+    as_sent: Mapping[str, Any] | None = None,
 ) -> tuple[Job, bool]:
     """Submit through a per-kind endpoint (``/v1/runs``, ``/v1/evaluations``): the body may
-    omit ``kind``, and must not name another one."""
-    if not isinstance(body, dict):
+    omit ``kind``, and must not name another one. ``body`` and ``as_sent`` as in
+    :func:`submit`."""
+    if isinstance(body, BaseModel):
+        if services.kinds.of(body).name != kind:
+            raise InvalidInput(f"kind: this endpoint only takes {kind!r} jobs (omit kind)")
+        given = as_sent if as_sent is not None else _as_sent(services.kinds, body)
+        sent = {**given, "kind": kind}
+        return submit(services, account, body, idempotency_key=idempotency_key, as_sent=sent)
+    if not isinstance(body, Mapping):
         raise InvalidInput("the body must be a JSON object")
     if body.get("kind", kind) != kind:
         raise InvalidInput(f"kind: this endpoint only takes {kind!r} jobs (omit kind)")

@@ -8,14 +8,18 @@ and parameters in its metadata so learning can be checked against them.
 from __future__ import annotations
 
 import itertools
+from typing import Any, Literal
 
 import pandas as pd
+from pydantic import BaseModel, Field
+from sqlalchemy.orm import Session
 
 from service.domain import demo_format, demonstrations, drivers
+from service.domain.context import ServiceContext
 from service.domain.schemas import PersonaRecord
-from service.errors import InvalidInput
-from service.sim.scenarios import ScenarioInfo
-from service.state import Services
+from service.errors import InvalidInput, PersonaError
+from service.jobs.kinds import Commit, JobContext, JobKind
+from service.sim.scenarios import ScenarioInfo, get_scenario
 from service.storage.models import Account, Demonstration
 
 # Part of the road ahead of the replayed leader kept free: the check below integrates the
@@ -92,7 +96,7 @@ def _check_leader_road(info: ScenarioInfo, body: PersonaRecord) -> None:
 
 
 def record(
-    services: Services, account: Account, driver_id: str, body: PersonaRecord
+    services: ServiceContext, account: Account, driver_id: str, body: PersonaRecord
 ) -> Demonstration:
     with services.tx() as db:
         drivers.get(db, account, driver_id)  # 404 before minutes of simulation
@@ -118,3 +122,68 @@ def record(
             name=body.name or f"{body.model} persona",
             meta=meta,
         )
+
+
+# The record job kind: the same recording in a job process, stored by its commit. --------
+
+
+class RecordRequest(PersonaRecord):
+    """``POST /v1/jobs`` with ``kind: "record"``: record a persona as a background job."""
+
+    kind: Literal["record"]
+    driver_id: str = Field(description="The driver the recorded demonstration belongs to.")
+
+
+def _record_normalize(model: BaseModel) -> dict[str, Any]:
+    assert isinstance(model, RecordRequest)
+    try:
+        get_scenario(model.scenario)
+    except PersonaError as exc:
+        raise InvalidInput(exc.message) from exc
+    return model.model_dump(mode="json")
+
+
+def _record_authorize(db: Session, account: Account, request: dict[str, Any]) -> str | None:
+    return drivers.get(db, account, request["driver_id"]).id
+
+
+def _record_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    body = PersonaRecord.model_validate(
+        {k: v for k, v in request.items() if k not in ("kind", "driver_id")}
+    )
+    ctx.progress("simulating", 0.0, message=f"{body.model} for {body.duration_s:g} s")
+    frame = record_columns(body)
+    canonical = demo_format.validate(frame, max_rows=ctx.settings.max_demonstration_rows)
+    ctx.progress("storing", 1.0, message=f"{canonical.rows} rows")
+
+    def commit(db: Session) -> dict[str, Any]:
+        account = db.get(Account, ctx.account_id)
+        assert account is not None
+        demo = demonstrations.store(
+            db,
+            ctx.blobs,
+            account,
+            request["driver_id"],
+            canonical,
+            source="persona",
+            name=body.name or f"{body.model} persona",
+            meta={
+                "persona": {"model": body.model, "params": body.params},
+                "scenario": body.scenario,
+                "seed": body.seed,
+                "duration_s": body.duration_s,
+                "job_id": ctx.job_id,
+            },
+        )
+        return {"demonstration_id": demo.id, "demonstration": f"/v1/demonstrations/{demo.id}"}
+
+    return commit
+
+
+KIND = JobKind(
+    name="record",
+    request_model=RecordRequest,
+    normalize=_record_normalize,
+    authorize=_record_authorize,
+    run=_record_run,
+)

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 
 from service.domain.schemas import Model
 from service.errors import InvalidInput, PersonaError
-from service.jobs.tasks import Commit, JobContext, JobKind, jsonable, register
+from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.sim.fcd import run_plots
 from service.storage.models import Account
 
@@ -192,12 +192,10 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     return commit
 
 
-register(
-    JobKind(
-        name="run",
-        request_model=RunRequest,
-        normalize=_normalize,
-        authorize=_authorize,
-        run=_run,
-    )
+KIND = JobKind(
+    name="run",
+    request_model=RunRequest,
+    normalize=_normalize,
+    authorize=_authorize,
+    run=_run,
 )

@@ -17,7 +17,7 @@ from multiprocessing.connection import wait
 from multiprocessing.process import BaseProcess
 from typing import Any
 
-from service.jobs.executors import SlotExecutor
+from service.jobs.slots import SlotExecutor
 from service.jobs.worker import AttemptSpec, child_main
 
 log = logging.getLogger("persona.jobs")

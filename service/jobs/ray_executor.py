@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
 from service.jobs import queue
-from service.jobs.executors import SlotExecutor
+from service.jobs.slots import SlotExecutor
 from service.jobs.worker import AttemptSpec, ray_main
 
 log = logging.getLogger("persona.jobs")

@@ -7,7 +7,9 @@ owner token (see :mod:`service.jobs.queue`); when the lease is gone the process 
 once, because someone else now owns the job.
 
 This module imports nothing heavy at the top: a spawned process starts by importing it,
-and the job kind imports numpy/torch/SUMO only when it needs them.
+and the job kind imports numpy/torch/SUMO only when it needs them. The kinds arrive with the
+attempt (:attr:`AttemptSpec.kinds`), from the service that started the executor: this package
+never names the domain that defines them.
 """
 
 from __future__ import annotations
@@ -23,7 +25,10 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from service.jobs.kinds import KindRegistry
 
 log = logging.getLogger("persona.jobs.worker")
 
@@ -37,6 +42,9 @@ class AttemptSpec:
     job_id: str
     owner: str
     settings: dict[str, Any]  # Settings.model_dump(mode="json"): the worker rebuilds them
+    # The service's job kinds. Pickled by reference (module and name), so the job process
+    # imports the modules that define them when it unpickles the spec.
+    kinds: KindRegistry
 
 
 class LeaseLost(Exception):
@@ -44,7 +52,7 @@ class LeaseLost(Exception):
 
 
 class Attempt:
-    """The :class:`service.jobs.tasks.JobContext` of a running attempt."""
+    """The :class:`service.jobs.kinds.JobContext` of a running attempt."""
 
     def __init__(self, spec: AttemptSpec, *, exit_on_lost: bool) -> None:
         from service.config import Settings
@@ -146,7 +154,7 @@ class Attempt:
         loss: float | None = None,
         message: str = "",
     ) -> None:
-        from service.jobs.tasks import Cancelled
+        from service.jobs.kinds import Cancelled
 
         if self.cancel_requested.is_set():
             raise Cancelled("cancelled by request")
@@ -196,7 +204,7 @@ class Attempt:
 
 def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
     """Run one attempt to its end; returns the final status it wrote (or ``lost``)."""
-    from service.jobs import queue, tasks
+    from service.jobs import kinds, queue
     from service.storage.models import Job
 
     attempt = Attempt(spec, exit_on_lost=exit_on_lost)
@@ -213,9 +221,9 @@ def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
         log.info("job.started id=%s kind=%s pid=%d", spec.job_id, kind_name, os.getpid())
         status = queue.FAILED
         error: str | None = None
-        commit: tasks.Commit | None = None
+        commit: kinds.Commit | None = None
         try:
-            kind = tasks.get_kind(kind_name)
+            kind = spec.kinds.get(kind_name)
             commit = kind.run(attempt, request)
             attempt._flush(force=True)
             status = queue.SUCCEEDED
@@ -223,7 +231,7 @@ def run_attempt(spec: AttemptSpec, *, exit_on_lost: bool = True) -> str:
                 # Cancelled while the last stretch ran without progress calls: the user asked
                 # for no result, so none is committed.
                 commit, status, error = None, queue.CANCELLED, "cancelled by request"
-        except tasks.Cancelled:
+        except kinds.Cancelled:
             status, error = queue.CANCELLED, "cancelled by request"
         except LeaseLost:
             return "lost"

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Body, Header, Response
 from service.api.deps import AccountDep, ServicesDep
 from service.api.routes.jobs import accepted
 from service.domain import jobs
-from service.jobs.schemas import JobPublic
+from service.domain.job_schemas import JobPublic
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
 

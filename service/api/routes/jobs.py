@@ -13,8 +13,8 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import AccountDep, AfterEventId, LastEventId, Limit, Offset, ServicesDep
 from service.domain import jobs
+from service.domain.job_schemas import JobPublic, JobsPublic
 from service.jobs import queue
-from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 

@@ -11,7 +11,7 @@ from fastapi.openapi.models import Example
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.api.routes.jobs import accepted
 from service.domain import jobs
-from service.jobs.schemas import JobPublic, JobsPublic
+from service.domain.job_schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/runs", tags=["runs"])
 

@@ -16,8 +16,9 @@ from sqlalchemy import func, select
 from service.config import Settings
 from service.domain import accounts, controllers, drivers
 from service.domain.jobs import request_hash
+from service.domain.kinds import KINDS
 from service.errors import InvalidInput
-from service.jobs import queue, tasks
+from service.jobs import queue
 from service.jobs.worker import AttemptSpec, run_attempt
 from service.state import Services
 from service.storage.models import Controller, Job, JobEvent, new_id
@@ -227,6 +228,7 @@ def test_run_attempt_without_the_lease_writes_nothing(services: Services) -> Non
             **services.settings.model_dump(mode="json"),
             "database_url": services.settings.resolved_database_url,
         },
+        kinds=services.kinds,
     )
     assert run_attempt(spec, exit_on_lost=False) == "lost"
     with services.tx() as db:
@@ -240,8 +242,8 @@ def test_request_hash_ignores_key_order() -> None:
 
 def test_unknown_kind_is_invalid_input() -> None:
     with pytest.raises(InvalidInput, match="unknown job kind"):
-        tasks.parse_request({"kind": "nope"})
-    assert {"train", "record"} <= set(tasks.kinds())
+        KINDS.parse({"kind": "nope"})
+    assert KINDS.names() == ["evaluate", "record", "run", "train"]
 
 
 def test_retried_train_job_reuses_its_controller(services: Services) -> None:
@@ -295,6 +297,7 @@ def test_retried_train_job_reuses_its_controller(services: Services) -> None:
             **services.settings.model_dump(mode="json"),
             "database_url": services.settings.resolved_database_url,
         },
+        kinds=services.kinds,
     )
     assert run_attempt(spec, exit_on_lost=False) == "succeeded"
     with services.tx() as db:

@@ -1,4 +1,4 @@
-"""Wire models of the jobs API."""
+"""Wire models of the jobs API (a job, a page of jobs, a job event)."""
 
 from __future__ import annotations
 

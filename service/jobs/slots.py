@@ -1,0 +1,273 @@
+"""Executors run jobs the database hands them; the database decides everything else.
+
+:class:`SlotExecutor` is the loop both executors share. One supervisor thread, every
+fraction of a second:
+
+1. reaps attempts whose process/task ended; an attempt that ended without writing its
+   final status (killed, crashed) is released: requeued, or failed after ``max_attempts``;
+2. ends attempts whose cancel was requested (status ``cancelled``, no retry), attempts
+   over the wall-clock limit (``failed``, with the reason) and attempts that lost their
+   lease (hung workers whose job was already requeued);
+3. requeues jobs whose lease expired, whoever held them (another instance that died);
+4. claims queued jobs while it has free slots and launches one attempt per job.
+
+On start, running jobs of a previous life of this service are released at once
+(:func:`service.jobs.queue.recover_orphans`). A graceful stop kills the running attempts
+and puts their jobs back in the queue without using up a retry.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from sqlalchemy.orm import Session
+
+from service.config import Settings
+from service.jobs import queue
+from service.jobs.kinds import KindRegistry
+from service.jobs.worker import AttemptSpec
+
+log = logging.getLogger("persona.jobs")
+
+TICK_S = 0.2
+CANCEL_POLL_S = 0.5
+
+
+class ExecutorHost(Protocol):
+    """What an executor needs of the service that starts it (``service.state.Services``)."""
+
+    @property
+    def settings(self) -> Settings: ...
+
+    @property
+    def kinds(self) -> KindRegistry:
+        """The job kinds; every attempt receives them (see :class:`AttemptSpec`)."""
+        ...
+
+    def tx(self) -> AbstractContextManager[Session]: ...
+
+    def read(self) -> AbstractContextManager[Session]: ...
+
+
+@dataclass
+class RunningAttempt:
+    job_id: str
+    owner: str
+    handle: Any
+    started: float = field(default_factory=time.monotonic)
+
+
+class SlotExecutor:
+    name = "base"
+
+    def __init__(self, services: ExecutorHost, *, workers: int | None = None) -> None:
+        self.services = services
+        self.settings = services.settings
+        self.workers = workers or self.settings.workers
+        self.prefix = queue.instance_id()
+        self.running: dict[str, RunningAttempt] = {}
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_cancel_poll = 0.0
+        self._last_supervise = 0.0
+
+    # To implement ------------------------------------------------------------------------
+
+    def launch(self, spec: AttemptSpec) -> Any:
+        raise NotImplementedError
+
+    def poll(self, handle: Any) -> str | None:
+        """None while the attempt runs; afterwards a description of how it ended
+        ("" for a normal end)."""
+        raise NotImplementedError
+
+    def kill(self, handle: Any) -> None:
+        """End the attempt and everything it started; return when it is gone."""
+        raise NotImplementedError
+
+    def kill_hung(self, handle: Any, lease: queue.Lease) -> None:
+        """End an attempt whose process may be frozen (it stopped heartbeating)."""
+        self.kill(handle)
+
+    def idle(self, timeout: float) -> None:
+        """Wait until there is something to do (a wake-up, or at most ``timeout``)."""
+        self._wake.wait(timeout)
+        self._wake.clear()
+
+    # Life cycle --------------------------------------------------------------------------
+
+    def start(self) -> SlotExecutor:
+        with self.services.tx() as db:
+            for job_id, status in queue.recover_orphans(db):
+                log.warning("job.recovered id=%s status=%s", job_id, status)
+        self._thread = threading.Thread(target=self._loop, name=f"jobs-{self.name}", daemon=True)
+        self._thread.start()
+        log.info("executor.started kind=%s workers=%d", self.name, self.workers)
+        return self
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        log.info("executor.stopped kind=%s", self.name)
+
+    def _loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    self._tick()
+                except Exception:  # keep supervising through a transient DB error
+                    log.exception("executor.tick_failed")
+                self.idle(TICK_S)
+        finally:
+            # Stop from this thread: a local attempt dies with the thread that spawned it.
+            self._shutdown_attempts()
+
+    def _shutdown_attempts(self) -> None:
+        for attempt in list(self.running.values()):
+            try:
+                self.kill(attempt.handle)
+                with self.services.tx() as db:
+                    queue.release_owned(
+                        db, attempt.job_id, attempt.owner, "service stopped", count_attempt=False
+                    )
+            except Exception:
+                log.exception("executor.shutdown_failed id=%s", attempt.job_id)
+        self.running.clear()
+
+    # One tick ----------------------------------------------------------------------------
+
+    def _tick(self) -> None:
+        self._reap()
+        clock = time.monotonic()
+        if clock - self._last_cancel_poll >= CANCEL_POLL_S:
+            self._last_cancel_poll = clock
+            self._police()
+        if clock - self._last_supervise >= min(1.0, self.settings.lease_seconds / 4):
+            self._last_supervise = clock
+            # Look before taking the write lock: a worker frozen inside a write transaction
+            # holds it, and only killing that worker (in _police) releases it.
+            with self.services.read() as db:
+                expired = queue.has_expired_leases(db)
+            if expired:
+                self._police()
+                with self.services.tx() as db:
+                    queue.requeue_expired(db)
+        self._fill()
+
+    def _reap(self) -> None:
+        for job_id, attempt in list(self.running.items()):
+            ended = self.poll(attempt.handle)
+            if ended is None:
+                continue
+            del self.running[job_id]
+            with self.services.tx() as db:
+                # No-op when the attempt wrote its own final status (the lease is gone).
+                status = queue.release_owned(
+                    db, job_id, attempt.owner, ended or "worker ended without a result"
+                )
+            if status is not None:
+                log.warning("job.worker_lost id=%s how=%r now=%s", job_id, ended, status)
+
+    def _police(self) -> None:
+        if not self.running:
+            return
+        with self.services.read() as db:
+            leases = queue.leases_of(db, list(self.running))
+        limit = self.settings.job_timeout_s
+        for job_id, attempt in list(self.running.items()):
+            lease = leases.get(job_id)
+            status = lease.status if lease else queue.QUEUED
+            if status in queue.TERMINAL:
+                continue  # it wrote its own end; its process is exiting (see _reap)
+            if lease is None or lease.owner != attempt.owner:
+                # The lease was taken away (expired and requeued, or the job was deleted):
+                # this attempt is a zombie (hung, stopped); free its slot.
+                log.warning("job.attempt_superseded id=%s owner=%s", job_id, attempt.owner)
+                self.kill(attempt.handle)
+                del self.running[job_id]
+                continue
+            cancel = lease.cancel_requested
+            if lease.expired:
+                # Our own attempt stopped heartbeating (hung, frozen). End it before its job
+                # is requeued: it may hold the database's write lock (SQLite) or its row
+                # lock (PostgreSQL), which only its death releases.
+                log.warning("job.attempt_hung id=%s owner=%s", job_id, attempt.owner)
+                self.kill_hung(attempt.handle, lease)
+                del self.running[job_id]
+                with self.services.tx() as db:
+                    queue.release_owned(
+                        db, job_id, attempt.owner, "worker hung: lease expired without a heartbeat"
+                    )
+                continue
+            overdue = time.monotonic() - attempt.started > limit
+            if not cancel and not overdue:
+                continue
+            self.kill(attempt.handle)
+            del self.running[job_id]
+            with self.services.tx() as db:
+                if cancel:
+                    queue.finish(db, job_id, attempt.owner, queue.CANCELLED, error="cancelled")
+                else:
+                    queue.finish(
+                        db,
+                        job_id,
+                        attempt.owner,
+                        queue.FAILED,
+                        error=f"timed out after {limit:g} s (PERSONA_JOB_TIMEOUT_S)",
+                    )
+
+    def _fill(self) -> None:
+        settings = self.settings
+        while len(self.running) < self.workers and not self._stop.is_set():
+            with self.services.tx() as db:
+                job = queue.claim(
+                    db,
+                    self.prefix,
+                    lease_seconds=settings.lease_seconds,
+                    max_running_per_account=settings.max_running_jobs_per_account,
+                )
+                if job is None:
+                    return
+                job_id, owner = job.id, job.lease_owner
+            assert owner is not None
+            stale = self.running.pop(job_id, None)
+            if stale is not None:
+                # Our own earlier attempt of this job lost its lease (hung) and the job came
+                # straight back to us: end the old process before the new one starts.
+                log.warning("job.attempt_superseded id=%s owner=%s", job_id, stale.owner)
+                self.kill(stale.handle)
+            spec = AttemptSpec(
+                job_id=job_id,
+                owner=owner,
+                settings=_settings_dump(settings),
+                kinds=self.services.kinds,
+            )
+            try:
+                handle = self.launch(spec)
+            except Exception as exc:
+                log.exception("executor.launch_failed id=%s", job_id)
+                with self.services.tx() as db:
+                    first_line = (str(exc).strip().splitlines() or [""])[0][:300]
+                    queue.release_owned(
+                        db, job_id, owner, f"could not start a worker: {first_line}"
+                    )
+                return
+            self.running[job_id] = RunningAttempt(job_id=job_id, owner=owner, handle=handle)
+
+
+def _settings_dump(settings: Any) -> dict[str, Any]:
+    data: dict[str, Any] = settings.model_dump(mode="json")
+    # The worker must use the same database even when the URL was derived from data_dir.
+    data["database_url"] = settings.resolved_database_url
+    return data
