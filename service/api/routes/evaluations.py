@@ -1,12 +1,11 @@
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, Body, Header, Response
 
 from service.api.deps import AccountDep, ServicesDep
-from service.api.routes.jobs import accepted
+from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs
+from service.domain.evaluations import EvaluationRequest
 from service.domain.job_schemas import JobPublic
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
@@ -17,7 +16,8 @@ def create_evaluation(
     account: AccountDep,
     services: ServicesDep,
     response: Response,
-    body: dict[str, Any] = Body(  # noqa: B008
+    as_sent: BodyAsSent,
+    body: EvaluationRequest = Body(  # noqa: B008
         ...,
         examples=[
             {
@@ -33,7 +33,7 @@ def create_evaluation(
     """Evaluate controllers against demonstrations in closed loop (a job of kind
     ``evaluate``); its result holds the metrics, and its artifacts the plots."""
     job, created = jobs.submit_as(
-        services, account, body, "evaluate", idempotency_key=idempotency_key
+        services, account, body, "evaluate", idempotency_key=idempotency_key, as_sent=as_sent
     )
     return accepted(response, job, created, f"/v1/evaluations/{job.id}")
 

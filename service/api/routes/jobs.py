@@ -4,9 +4,9 @@ import asyncio
 import json
 import time
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Header, Query, Response
+from fastapi import APIRouter, Body, Depends, Header, Query, Request, Response
 from fastapi.openapi.models import Example
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
@@ -14,6 +14,7 @@ from starlette.concurrency import run_in_threadpool
 from service.api.deps import AccountDep, AfterEventId, LastEventId, Limit, Offset, ServicesDep
 from service.domain import jobs
 from service.domain.job_schemas import JobPublic, JobsPublic
+from service.domain.kinds import JobRequest
 from service.jobs import queue
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
@@ -41,17 +42,31 @@ SUBMIT_EXAMPLES: dict[str, Example] = {
 }
 
 
+async def _body_as_sent(request: Request) -> dict[str, Any]:
+    # FastAPI has read (and cached) the body to validate it; the Idempotency-Key compares
+    # bodies as sent, not as the model reads them (defaults, 1 against 1.0).
+    body = await request.json()
+    return body if isinstance(body, dict) else {}
+
+
+BodyAsSent = Annotated[dict[str, Any], Depends(_body_as_sent)]
+
+
 @router.post("", status_code=202)
 def create_job(
     account: AccountDep,
     services: ServicesDep,
     response: Response,
-    body: dict[str, Any] = Body(..., openapi_examples=SUBMIT_EXAMPLES),  # noqa: B008
+    as_sent: BodyAsSent,
+    body: JobRequest = Body(..., discriminator="kind", openapi_examples=SUBMIT_EXAMPLES),  # noqa: B008
     idempotency_key: str | None = Header(None, alias="Idempotency-Key"),
 ) -> JobPublic:
-    """Queue a job (``kind``: train | record). 202 with the new job; 200 with the earlier
-    job when the same Idempotency-Key comes with the same body (409 with another body)."""
-    job, created = jobs.submit(services, account, body, idempotency_key=idempotency_key)
+    """Queue a job (``kind``: train | record | evaluate | run). 202 with the new job; 200
+    with the earlier job when the same Idempotency-Key comes with the same body (409 with
+    another body)."""
+    job, created = jobs.submit(
+        services, account, body, idempotency_key=idempotency_key, as_sent=as_sent
+    )
     return accepted(response, job, created, f"/v1/jobs/{job.id}")
 
 

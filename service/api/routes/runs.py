@@ -3,15 +3,14 @@ routes are its own door (same queue, same Idempotency-Key semantics as ``POST /v
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
-from service.api.routes.jobs import accepted
+from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs
 from service.domain.job_schemas import JobPublic, JobsPublic
+from service.domain.runs import RunRequest
 
 router = APIRouter(prefix="/v1/runs", tags=["runs"])
 
@@ -41,13 +40,16 @@ def create_run(
     account: AccountDep,
     services: ServicesDep,
     response: Response,
-    body: dict[str, Any] = Body(..., openapi_examples=RUN_EXAMPLES),  # noqa: B008
+    as_sent: BodyAsSent,
+    body: RunRequest = Body(..., openapi_examples=RUN_EXAMPLES),  # noqa: B008
     idempotency_key: str | None = Header(None, alias="Idempotency-Key"),
 ) -> JobPublic:
     """Queue a run: ``count`` vehicles (or a ``share`` of the flow) driven by the controllers
     for ``duration_s``. The finished job's ``result`` holds ``metrics``, ``vehicles``, the
     ``artifacts`` ids and ``fcd`` (download link of SUMO's FCD output)."""
-    job, created = jobs.submit_as(services, account, body, "run", idempotency_key=idempotency_key)
+    job, created = jobs.submit_as(
+        services, account, body, "run", idempotency_key=idempotency_key, as_sent=as_sent
+    )
     return accepted(response, job, created, f"/v1/runs/{job.id}")
 
 
