@@ -45,7 +45,10 @@ SUBMIT_EXAMPLES: dict[str, Example] = {
 async def _body_as_sent(request: Request) -> dict[str, Any]:
     # FastAPI has read (and cached) the body to validate it; the Idempotency-Key compares
     # bodies as sent, not as the model reads them (defaults, 1 against 1.0).
-    body = await request.json()
+    try:
+        body = json.loads(await request.body())
+    except ValueError:
+        return {}  # empty or not JSON: the body's own validation answers 422
     return body if isinstance(body, dict) else {}
 
 

@@ -85,6 +85,10 @@ def test_bad_bodies_answer_invalid_input(app_client) -> None:  # type: ignore[no
     assert_invalid(app_client.post("/v1/jobs", json={"kind": "nope"}), "'nope'")
     assert_invalid(app_client.post("/v1/jobs", json={"driver_id": "drv_x"}), "kind")
     assert_invalid(app_client.post("/v1/jobs", json=[1, 2]), "body")
+    for route in ("/v1/jobs", "/v1/runs", "/v1/evaluations"):
+        assert_invalid(app_client.post(route), "body")  # no body at all
+        not_json = {"Content-Type": "application/json"}
+        assert_invalid(app_client.post(route, content=b"{not json", headers=not_json), "body")
     assert_invalid(app_client.post("/v1/jobs", json={**run, "kind": "run", "count": 0}), "count")
     assert_invalid(app_client.post("/v1/runs", json={**run, "kind": "evaluate"}), "body.kind")
     assert_invalid(app_client.post("/v1/runs", json={**run, "share": 0.5}), "exactly one")
