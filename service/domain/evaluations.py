@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -153,11 +154,17 @@ def personalisation(
     }
 
 
-def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
-    from service.domain.demonstrations import read_frame
-    from service.irl.artifact import Controller as Artifact_
-    from service.sim import metrics
+@dataclass(frozen=True)
+class _Inputs:
+    """What an evaluation reads in its one read-only transaction."""
 
+    rows: list[Controller]
+    demos: list[Demonstration]
+    driver_names: dict[str, str]
+    histories: dict[str, str]  # controller id -> sha256 of its training's history.json
+
+
+def _read_inputs(ctx: JobContext, request: dict[str, Any]) -> _Inputs:
     with ctx.read() as db:
         found_rows = [db.get(Controller, c) for c in request["controller_ids"]]
         found_demos = [db.get(Demonstration, d) for d in request["demonstration_ids"]]
@@ -178,32 +185,45 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             )
             if artifact is not None:
                 histories[row.id] = artifact.sha256
-    loaded = {r.id: Artifact_.from_bytes(ctx.blobs.get(r.sha256)) for r in rows}  # type: ignore[union-attr]
-    labels = {r.id: _label(r, driver_names) for r in rows}  # type: ignore[arg-type, union-attr]
-    split = request["split"]
-    mode = request["closed_loop"]
+    return _Inputs(rows=rows, demos=demos, driver_names=driver_names, histories=histories)
+
+
+def _observed(ctx: JobContext, demo: Demonstration, split: float | None) -> dict[str, np.ndarray]:
+    """The scored part of a demonstration: what the driver did after ``split``."""
+    from service.domain.demonstrations import read_frame
+
+    frame = read_frame(ctx.blobs, demo)
+    if frame["gap"].isna().any():
+        raise InvalidInput(
+            f"demonstration {demo.id} has rows without a leader; "
+            "closed-loop evaluation needs a leader throughout"
+        )
+    start = int(split * len(frame)) if split else 0
+    part = frame.iloc[start:].reset_index(drop=True)
+    obs = {k: part[k].to_numpy(float) for k in ("speed", "gap", "leader_speed", "accel")}
+    obs["speed"] = np.maximum(obs["speed"], 0.0)
+    return obs
+
+
+def _score_pairs(
+    ctx: JobContext, request: dict[str, Any], inputs: _Inputs, labels: dict[str, str]
+) -> tuple[list[dict[str, Any]], dict[tuple[str, str], list[float]], dict[str, bytes]]:
+    """Every controller on every demonstration: the pairs' metrics, the spacing scores by
+    (controller, driver), and a trajectory plot per demonstration (if asked)."""
+    from service import plots
+    from service.irl.artifact import Controller as Artifact_
+    from service.sim import metrics
+
+    loaded = {r.id: Artifact_.from_bytes(ctx.blobs.get(r.sha256)) for r in inputs.rows}
     pairs: list[dict[str, Any]] = []
     scores: dict[tuple[str, str], list[float]] = defaultdict(list)
     figures: dict[str, bytes] = {}
-    total = len(rows) * len(demos)
-    done = 0
-    from service import plots
-
-    for demo in demos:
-        assert demo is not None
-        frame = read_frame(ctx.blobs, demo)
-        if frame["gap"].isna().any():
-            raise InvalidInput(
-                f"demonstration {demo.id} has rows without a leader; "
-                "closed-loop evaluation needs a leader throughout"
-            )
-        start = int(split * len(frame)) if split else 0
-        part = frame.iloc[start:].reset_index(drop=True)
-        obs = {k: part[k].to_numpy(float) for k in ("speed", "gap", "leader_speed", "accel")}
-        obs["speed"] = np.maximum(obs["speed"], 0.0)
+    total = len(inputs.rows) * len(inputs.demos)
+    for demo in inputs.demos:
+        obs = _observed(ctx, demo, request["split"])
         runs: dict[str, dict[str, np.ndarray]] = {}
-        for row in rows:
-            assert row is not None
+        for row in inputs.rows:
+            done = len(pairs)
             ctx.progress(
                 "closed loop",
                 done / max(total, 1),
@@ -211,7 +231,7 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 message=f"{labels[row.id]} on {demo.name or demo.id}",
             )
             run = _rollout(
-                mode,
+                request["closed_loop"],
                 loaded[row.id],
                 obs["leader_speed"],
                 float(obs["speed"][0]),
@@ -234,26 +254,23 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 }
             )
             scores[(row.id, demo.driver_id)].append(result["spacing_rmspe"])
-            done += 1
         if request["plots"]:
-            t = np.arange(len(part)) * demo.dt
+            t = np.arange(len(obs["speed"])) * demo.dt
             figures[f"trajectories_{demo.id}.png"] = plots.trajectories(
                 t,
                 obs,
                 runs,
-                title=f"{driver_names.get(demo.driver_id, '')} — {demo.name or demo.id}",
+                title=f"{inputs.driver_names.get(demo.driver_id, '')} — {demo.name or demo.id}",
             )
+    return pairs, scores, figures
 
-    drivers = list(dict.fromkeys(d.driver_id for d in demos if d is not None))
-    matrix = personalisation(
-        scores,
-        {r.id: r.driver_id for r in rows if r},
-        {r.id: r.algorithm for r in rows if r},
-        drivers,
-    )
+
+def _summary(
+    rows: list[Controller], pairs: list[dict[str, Any]], labels: dict[str, str]
+) -> dict[str, Any]:
+    """Per controller, medians over its own driver's demonstrations (else over all)."""
     summary = {}
     for row in rows:
-        assert row is not None
         own = [p for p in pairs if p["controller_id"] == row.id and p["driver_id"] == row.driver_id]
         mine = own or [p for p in pairs if p["controller_id"] == row.id]
         summary[row.id] = {
@@ -266,29 +283,59 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             "collisions": int(sum(p["collision"] for p in mine)),
             "scored_on": "own driver" if own else "other drivers",
         }
-    if request["plots"]:
-        names = [driver_names.get(d, d) for d in drivers]
-        figures["personalisation_matrix.png"] = plots.personalisation_matrix(
+    return summary
+
+
+def _summary_figures(
+    ctx: JobContext,
+    inputs: _Inputs,
+    matrix: dict[str, Any],
+    labels: dict[str, str],
+    drivers: list[str],
+) -> dict[str, bytes]:
+    """The personalisation matrix, and each controller's training history if it has one."""
+    from service import plots
+
+    figures = {
+        "personalisation_matrix.png": plots.personalisation_matrix(
             np.asarray(matrix["spacing_rmspe"]),
             [labels[c] for c in matrix["controllers"]],
-            names,
+            [inputs.driver_names.get(d, d) for d in drivers],
             metric="spacing RMSPE",
         )
-        for controller_id, sha in histories.items():
-            history = json.loads(ctx.blobs.get(sha))
-            if history.get("loss"):
-                figures[f"training_{controller_id}.png"] = plots.training_history(
-                    history["loss"], history.get("theta", []), title=labels[controller_id]
-                )
-            if history.get("W"):
-                figures[f"weights_{controller_id}.png"] = plots.weight_history(
-                    history["W"], title=f"inner-loop weights — {labels[controller_id]}"
-                )
+    }
+    for controller_id, sha in inputs.histories.items():
+        history = json.loads(ctx.blobs.get(sha))
+        if history.get("loss"):
+            figures[f"training_{controller_id}.png"] = plots.training_history(
+                history["loss"], history.get("theta", []), title=labels[controller_id]
+            )
+        if history.get("W"):
+            figures[f"weights_{controller_id}.png"] = plots.weight_history(
+                history["W"], title=f"inner-loop weights — {labels[controller_id]}"
+            )
+    return figures
+
+
+def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    inputs = _read_inputs(ctx, request)
+    labels = {r.id: _label(r, inputs.driver_names) for r in inputs.rows}
+    pairs, scores, figures = _score_pairs(ctx, request, inputs, labels)
+    drivers = list(dict.fromkeys(d.driver_id for d in inputs.demos))
+    matrix = personalisation(
+        scores,
+        {r.id: r.driver_id for r in inputs.rows},
+        {r.id: r.algorithm for r in inputs.rows},
+        drivers,
+    )
+    summary = _summary(inputs.rows, pairs, labels)
+    if request["plots"]:
+        figures.update(_summary_figures(ctx, inputs, matrix, labels, drivers))
     stored = {name: (ctx.blobs.put(data), len(data)) for name, data in figures.items()}
     report = jsonable(
         {
-            "closed_loop": mode,
-            "split": split,
+            "closed_loop": request["closed_loop"],
+            "split": request["split"],
             "summary": summary,
             "personalisation": matrix,
             "pairs": pairs,
@@ -296,16 +343,14 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     )
     report_bytes = json.dumps(report).encode()
     report_sha = ctx.blobs.put(report_bytes)
-    ctx.progress("storing", 1.0, done, message=f"{len(figures)} plots")
+    ctx.progress("storing", 1.0, len(pairs), message=f"{len(figures)} plots")
+    stored["evaluation.json"] = (report_sha, len(report_bytes))
 
     def commit(db: Session) -> dict[str, Any]:
         from service.domain import controllers as controllers_domain
 
         artifacts = {}
-        for name, (sha, size) in [
-            *stored.items(),
-            ("evaluation.json", (report_sha, len(report_bytes))),
-        ]:
+        for name, (sha, size) in stored.items():
             row = controllers_domain.add_artifact(
                 db,
                 account_id=ctx.account_id,

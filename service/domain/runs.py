@@ -22,11 +22,12 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field, model_validator
 from sqlalchemy.orm import Session
 
+from service.domain import controllers
 from service.domain.schemas import Model
 from service.errors import InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.sim.fcd import run_plots
-from service.storage.models import Account
+from service.storage.models import Account, Controller
 
 __all__ = ["RunRequest", "MAX_DURATION_S", "VEHICLES_IN_RESULT"]
 
@@ -96,15 +97,11 @@ def _normalize(model: BaseModel) -> dict[str, Any]:
 
 
 def _authorize(db: Session, account: Account, request: dict[str, Any]) -> str | None:
-    from service.domain import controllers
-
     rows = [controllers.get(db, account, cid) for cid in request["controller_ids"]]
     return rows[0].driver_id
 
 
-def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
-    from service.domain import controllers
-    from service.storage.models import Controller
+def _controller_blobs(ctx: JobContext, request: dict[str, Any]) -> list[bytes]:
 
     with ctx.read() as db:
         blobs: list[bytes] = []
@@ -113,6 +110,11 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             if row is None or row.account_id != ctx.account_id:
                 raise InvalidInput(f"controller {cid} was deleted before the run started")
             blobs.append(controllers.load_bytes(ctx.blobs, row))
+    return blobs
+
+
+def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    blobs = _controller_blobs(ctx, request)
 
     from service.sim.traffic import run_traffic  # the job process is the SUMO process
 

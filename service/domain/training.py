@@ -98,6 +98,36 @@ def _sumo_version() -> str | None:
         return None
 
 
+def _episodes(ctx: JobContext, request: dict[str, Any], demos: list[Demonstration]) -> list[Any]:
+    from service.irl import Episode
+
+    episodes = []
+    for demo in demos:
+        frame = demonstrations.read_frame(ctx.blobs, demo)
+        if request.get("train_fraction"):
+            frame = frame.iloc[: int(request["train_fraction"] * len(frame))]
+        columns = {c: frame[c].to_numpy(dtype=float) for c in EPISODE_COLUMNS if c in frame}
+        episodes.append(Episode.from_columns(columns, name=demo.id, driver=request["driver_id"]))
+    return episodes
+
+
+def _lineage(
+    ctx: JobContext, request: dict[str, Any], demos: list[Demonstration]
+) -> dict[str, Any]:
+    return {
+        "job_id": ctx.job_id,
+        "attempt": ctx.attempt,
+        "demonstration_ids": request["demonstration_ids"],
+        "algorithm": request["algorithm"],
+        "config": request["config"],
+        "train_fraction": request.get("train_fraction"),
+        # Where the demonstrations were driven, and with which SUMO: a controller learned
+        # from simulated driving is only comparable under the same engine.
+        "scenarios": sorted({str(d.meta.get("scenario")) for d in demos if d.meta.get("scenario")}),
+        "sumo_version": _sumo_version(),
+    }
+
+
 def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     job_id, driver_id, algorithm = ctx.job_id, request["driver_id"], request["algorithm"]
     with ctx.read() as db:
@@ -117,16 +147,10 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 raise InvalidInput(f"demonstration {demo_id} was deleted before training")
             demos.append(demo)
 
-    from service.irl import Episode, fit, make_config
+    from service.irl import fit, make_config
 
     ctx.progress("loading", 0.0, message=f"{len(demos)} demonstration(s)")
-    episodes = []
-    for demo in demos:
-        frame = demonstrations.read_frame(ctx.blobs, demo)
-        if request.get("train_fraction"):
-            frame = frame.iloc[: int(request["train_fraction"] * len(frame))]
-        columns = {c: frame[c].to_numpy(dtype=float) for c in EPISODE_COLUMNS if c in frame}
-        episodes.append(Episode.from_columns(columns, name=demo.id, driver=driver_id))
+    episodes = _episodes(ctx, request, demos)
     config = make_config(algorithm, dict(request["config"]))
 
     def on_progress(event: Any) -> None:
@@ -162,20 +186,7 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             sha256=sha,
             parameters=parameters,
             metrics=metrics,
-            lineage={
-                "job_id": job_id,
-                "attempt": ctx.attempt,
-                "demonstration_ids": request["demonstration_ids"],
-                "algorithm": algorithm,
-                "config": request["config"],
-                "train_fraction": request.get("train_fraction"),
-                # Where the demonstrations were driven, and with which SUMO: a controller
-                # learned from simulated driving is only comparable under the same engine.
-                "scenarios": sorted(
-                    {str(d.meta.get("scenario")) for d in demos if d.meta.get("scenario")}
-                ),
-                "sumo_version": _sumo_version(),
-            },
+            lineage=_lineage(ctx, request, demos),
         )
         artifact = controllers.add_artifact(
             db,
