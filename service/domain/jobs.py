@@ -205,7 +205,14 @@ def cancel(services: ServiceContext, account: Account, job_id: str) -> Job:
     return job
 
 
+# job_events.id is a 32-bit integer on PostgreSQL, which refuses a larger bound in a query;
+# the API lets a client name any 63-bit id (there is nothing newer than the largest one).
+MAX_EVENT_ID = 2**31 - 1
+
+
 def events(db: Session, job_id: str, *, after: int = 0, limit: int = 500) -> list[JobEventPublic]:
+    if after >= MAX_EVENT_ID:
+        return []
     rows = db.scalars(
         select(JobEvent)
         .where(JobEvent.job_id == job_id, JobEvent.id > after)
