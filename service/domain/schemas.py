@@ -3,33 +3,17 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
-    SerializerFunctionWrapHandler,
-    field_serializer,
     field_validator,
     model_validator,
 )
 
 from service.sim.vtype import VTYPE_PARAMS, check_params
-
-
-class Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", from_attributes=True)
-
-    @field_serializer("*", mode="wrap", check_fields=False)
-    def _utc_times(self, value: Any, handler: SerializerFunctionWrapHandler) -> Any:
-        # Every stored time is UTC, but SQLite hands datetimes back naive: without this, the
-        # same field carried an offset on PostgreSQL and none on SQLite.
-        if isinstance(value, datetime):
-            value = value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
-        return handler(value)
-
+from service.wire import Model as Model  # the base of the models below (and of others)
 
 # Accounts and keys -----------------------------------------------------------------------------
 
@@ -132,7 +116,14 @@ class ImportedDriver(Model):
 
 class ImportResult(Model):
     drivers: list[ImportedDriver]
-    count: int = Field(description="Number of demonstrations created.")
+    count: int = Field(
+        description="Number of demonstrations in the file's episodes (new or already stored)."
+    )
+    new: int = Field(
+        0,
+        description="How many of them were stored now; the others the driver already had "
+        "(the same content, by sha256) and are listed, not copied.",
+    )
 
 
 # Scenarios -------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ from service.api.deps import AccountDep, ServicesDep
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs
 from service.domain.evaluations import EvaluationRequest
-from service.domain.job_schemas import JobPublic
+from service.jobs.schemas import JobPublic
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
 

@@ -1,4 +1,4 @@
-"""Wire models of the jobs API (a job, a page of jobs, a job event)."""
+"""Wire models of the jobs API."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import Field, field_serializer
 
-from service.domain.schemas import Model
+from service.wire import Model
 
 
 def _utc(value: datetime | None) -> str | None:
