@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import Field, field_serializer
 
-from service.domain.schemas import Model
+from service.wire import Model
 
 
 def _utc(value: datetime | None) -> str | None:
