@@ -181,6 +181,7 @@ def _record_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
                 "duration_s": body.duration_s,
                 "job_id": ctx.job_id,
             },
+            quota=demonstrations.Quota.from_settings(ctx.settings),
         )
         return {"demonstration_id": demo.id, "demonstration": f"/v1/demonstrations/{demo.id}"}
 

@@ -119,6 +119,18 @@ def test_record_job_produces_a_demonstration(make_service: ServiceFactory) -> No
     assert demo["rows"] == 600
 
 
+def test_a_record_job_over_the_storage_quota_fails_and_stores_nothing(
+    make_service: ServiceFactory,
+) -> None:
+    service = make_service(PERSONA_MAX_ACCOUNT_DEMONSTRATIONS="1")
+    client = new_account(service, "over-quota")
+    driver_id, _ = new_driver_with_demo(client, seconds=20)  # the one demonstration allowed
+    job = wait_job(client, record(client, driver_id, 5.0)["id"], 120)
+    assert job["status"] == "failed", job
+    assert "demonstrations" in job["error"], job["error"]
+    assert client.get("/v1/demonstrations").json()["count"] == 1
+
+
 def test_cancel_running_job_ends_its_processes(make_service: ServiceFactory) -> None:
     service = make_service()
     client = new_account(service, "cancel")
