@@ -1,0 +1,196 @@
+"""``persona bench``: benchmarks that print JSON."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from service.cli._common import (
+    JsonOpt,
+    bench_app,
+    err,
+)
+
+# Benchmarks ------------------------------------------------------------------------------------
+
+
+def _bench_output(result: dict[str, Any], as_json: bool, out: Path | None) -> None:
+    text = json.dumps(result, indent=2, default=float)
+    if out:
+        out.write_text(text + "\n")
+    if as_json or not out:
+        sys.stdout.write(text + "\n")
+
+
+@bench_app.command("vdp")
+def bench_vdp(
+    as_json: JsonOpt = False,
+    plots: Annotated[Path | None, typer.Option(help="Directory for PNG figures.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the pattern draws.")] = 0,
+) -> None:
+    """The thesis's Van der Pol reproduction (Table 4)."""
+    from service.bench import vdp
+
+    _bench_output(vdp.run(plots=str(plots) if plots else None, seed=seed), as_json, out)
+
+
+@bench_app.command("realdata")
+def bench_realdata(
+    data: Annotated[Path, typer.Option(help="Multi-driver car-following CSV.")],
+    limit: int | None = None,
+    seed: int = 0,
+    via_service: Annotated[
+        bool, typer.Option("--via-service", help="Through jobs and SUMO's closed loop.")
+    ] = False,
+    executor: Annotated[str, typer.Option(help="With --via-service: local | ray")] = "local",
+    workers: Annotated[int | None, typer.Option(help="With --via-service: job slots.")] = None,
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    cross_episode: Annotated[
+        bool, typer.Option("--cross-episode", help="Also fit on other runs, score on one.")
+    ] = False,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    algorithms: Annotated[
+        str | None, typer.Option(help="In one process: comma-separated algorithms to compare.")
+    ] = None,
+) -> None:
+    """Fit on 70 %, score closed-loop on 30 % of every episode: GBIRL vs baselines."""
+    if via_service:
+        from service.bench import realdata_service
+
+        result = realdata_service.run(
+            str(data),
+            limit=limit,
+            seed=seed,
+            executor=executor,
+            workers=workers,
+            ray_address=ray_address,
+            cross_episode=cross_episode,
+        )
+    else:
+        from service.bench import realdata
+
+        chosen = tuple(algorithms.split(",")) if algorithms else realdata.DEFAULT_ALGORITHMS
+        result = realdata.run(data=str(data), limit=limit, seed=seed, algorithms=chosen)
+    _bench_output(result, as_json, out)
+
+
+@bench_app.command("personas")
+def bench_personas(
+    recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the leaders and the fits.")] = 0,
+    algorithms: Annotated[
+        str | None, typer.Option(help="Comma-separated algorithms to compare.")
+    ] = None,
+) -> None:
+    """Three synthetic IDM personas: accuracy and personalisation."""
+    from service.bench import personas
+
+    chosen = tuple(algorithms.split(",")) if algorithms else personas.DEFAULT_ALGORITHMS
+    record = personas.RECORDERS[recorder]
+    _bench_output(personas.run(seed=seed, algorithms=chosen, record_fn=record), as_json, out)
+
+
+@bench_app.command("sim")
+def bench_sim(
+    steps: int = 2000,
+    scenario: str = "highway_straight",
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Steps per second: bare libsumo, session, WebSocket, REST, TraCI."""
+    from service.bench import service_sim
+
+    _bench_output(service_sim.run(scenario=scenario, steps=steps), as_json, out)
+
+
+@bench_app.command("jobs")
+def bench_jobs(
+    n: Annotated[int, typer.Option("-n", help="Jobs per configuration.")] = 16,
+    executor: Annotated[str, typer.Option(help="local | ray")] = "local",
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    kind: Annotated[
+        str | None, typer.Option(help="train | record (default: what the executor can run).")
+    ] = None,
+) -> None:
+    """Throughput of N identical short jobs on 1 vs 2 workers."""
+    from service.bench import jobs
+
+    _bench_output(jobs.run(n, executor, kind=kind, ray_address=ray_address), as_json, out)
+
+
+@bench_app.command("api")
+def bench_api(
+    concurrency: int = 16,
+    seconds: float = 8.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Request rate and latency under concurrent clients (loopback, bounded)."""
+    from service.bench import api_load
+
+    _bench_output(api_load.run(concurrency, seconds), as_json, out)
+
+
+@bench_app.command("fuzz")
+def bench_fuzz(
+    max_examples: Annotated[int, typer.Option(help="Cases per operation, mode and key.")] = 100,
+    seconds: Annotated[float, typer.Option(help="Time budget; stops after it.")] = 1800.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Schemathesis on every operation (valid and invalid data, two accounts): 5xx, mismatches."""
+    from service.bench import fuzz
+
+    _bench_output(fuzz.run(max_examples, seconds), as_json, out)
+
+
+@bench_app.command("health")
+def bench_health(
+    seconds: Annotated[float, typer.Option(min=1, max=120, help="Length of each phase.")] = 10.0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Health and /v1/me latency while one client works a session flat out (loopback)."""
+    from service.bench import health_load
+
+    _bench_output(health_load.run(seconds), as_json, out)
+
+
+@bench_app.command("all")
+def bench_all(
+    real_data: Annotated[
+        list[Path] | None, typer.Option("--real-data", help="Multi-driver CSV (repeat).")
+    ] = None,
+    out_dir: Annotated[Path, typer.Option(help="Where each benchmark's JSON goes.")] = Path(
+        "bench/out"
+    ),
+    markdown: Annotated[Path | None, typer.Option(help="Regenerate this Markdown record.")] = None,
+    ray_address: Annotated[str | None, typer.Option(envvar="PERSONA_RAY_ADDRESS")] = None,
+    from_json: Annotated[
+        Path | None, typer.Option(help="Re-render a saved `bench all --json` result.")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Every benchmark, each in its own process; optionally rewrite docs/benchmarks.md."""
+    from service.bench import record
+
+    if from_json:
+        results = json.loads(from_json.read_text())
+    else:
+        results = record.run_all(
+            out_dir, real_data=[str(p) for p in real_data or []], ray_address=ray_address
+        )
+    if markdown:
+        markdown.write_text(record.markdown(results))
+        err.print(f"wrote {markdown}")
+    _bench_output(results, as_json, None)
