@@ -148,120 +148,120 @@ class Client:
             raise _explain(exc, self.credentials) from None
 
     def health(self) -> dict[str, Any]:
-        return self._send(ops.health())  # type: ignore[no-any-return]
+        return self._send(ops.health())
 
     def me(self) -> s.WhoAmI:
-        return self._send(ops.me())  # type: ignore[no-any-return]
+        return self._send(ops.me())
 
     def create_account(self, name: str) -> s.AccountCreated:
-        return self._send(ops.create_account(name))  # type: ignore[no-any-return]
+        return self._send(ops.create_account(name))
 
     def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
         """Your keys; with ``account_id``, that account's (admin)."""
-        return self._send(ops.list_keys(account_id))  # type: ignore[no-any-return]
+        return self._send(ops.list_keys(account_id))
 
     def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
         """A new key (shown once) for you; with ``account_id``, for that account (admin)."""
-        return self._send(ops.create_key(account_id))  # type: ignore[no-any-return]
+        return self._send(ops.create_key(account_id))
 
     def revoke_key(self, key_id: str) -> None:
         """Revoke a key: it answers 401 from its next request."""
-        return self._send(ops.revoke_key(key_id))  # type: ignore[no-any-return]
+        return self._send(ops.revoke_key(key_id))
 
     def list_scenarios(self) -> s.ScenariosPublic:
-        return self._send(ops.list_scenarios())  # type: ignore[no-any-return]
+        return self._send(ops.list_scenarios())
 
     def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
-        return self._send(ops.create_driver(name, description))  # type: ignore[no-any-return]
+        return self._send(ops.create_driver(name, description))
 
     def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
-        return self._send(ops.list_drivers(offset, limit))  # type: ignore[no-any-return]
+        return self._send(ops.list_drivers(offset, limit))
 
     def get_driver(self, driver_id: str) -> s.DriverPublic:
-        return self._send(ops.get_driver(driver_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_driver(driver_id))
 
     def delete_driver(self, driver_id: str) -> None:
-        return self._send(ops.delete_driver(driver_id))  # type: ignore[no-any-return]
+        return self._send(ops.delete_driver(driver_id))
 
     def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
     ) -> s.DemonstrationPublic:
-        return self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))  # type: ignore[no-any-return]
+        return self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
     ) -> s.ImportResult:
-        return self._send(ops.import_demonstrations(data, format=format))  # type: ignore[no-any-return]
+        return self._send(ops.import_demonstrations(data, format=format))
 
     def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
-        return self._send(ops.record_persona(driver_id, **options))  # type: ignore[no-any-return]
+        return self._send(ops.record_persona(driver_id, **options))
 
     def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
     ) -> s.DemonstrationsPublic:
-        return self._send(ops.list_demonstrations(driver_id, offset, limit))  # type: ignore[no-any-return]
+        return self._send(ops.list_demonstrations(driver_id, offset, limit))
 
     def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
-        return self._send(ops.get_demonstration(demo_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_demonstration(demo_id))
 
     def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
-        return self._send(ops.download_demonstration(demo_id, format))  # type: ignore[no-any-return]
+        return self._send(ops.download_demonstration(demo_id, format))
 
     def delete_demonstration(self, demo_id: str) -> None:
-        return self._send(ops.delete_demonstration(demo_id))  # type: ignore[no-any-return]
+        return self._send(ops.delete_demonstration(demo_id))
 
     def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
-        return self._send(ops.create_session(scenario, **options))  # type: ignore[no-any-return]
+        return self._send(ops.create_session(scenario, **options))
 
     def list_sessions(self) -> s.SessionsPublic:
-        return self._send(ops.list_sessions())  # type: ignore[no-any-return]
+        return self._send(ops.list_sessions())
 
     def get_session(self, session_id: str) -> s.SessionPublic:
-        return self._send(ops.get_session(session_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_session(session_id))
 
     def delete_session(self, session_id: str) -> None:
-        return self._send(ops.delete_session(session_id))  # type: ignore[no-any-return]
+        return self._send(ops.delete_session(session_id))
 
     def step(self, session_id: str, **command: Any) -> dict[str, Any]:
-        return self._send(ops.step(session_id, **command))  # type: ignore[no-any-return]
+        return self._send(ops.step(session_id, **command))
 
     def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
     ) -> s.DemonstrationPublic:
-        return self._send(ops.save_session_demonstration(session_id, driver_id, name))  # type: ignore[no-any-return]
+        return self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     def create_job(
         self, body: dict[str, Any], idempotency_key: str | None = None
     ) -> dict[str, Any]:
-        return self._send(ops.create_job(body, idempotency_key))  # type: ignore[no-any-return]
+        return self._send(ops.create_job(body, idempotency_key))
 
     def get_job(self, job_id: str) -> dict[str, Any]:
-        return self._send(ops.get_job(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_job(job_id))
 
     def list_jobs(self, **filters: Any) -> dict[str, Any]:
-        return self._send(ops.list_jobs(**filters))  # type: ignore[no-any-return]
+        return self._send(ops.list_jobs(**filters))
 
     def cancel_job(self, job_id: str) -> dict[str, Any]:
-        return self._send(ops.cancel_job(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.cancel_job(job_id))
 
     def list_controllers(self, driver_id: str | None = None) -> dict[str, Any]:
-        return self._send(ops.list_controllers(driver_id))  # type: ignore[no-any-return]
+        return self._send(ops.list_controllers(driver_id))
 
     def get_controller(self, controller_id: str) -> dict[str, Any]:
-        return self._send(ops.get_controller(controller_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_controller(controller_id))
 
     # Typed: jobs, controllers, evaluations, runs and artifacts as the service's models ------
 
     def job(self, job_id: str) -> JobPublic:
-        return self._send(ops.job(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.job(job_id))
 
     def jobs(self, **filters: Any) -> JobsPublic:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
-        return self._send(ops.jobs(**filters))  # type: ignore[no-any-return]
+        return self._send(ops.jobs(**filters))
 
     def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
-        return self._send(ops.submit_job(body, idempotency_key))  # type: ignore[no-any-return]
+        return self._send(ops.submit_job(body, idempotency_key))
 
     def train(
         self,
@@ -279,26 +279,26 @@ class Client:
             config=config,
             idempotency_key=idempotency_key,
         )
-        return self._send(op)  # type: ignore[no-any-return]
+        return self._send(op)
 
     def controller(self, controller_id: str) -> s.ControllerPublic:
-        return self._send(ops.controller(controller_id))  # type: ignore[no-any-return]
+        return self._send(ops.controller(controller_id))
 
     def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
     ) -> s.ControllersPublic:
-        return self._send(ops.controllers(driver_id, offset, limit))  # type: ignore[no-any-return]
+        return self._send(ops.controllers(driver_id, offset, limit))
 
     def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
-        return self._send(ops.download_controller(controller_id))  # type: ignore[no-any-return]
+        return self._send(ops.download_controller(controller_id))
 
     def activate_controller(self, controller_id: str) -> s.ControllerPublic:
         """Make it the controller that drives for its driver."""
-        return self._send(ops.activate_controller(controller_id))  # type: ignore[no-any-return]
+        return self._send(ops.activate_controller(controller_id))
 
     def delete_controller(self, controller_id: str) -> None:
-        return self._send(ops.delete_controller(controller_id))  # type: ignore[no-any-return]
+        return self._send(ops.delete_controller(controller_id))
 
     def create_evaluation(
         self,
@@ -319,34 +319,34 @@ class Client:
             plots=plots,
             idempotency_key=idempotency_key,
         )
-        return self._send(op)  # type: ignore[no-any-return]
+        return self._send(op)
 
     def get_evaluation(self, job_id: str) -> JobPublic:
-        return self._send(ops.get_evaluation(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_evaluation(job_id))
 
     def create_run(
         self, scenario: str, controller_ids: list[str], *, duration_s: float, **options: Any
     ) -> JobPublic:
         """Controllers driving ``count`` vehicles (or a ``share`` of the flow) in traffic."""
         op = ops.create_run(scenario, controller_ids, duration_s=duration_s, **options)
-        return self._send(op)  # type: ignore[no-any-return]
+        return self._send(op)
 
     def list_runs(self, status: str | None = None, offset: int = 0, limit: int = 100) -> JobsPublic:
-        return self._send(ops.list_runs(status, offset, limit))  # type: ignore[no-any-return]
+        return self._send(ops.list_runs(status, offset, limit))
 
     def get_run(self, job_id: str) -> JobPublic:
-        return self._send(ops.get_run(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.get_run(job_id))
 
     def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
-        return self._send(ops.list_artifacts(job_id))  # type: ignore[no-any-return]
+        return self._send(ops.list_artifacts(job_id))
 
     def download_artifact(self, artifact_id: str) -> bytes:
-        return self._send(ops.download_artifact(artifact_id))  # type: ignore[no-any-return]
+        return self._send(ops.download_artifact(artifact_id))
 
     def download_artifact_file(self, artifact_id: str) -> tuple[str, bytes]:
         """The artifact's file name (as the service names it) and its bytes."""
-        return self._send(ops.download_artifact(artifact_id, named=True))  # type: ignore[no-any-return]
+        return self._send(ops.download_artifact(artifact_id, named=True))
 
     def wait_for(
         self,
@@ -431,13 +431,13 @@ class SessionStream:
         message = orjson.loads(self._receive())
         if isinstance(message, dict) and "error" in message and "t" not in message:
             raise error_for(422, message)
-        return message  # type: ignore[no-any-return]
+        return message
 
     def send(self, message: dict[str, Any]) -> None:
         self._send(json.dumps(message))
 
     def receive(self) -> dict[str, Any]:
-        return json.loads(self._receive())  # type: ignore[no-any-return]
+        return json.loads(self._receive())
 
 
 def _parse_sse(lines: Iterator[str]) -> Iterator[dict[str, Any]]:
@@ -502,117 +502,117 @@ class AsyncClient:
             raise _explain(exc, self.credentials) from None
 
     async def health(self) -> dict[str, Any]:
-        return await self._send(ops.health())  # type: ignore[no-any-return]
+        return await self._send(ops.health())
 
     async def me(self) -> s.WhoAmI:
-        return await self._send(ops.me())  # type: ignore[no-any-return]
+        return await self._send(ops.me())
 
     async def create_account(self, name: str) -> s.AccountCreated:
-        return await self._send(ops.create_account(name))  # type: ignore[no-any-return]
+        return await self._send(ops.create_account(name))
 
     async def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
-        return await self._send(ops.list_keys(account_id))  # type: ignore[no-any-return]
+        return await self._send(ops.list_keys(account_id))
 
     async def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
-        return await self._send(ops.create_key(account_id))  # type: ignore[no-any-return]
+        return await self._send(ops.create_key(account_id))
 
     async def revoke_key(self, key_id: str) -> None:
-        return await self._send(ops.revoke_key(key_id))  # type: ignore[no-any-return]
+        return await self._send(ops.revoke_key(key_id))
 
     async def list_scenarios(self) -> s.ScenariosPublic:
-        return await self._send(ops.list_scenarios())  # type: ignore[no-any-return]
+        return await self._send(ops.list_scenarios())
 
     async def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
-        return await self._send(ops.create_driver(name, description))  # type: ignore[no-any-return]
+        return await self._send(ops.create_driver(name, description))
 
     async def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
-        return await self._send(ops.list_drivers(offset, limit))  # type: ignore[no-any-return]
+        return await self._send(ops.list_drivers(offset, limit))
 
     async def get_driver(self, driver_id: str) -> s.DriverPublic:
-        return await self._send(ops.get_driver(driver_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_driver(driver_id))
 
     async def delete_driver(self, driver_id: str) -> None:
-        return await self._send(ops.delete_driver(driver_id))  # type: ignore[no-any-return]
+        return await self._send(ops.delete_driver(driver_id))
 
     async def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
     ) -> s.DemonstrationPublic:
-        return await self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))  # type: ignore[no-any-return]
+        return await self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     async def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
     ) -> s.ImportResult:
-        return await self._send(ops.import_demonstrations(data, format=format))  # type: ignore[no-any-return]
+        return await self._send(ops.import_demonstrations(data, format=format))
 
     async def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
-        return await self._send(ops.record_persona(driver_id, **options))  # type: ignore[no-any-return]
+        return await self._send(ops.record_persona(driver_id, **options))
 
     async def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
     ) -> s.DemonstrationsPublic:
-        return await self._send(ops.list_demonstrations(driver_id, offset, limit))  # type: ignore[no-any-return]
+        return await self._send(ops.list_demonstrations(driver_id, offset, limit))
 
     async def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
-        return await self._send(ops.get_demonstration(demo_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_demonstration(demo_id))
 
     async def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
-        return await self._send(ops.download_demonstration(demo_id, format))  # type: ignore[no-any-return]
+        return await self._send(ops.download_demonstration(demo_id, format))
 
     async def delete_demonstration(self, demo_id: str) -> None:
-        return await self._send(ops.delete_demonstration(demo_id))  # type: ignore[no-any-return]
+        return await self._send(ops.delete_demonstration(demo_id))
 
     async def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
-        return await self._send(ops.create_session(scenario, **options))  # type: ignore[no-any-return]
+        return await self._send(ops.create_session(scenario, **options))
 
     async def list_sessions(self) -> s.SessionsPublic:
-        return await self._send(ops.list_sessions())  # type: ignore[no-any-return]
+        return await self._send(ops.list_sessions())
 
     async def get_session(self, session_id: str) -> s.SessionPublic:
-        return await self._send(ops.get_session(session_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_session(session_id))
 
     async def delete_session(self, session_id: str) -> None:
-        return await self._send(ops.delete_session(session_id))  # type: ignore[no-any-return]
+        return await self._send(ops.delete_session(session_id))
 
     async def step(self, session_id: str, **command: Any) -> dict[str, Any]:
-        return await self._send(ops.step(session_id, **command))  # type: ignore[no-any-return]
+        return await self._send(ops.step(session_id, **command))
 
     async def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
     ) -> s.DemonstrationPublic:
-        return await self._send(ops.save_session_demonstration(session_id, driver_id, name))  # type: ignore[no-any-return]
+        return await self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     async def create_job(
         self, body: dict[str, Any], idempotency_key: str | None = None
     ) -> dict[str, Any]:
-        return await self._send(ops.create_job(body, idempotency_key))  # type: ignore[no-any-return]
+        return await self._send(ops.create_job(body, idempotency_key))
 
     async def get_job(self, job_id: str) -> dict[str, Any]:
-        return await self._send(ops.get_job(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_job(job_id))
 
     async def list_jobs(self, **filters: Any) -> dict[str, Any]:
-        return await self._send(ops.list_jobs(**filters))  # type: ignore[no-any-return]
+        return await self._send(ops.list_jobs(**filters))
 
     async def cancel_job(self, job_id: str) -> dict[str, Any]:
-        return await self._send(ops.cancel_job(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.cancel_job(job_id))
 
     async def list_controllers(self, driver_id: str | None = None) -> dict[str, Any]:
-        return await self._send(ops.list_controllers(driver_id))  # type: ignore[no-any-return]
+        return await self._send(ops.list_controllers(driver_id))
 
     async def get_controller(self, controller_id: str) -> dict[str, Any]:
-        return await self._send(ops.get_controller(controller_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_controller(controller_id))
 
     # Typed: jobs, controllers, evaluations, runs and artifacts as the service's models ------
 
     async def job(self, job_id: str) -> JobPublic:
-        return await self._send(ops.job(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.job(job_id))
 
     async def jobs(self, **filters: Any) -> JobsPublic:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
-        return await self._send(ops.jobs(**filters))  # type: ignore[no-any-return]
+        return await self._send(ops.jobs(**filters))
 
     async def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
-        return await self._send(ops.submit_job(body, idempotency_key))  # type: ignore[no-any-return]
+        return await self._send(ops.submit_job(body, idempotency_key))
 
     async def train(
         self,
@@ -630,26 +630,26 @@ class AsyncClient:
             config=config,
             idempotency_key=idempotency_key,
         )
-        return await self._send(op)  # type: ignore[no-any-return]
+        return await self._send(op)
 
     async def controller(self, controller_id: str) -> s.ControllerPublic:
-        return await self._send(ops.controller(controller_id))  # type: ignore[no-any-return]
+        return await self._send(ops.controller(controller_id))
 
     async def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
     ) -> s.ControllersPublic:
-        return await self._send(ops.controllers(driver_id, offset, limit))  # type: ignore[no-any-return]
+        return await self._send(ops.controllers(driver_id, offset, limit))
 
     async def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
-        return await self._send(ops.download_controller(controller_id))  # type: ignore[no-any-return]
+        return await self._send(ops.download_controller(controller_id))
 
     async def activate_controller(self, controller_id: str) -> s.ControllerPublic:
         """Make it the controller that drives for its driver."""
-        return await self._send(ops.activate_controller(controller_id))  # type: ignore[no-any-return]
+        return await self._send(ops.activate_controller(controller_id))
 
     async def delete_controller(self, controller_id: str) -> None:
-        return await self._send(ops.delete_controller(controller_id))  # type: ignore[no-any-return]
+        return await self._send(ops.delete_controller(controller_id))
 
     async def create_evaluation(
         self,
@@ -670,36 +670,36 @@ class AsyncClient:
             plots=plots,
             idempotency_key=idempotency_key,
         )
-        return await self._send(op)  # type: ignore[no-any-return]
+        return await self._send(op)
 
     async def get_evaluation(self, job_id: str) -> JobPublic:
-        return await self._send(ops.get_evaluation(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_evaluation(job_id))
 
     async def create_run(
         self, scenario: str, controller_ids: list[str], *, duration_s: float, **options: Any
     ) -> JobPublic:
         """Controllers driving ``count`` vehicles (or a ``share`` of the flow) in traffic."""
         op = ops.create_run(scenario, controller_ids, duration_s=duration_s, **options)
-        return await self._send(op)  # type: ignore[no-any-return]
+        return await self._send(op)
 
     async def list_runs(
         self, status: str | None = None, offset: int = 0, limit: int = 100
     ) -> JobsPublic:
-        return await self._send(ops.list_runs(status, offset, limit))  # type: ignore[no-any-return]
+        return await self._send(ops.list_runs(status, offset, limit))
 
     async def get_run(self, job_id: str) -> JobPublic:
-        return await self._send(ops.get_run(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.get_run(job_id))
 
     async def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
-        return await self._send(ops.list_artifacts(job_id))  # type: ignore[no-any-return]
+        return await self._send(ops.list_artifacts(job_id))
 
     async def download_artifact(self, artifact_id: str) -> bytes:
-        return await self._send(ops.download_artifact(artifact_id))  # type: ignore[no-any-return]
+        return await self._send(ops.download_artifact(artifact_id))
 
     async def download_artifact_file(self, artifact_id: str) -> tuple[str, bytes]:
         """The artifact's file name (as the service names it) and its bytes."""
-        return await self._send(ops.download_artifact(artifact_id, named=True))  # type: ignore[no-any-return]
+        return await self._send(ops.download_artifact(artifact_id, named=True))
 
     async def wait_for(
         self,
@@ -742,7 +742,7 @@ class AsyncSessionStream:
         message = await self._ws.receive_json()
         if isinstance(message, dict) and "error" in message and "t" not in message:
             raise error_for(422, message)
-        return message  # type: ignore[no-any-return]
+        return message
 
 
 __all__ = ["AsyncClient", "AsyncSessionStream", "Client", "SessionStream", "default_api_key"]

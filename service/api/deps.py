@@ -16,7 +16,7 @@ bearer = HTTPBearer(auto_error=False, description="API key: `Authorization: Bear
 
 
 def get_services(request: Request) -> Services:
-    return request.app.state.services  # type: ignore[no-any-return]
+    return request.app.state.services
 
 
 ServicesDep = Annotated[Services, Depends(get_services)]

@@ -201,7 +201,7 @@ def _one_test(
                     "curl": case.as_curl_command(),
                 }
 
-    return one  # type: ignore[no-any-return]
+    return one
 
 
 def run(

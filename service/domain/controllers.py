@@ -144,7 +144,7 @@ def is_current(db: Session, controller: Controller) -> bool:
 
 
 def load_bytes(blobs: Any, controller: Controller) -> bytes:
-    return blobs.get(controller.sha256)  # type: ignore[no-any-return]
+    return blobs.get(controller.sha256)
 
 
 def get_artifact(db: Session, account: Account, artifact_id: str) -> Artifact:

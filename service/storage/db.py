@@ -23,7 +23,7 @@ def make_engine(url: str) -> Engine:
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
 
         @event.listens_for(engine, "connect")
-        def _sqlite_pragmas(dbapi_connection, _record):  # type: ignore[no-untyped-def]
+        def _sqlite_pragmas(dbapi_connection, _record):
             cursor = dbapi_connection.cursor()
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")
@@ -39,7 +39,7 @@ def make_engine(url: str) -> Engine:
         # IMMEDIATE waits its turn instead. Read-only transactions (see
         # ``read_only``) begin deferred: in WAL mode they never wait for a writer.
         @event.listens_for(engine, "begin")
-        def _sqlite_begin(conn):  # type: ignore[no-untyped-def]
+        def _sqlite_begin(conn):
             readonly = conn.get_execution_options().get(READ_ONLY)
             conn.exec_driver_sql("BEGIN" if readonly else "BEGIN IMMEDIATE")
 

@@ -17,7 +17,7 @@ from service.storage.models import Artifact, Controller
 router = APIRouter(prefix="/v1", tags=["controllers"])
 
 
-def _public(db, controller: Controller) -> ControllerPublic:  # type: ignore[no-untyped-def]
+def _public(db, controller: Controller) -> ControllerPublic:
     data = {c: getattr(controller, c) for c in ControllerPublic.model_fields if c != "current"}
     return ControllerPublic(**data, current=controllers.is_current(db, controller))
 
