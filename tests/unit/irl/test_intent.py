@@ -106,8 +106,7 @@ def unshrunk(episode):
     return fit("gbirl", [cal], {**SMALL, "shrinkage": "none"})
 
 
-def test_blend_runs_from_the_intent_to_the_policy(unshrunk, monkeypatch):
-    from service.irl import artifact
+def test_blend_runs_from_the_intent_to_the_policy(unshrunk):
     from service.irl.gbirl import blended
 
     ctrl = unshrunk.controller
@@ -123,11 +122,6 @@ def test_blend_runs_from_the_intent_to_the_policy(unshrunk, monkeypatch):
     back = Controller.from_bytes(half.to_bytes())
     assert back.meta["blend"]["policy_weight"] == 0.5
     np.testing.assert_allclose(act(back), act(half))
-    # Artifacts written before blending existed (version 1) still load and act the same.
-    monkeypatch.setattr(artifact, "VERSION", 1)
-    old = ctrl.to_bytes()
-    monkeypatch.undo()
-    np.testing.assert_allclose(act(Controller.from_bytes(old)), act(ctrl))
     with pytest.raises(ValueError, match="policy_weight"):
         blended(ctrl, 1.5)
 

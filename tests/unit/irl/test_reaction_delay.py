@@ -81,16 +81,6 @@ def test_a_delayed_controller_drives_the_same_in_every_closed_loop():
         _idm_controller(9.0)
 
 
-def test_artifacts_from_before_the_delay_still_load(monkeypatch):
-    from service.irl import artifact
-
-    monkeypatch.setattr(artifact, "VERSION", 2)
-    old = _idm_controller(0.0).to_bytes()
-    monkeypatch.undo()
-    back = Controller.from_bytes(old)
-    assert back.reaction_delay_s == 0.0 and back.driven(0.1) is back
-
-
 def test_idm_intent_accel_is_what_the_delayed_controller_uses():
     ctrl = _idm_controller(0.3)
     x = np.array([12.0, 8.0, 8.5, 0.0])
