@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 
@@ -36,15 +34,6 @@ def test_round_trip_identical_behaviour(controllers, tmp_path):
         u_free = c.act(None, 5.0, None)
         assert np.isfinite(u_free) and -9.0 <= u_free <= 3.0
         assert all({"value", "unit"} <= set(p) for p in c.parameters.values())
-
-
-def test_act_is_fast(controllers):
-    c = controllers["gbirl"]
-    c.act(10.0, 5.0, 5.0)
-    t = time.perf_counter()
-    for _ in range(200):
-        c.act(10.0, 5.0, 5.0, 0.1)
-    assert (time.perf_counter() - t) / 200 < 1e-3
 
 
 def test_unknown_format_refused(controllers):

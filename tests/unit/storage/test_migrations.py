@@ -35,8 +35,6 @@ def test_sqlite_runs_in_wal_mode(tmp_path: Path) -> None:
 
 
 def test_sqlite_reads_do_not_wait_for_a_writer(tmp_path: Path) -> None:
-    import time
-
     from sqlalchemy import text
 
     url = f"sqlite:///{tmp_path / 'r.db'}"
@@ -49,9 +47,10 @@ def test_sqlite_reads_do_not_wait_for_a_writer(tmp_path: Path) -> None:
                 "VALUES ('a', 'a', 0, '2026-01-01')"
             )
         )
-        started = time.monotonic()
-        with db.read_only(factory) as reader:  # the writer holds the lock right now
+        # The writer holds its lock right now, on this very thread, so a reader that had to
+        # wait for it would wait until the busy timeout raises: reading at all, and seeing
+        # the state before the write, is the check.
+        with db.read_only(factory) as reader:
             assert reader.execute(text("SELECT count(*) FROM accounts")).scalar() == 0
-        assert time.monotonic() - started < 1.0
     with db.read_only(factory) as reader:
         assert reader.execute(text("SELECT count(*) FROM accounts")).scalar() == 1
