@@ -17,6 +17,7 @@ CONTENT_TYPES = {
     "csv": "text/csv",
     "parquet": "application/vnd.apache.parquet",
     "json": "application/json",
+    "minari": "application/zip",  # a zipped Minari dataset (imports only)
 }
 
 

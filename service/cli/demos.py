@@ -20,17 +20,37 @@ from service.cli._common import (
     parse_params,
     resolve_driver,
     resolve_id,
+    resolve_ids,
     run_client,
 )
 
 # Demonstrations --------------------------------------------------------------------------------
 
 
+IMPORT_FORMATS = ("csv", "parquet", "json", "minari")
+
+
 @demos_app.command("import")
-def demos_import(file: Path, as_json: JsonOpt = False) -> None:
+def demos_import(
+    file: Path,
+    format: Annotated[
+        str | None,
+        typer.Option(help="csv | parquet | json | minari (default: from the file name)"),
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
     """Import a multi-driver car-following file: one driver per driver_id, one demonstration
-    per episode_id. Episodes a driver already has (the same content) are not stored twice."""
-    result = run_client(lambda: client().import_demonstrations(file))
+    per episode_id. Episodes a driver already has (the same content) are not stored twice.
+    With --format minari, FILE is a Minari dataset (its directory, or the zip a download
+    gives): one demonstration per episode."""
+    if format is not None and format not in IMPORT_FORMATS:
+        fail(f"unknown format {format!r}: supported formats are {', '.join(IMPORT_FORMATS)}")
+    data: bytes | Path = file
+    if format == "minari" or (format is None and file.is_dir()):
+        data, format = _minari_zip(file), "minari"
+    elif format is None and file.suffix.lower() == ".zip":
+        format = "minari"
+    result = run_client(lambda: client().import_demonstrations(data, format=format))
     if as_json:
         emit(result, True)
         return
@@ -44,6 +64,24 @@ def demos_import(file: Path, as_json: JsonOpt = False) -> None:
         f"{result.count} demonstrations: {result.new} new"
         + (f", {already} already stored (not copied)" if already else "")
     )
+
+
+def _minari_zip(path: Path) -> bytes:
+    """A Minari dataset given as a zip file, its directory (the one holding ``data/``) or a
+    datasets root holding exactly one dataset, as the zip the import route reads."""
+    from service.domain.minari_format import zip_dataset
+
+    if path.is_file():
+        return path.read_bytes()
+    if not path.is_dir():
+        fail(f"no such file or directory: {path}")
+    found = sorted(p.parent.parent for p in path.glob("**/data/metadata.json"))
+    if len(found) != 1:
+        fail(
+            f"{path} is not a Minari dataset: expected one DATASET/data/metadata.json "
+            f"inside, found {len(found)}"
+        )
+    return zip_dataset(found[0], found[0].parent)
 
 
 @demos_app.command("upload")
@@ -112,18 +150,24 @@ def demos_show(demo_id: str, as_json: JsonOpt = False) -> None:
     emit(c.get_demonstration(resolve_id(c, "dem", demo_id)), as_json)
 
 
-DEMO_FORMATS = ("parquet", "csv")
+DEMO_FORMATS = ("parquet", "csv", "minari")
+DEFAULT_DATASET_ID = "persona/demonstrations-v0"
+
+
+def _check_format(format: str) -> None:
+    if format not in DEMO_FORMATS:
+        fail(f"unknown format {format!r}: supported formats are {', '.join(DEMO_FORMATS)}")
 
 
 def _download_demo(demo_id: str, output: Path | None, format: str, as_json: bool) -> None:
-    if format not in DEMO_FORMATS:
-        fail(f"unknown format {format!r}: use {' or '.join(DEMO_FORMATS)}")
+    _check_format(format)
     c = client()
     demo_id = resolve_id(c, "dem", demo_id)
     data = c.download_demonstration(demo_id, format)
-    output = output or Path(f"{demo_id}.{format}")
+    suffix = "zip" if format == "minari" else format
+    output = output or Path(f"{demo_id}.{suffix}")
     if output.is_dir():
-        output = output / f"{demo_id}.{format}"
+        output = output / f"{demo_id}.{suffix}"
     output.write_bytes(data)
     if as_json:
         emit({"demonstration_id": demo_id, "path": str(output), "bytes": len(data)}, True)
@@ -131,14 +175,64 @@ def _download_demo(demo_id: str, output: Path | None, format: str, as_json: bool
         err.print(f"wrote {len(data)} bytes to {output}")
 
 
+def _export_minari(demo_ids: list[str], root: Path, dataset_id: str, as_json: bool) -> None:
+    """Several demonstrations as one Minari dataset under ``root`` (a MINARI_DATASETS_PATH)."""
+    from service.domain import demo_format, minari_format
+
+    c = client()
+    episodes = []
+    names: dict[str, str] = {}
+    for demo_id in resolve_ids(c, "dem", demo_ids):
+        demo = c.get_demonstration(demo_id)
+        if demo.driver_id not in names:
+            names[demo.driver_id] = c.get_driver(demo.driver_id).name
+        frame = demo_format.from_parquet(c.download_demonstration(demo_id, "parquet"))
+        episodes.append(
+            minari_format.episode(
+                frame,
+                driver_name=names[demo.driver_id],
+                name=demo.name or demo.id,
+                demonstration_id=demo.id,
+            )
+        )
+    directory = minari_format.write_dataset(root, dataset_id, episodes)
+    if as_json:
+        emit({"dataset_id": dataset_id, "path": str(directory), "episodes": len(episodes)}, True)
+    else:
+        err.print(
+            f"wrote Minari dataset {dataset_id} ({len(episodes)} episodes) to {directory}; "
+            f"load it with MINARI_DATASETS_PATH={root} and minari.load_dataset({dataset_id!r})"
+        )
+
+
 @demos_app.command("export")
 def demos_export(
-    demo_id: str,
-    output: Annotated[Path, typer.Option("--output", "-o", help="File to write.")],
-    format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
+    demo_ids: Annotated[list[str], typer.Argument(help="One or more demonstrations.")],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "--output",
+            "-o",
+            help="File to write (minari, or several demonstrations: a directory).",
+        ),
+    ],
+    format: Annotated[str, typer.Option(help="parquet | csv | minari")] = "parquet",
+    dataset_id: Annotated[
+        str, typer.Option(help="Minari dataset id (minari only).")
+    ] = DEFAULT_DATASET_ID,
     as_json: JsonOpt = False,
 ) -> None:
-    _download_demo(demo_id, output, format, as_json)
+    """Export demonstrations as Parquet, CSV, or one Minari dataset: with --format minari,
+    OUTPUT is the datasets root (MINARI_DATASETS_PATH) and the dataset is written to
+    OUTPUT/DATASET_ID."""
+    _check_format(format)
+    if format == "minari":
+        _export_minari(demo_ids, output, dataset_id, as_json)
+        return
+    if len(demo_ids) > 1:
+        output.mkdir(parents=True, exist_ok=True)
+    for demo_id in demo_ids:
+        _download_demo(demo_id, output, format, as_json)
 
 
 @demos_app.command("download")
@@ -147,10 +241,10 @@ def demos_download(
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="File or directory (default: ID.FORMAT).")
     ] = None,
-    format: Annotated[str, typer.Option(help="parquet | csv")] = "parquet",
+    format: Annotated[str, typer.Option(help="parquet | csv | minari (a zip)")] = "parquet",
     as_json: JsonOpt = False,
 ) -> None:
-    """Download a demonstration as Parquet (its stored bytes) or CSV."""
+    """Download a demonstration as Parquet (its stored bytes), CSV or a zipped Minari dataset."""
     _download_demo(demo_id, output, format, as_json)
 
 

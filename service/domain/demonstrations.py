@@ -19,7 +19,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service.config import Settings
-from service.domain import demo_format, drivers
+from service.domain import demo_format, drivers, minari_format
 from service.domain.context import ServiceContext
 from service.domain.ownership import get_owned, list_owned
 from service.errors import InvalidDemonstration, PayloadTooLarge
@@ -190,6 +190,11 @@ def prepare_upload(
     data: bytes, *, fmt: str, max_rows: int, max_json_bytes: int | None = None
 ) -> demo_format.CanonicalDemonstration:
     """Parse and validate an upload (slow work: done before any transaction opens)."""
+    if fmt == "minari":
+        raise InvalidDemonstration(
+            "a Minari dataset holds several episodes: import it with "
+            "POST /v1/demonstrations/import?format=minari"
+        )
     frame = demo_format.read_table(data, fmt, max_rows=max_rows, max_json_bytes=max_json_bytes)
     if any(c in frame.columns for c in demo_format.MULTI_DRIVER_KEYS):
         raise InvalidDemonstration(
@@ -200,16 +205,29 @@ def prepare_upload(
 
 
 PreparedImport = list[tuple[str, str, demo_format.CanonicalDemonstration]]
+EXPORT_FORMATS = ("parquet", "csv", "minari")
+MAX_MINARI_UNZIPPED = 256 * 1024 * 1024
 
 # Rows per write transaction of an import: each batch holds SQLite's write lock for a few
 # milliseconds, so other accounts' writes interleave with a 10,000-episode import.
 IMPORT_BATCH = 200
 
 
+def import_format(content_type: str | None) -> str:
+    """An import's format from its Content-Type: a zip is a Minari dataset."""
+    if "zip" in (content_type or "").lower():
+        return "minari"
+    return demo_format.guess_format(None, content_type)
+
+
 def prepare_import(
     data: bytes, *, fmt: str, max_rows: int, max_json_bytes: int | None = None
 ) -> PreparedImport:
-    """Validate every episode of a multi-driver file before anything is stored."""
+    """Validate every episode of a multi-driver file (or every episode of a zipped Minari
+    dataset, ``fmt="minari"``) before anything is stored."""
+    if fmt == "minari":
+        # Unpacked, a dataset may take no more than an upload of its rows could.
+        return minari_format.read_zip(data, max_rows=max_rows, max_bytes=MAX_MINARI_UNZIPPED)
     frame = demo_format.read_table(data, fmt, max_rows=max_rows, max_json_bytes=max_json_bytes)
     if len(frame) > max_rows:
         raise PayloadTooLarge(f"{len(frame)} rows is more than the limit of {max_rows}")
@@ -387,12 +405,25 @@ def read_frame(blobs: BlobStore, demo: Demonstration) -> pd.DataFrame:
     return demo_format.from_parquet(blobs.get(demo.sha256))
 
 
-def export(blobs: BlobStore, demo: Demonstration, fmt: str) -> tuple[bytes, str]:
-    """The stored bytes for ``parquet``; a CSV rendering of them for ``csv``."""
+def export(
+    blobs: BlobStore, demo: Demonstration, fmt: str, *, driver_name: str = ""
+) -> tuple[bytes, str]:
+    """The stored bytes for ``parquet``; a CSV rendering of them for ``csv``; a zipped
+    one-episode Minari dataset ``persona/<id>-v0`` for ``minari``."""
+    if fmt == "minari":
+        episode = minari_format.episode(
+            read_frame(blobs, demo),
+            driver_name=driver_name or demo.driver_id,
+            name=demo.name or demo.id,
+            demonstration_id=demo.id,
+        )
+        return minari_format.dataset_zip(f"persona/{demo.id}-v0", [episode]), "application/zip"
     if fmt == "parquet":
         return read_parquet(blobs, demo), "application/vnd.apache.parquet"
     if fmt == "csv":
         buffer = io.StringIO()
         read_frame(blobs, demo).to_csv(buffer, index=False)
         return buffer.getvalue().encode(), "text/csv"
-    raise InvalidDemonstration(f"unknown export format {fmt!r}; use parquet or csv")
+    raise InvalidDemonstration(
+        f"unknown export format {fmt!r}; supported: {', '.join(EXPORT_FORMATS)}"
+    )

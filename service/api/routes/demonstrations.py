@@ -19,17 +19,24 @@ from service.domain.schemas import (
 
 router = APIRouter(prefix="/v1", tags=["demonstrations"])
 
-UPLOAD_BODY = {
+UPLOAD_CONTENT: dict[str, Any] = {
+    "text/csv": {"schema": {"type": "string"}},
+    "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}},
+    "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+}
+UPLOAD_BODY = {"requestBody": {"required": True, "content": UPLOAD_CONTENT}}
+IMPORT_BODY = {
     "requestBody": {
         "required": True,
         "content": {
-            "text/csv": {"schema": {"type": "string"}},
-            "application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}},
-            "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+            **UPLOAD_CONTENT,
+            "application/zip": {"schema": {"type": "string", "format": "binary"}},
         },
     }
 }
 Format = Literal["csv", "parquet", "json"]
+# A zipped Minari dataset (service.domain.minari_format) imports, it does not upload.
+ImportFormat = Literal["csv", "parquet", "json", "minari"]
 
 
 ALREADY_STORED: dict[int | str, dict[str, Any]] = {
@@ -98,16 +105,18 @@ async def upload_demonstration(
     return await run_in_threadpool(store)
 
 
-@router.post("/demonstrations/import", status_code=201, openapi_extra=UPLOAD_BODY)
+@router.post("/demonstrations/import", status_code=201, openapi_extra=IMPORT_BODY)
 async def import_multi_driver(
     request: Request,
     account: AccountDep,
     services: ServicesDep,
-    format: Format | None = Query(None),
+    format: ImportFormat | None = Query(None, description="Default: from Content-Type."),
 ) -> ImportResult:
     """Import a multi-driver car-following file: one driver per ``driver_id``
-    (reused by name), one demonstration per ``episode_id``. All or nothing. Episodes a
-    driver already has (the same content) are listed, not copied: ``new`` counts the rest."""
+    (reused by name), one demonstration per ``episode_id``; or, with ``format=minari``, a
+    zipped Minari dataset (one demonstration per episode, its driver from the episode's
+    ``driver_name``, else the dataset id). All or nothing. Episodes a driver already has
+    (the same content) are listed, not copied: ``new`` counts the rest."""
     settings = services.settings
 
     def admit() -> None:
@@ -116,7 +125,7 @@ async def import_multi_driver(
 
     await run_in_threadpool(admit)
     data = await read_limited(request, settings.max_upload_bytes)
-    fmt = format or demo_format.guess_format(None, request.headers.get("content-type"))
+    fmt = format or demonstrations.import_format(request.headers.get("content-type"))
 
     def store() -> ImportResult:
         prepared = demonstrations.prepare_import(
@@ -180,8 +189,9 @@ def get_demonstration(
 # Bytes, not JSON: documented so, as schema checks compare the Content-Type.
 DEMONSTRATION_FILE: dict[int | str, dict[str, Any]] = {
     200: {
-        "content": {"application/vnd.apache.parquet": {}, "text/csv": {}},
-        "description": "The demonstration as Parquet (canonical bytes, X-Content-SHA256) or CSV.",
+        "content": {"application/vnd.apache.parquet": {}, "text/csv": {}, "application/zip": {}},
+        "description": "The demonstration as Parquet (canonical bytes, X-Content-SHA256), "
+        "CSV, or a zipped one-episode Minari dataset persona/<id>-v0 (minari).",
     }
 }
 
@@ -193,16 +203,18 @@ def download_demonstration(
     demo_id: str,
     account: AccountDep,
     services: ServicesDep,
-    format: Literal["parquet", "csv"] = "parquet",
+    format: Literal["parquet", "csv", "minari"] = "parquet",
 ) -> Response:
     with services.read() as db:
         demo = demonstrations.get(db, account, demo_id)
-    data, media_type = demonstrations.export(services.blobs, demo, format)
+        driver = drivers.get(db, account, demo.driver_id)
+    data, media_type = demonstrations.export(services.blobs, demo, format, driver_name=driver.name)
+    suffix = "zip" if format == "minari" else format
     return Response(
         data,
         media_type=media_type,
         headers={
-            "Content-Disposition": f'attachment; filename="{demo.id}.{format}"',
+            "Content-Disposition": f'attachment; filename="{demo.id}.{suffix}"',
             "X-Content-SHA256": demo.sha256,
         },
     )

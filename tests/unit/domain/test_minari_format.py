@@ -1,0 +1,175 @@
+"""Demonstrations as Minari datasets: the round trip, and what an uploaded archive may not do."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+from service.domain import demo_format, minari_format, spaces
+from service.errors import InvalidDemonstration, PayloadTooLarge
+
+minari = pytest.importorskip("minari")
+
+LIMIT = 50 * 1024 * 1024
+
+
+def _demonstration(rows: int = 60, seed: int = 0) -> demo_format.CanonicalDemonstration:
+    rng = np.random.default_rng(seed)
+    speed = 12 + np.cumsum(rng.normal(0, 0.05, rows))
+    gap = 25 + rng.normal(0, 0.5, rows)
+    gap[-10:] = np.nan  # the leader leaves: no leader in the last rows
+    leader = speed + 0.3
+    leader[-10:] = np.nan
+    frame = pd.DataFrame(
+        {
+            "t": 100.0 + 0.1 * np.arange(rows),
+            "speed": speed,
+            "gap": gap,
+            "leader_speed": leader,
+            "x": rng.normal(size=rows),
+            "throttle": rng.uniform(size=rows),
+        }
+    )
+    return demo_format.validate(frame, max_rows=10_000)
+
+
+def _episode(demo: demo_format.CanonicalDemonstration, name: str) -> minari_format.Episode:
+    return minari_format.episode(
+        demo.frame, driver_name="alice", name=name, demonstration_id=f"dem_{name}"
+    )
+
+
+@pytest.fixture
+def written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Path, list]:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    demos = [_demonstration(seed=0), _demonstration(rows=40, seed=1)]
+    directory = minari_format.write_dataset(
+        tmp_path, "persona/test-v0", [_episode(d, str(i)) for i, d in enumerate(demos)]
+    )
+    return directory, demos
+
+
+def test_an_export_loads_with_minari_in_the_documented_spaces(written: tuple[Path, list]) -> None:
+    _, demos = written
+    dataset = minari.load_dataset("persona/test-v0")
+    assert dataset.observation_space == spaces.observation_space()
+    assert dataset.action_space == spaces.action_space()
+    assert dataset.total_episodes == 2
+    assert dataset.total_steps == sum(d.rows - 1 for d in demos)
+    first = next(dataset.iterate_episodes())
+    columns = demos[0].columns
+    assert first.observations.shape == (60, 5) and first.actions.shape == (59, 1)
+    np.testing.assert_array_equal(first.actions[:, 0], columns["accel"][:-1])
+    np.testing.assert_array_equal(first.observations[:, 0], columns["speed"])
+    # No leader: the gap reads NO_LEADER_GAP and has_leader 0; prev_accel lags the action.
+    assert (first.observations[-10:, 1] == spaces.NO_LEADER_GAP).all()
+    assert (first.observations[-10:, 3] == 0).all() and (first.observations[:-10, 3] == 1).all()
+    np.testing.assert_array_equal(first.observations[1:, 4], columns["accel"][:-1])
+    np.testing.assert_array_equal(first.infos["t"], columns["t"])
+    assert first.truncations[-1] and not first.terminations.any()
+
+
+def test_reading_it_back_gives_the_same_rows(written: tuple[Path, list], tmp_path: Path) -> None:
+    directory, demos = written
+    prepared = minari_format.read_zip(
+        minari_format.zip_dataset(directory, tmp_path), max_rows=10_000, max_bytes=LIMIT
+    )
+    assert [(driver, name) for driver, name, _ in prepared] == [("alice", "0"), ("alice", "1")]
+    for (_, _, back), demo in zip(prepared, demos, strict=True):
+        assert list(back.columns) == list(demo.columns)
+        for name, values in demo.columns.items():
+            np.testing.assert_allclose(back.columns[name], values, atol=1e-6, equal_nan=True)
+        assert back.parquet == demo.parquet  # in fact exact: float64 all the way
+
+
+def _zip(files: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+    return buffer.getvalue()
+
+
+def _files(directory: Path, root: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes() for p in directory.rglob("*") if p.is_file()
+    }
+
+
+def _refused(data: bytes, *needles: str, error: type = InvalidDemonstration) -> None:
+    with pytest.raises(error) as caught:
+        minari_format.read_zip(data, max_rows=10_000, max_bytes=LIMIT)
+    for needle in needles:
+        assert needle in caught.value.message, caught.value.message
+
+
+def test_what_is_not_a_dataset_is_refused_clearly(
+    written: tuple[Path, list], tmp_path: Path
+) -> None:
+    directory, _ = written
+    files = _files(directory, tmp_path)
+    meta_name = "persona/test-v0/data/metadata.json"
+    metadata = json.loads(files[meta_name])
+    _refused(b"t,speed\n1,2\n", "must be a zip")
+    _refused(_zip({"readme.txt": b"hi"}), "not a Minari dataset")
+    _refused(_zip({**files, "../evil.txt": b"x"}), "unsafe path")
+    _refused(_zip({**files, "/etc/evil": b"x"}), "unsafe path")
+    hdf5 = {**files, meta_name: json.dumps({**metadata, "data_format": "hdf5"}).encode()}
+    _refused(_zip(hdf5), "'hdf5' is not read")
+    other = spaces.observation_space().shape
+    box = json.dumps({"type": "Box", "dtype": "float32", "shape": list(other)})
+    float32 = json.dumps({**metadata, "observation_space": box}).encode()
+    _refused(_zip({**files, meta_name: float32}), "observation_space is not Persona's")
+    # Without spaces, minari's own loader would build (import) the env_spec's entry point.
+    spec_only = {k: v for k, v in metadata.items() if not k.endswith("_space")}
+    spec_only["env_spec"] = json.dumps({"id": "x-v0", "entry_point": "os:system"})
+    _refused(_zip({**files, meta_name: json.dumps(spec_only).encode()}), "not Persona's")
+
+
+def test_a_symbolic_link_member_is_refused(written: tuple[Path, list], tmp_path: Path) -> None:
+    directory, _ = written
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, content in _files(directory, tmp_path).items():
+            archive.writestr(name, content)
+        link = zipfile.ZipInfo("persona/test-v0/data/link")
+        link.external_attr = 0o120777 << 16
+        archive.writestr(link, "/etc/passwd")
+    _refused(buffer.getvalue(), "symbolic link")
+
+
+def test_sizes_are_bounded_before_decoding(written: tuple[Path, list], tmp_path: Path) -> None:
+    directory, _ = written
+    data = minari_format.zip_dataset(directory, tmp_path)
+    with pytest.raises(PayloadTooLarge, match="unpacks to"):
+        minari_format.read_zip(data, max_rows=10_000, max_bytes=1000)
+    with pytest.raises(PayloadTooLarge, match="rows"):
+        minari_format.read_zip(data, max_rows=70, max_bytes=LIMIT)
+    # A zip bomb: a megabyte of zeros that compresses to a kilobyte.
+    bomb = io.BytesIO()
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("persona/x/data/metadata.json", b" " * (2 << 20))
+    with pytest.raises(PayloadTooLarge):
+        minari_format.read_zip(bomb.getvalue(), max_rows=10_000, max_bytes=1 << 20)
+
+
+def test_compressed_arrow_files_are_refused(written: tuple[Path, list], tmp_path: Path) -> None:
+    directory, _ = written
+    files = _files(directory, tmp_path)
+    part = "persona/test-v0/data/0/part-0.arrow"
+    table = pa.ipc.open_file(pa.BufferReader(files[part])).read_all()
+    assert not minari_format._ipc_compressed(files[part])
+    sink = io.BytesIO()
+    options = pa.ipc.IpcWriteOptions(compression="zstd")
+    with pa.ipc.new_file(sink, table.schema, options=options) as writer:
+        writer.write_table(table)
+    assert minari_format._ipc_compressed(sink.getvalue())
+    _refused(_zip({**files, part: sink.getvalue()}), "episode 0", "compressed")
+    _refused(_zip({**files, part: b"ARROW1 not really"}), "episode 0", "unreadable")
