@@ -418,6 +418,10 @@ class Client:
         ) as ws:
             yield SessionStream(ws.send, ws.recv)
 
+    def download_run_bundle(self, job_id: str) -> bytes:
+        """A succeeded run's SUMO replay bundle: a zip; ``sumo-gui -c bundle.sumocfg``."""
+        return self._send(ops.Op("GET", f"/v1/runs/{job_id}/bundle", raw=True))
+
 
 class SessionStream:
     """Lock-step stepping over a session's WebSocket."""

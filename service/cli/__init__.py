@@ -14,6 +14,7 @@ from service.cli import drivers as _drivers  # noqa: F401
 from service.cli import demos as _demos  # noqa: F401
 from service.cli import sessions as _sessions  # noqa: F401
 from service.cli import jobs as _jobs  # noqa: F401
+from service.cli import runs as _runs  # noqa: F401
 from service.cli import bench as _bench  # noqa: F401
 from service.cli._common import app
 # isort: on

@@ -84,6 +84,7 @@ controllers_app = typer.Typer(
     help="Trained controllers: list, show, download, activate, delete.", no_args_is_help=True
 )
 artifacts_app = typer.Typer(help="Files that jobs produced (plots, FCD).", no_args_is_help=True)
+runs_app = typer.Typer(help="Finished runs: their SUMO replay bundle.", no_args_is_help=True)
 app.add_typer(drivers_app, name="drivers")
 app.add_typer(demos_app, name="demos")
 app.add_typer(sessions_app, name="sessions")
@@ -93,6 +94,7 @@ app.add_typer(keys_app, name="keys")
 app.add_typer(bench_app, name="bench")
 app.add_typer(controllers_app, name="controllers")
 app.add_typer(artifacts_app, name="artifacts")
+app.add_typer(runs_app, name="runs")
 
 console = Console()
 err = Console(stderr=True)

@@ -24,9 +24,10 @@ from sqlalchemy.orm import Session
 
 from service.domain import controllers
 from service.domain.schemas import Model
-from service.errors import InvalidInput, PersonaError
+from service.errors import Conflict, InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.sim.fcd import run_plots
+from service.storage.blobs import BlobStore
 from service.storage.models import Account, Controller
 
 __all__ = ["RunRequest", "MAX_DURATION_S", "VEHICLES_IN_RESULT"]
@@ -192,6 +193,29 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
         }
 
     return commit
+
+
+def bundle(db: Session, blobs: BlobStore, account: Account, job_id: str) -> bytes:
+    """A finished run's replay bundle (:mod:`service.sim.replay`): a zip that opens with
+    ``sumo-gui -c bundle.sumocfg``."""
+    from service.domain import jobs
+    from service.sim.replay import bundle_zip
+
+    job = jobs.get_of_kind(db, account, job_id, "run", "run")
+    if job.status != "succeeded":
+        raise Conflict(f"run {job_id} is {job.status}: only a succeeded run has a bundle")
+    fcd_id, metrics_id = job.result["artifacts"][:2]
+    fcd = blobs.get(controllers.get_artifact(db, account, fcd_id).sha256)
+    doc = blobs.get(controllers.get_artifact(db, account, metrics_id).sha256)
+    report = json.loads(doc)
+    metrics = report["metrics"]
+    return bundle_zip(
+        fcd,
+        job.request["scenario"],
+        {str(v["id"]) for v in report["vehicles"]},
+        step_length=float(metrics.get("step_length") or 0.1),
+        extra={"metrics.json": doc},
+    )
 
 
 KIND = JobKind(

@@ -3,12 +3,14 @@ routes are its own door (same queue, same Idempotency-Key semantics as ``POST /v
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.api.routes.jobs import BodyAsSent, accepted
-from service.domain import jobs
+from service.domain import jobs, runs
 from service.domain.runs import RunRequest
 from service.jobs.schemas import JobPublic, JobsPublic
 
@@ -72,3 +74,24 @@ def list_runs(
 def get_run(job_id: str, account: AccountDep, services: ServicesDep) -> JobPublic:
     with services.read() as db:
         return jobs.public(jobs.get_of_kind(db, account, job_id, "run", "run"))
+
+
+BUNDLE_FILE: dict[int | str, dict[str, Any]] = {
+    200: {
+        "content": {"application/zip": {}},
+        "description": "bundle.sumocfg, net.net.xml, routes.rou.xml (the run's vehicles), "
+        "fcd.xml and metrics.json: `sumo-gui -c bundle.sumocfg` replays the run.",
+    }
+}
+
+
+@router.get("/{job_id}/bundle", response_class=Response, responses=BUNDLE_FILE)
+def get_run_bundle(job_id: str, account: AccountDep, services: ServicesDep) -> Response:
+    """A succeeded run as a SUMO replay bundle (409 while it is not succeeded)."""
+    with services.read() as db:
+        data = runs.bundle(db, services.blobs, account, job_id)
+    return Response(
+        data,
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{job_id}-bundle.zip"'},
+    )
