@@ -138,7 +138,13 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             fcd = strip_config_comment(fh.read())
         ctx.progress("plotting", 1.0, message=f"FCD {len(fcd)} bytes")
         try:
-            figures = run_plots(fcd_path, request["scenario"], out["metrics"], out["vehicles"])
+            figures = run_plots(
+                fcd_path,
+                request["scenario"],
+                out["metrics"],
+                out["vehicles"],
+                controller_ids=list(request["controller_ids"]),
+            )
         except Exception as exc:  # a figure never costs the simulated run
             figures = {}
             ctx.log(f"run plots failed, stored without them: {exc!r}", "warning")

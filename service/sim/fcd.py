@@ -161,6 +161,7 @@ def fcd_plot_data(
     controlled_from: dict[str, float],
     *,
     min_interval_s: float = 0.0,
+    group_of: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """What the run's plots show, read from SUMO's FCD output in one streaming pass.
 
@@ -174,16 +175,16 @@ def fcd_plot_data(
     Returns ``{"space_time": {"t", "position", "speed", "vehicle", "controlled"},
     "groups": {"controlled": {...}, "SUMO-driven": {...}}, "frames": n}`` where each group
     has "speed", "time_headway" and "ttc" lists (headway for v > 0.5 m/s, TTC for closing
-    pairs only).
+    pairs only). With ``group_of`` (controlled vehicle id -> label, e.g. its controller),
+    the controlled samples are split into those groups instead of one.
     """
     import xml.etree.ElementTree as ET
 
-    from service.sim.traffic import MIN_HEADWAY_SPEED
-
     ring_m = axis.length_m if axis.ring else None
     st: dict[str, list[Any]] = {k: [] for k in ("t", "position", "speed", "vehicle", "controlled")}
+    labels = list(dict.fromkeys((group_of or {}).values())) or ["controlled"]
     groups: dict[str, dict[str, list[float]]] = {
-        name: {"speed": [], "time_headway": [], "ttc": []} for name in ("controlled", "SUMO-driven")
+        name: {"speed": [], "time_headway": [], "ttc": []} for name in [*labels, "SUMO-driven"]
     }
     frames = 0
     next_keep = -math.inf
@@ -215,7 +216,7 @@ def fcd_plot_data(
             if keep:
                 next_keep = time + min_interval_s
                 frames += 1
-                _frame(time, rows, axis, ring_m, controlled_from, st, groups, MIN_HEADWAY_SPEED)
+                _frame(time, rows, axis, ring_m, controlled_from, st, groups, group_of or {})
             root.clear()  # drop every finished timestep: the parse stays O(one timestep)
     return {"space_time": st, "groups": groups, "frames": frames}
 
@@ -228,8 +229,10 @@ def _frame(
     controlled_from: dict[str, float],
     st: dict[str, list[Any]],
     groups: dict[str, dict[str, list[float]]],
-    min_headway_speed: float,
+    group_of: dict[str, str],
 ) -> None:
+    from service.sim.traffic import MIN_HEADWAY_SPEED
+
     if not rows:
         return
     on_axis = np.array([axis.position(lane, pos) for _, lane, pos, _, _ in rows])
@@ -247,12 +250,13 @@ def _frame(
     gap, leader = _leaders(keys, x, length, ring_m)
     ctl = np.array([time >= controlled_from.get(r[0], math.inf) - 1e-9 for r in rows])
     for i, row in enumerate(rows):
-        group = groups["controlled" if ctl[i] else "SUMO-driven"]
+        name = group_of.get(row[0], "controlled") if ctl[i] else "SUMO-driven"
+        group = groups[name]
         v = float(speed[i])
         group["speed"].append(v)
         if leader[i] >= 0:
             g = float(gap[i])
-            if v > min_headway_speed:
+            if v > MIN_HEADWAY_SPEED:
                 group["time_headway"].append(g / v)
             closing = v - float(speed[leader[i]])
             if closing > 1e-9:
@@ -266,9 +270,17 @@ def _frame(
 
 
 def run_plots(
-    fcd_path: str, scenario: str, metrics: dict[str, Any], vehicles: list[dict[str, Any]]
+    fcd_path: str,
+    scenario: str,
+    metrics: dict[str, Any],
+    vehicles: list[dict[str, Any]],
+    controller_ids: list[str] | None = None,
 ) -> dict[str, bytes]:
-    """``{"space_time.png": ..., "distributions.png": ...}`` of a finished run."""
+    """``{"space_time.png": ..., "distributions.png": ...}`` of a finished run.
+
+    With several distinct controllers, the distributions show one group per controller
+    (its vehicles' samples) beside the SUMO-driven vehicles, as an evaluation shows each
+    controller beside the driver."""
     from service import plots
     from service.sim.scenarios import get_scenario
 
@@ -280,12 +292,19 @@ def run_plots(
         str(v["id"]): t0 + float(v.get("controlled_from_s") or 0.0) for v in vehicles
     }
     duration = float(metrics.get("duration_s") or 0.0)
+    group_of = None
+    if controller_ids and len(set(controller_ids)) > 1:
+        group_of = {
+            str(v["id"]): controller_ids[int(v.get("controller") or 0) % len(controller_ids)]
+            for v in vehicles
+        }
     data = fcd_plot_data(
         fcd_path,
         axis,
         vehicle_lengths(info),
         controlled_from,
         min_interval_s=duration / PLOT_FRAMES,
+        group_of=group_of,
     )
     n = len(vehicles)
     title = f"{scenario}: {n} controlled vehicle{'s' if n != 1 else ''}, seed {metrics.get('seed')}"
@@ -307,6 +326,7 @@ def run_plots(
             ring=axis.ring,
         ),
         "distributions.png": plots.run_distributions(
-            data["groups"], title=f"controlled vs SUMO-driven — {title}"
+            data["groups"],
+            title=f"{'per controller' if group_of else 'controlled'} vs SUMO-driven — {title}",
         ),
     }

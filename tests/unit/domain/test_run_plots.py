@@ -180,3 +180,26 @@ def test_run_plots_from_an_fcd_file(tmp_path: Path) -> None:
     figures = run_plots(str(fcd), "ring_road", metrics, vehicles)
     assert set(figures) == {"space_time.png", "distributions.png"}
     assert all(is_png(image) for image in figures.values())
+
+
+def test_several_controllers_are_one_group_each(tmp_path: Path) -> None:
+    info = get_scenario("ring_road")
+    fcd = tmp_path / "fcd.xml"
+    step = [("a", "e0_0", 20.0, 6.0), ("b", "e0_0", 30.0, 4.0), ("c", "e3_0", 60.0, 8.0)]
+    write_fcd(fcd, [(0.0, step), (0.5, step)])
+    data = fcd_plot_data(
+        str(fcd),
+        route_axis(info),
+        vehicle_lengths(info),
+        {"a": 0.0, "b": 0.0},
+        group_of={"a": "ctl_one", "b": "ctl_two"},
+    )
+    assert list(data["groups"]) == ["ctl_one", "ctl_two", "SUMO-driven"]
+    speeds = {name: group["speed"] for name, group in data["groups"].items()}
+    assert speeds == {"ctl_one": [6.0, 6.0], "ctl_two": [4.0, 4.0], "SUMO-driven": [8.0, 8.0]}
+    assert data["groups"]["ctl_one"]["time_headway"] == [pytest.approx(5.5 / 6.0)] * 2
+    # run_plots splits by controller only when the run has several distinct ones.
+    metrics = {"warmup_s": 0.0, "step_length": 0.5, "duration_s": 1.0, "seed": 0}
+    vehicles = [{"id": "a", "controller": 0}, {"id": "b", "controller": 1}]
+    figures = run_plots(str(fcd), "ring_road", metrics, vehicles, ["ctl_one", "ctl_two"])
+    assert is_png(figures["distributions.png"])
