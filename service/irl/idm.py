@@ -13,7 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from .episode import Episode, LeaderMotion, PolicyFn, delay_steps, restart_points, simulate
+from .episode import (
+    Episode,
+    LeaderMotion,
+    PolicyFn,
+    delay_steps,
+    leader_step_speeds,
+    restart_points,
+)
 
 NAMES = ("v0", "T", "s0", "a", "b")
 UNITS = ("m/s", "s", "m", "m/s^2", "m/s^2")
@@ -38,7 +45,8 @@ def idm_accel(
     dv = speed - leader_speed
     sstar = smin + np.maximum(0.0, speed * T + speed * dv / (2 * np.sqrt(a * b)))
     acc = a * (1 - (speed / v0) ** 4 - (sstar / np.maximum(gap, 0.1)) ** 2)
-    return np.clip(acc, -max_decel, a)
+    # min(max()) is np.clip's arithmetic without its per-call overhead (a closed loop's cost)
+    return np.minimum(np.maximum(acc, -max_decel), a)
 
 
 def idm_accel_torch(s: Any, v: Any, vl: Any, p: Mapping[str, float]) -> Any:
@@ -101,25 +109,90 @@ def idm_spacing_errors(
     evaluation protocol restarts from an observed state too, and a fit that only matches one
     long run from the start can drift and catch up instead of following.
     """
-    err = np.zeros(len(p))
+    (err,) = idm_spacing_errors_by_delay(
+        [p], [delay_s], episodes, max_accel, max_decel, restarts, restart_min_s, leader_motion
+    )
+    return err
+
+
+def idm_spacing_errors_by_delay(
+    populations: Sequence[np.ndarray],
+    delays_s: Sequence[float],
+    episodes: Sequence[Episode],
+    max_accel: float,
+    max_decel: float,
+    restarts: int = 0,
+    restart_min_s: float = 60.0,
+    leader_motion: LeaderMotion = "ballistic",
+) -> list[np.ndarray]:
+    """:func:`idm_spacing_errors` of several populations, population i driving with reaction
+    time ``delays_s[i]``, all in one closed loop per episode (the loop's cost is per step, not
+    per lane: one loop for every delay and restart is several times cheaper than one each)."""
+    sizes = [len(p) for p in populations]
+    rows = np.concatenate([np.asarray(p, float) for p in populations])
+    err = np.zeros(len(rows))
     runs = 0
     for ep in episodes:
-        for q in restart_points(len(ep), ep.dt, restarts, restart_min_s):
-            obs = ep.gap[q:]
-            sim = simulate(
-                population_policy(p, max_decel),
-                ep.leader_speed[q:],
-                v0=np.full(len(p), ep.speed[q]),
-                s0=ep.gap[q],
-                dt=ep.dt,
-                max_accel=max_accel,
-                max_decel=max_decel,
-                delay=delay_steps(delay_s, ep.dt),
-                leader_motion=leader_motion,
-            )["gap"]
-            err += np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+        steps = np.repeat([delay_steps(d, ep.dt) for d in delays_s], sizes)
+        starts = restart_points(len(ep), ep.dt, restarts, restart_min_s)
+        for run_err in _restarted_runs(
+            rows, steps, ep, starts, max_accel, max_decel, leader_motion
+        ):
+            err += run_err
             runs += 1
-    return err / max(runs, 1)
+    return np.split(err / max(runs, 1), np.cumsum(sizes)[:-1])
+
+
+def _restarted_runs(
+    p: np.ndarray,
+    delay: np.ndarray,
+    ep: Episode,
+    starts: Sequence[int],
+    max_accel: float,
+    max_decel: float,
+    leader_motion: LeaderMotion,
+) -> list[np.ndarray]:
+    """Spacing RMSPE of every row of ``p`` (acting ``delay[i]`` steps late) on each run from
+    ``starts`` to the end of ``ep``: the step of :func:`~service.irl.episode.simulate`, with
+    every (run, row) a lane. A run's lanes are reset to the observed state at its start and,
+    like :class:`~service.irl.episode.ObservationDelay`, perceive that state until their delay
+    has passed; what they compute before their start is never read."""
+    P, n = len(p), len(ep)
+    lanes = P * len(starts)
+    par = {k: np.tile(p[:, i], len(starts)) for i, k in enumerate(NAMES)}
+    first = np.repeat(np.asarray(starts, int), P)
+    late = np.tile(delay, len(starts))
+    vl = np.asarray(ep.leader_speed, float)
+    leader_step = leader_step_speeds(vl, leader_motion)
+    s = np.full(lanes, ep.gap[starts[0]])
+    v = np.full(lanes, ep.speed[starts[0]])
+    out_s = np.empty((lanes, n))
+    out_v = np.empty((lanes, n)) if late.any() else None
+    flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
+    row = np.arange(lanes) * n
+    begin = {q: slice(j * P, (j + 1) * P) for j, q in enumerate(starts)}
+    with np.errstate(all="ignore"):
+        for k in range(starts[0], n):
+            if k in begin:
+                s[begin[k]], v[begin[k]] = ep.gap[k], ep.speed[k]
+            out_s[:, k] = s
+            if out_v is None:
+                acc = idm_accel(s, v, vl[k], par, max_decel)
+            else:
+                out_v[:, k] = v
+                seen = np.maximum(k - late, first)
+                at = row + seen
+                acc = idm_accel(flat_s.take(at), flat_v.take(at), vl.take(seen), par, max_decel)
+            acc = np.minimum(np.maximum(acc, -max_decel), max_accel)
+            acc = np.where(np.isfinite(acc), acc, -max_decel)
+            vn = np.maximum(0.0, v + acc * ep.dt)
+            s = s + (leader_step[k] - 0.5 * (v + vn)) * ep.dt
+            v = vn
+    out = []
+    for j, q in enumerate(starts):
+        sim, obs = out_s[j * P : (j + 1) * P, q:], ep.gap[q:]
+        out.append(np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum()))
+    return out
 
 
 def cross_entropy_search(
@@ -139,19 +212,48 @@ def cross_entropy_search(
     the calibration part better but validates worse: it lands in sharp minima the shrinking
     population has already moved away from.
     """
-    mu, sd = (LO + HI) / 2, (HI - LO) / 3
-    p = mu[None, :]
-    err = np.full(1, np.inf)
+    (best,) = cross_entropy_searches(
+        lambda ps: [errors(ps[0])],
+        [rng],
+        iterations=iterations,
+        population=population,
+        elite=elite,
+        on_iteration=None if on_iteration is None else lambda it, e: on_iteration(it, e[0]),
+    )
+    return best
+
+
+def cross_entropy_searches(
+    errors: Callable[[list[np.ndarray]], Sequence[np.ndarray]],
+    rngs: Sequence[np.random.Generator],
+    *,
+    iterations: int,
+    population: int,
+    elite: int,
+    on_iteration: Callable[[int, list[float]], None] | None = None,
+) -> list[tuple[np.ndarray, float]]:
+    """Independent :func:`cross_entropy_search` es in lockstep, search i drawing from
+    ``rngs[i]``: ``errors`` scores all their populations at once (one closed loop for all)."""
+    mus = [(LO + HI) / 2 for _ in rngs]
+    sds = [(HI - LO) / 3 for _ in rngs]
+    ps = [mu[None, :] for mu in mus]
+    errs = [np.full(1, np.inf) for _ in rngs]
     for it in range(iterations):
-        p = np.clip(mu + sd * rng.standard_normal((population, 5)), LO, HI)
-        err = errors(p)
-        err = np.where(np.isfinite(err), err, np.inf)
-        best = p[np.argsort(err)[:elite]]
-        mu, sd = best.mean(0), best.std(0) + 1e-3
+        ps = [
+            np.clip(mu + sd * rng.standard_normal((population, 5)), LO, HI)
+            for mu, sd, rng in zip(mus, sds, rngs, strict=True)
+        ]
+        errs = [np.where(np.isfinite(e), e, np.inf) for e in errors(ps)]
+        for i, (p, err) in enumerate(zip(ps, errs, strict=True)):
+            best = p[np.argsort(err)[:elite]]
+            mus[i], sds[i] = best.mean(0), best.std(0) + 1e-3
         if on_iteration is not None:
-            on_iteration(it, float(err.min()))
-    k = int(np.argmin(err))
-    return p[k].copy(), float(err[k])
+            on_iteration(it, [float(e.min()) for e in errs])
+    out = []
+    for p, err in zip(ps, errs, strict=True):
+        k = int(np.argmin(err))
+        out.append((p[k].copy(), float(err[k])))
+    return out
 
 
 def parameter_rows(params: Sequence[Mapping[str, float]]) -> np.ndarray:

@@ -62,14 +62,16 @@ class Throttle:
             self.fn(ev)
 
 
-def scaled(progress: ProgressFn | None, lo: float, hi: float) -> ProgressFn | None:
+def scaled(
+    progress: ProgressFn | None, lo: float, hi: float, *, last: bool = False
+) -> ProgressFn | None:
     """Progress of one part of a fit mapped onto [lo, hi] of the whole; its "done" is dropped
-    (only the last part ends the job's progress)."""
+    unless it is the ``last`` part (only the last part ends the job's progress)."""
     if progress is None:
         return None
 
     def report(ev: ProgressEvent) -> None:
-        if ev.phase == "done":
+        if ev.phase == "done" and not last:
             return
         progress(
             ProgressEvent(ev.phase, lo + (hi - lo) * ev.fraction, ev.iteration, ev.loss, ev.message)

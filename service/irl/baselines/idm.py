@@ -27,7 +27,9 @@ from ..idm import (
     NAMES,
     UNITS,
     cross_entropy_search,
+    cross_entropy_searches,
     idm_spacing_errors,
+    idm_spacing_errors_by_delay,
     parameter_rows,
     prior_penalty,
 )
@@ -40,6 +42,7 @@ __all__ = [
     "LO",
     "NAMES",
     "UNITS",
+    "calibrate_by_delay",
     "cross_entropy_search",
     "fit_idm",
     "fit_idm_default",
@@ -76,49 +79,65 @@ def fit_idm(
     """IDM calibrated on ``episodes`` jointly (closed-loop spacing, cross-entropy search)."""
     cfg = cfg or IDMConfig()
     t0 = time.perf_counter()
-    rng = np.random.default_rng(cfg.seed)
-    best_p, best_e = None, np.inf
-    hist: list[float] = []
-    total = cfg.search_restarts * cfg.iterations
-
-    def errors(p: np.ndarray) -> np.ndarray:
-        err = idm_spacing_errors(
-            p,
-            episodes,
-            cfg.max_accel,
-            cfg.max_decel,
-            cfg.restarts,
-            cfg.restart_min_s,
-            cfg.reaction_delay_s,
-        )
-        return err + cfg.prior_strength * prior_penalty(p) if cfg.prior_strength else err
-
-    for r in range(cfg.search_restarts):
-
-        def on_iteration(it: int, err: float, r: int = r) -> None:
-            hist.append(err)
-            if progress is not None and it % 5 == 0:
-                done = (r * cfg.iterations + it + 1) / total
-                progress(ProgressEvent("calibrate", done, it, err))
-
-        p, e = cross_entropy_search(
-            errors,
-            rng,
-            iterations=cfg.iterations,
-            population=cfg.population,
-            elite=cfg.elite,
-            on_iteration=on_iteration,
-        )
-        if e < best_e:
-            best_e, best_p = e, p
-    assert best_p is not None
-    par = dict(zip(NAMES, map(float, best_p), strict=True))
+    ((par, best_e, hist),) = calibrate_by_delay(episodes, cfg, [cfg.reaction_delay_s], progress)
     ctrl = _controller("idm", par, cfg)
     return FitResult(
         controller=ctrl,
         metrics={"calibration_spacing_rmspe": float(best_e), "seconds": time.perf_counter() - t0},
         history={"loss": hist, "theta": [par]},
     )
+
+
+def calibrate_by_delay(
+    episodes: Sequence[Episode],
+    cfg: IDMConfig,
+    delays_s: Sequence[float],
+    progress: ProgressFn | None = None,
+) -> list[tuple[dict[str, float], float, list[float]]]:
+    """:func:`fit_idm`'s search once per reaction time in ``delays_s`` (``cfg``'s own delay
+    aside), each exactly as alone (its own random stream from ``cfg.seed``), all in lockstep
+    so that one closed loop scores every search's candidates. Per delay: the parameters, their
+    calibration error and the best error of each iteration."""
+    rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]
+    best: list[tuple[dict[str, float], float]] = [({}, np.inf) for _ in delays_s]
+    hist: list[list[float]] = [[] for _ in delays_s]
+    total = cfg.search_restarts * cfg.iterations
+
+    def errors(ps: list[np.ndarray]) -> list[np.ndarray]:
+        errs = idm_spacing_errors_by_delay(
+            ps,
+            delays_s,
+            episodes,
+            cfg.max_accel,
+            cfg.max_decel,
+            cfg.restarts,
+            cfg.restart_min_s,
+        )
+        if not cfg.prior_strength:
+            return errs
+        return [e + cfg.prior_strength * prior_penalty(p) for e, p in zip(errs, ps, strict=True)]
+
+    for r in range(cfg.search_restarts):
+
+        def on_iteration(it: int, errs: list[float], r: int = r) -> None:
+            for h, e in zip(hist, errs, strict=True):
+                h.append(e)
+            if progress is not None and it % 5 == 0:
+                done = (r * cfg.iterations + it + 1) / total
+                progress(ProgressEvent("calibrate", done, it, min(errs)))
+
+        found = cross_entropy_searches(
+            errors,
+            rngs,
+            iterations=cfg.iterations,
+            population=cfg.population,
+            elite=cfg.elite,
+            on_iteration=on_iteration,
+        )
+        for i, (p, e) in enumerate(found):
+            if e < best[i][1]:
+                best[i] = (dict(zip(NAMES, map(float, p), strict=True)), e)
+    return [(par, e, h) for (par, e), h in zip(best, hist, strict=True)]
 
 
 def fit_idm_default(

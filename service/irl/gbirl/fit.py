@@ -14,7 +14,7 @@ from ..artifact import Controller
 from ..config import GBIRLConfig
 from ..episode import Episode
 from ..rewards import Reward
-from ..types import FitResult, ProgressEvent, ProgressFn, Throttle
+from ..types import FitResult, ProgressEvent, ProgressFn, Throttle, scaled
 from .data import PURE_INTENT, draw_raw
 from .problem import Problem, prepare
 from .rollout import implicit_grad
@@ -36,8 +36,10 @@ def fit_once(
     """One GBIRL fit; ``delay_s`` is the driver's reaction time (the policy acts on what was
     perceived that long ago), ``intent`` IDM parameters already fitted with it."""
     t_start = time.perf_counter()
-    notify = Throttle(progress)
-    problem = prepare(episodes, cfg, notify, reward, delay_s, intent)
+    # An intent calibrated here takes about the first third of the fit's time.
+    share = 0.3 if intent is None and cfg.reward.intent == "idm" and reward is None else 0.0
+    notify = Throttle(scaled(progress, share, 1.0, last=True))
+    problem = prepare(episodes, cfg, notify, reward, delay_s, intent, scaled(progress, 0.0, share))
     history: dict[str, list[Any]] = {"loss": [], "theta": [], "W": [], "screen": []}
     candidates, scores = screen(problem, notify)
     history["screen"] = [float(s) for s in scores]

@@ -11,13 +11,13 @@ import numpy as np
 import torch
 
 from ..adhdp import DTYPE, ValueIteration
-from ..baselines.idm import fit_idm
+from ..baselines.idm import calibrate_by_delay
 from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
 from ..episode import Episode, delay_steps, expert_arrays
 from ..rewards import CarTrackingReward, Reward
-from ..types import ProgressEvent, Throttle
+from ..types import ProgressEvent, ProgressFn, Throttle
 from .data import (
     CAR_FEATURES_INTENT,
     CAR_FEATURES_INV,
@@ -31,23 +31,32 @@ from .scoring import calibration_score
 
 
 def fit_intent(
-    episodes: Sequence[Episode], cfg: GBIRLConfig, delay_s: float = 0.0
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    delay_s: float = 0.0,
+    progress: ProgressFn | None = None,
 ) -> dict[str, float]:
     """IDM parameters of the intended acceleration: the calibrated baseline's own search,
     with the driver's reaction time ``delay_s`` and a prior towards the textbook parameters
     (``intent_prior_strength``), neither of which the baseline has."""
-    res = fit_idm(
-        episodes,
-        IDMConfig(
-            seed=cfg.seed,
-            max_accel=cfg.max_accel,
-            max_decel=cfg.max_decel,
-            reaction_delay_s=delay_s,
-            prior_strength=cfg.reward.intent_prior_strength,
-        ),
+    return fit_intents(episodes, cfg, [delay_s], progress)[0]
+
+
+def fit_intents(
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig,
+    delays_s: Sequence[float],
+    progress: ProgressFn | None = None,
+) -> list[dict[str, float]]:
+    """:func:`fit_intent` for each reaction time, the searches run together."""
+    idm_cfg = IDMConfig(
+        seed=cfg.seed,
+        max_accel=cfg.max_accel,
+        max_decel=cfg.max_decel,
+        prior_strength=cfg.reward.intent_prior_strength,
     )
-    par = {k: float(v["value"]) for k, v in res.controller.parameters.items()}
-    return {**par, "max_decel": float(cfg.max_decel)}
+    found = calibrate_by_delay(episodes, idm_cfg, delays_s, progress)
+    return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
 
 
 @dataclass
@@ -135,6 +144,7 @@ def prepare(
     reward: Reward | None,
     delay_s: float,
     intent: dict[str, float] | None,
+    intent_progress: ProgressFn | None = None,
 ) -> Problem:
     """The problem of one fit. The draws happen in a fixed order (the patterns, then the
     screening's restarts), so a seed gives the same fit."""
@@ -146,7 +156,7 @@ def prepare(
     # The intent belongs to the built-in tracking reward; a caller's own reward keeps its form.
     if intent is None and cfg.reward.intent == "idm" and reward is None:
         notify(ProgressEvent("intent", 0.0, 0, None, "calibrating the IDM intent"), force=True)
-        intent = fit_intent(episodes, cfg, delay_s)
+        intent = fit_intent(episodes, cfg, delay_s, intent_progress)
     delay = delay_steps(delay_s, dt)
     gamma = cfg.inner.gamma
     if gamma is None:

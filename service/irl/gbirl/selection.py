@@ -11,10 +11,10 @@ import numpy as np
 
 from ..config import GBIRLConfig
 from ..episode import Episode, delay_steps
-from ..idm import idm_spacing_errors, parameter_rows
+from ..idm import idm_spacing_errors_by_delay, parameter_rows
 from ..types import FitResult, ProgressEvent, ProgressFn, scaled
 from .fit import fit_once
-from .problem import fit_intent
+from .problem import fit_intents
 from .scoring import blend_policy, blended, policy_score
 
 
@@ -28,7 +28,10 @@ def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
 
 
 def delay_table(
-    firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+    firsts: Sequence[Episode],
+    rests: Sequence[Episode],
+    cfg: GBIRLConfig,
+    progress: ProgressFn | None = None,
 ) -> tuple[list[dict[str, float]], dict[float, dict[str, float]]]:
     """For each candidate reaction time (no delay first): the IDM intent calibrated with it
     on the first parts, and its held-out spacing RMSPE on the rests."""
@@ -36,13 +39,18 @@ def delay_table(
     # whole steps of the data, in seconds rounded so that JSON shows 0.6, not 0.5999999999999659
     delays = cfg.selection.reaction_delays_s
     candidates = sorted({round(delay_steps(d, dt) * dt, 6) for d in delays} | {0.0})
-    table, intents = [], {}
-    for d in candidates:
-        intents[d] = fit_intent(firsts, cfg, d)
-        err = idm_spacing_errors(
-            parameter_rows([intents[d]]), rests, cfg.max_accel, cfg.max_decel, delay_s=d
-        )[0]
-        table.append({"reaction_delay_s": d, "holdout_spacing_rmspe": float(err)})
+    intents = dict(zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True))
+    held = idm_spacing_errors_by_delay(
+        [parameter_rows([intents[d]]) for d in candidates],
+        candidates,
+        rests,
+        cfg.max_accel,
+        cfg.max_decel,
+    )
+    table = [
+        {"reaction_delay_s": d, "holdout_spacing_rmspe": float(err[0])}
+        for d, err in zip(candidates, held, strict=True)
+    ]
     return table, intents
 
 
@@ -55,22 +63,28 @@ class HoldoutSelection:
     """
 
     def __init__(
-        self, firsts: Sequence[Episode], rests: Sequence[Episode], cfg: GBIRLConfig
+        self,
+        firsts: Sequence[Episode],
+        rests: Sequence[Episode],
+        cfg: GBIRLConfig,
+        progress: ProgressFn | None = None,
     ) -> None:
         self.firsts, self.rests, self.cfg = list(firsts), list(rests), cfg
         self.dt = float(firsts[0].dt)
         # the intent (w = 0) first
         self.weights = np.sort(np.asarray(cfg.selection.shrinkage_weights, float))
-        self.delay_table, self.intents = delay_table(self.firsts, self.rests, cfg)
+        self.delay_table, self.intents = delay_table(self.firsts, self.rests, cfg, progress)
 
     @classmethod
-    def of(cls, episodes: Sequence[Episode], cfg: GBIRLConfig) -> Self | None:
+    def of(
+        cls, episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None = None
+    ) -> Self | None:
         """The selection on ``episodes`` split in time, or None when they are too short."""
         pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
         pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
         if not pairs:
             return None
-        return cls([a for a, _ in pairs], [b for _, b in pairs], cfg)
+        return cls([a for a, _ in pairs], [b for _, b in pairs], cfg, progress)
 
     def delay_for(self, margin: float) -> float:
         """The reaction time [s]: a delay is kept only if it beats none by ``margin``, so a
@@ -106,16 +120,17 @@ def fit_shrunk(
     """
     if progress is not None:  # the selection starts with the IDM searches per delay
         progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
-    selection = HoldoutSelection.of(episodes, cfg)
+    # Shares of the time: the intents per delay, the held-out fit, the full fit.
+    selection = HoldoutSelection.of(episodes, cfg, scaled(progress, 0.0, 0.25))
     if selection is None:
         res = fit_once(episodes, cfg, progress, None)
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
     margin = cfg.selection.selection_margin
     delay_s = selection.delay_for(margin)
-    held = selection.weight_scores(delay_s, scaled(progress, 0.05, 0.4))
+    held = selection.weight_scores(delay_s, scaled(progress, 0.25, 0.55))
     best = prefer_simplest(held, margin)  # w = 0 is the first: the intent
-    full = fit_once(episodes, cfg, scaled(progress, 0.4, 1.0), None, delay_s=delay_s)
+    full = fit_once(episodes, cfg, scaled(progress, 0.55, 1.0), None, delay_s=delay_s)
     weights = selection.weights
     w = float(weights[best])
     score = float(
