@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from service.bench.progress import BenchProgress
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 from service.irl.episode import delay_steps, simulate
 from service.irl.idm import equilibrium_gap, idm_accel
@@ -127,8 +128,9 @@ def run(
     algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
     configs: dict[str, dict[str, Any]] | None = None,
     record_fn: RecordFn | None = None,
-    progress: Callable[[str], None] | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
+    """The benchmark; with ``progress``, fit i of n and the time left on stderr."""
     configs = configs or {}
     rec = record_fn or idm_record
     train_leader = stop_and_go(duration_s, dt, seed)
@@ -143,6 +145,7 @@ def run(
     }
     names = list(PERSONAS)
     out_alg: dict[str, Any] = {}
+    report = BenchProgress("fit", len(algorithms) * len(names)) if progress else None
     for alg in algorithms:
         ctrls, secs, params = {}, {}, {}
         for n in names:
@@ -151,6 +154,8 @@ def run(
             secs[n] = time.perf_counter() - t0
             ctrls[n] = res.controller
             params[n] = {k: v["value"] for k, v in res.controller.parameters.items()}
+            if report:
+                report.step(f"{alg} on {n} ({secs[n]:.1f} s)")
         # matrix[i][j]: controller of persona i scored against persona j's held-out behaviour
         mat = np.zeros((len(names), len(names)))
         own = {}
@@ -176,8 +181,6 @@ def run(
             "matrix": mat.tolist(),
             "personalisation_win_rate": float(np.mean(wins)),
         }
-        if progress:
-            progress(f"{name}: {out_alg[name]['median_spacing_rmspe']:.3f}")
     head = out_alg.get("gbirl", next(iter(out_alg.values())))
     return {
         "recorder": next((k for k, f in RECORDERS.items() if f is rec), "custom"),

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from service.bench.progress import BenchProgress
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 
 DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
@@ -105,14 +106,16 @@ def run(
     algorithms: Sequence[str] = DEFAULT_ALGORITHMS,
     configs: dict[str, dict[str, Any]] | None = None,
     closed_loop_fn: Callable[..., dict[str, np.ndarray]] | None = None,
-    progress: Callable[[str], None] | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
+    """The protocol on ``data``; with ``progress``, episode i of n and the time left on stderr."""
     configs = configs or {}
     cl = closed_loop_fn or closed_loop
     eps = select(load_episodes(data), limit, seed)
+    report = BenchProgress("episode", len(eps)) if progress else None
     per: list[dict[str, Any]] = []
     secs: dict[str, list[float]] = {a: [] for a in algorithms}
-    for i, ep in enumerate(eps):
+    for ep in eps:
         cal, val = ep.split(0.7)
         row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver, "n": len(ep)}
         for alg in algorithms:
@@ -129,9 +132,9 @@ def run(
                 "seconds": secs[alg][-1],
             }
         per.append(row)
-        if progress:
-            progress(
-                f"[{i + 1}/{len(eps)}] {ep.name}: "
+        if report:
+            report.step(
+                f"{ep.name}: "
                 + ", ".join(
                     f"{REPORT_NAME.get(a, a)} {row[REPORT_NAME.get(a, a)]['spacing_rmspe']:.3f}"
                     for a in algorithms

@@ -76,7 +76,9 @@ def bench_realdata(
         from service.bench import realdata
 
         chosen = tuple(algorithms.split(",")) if algorithms else realdata.DEFAULT_ALGORITHMS
-        result = realdata.run(data=str(data), limit=limit, seed=seed, algorithms=chosen)
+        result = realdata.run(
+            data=str(data), limit=limit, seed=seed, algorithms=chosen, progress=True
+        )
     _bench_output(result, as_json, out)
 
 
@@ -95,7 +97,8 @@ def bench_personas(
 
     chosen = tuple(algorithms.split(",")) if algorithms else personas.DEFAULT_ALGORITHMS
     record = personas.RECORDERS[recorder]
-    _bench_output(personas.run(seed=seed, algorithms=chosen, record_fn=record), as_json, out)
+    result = personas.run(seed=seed, algorithms=chosen, record_fn=record, progress=True)
+    _bench_output(result, as_json, out)
 
 
 @bench_app.command("sim")

@@ -51,7 +51,13 @@ def _job_table(jobs: list[dict[str, Any]]) -> Table:
 
 def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
     """Follow a job with a progress bar (phase and live loss) until it ends."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     if quiet:
         return dict(c.wait_job(job_id))
@@ -62,6 +68,9 @@ def watch_job(c: Any, job_id: str, *, quiet: bool = False) -> dict[str, Any]:
         TextColumn("{task.percentage:>3.0f} %"),
         TextColumn("loss {task.fields[loss]}"),
         TimeElapsedColumn(),
+        TextColumn("left"),
+        # estimated from the progress made so far, so it shows from the first stage on
+        TimeRemainingColumn(),
     )
     with Progress(*columns, console=err, transient=False) as progress:
         task = progress.add_task(job_id, total=1.0, phase="queued", loss="–")
