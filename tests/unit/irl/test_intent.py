@@ -148,3 +148,45 @@ def test_holdout_shrinkage_keeps_the_best_held_out_weight(episode, unshrunk):
     )
     with pytest.raises(ValueError, match="shrinkage_weights"):
         fit("gbirl", [cal], {**SMALL, "shrinkage_weights": [0.0, 2.0]})
+
+
+def test_one_closed_loop_for_every_delay_and_restart_scores_as_each_alone(episode):
+    """The fused loop gives exactly (bit for bit) what one simulate() per run gives."""
+    from service.irl.episode import delay_steps, restart_points, simulate
+    from service.irl.idm import idm_spacing_errors_by_delay, population_policy
+
+    rng = np.random.default_rng(3)
+    pops = [np.array([[14.0, 1.2, 2.5, 1.2, 1.8]]) * rng.uniform(0.7, 1.3, (6, 5)) for _ in "ab"]
+    delays = [0.0, 0.4]
+    fused = idm_spacing_errors_by_delay(pops, delays, [episode], 3.0, 9.0, 2, 20.0)
+    for p, d, got in zip(pops, delays, fused, strict=True):
+        err = np.zeros(len(p))
+        starts = restart_points(len(episode), episode.dt, 2, 20.0)
+        assert len(starts) == 3
+        for q in starts:
+            sim = simulate(
+                population_policy(p, 9.0),
+                episode.leader_speed[q:],
+                v0=np.full(len(p), episode.speed[q]),
+                s0=episode.gap[q],
+                dt=episode.dt,
+                max_accel=3.0,
+                max_decel=9.0,
+                delay=delay_steps(d, episode.dt),
+            )["gap"]
+            obs = episode.gap[q:]
+            err += np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+        np.testing.assert_array_equal(got, err / len(starts))
+
+
+def test_searches_in_lockstep_find_what_each_finds_alone(episode):
+    from service.irl.baselines.idm import calibrate_by_delay, fit_idm
+    from service.irl.config import IDMConfig
+
+    cfg = IDMConfig(iterations=4, population=24, elite=4, prior_strength=0.3)
+    together = calibrate_by_delay([episode], cfg, [0.0, 0.3])
+    for delay, (par, err, hist) in zip([0.0, 0.3], together, strict=True):
+        alone = fit_idm([episode], cfg.model_copy(update={"reaction_delay_s": delay}))
+        assert par == alone.history["theta"][0]
+        assert err == alone.metrics["calibration_spacing_rmspe"]
+        assert hist == alone.history["loss"]
