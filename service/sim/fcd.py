@@ -130,7 +130,7 @@ def _leaders(
     """(bumper-to-bumper gap, leader index) of every vehicle of one timestep; NaN / -1 when
     there is no vehicle ahead on the same lane within the look-ahead. ``keys``: the lane
     group of each vehicle (``("axis", index)`` on the route axis, else the lane id)."""
-    from service.sim.traffic import LEADER_LOOKAHEAD
+    from service.sim.control import LEADER_LOOKAHEAD
 
     gap = np.full(len(keys), np.nan)
     leader = np.full(len(keys), -1)
@@ -178,7 +178,7 @@ def fcd_plot_data(
     """
     import xml.etree.ElementTree as ET
 
-    from service.sim.traffic import MIN_HEADWAY_SPEED
+    from service.sim.traffic_metrics import MIN_HEADWAY_SPEED
 
     ring_m = axis.length_m if axis.ring else None
     st: dict[str, list[Any]] = {k: [] for k in ("t", "position", "speed", "vehicle", "controlled")}

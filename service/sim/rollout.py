@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from service.errors import InvalidInput
+from service.sim.control import Pilot
 from service.sim.worker import SessionProcess
 
 __all__ = ["closed_loop_leader_replay", "ActAdapter", "LinearFollower"]
@@ -77,8 +78,10 @@ def closed_loop_leader_replay(
         raise InvalidInput("leader_speed needs at least two samples")
     if not (dt > 0 and math.isfinite(v0) and math.isfinite(s0) and v0 >= 0):
         raise InvalidInput("need dt > 0, v0 >= 0 and a finite s0")
-    if hasattr(act_fn, "driven"):  # a Controller: drive it with its reaction delay, if any
-        act_fn = act_fn.driven(dt)
+    from service.irl.artifact import Controller  # noqa: PLC0415 - numpy only, when used
+
+    # A controller drives with its reaction delay, if it has one, as in a session.
+    policy = Pilot(act_fn, dt) if isinstance(act_fn, Controller) else ActAdapter(act_fn)
     with SessionProcess.start(
         "leader_replay",
         seed=seed,
@@ -86,7 +89,7 @@ def closed_loop_leader_replay(
         ego={"depart_speed": float(v0), "gap": float(s0)},
         leader_profile=profile,
     ) as session:
-        obs = session.call("step_controlled", act_fn=ActAdapter(act_fn), steps=len(profile))
+        obs = session.call("step_controlled", act_fn=policy, steps=len(profile))
         rec = session.recording()
     n = len(profile)
 

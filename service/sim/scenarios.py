@@ -7,6 +7,7 @@ with this module, while libsumo itself is only loaded inside worker processes.
 from __future__ import annotations
 
 import importlib.util
+import math
 import os
 import shutil
 import sys
@@ -19,7 +20,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from service.errors import InvalidInput, NotFound, SumoNotFound
+from service.errors import InvalidInput, NotFound, SimulationError, SumoNotFound
 
 __all__ = [
     "EdgeInfo",
@@ -29,6 +30,7 @@ __all__ = [
     "check_start",
     "start_edge",
     "LeaderSpec",
+    "default_leader_profile",
     "ScenarioInfo",
     "list_scenarios",
     "get_scenario",
@@ -80,6 +82,35 @@ class LeaderSpec:
 
     def to_public(self) -> dict[str, Any]:
         return {"id": self.id, "length": self.length, "default_profile": self.default_profile}
+
+
+def default_leader_profile(t: float, kind: str = "stop_and_go") -> float:
+    """Leader speed [m/s] at time ``t`` [s] for the built-in profiles.
+
+    ``stop_and_go`` (default): a 60 s cycle -- 20 s cruise at 12 m/s, brake at 1.5 m/s² to a
+    stop, stand 5 s, accelerate at 1 m/s² back to 12 m/s, cruise. ``sinusoid``: 10 + 4 sin(2πt/40).
+    ``constant``: 10 m/s.
+    """
+    if kind == "sinusoid":
+        return 10.0 + 4.0 * math.sin(2.0 * math.pi * t / 40.0)
+    if kind == "constant":
+        return 10.0
+    if kind != "stop_and_go":
+        raise SimulationError(f"unknown leader profile {kind!r} (stop_and_go, sinusoid, constant)")
+    vc, dec, acc, cruise, stand = 12.0, 1.5, 1.0, 20.0, 5.0
+    t_dec, t_acc = vc / dec, vc / acc
+    period = cruise + t_dec + stand + t_acc
+    p = t % period
+    if p < cruise:
+        return vc
+    p -= cruise
+    if p < t_dec:
+        return vc - dec * p
+    p -= t_dec
+    if p < stand:
+        return 0.0
+    p -= stand
+    return min(vc, acc * p)
 
 
 @dataclass(frozen=True)
