@@ -14,19 +14,8 @@ import pytest
 from service.errors import SimulationError
 from service.irl.artifact import Controller
 from service.irl.baselines.idm import IDM_DEFAULT, NAMES, UNITS
-from service.sim.control import (
-    LEADER_LOOKAHEAD,
-    MIN_SAFE_GAP_M,
-    SPEED_MODE_MANUAL,
-    SPEED_MODE_SUMO,
-    TTC_THRESHOLD_S,
-    Pilot,
-    leader_ahead,
-    load_controller,
-    next_speed,
-    set_speed_mode,
-    would_collide,
-)
+from service.sim import control
+from service.sim.control import Pilot
 
 DT = 0.1
 
@@ -74,85 +63,85 @@ class FakeVehicles:
 # ---------------------------------------------------------------- the safety envelope
 def test_envelope_has_nothing_to_guard_without_a_leader() -> None:
     for gap, leader_speed in [(None, None), (math.nan, math.nan), (None, 5.0), (3.0, None)]:
-        assert not would_collide(gap, 30.0, leader_speed, 3.0, DT)
+        assert not control.would_collide(gap, 30.0, leader_speed, 3.0, DT)
 
 
 def test_envelope_refuses_a_step_that_ends_inside_the_minimum_gap() -> None:
     # Same speeds: the gap stays 0.6 m, above the 0.5 m floor.
-    assert not would_collide(0.6, 10.0, 10.0, 0.0, DT)
+    assert not control.would_collide(0.6, 10.0, 10.0, 0.0, DT)
     # Closing at 1 m/s: 0.55 m becomes 0.45 m after the step.
-    assert MIN_SAFE_GAP_M == 0.5
-    assert would_collide(0.55, 10.0, 9.0, 0.0, DT)
+    assert control.MIN_SAFE_GAP_M == 0.5
+    assert control.would_collide(0.55, 10.0, 9.0, 0.0, DT)
     # Even an opening gap is refused while it is still below the floor after the step.
-    assert would_collide(0.3, 10.0, 10.5, 0.0, DT)
+    assert control.would_collide(0.3, 10.0, 10.5, 0.0, DT)
 
 
 def test_envelope_threshold_is_the_time_to_collision_after_the_step() -> None:
-    assert TTC_THRESHOLD_S == 1.0
+    assert control.TTC_THRESHOLD_S == 1.0
     # 20 m/s behind a 10 m/s leader: 11 m becomes exactly 10 m, TTC exactly 1 s -> allowed.
-    assert not would_collide(11.0, 20.0, 10.0, 0.0, DT)
+    assert not control.would_collide(11.0, 20.0, 10.0, 0.0, DT)
     # 10.9 m becomes 9.9 m: TTC 0.99 s -> the step goes to SUMO.
-    assert would_collide(10.9, 20.0, 10.0, 0.0, DT)
+    assert control.would_collide(10.9, 20.0, 10.0, 0.0, DT)
     # Braking hard in that step keeps the TTC above 1 s (19.1 m/s, 9.945 m): allowed.
-    assert not would_collide(10.9, 20.0, 10.0, -9.0, DT)
+    assert not control.would_collide(10.9, 20.0, 10.0, -9.0, DT)
     # Accelerating into it is refused earlier: 11 m with +3 m/s² closes faster.
-    assert would_collide(11.0, 20.0, 10.0, 3.0, DT)
+    assert control.would_collide(11.0, 20.0, 10.0, 3.0, DT)
 
 
 def test_envelope_predicts_a_stop_not_reversing() -> None:
     # At 0.5 m/s a -100 m/s² request stops the car within the step (next speed 0); it does not
     # drive back away from a standing leader: 0.52 m shrinks to 0.495 m -> refused.
-    assert would_collide(0.52, 0.5, 0.0, -100.0, DT)
-    assert not would_collide(0.6, 0.5, 0.0, -100.0, DT)  # 0.575 m
+    assert control.would_collide(0.52, 0.5, 0.0, -100.0, DT)
+    assert not control.would_collide(0.6, 0.5, 0.0, -100.0, DT)  # 0.575 m
 
 
 # ---------------------------------------------------------------- the set-speed rule
 def test_next_speed_is_v_plus_a_dt() -> None:
-    assert next_speed(10.0, 2.0, DT) == 10.0 + 2.0 * DT
-    assert next_speed(10.0, -3.0, 0.5) == 8.5
+    assert control.next_speed(10.0, 2.0, DT) == 10.0 + 2.0 * DT
+    assert control.next_speed(10.0, -3.0, 0.5) == 8.5
 
 
 def test_next_speed_never_goes_negative() -> None:
-    assert next_speed(0.1, -5.0, DT) == 0.0
+    assert control.next_speed(0.1, -5.0, DT) == 0.0
     # Rounding at a stop (-1e-17) must not reach SUMO: setSpeed(<0) would release the car.
-    tiny = next_speed(0.3, -3.0, DT)
+    tiny = control.next_speed(0.3, -3.0, DT)
     assert tiny >= 0.0 and math.copysign(1.0, tiny) == 1.0
 
 
 def test_next_speed_caps_at_the_vehicles_top_speed_only_when_given() -> None:
-    assert next_speed(14.9, 3.0, DT, max_speed=15.0) == 15.0
-    assert next_speed(14.9, 3.0, DT) == pytest.approx(15.2)
+    assert control.next_speed(14.9, 3.0, DT, max_speed=15.0) == 15.0
+    assert control.next_speed(14.9, 3.0, DT) == pytest.approx(15.2)
 
 
 def test_speed_mode_hand_over() -> None:
     veh = FakeVehicles()
-    set_speed_mode(veh, "v1", manual=True)
-    assert veh.calls == [("setSpeedMode", "v1", SPEED_MODE_MANUAL)]
+    control.set_speed_mode(veh, "v1", manual=True)
+    assert veh.calls == [("setSpeedMode", "v1", control.SPEED_MODE_MANUAL)]
     veh.calls.clear()
-    set_speed_mode(veh, "v1", manual=False)
-    assert veh.calls == [("setSpeedMode", "v1", SPEED_MODE_SUMO), ("setSpeed", "v1", -1.0)]
-    assert (SPEED_MODE_MANUAL, SPEED_MODE_SUMO) == (0, 31)
+    control.set_speed_mode(veh, "v1", manual=False)
+    assert veh.calls == [("setSpeedMode", "v1", control.SPEED_MODE_SUMO), ("setSpeed", "v1", -1.0)]
+    assert (control.SPEED_MODE_MANUAL, control.SPEED_MODE_SUMO) == (0, 31)
 
 
 # ---------------------------------------------------------------- the leader look-ahead
 def test_leader_ahead_turns_sumos_gap_into_bumper_to_bumper() -> None:
     veh = FakeVehicles(leader=("car7", 10.0))
-    assert leader_ahead(veh, "v1", 2.5) == ("car7", 12.5)
-    assert veh.calls == [("getLeader", "v1", LEADER_LOOKAHEAD)]
-    assert LEADER_LOOKAHEAD == 250.0
+    assert control.leader_ahead(veh, "v1", 2.5) == ("car7", 12.5)
+    assert veh.calls == [("getLeader", "v1", control.LEADER_LOOKAHEAD)]
+    assert control.LEADER_LOOKAHEAD == 250.0
 
 
 @pytest.mark.parametrize("answer", [None, ("", -1.0)])
 def test_free_road_has_no_leader(answer: Any) -> None:
-    assert leader_ahead(FakeVehicles(leader=answer), "v1", 2.5) is None
+    assert control.leader_ahead(FakeVehicles(leader=answer), "v1", 2.5) is None
 
 
 # ---------------------------------------------------------------- controller loading
 def test_load_controller_round_trips_and_refuses_garbage() -> None:
-    ctrl = load_controller(idm_controller(0.4).to_bytes())
+    ctrl = control.load_controller(idm_controller(0.4).to_bytes())
     assert isinstance(ctrl, Controller) and ctrl.reaction_delay_s == 0.4
     with pytest.raises(SimulationError, match="cannot load the controller"):
-        load_controller(b"not a controller")
+        control.load_controller(b"not a controller")
 
 
 # ---------------------------------------------------------------- the delay line
