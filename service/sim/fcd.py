@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from service.sim.traffic_metrics import MIN_HEADWAY_SPEED
+
 __all__ = [
     "PLOT_FRAMES",
     "RouteAxis",
@@ -130,7 +132,7 @@ def _leaders(
     """(bumper-to-bumper gap, leader index) of every vehicle of one timestep; NaN / -1 when
     there is no vehicle ahead on the same lane within the look-ahead. ``keys``: the lane
     group of each vehicle (``("axis", index)`` on the route axis, else the lane id)."""
-    from service.sim.traffic import LEADER_LOOKAHEAD
+    from service.sim.control import LEADER_LOOKAHEAD
 
     gap = np.full(len(keys), np.nan)
     leader = np.full(len(keys), -1)
@@ -231,8 +233,6 @@ def _frame(
     groups: dict[str, dict[str, list[float]]],
     group_of: dict[str, str],
 ) -> None:
-    from service.sim.traffic import MIN_HEADWAY_SPEED
-
     if not rows:
         return
     on_axis = np.array([axis.position(lane, pos) for _, lane, pos, _, _ in rows])
