@@ -1,0 +1,121 @@
+"""The environments' ids, spaces and back-end lookup (no SUMO)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import persona_client.gym as pg
+from persona_client import _plugins
+from persona_client.gym import backends, spaces
+from service.sim.scenarios import list_scenarios
+from service.sim.simulation import NEARBY_CAP, NEARBY_RADIUS
+from service.sim.vehicle import VehicleLimits
+
+
+def test_every_shipped_scenario_is_registered_under_its_camel_case_name() -> None:
+    assert pg.SCENARIOS == tuple(s.name for s in list_scenarios())
+    assert pg.env_id("ring_road") == "persona/RingRoad-v0"
+    assert pg.env_id("leader_replay") == "persona/LeaderReplay-v0"
+    registered = {k for k in gym.registry if k.startswith("persona/")}
+    assert registered == {pg.env_id(s) for s in pg.SCENARIOS}
+    spec = gym.spec("persona/HighwayMerge-v0")
+    assert spec.kwargs == {"scenario": "highway_merge"}
+    pg.register_envs()  # again: nothing changes, no duplicate-registration warning
+    assert {k for k in gym.registry if k.startswith("persona/")} == registered
+
+
+def test_spaces_are_the_documented_ones() -> None:
+    box = spaces.observation_space()
+    assert box.shape == (5,) and box.dtype == np.float64
+    assert spaces.EGO_OBSERVATION == ("speed", "gap", "leader_speed", "has_leader", "prev_accel")
+    action = spaces.action_space()
+    # A session's ego limits, as the server defines them.
+    limits = VehicleLimits()
+    assert (action.low[0], action.high[0]) == (-limits.max_decel, limits.max_accel)
+    assert spaces.EgoLimits() == spaces.EgoLimits(
+        limits.max_accel, limits.max_decel, limits.max_speed
+    )
+    assert backends.RemoteBackend.limits == {
+        "max_accel": limits.max_accel,
+        "max_decel": limits.max_decel,
+        "max_speed": limits.max_speed,
+    }
+    assert (spaces.NEARBY_CAP, spaces.NEARBY_RADIUS) == (NEARBY_CAP, NEARBY_RADIUS)
+    nested = spaces.observation_space("dict")
+    assert nested["nearby"].shape == (NEARBY_CAP, len(spaces.NEARBY_COLUMNS))
+    with pytest.raises(ValueError, match="'box' or 'dict'"):
+        spaces.observation_space("image")
+
+
+def test_observation_rows_mark_no_leader_and_stay_in_the_box() -> None:
+    seen = {"speed": 10.0, "gap": 20.0, "leader_speed": 9.0, "accel": -0.5}
+    np.testing.assert_array_equal(spaces.ego_observation(seen), [10.0, 20.0, 9.0, 1.0, -0.5])
+    free = {"speed": 11.0, "gap": None, "leader_speed": None, "accel": 0.2}
+    row = spaces.ego_observation(free)
+    np.testing.assert_array_equal(row, [11.0, spaces.NO_LEADER_GAP, 11.0, 0.0, 0.2])
+    overlapping = spaces.ego_observation({**seen, "gap": -0.3})  # a collision
+    assert overlapping[1] == 0.0 and spaces.observation_space().contains(overlapping)
+    nearby = {
+        **seen,
+        "x": 100.0,
+        "y": 5.0,
+        "nearby": [{"id": "a", "x": 110.0, "y": 5.0, "speed": 8.0, "lane_index": 1}],
+    }
+    obs = spaces.dict_observation(nearby)
+    np.testing.assert_array_equal(obs["nearby"][0], [1.0, 10.0, 0.0, 8.0, 1.0])
+    assert not obs["nearby"][1:].any()
+    assert spaces.observation_space("dict").contains(obs)
+
+
+def test_unknown_back_end_and_missing_server_package_say_what_to_do(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    with pytest.raises(ValueError, match="'local' or 'remote'"):
+        backends.backend_class("cloud")
+    monkeypatch.setattr(_plugins, "entry_points", lambda group: [])
+    real_import = _plugins.importlib.import_module
+
+    def no_server(name: str) -> object:
+        if name.startswith("service"):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return real_import(name)
+
+    monkeypatch.setattr(_plugins.importlib, "import_module", no_server)
+    with pytest.raises(_plugins.PluginMissing, match="pip install persona-driving"):
+        backends.backend_class("local")
+    from persona_client import sumo
+
+    with pytest.raises(_plugins.PluginMissing, match="drive"):
+        sumo.drive(object(), [], object())
+
+
+def test_the_local_back_end_is_found_through_its_entry_point(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    class Entry:
+        name = "local"
+
+        @staticmethod
+        def load() -> object:
+            return "the declared back end"
+
+    def only(group: str) -> list[Entry]:
+        return [Entry()] if group == backends.BACKEND_GROUP else []
+
+    monkeypatch.setattr(_plugins, "entry_points", only)
+    assert backends.backend_class("local") == "the declared back end"
+
+
+def test_the_declared_entry_points_name_what_exists() -> None:
+    import importlib
+    import tomllib
+    from pathlib import Path
+
+    project = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
+    declared = project["project"]["entry-points"]
+    for group in ("persona_client.backends", "persona_client.sumo", "gymnasium.envs"):
+        for target in declared[group].values():
+            module, _, attribute = target.partition(":")
+            assert callable(getattr(importlib.import_module(module), attribute)), target
