@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from persona_client.gym import LearnedReward, LearnedRewardWrapper
 from persona_client.gym.reward import default_reward
 from persona_client.gym.spaces import EgoLimits
+
 from service.irl import Controller
 from service.irl.rewards import CarTrackingReward
 from tests.unit.irl.conftest import make_episode

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pytest
-
 import persona_client.gym as pg
+import pytest
 from persona_client import _plugins
 from persona_client.gym import backends, spaces
+
 from service.sim.scenarios import list_scenarios
 from service.sim.simulation import NEARBY_CAP, NEARBY_RADIUS
 from service.sim.vehicle import VehicleLimits
 
 
 def test_every_shipped_scenario_is_registered_under_its_camel_case_name() -> None:
-    assert pg.SCENARIOS == tuple(s.name for s in list_scenarios())
+    assert tuple(s.name for s in list_scenarios()) == pg.SCENARIOS
     assert pg.env_id("ring_road") == "persona/RingRoad-v0"
     assert pg.env_id("leader_replay") == "persona/LeaderReplay-v0"
     registered = {k for k in gym.registry if k.startswith("persona/")}
