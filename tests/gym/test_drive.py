@@ -13,7 +13,7 @@ from persona_client.sumo import drive, load_controller
 from service.irl import Controller
 from service.sim.scenarios import find_sumo_binary
 
-pytestmark = pytest.mark.sumo
+pytestmark = [pytest.mark.sumo, pytest.mark.slow]  # 900 TraCI steps over a socket
 
 DT = 0.1
 IDM = {"v0": 28.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 1.8}
