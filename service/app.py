@@ -15,13 +15,13 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from persona_client.models import ErrorBody
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
 from service import __version__
 from service.config import Settings, get_settings
 from service.domain import accounts
-from service.domain.schemas import ErrorBody
 from service.errors import PersonaError
 from service.state import Services
 

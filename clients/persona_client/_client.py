@@ -17,11 +17,11 @@ import httpx
 import orjson
 
 from persona_client import _ops as ops
+from persona_client import models
 from persona_client._config import DEFAULT_URL as DEFAULT_URL
 from persona_client._config import Credentials, default_url, find_credentials
 from persona_client.errors import AuthenticationError, PersonaError, TransportError, error_for
-from service.domain import schemas as s
-from service.jobs.schemas import JobPublic, JobsPublic
+from persona_client.models import JobPublic, JobsPublic
 
 TERMINAL_JOB_STATES = frozenset({"succeeded", "failed", "cancelled"})
 
@@ -150,17 +150,17 @@ class Client:
     def health(self) -> dict[str, Any]:
         return self._send(ops.health())
 
-    def me(self) -> s.WhoAmI:
+    def me(self) -> models.WhoAmI:
         return self._send(ops.me())
 
-    def create_account(self, name: str) -> s.AccountCreated:
+    def create_account(self, name: str) -> models.AccountCreated:
         return self._send(ops.create_account(name))
 
-    def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+    def list_keys(self, account_id: str | None = None) -> models.ApiKeysPublic:
         """Your keys; with ``account_id``, that account's (admin)."""
         return self._send(ops.list_keys(account_id))
 
-    def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+    def create_key(self, account_id: str | None = None) -> models.ApiKeyCreated:
         """A new key (shown once) for you; with ``account_id``, for that account (admin)."""
         return self._send(ops.create_key(account_id))
 
@@ -168,16 +168,16 @@ class Client:
         """Revoke a key: it answers 401 from its next request."""
         return self._send(ops.revoke_key(key_id))
 
-    def list_scenarios(self) -> s.ScenariosPublic:
+    def list_scenarios(self) -> models.ScenariosPublic:
         return self._send(ops.list_scenarios())
 
-    def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
+    def create_driver(self, name: str, description: str = "") -> models.DriverPublic:
         return self._send(ops.create_driver(name, description))
 
-    def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
+    def list_drivers(self, offset: int = 0, limit: int = 100) -> models.DriversPublic:
         return self._send(ops.list_drivers(offset, limit))
 
-    def get_driver(self, driver_id: str) -> s.DriverPublic:
+    def get_driver(self, driver_id: str) -> models.DriverPublic:
         return self._send(ops.get_driver(driver_id))
 
     def delete_driver(self, driver_id: str) -> None:
@@ -185,23 +185,23 @@ class Client:
 
     def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
-    ) -> s.ImportResult:
+    ) -> models.ImportResult:
         return self._send(ops.import_demonstrations(data, format=format))
 
-    def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
+    def record_persona(self, driver_id: str, **options: Any) -> models.DemonstrationPublic:
         return self._send(ops.record_persona(driver_id, **options))
 
     def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.DemonstrationsPublic:
+    ) -> models.DemonstrationsPublic:
         return self._send(ops.list_demonstrations(driver_id, offset, limit))
 
-    def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
+    def get_demonstration(self, demo_id: str) -> models.DemonstrationPublic:
         return self._send(ops.get_demonstration(demo_id))
 
     def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
@@ -210,13 +210,13 @@ class Client:
     def delete_demonstration(self, demo_id: str) -> None:
         return self._send(ops.delete_demonstration(demo_id))
 
-    def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
+    def create_session(self, scenario: str, **options: Any) -> models.SessionPublic:
         return self._send(ops.create_session(scenario, **options))
 
-    def list_sessions(self) -> s.SessionsPublic:
+    def list_sessions(self) -> models.SessionsPublic:
         return self._send(ops.list_sessions())
 
-    def get_session(self, session_id: str) -> s.SessionPublic:
+    def get_session(self, session_id: str) -> models.SessionPublic:
         return self._send(ops.get_session(session_id))
 
     def delete_session(self, session_id: str) -> None:
@@ -227,7 +227,7 @@ class Client:
 
     def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     def create_job(
@@ -281,19 +281,19 @@ class Client:
         )
         return self._send(op)
 
-    def controller(self, controller_id: str) -> s.ControllerPublic:
+    def controller(self, controller_id: str) -> models.ControllerPublic:
         return self._send(ops.controller(controller_id))
 
     def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.ControllersPublic:
+    ) -> models.ControllersPublic:
         return self._send(ops.controllers(driver_id, offset, limit))
 
     def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
         return self._send(ops.download_controller(controller_id))
 
-    def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+    def activate_controller(self, controller_id: str) -> models.ControllerPublic:
         """Make it the controller that drives for its driver."""
         return self._send(ops.activate_controller(controller_id))
 
@@ -337,7 +337,7 @@ class Client:
     def get_run(self, job_id: str) -> JobPublic:
         return self._send(ops.get_run(job_id))
 
-    def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+    def list_artifacts(self, job_id: str) -> models.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
         return self._send(ops.list_artifacts(job_id))
 
@@ -504,31 +504,31 @@ class AsyncClient:
     async def health(self) -> dict[str, Any]:
         return await self._send(ops.health())
 
-    async def me(self) -> s.WhoAmI:
+    async def me(self) -> models.WhoAmI:
         return await self._send(ops.me())
 
-    async def create_account(self, name: str) -> s.AccountCreated:
+    async def create_account(self, name: str) -> models.AccountCreated:
         return await self._send(ops.create_account(name))
 
-    async def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+    async def list_keys(self, account_id: str | None = None) -> models.ApiKeysPublic:
         return await self._send(ops.list_keys(account_id))
 
-    async def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+    async def create_key(self, account_id: str | None = None) -> models.ApiKeyCreated:
         return await self._send(ops.create_key(account_id))
 
     async def revoke_key(self, key_id: str) -> None:
         return await self._send(ops.revoke_key(key_id))
 
-    async def list_scenarios(self) -> s.ScenariosPublic:
+    async def list_scenarios(self) -> models.ScenariosPublic:
         return await self._send(ops.list_scenarios())
 
-    async def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
+    async def create_driver(self, name: str, description: str = "") -> models.DriverPublic:
         return await self._send(ops.create_driver(name, description))
 
-    async def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
+    async def list_drivers(self, offset: int = 0, limit: int = 100) -> models.DriversPublic:
         return await self._send(ops.list_drivers(offset, limit))
 
-    async def get_driver(self, driver_id: str) -> s.DriverPublic:
+    async def get_driver(self, driver_id: str) -> models.DriverPublic:
         return await self._send(ops.get_driver(driver_id))
 
     async def delete_driver(self, driver_id: str) -> None:
@@ -536,23 +536,23 @@ class AsyncClient:
 
     async def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return await self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     async def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
-    ) -> s.ImportResult:
+    ) -> models.ImportResult:
         return await self._send(ops.import_demonstrations(data, format=format))
 
-    async def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
+    async def record_persona(self, driver_id: str, **options: Any) -> models.DemonstrationPublic:
         return await self._send(ops.record_persona(driver_id, **options))
 
     async def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.DemonstrationsPublic:
+    ) -> models.DemonstrationsPublic:
         return await self._send(ops.list_demonstrations(driver_id, offset, limit))
 
-    async def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
+    async def get_demonstration(self, demo_id: str) -> models.DemonstrationPublic:
         return await self._send(ops.get_demonstration(demo_id))
 
     async def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
@@ -561,13 +561,13 @@ class AsyncClient:
     async def delete_demonstration(self, demo_id: str) -> None:
         return await self._send(ops.delete_demonstration(demo_id))
 
-    async def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
+    async def create_session(self, scenario: str, **options: Any) -> models.SessionPublic:
         return await self._send(ops.create_session(scenario, **options))
 
-    async def list_sessions(self) -> s.SessionsPublic:
+    async def list_sessions(self) -> models.SessionsPublic:
         return await self._send(ops.list_sessions())
 
-    async def get_session(self, session_id: str) -> s.SessionPublic:
+    async def get_session(self, session_id: str) -> models.SessionPublic:
         return await self._send(ops.get_session(session_id))
 
     async def delete_session(self, session_id: str) -> None:
@@ -578,7 +578,7 @@ class AsyncClient:
 
     async def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return await self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     async def create_job(
@@ -632,19 +632,19 @@ class AsyncClient:
         )
         return await self._send(op)
 
-    async def controller(self, controller_id: str) -> s.ControllerPublic:
+    async def controller(self, controller_id: str) -> models.ControllerPublic:
         return await self._send(ops.controller(controller_id))
 
     async def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.ControllersPublic:
+    ) -> models.ControllersPublic:
         return await self._send(ops.controllers(driver_id, offset, limit))
 
     async def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
         return await self._send(ops.download_controller(controller_id))
 
-    async def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+    async def activate_controller(self, controller_id: str) -> models.ControllerPublic:
         """Make it the controller that drives for its driver."""
         return await self._send(ops.activate_controller(controller_id))
 
@@ -690,7 +690,7 @@ class AsyncClient:
     async def get_run(self, job_id: str) -> JobPublic:
         return await self._send(ops.get_run(job_id))
 
-    async def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+    async def list_artifacts(self, job_id: str) -> models.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
         return await self._send(ops.list_artifacts(job_id))
 

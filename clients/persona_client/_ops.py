@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from service.domain import schemas as s
-from service.jobs.schemas import JobPublic, JobsPublic
+from persona_client import models
+from persona_client.models import JobPublic, JobsPublic
 
 CONTENT_TYPES = {
     "csv": "text/csv",
@@ -65,21 +65,23 @@ def health() -> Op:
 
 
 def me() -> Op:
-    return Op("GET", "/v1/me", parse=s.WhoAmI.model_validate)
+    return Op("GET", "/v1/me", parse=models.WhoAmI.model_validate)
 
 
 def create_account(name: str) -> Op:
-    return Op("POST", "/v1/accounts", json={"name": name}, parse=s.AccountCreated.model_validate)
+    return Op(
+        "POST", "/v1/accounts", json={"name": name}, parse=models.AccountCreated.model_validate
+    )
 
 
 def list_keys(account_id: str | None = None) -> Op:
     path = f"/v1/accounts/{account_id}/keys" if account_id else "/v1/me/keys"
-    return Op("GET", path, parse=s.ApiKeysPublic.model_validate)
+    return Op("GET", path, parse=models.ApiKeysPublic.model_validate)
 
 
 def create_key(account_id: str | None = None) -> Op:
     path = f"/v1/accounts/{account_id}/keys" if account_id else "/v1/me/keys"
-    return Op("POST", path, parse=s.ApiKeyCreated.model_validate)
+    return Op("POST", path, parse=models.ApiKeyCreated.model_validate)
 
 
 def revoke_key(key_id: str) -> Op:
@@ -87,21 +89,21 @@ def revoke_key(key_id: str) -> Op:
 
 
 def list_scenarios() -> Op:
-    return Op("GET", "/v1/scenarios", parse=s.ScenariosPublic.model_validate)
+    return Op("GET", "/v1/scenarios", parse=models.ScenariosPublic.model_validate)
 
 
 def create_driver(name: str, description: str = "") -> Op:
     body = {"name": name, "description": description}
-    return Op("POST", "/v1/drivers", json=body, parse=s.DriverPublic.model_validate)
+    return Op("POST", "/v1/drivers", json=body, parse=models.DriverPublic.model_validate)
 
 
 def list_drivers(offset: int = 0, limit: int = 100) -> Op:
     params = {"offset": offset, "limit": limit}
-    return Op("GET", "/v1/drivers", params=params, parse=s.DriversPublic.model_validate)
+    return Op("GET", "/v1/drivers", params=params, parse=models.DriversPublic.model_validate)
 
 
 def get_driver(driver_id: str) -> Op:
-    return Op("GET", f"/v1/drivers/{driver_id}", parse=s.DriverPublic.model_validate)
+    return Op("GET", f"/v1/drivers/{driver_id}", parse=models.DriverPublic.model_validate)
 
 
 def delete_driver(driver_id: str) -> Op:
@@ -118,7 +120,7 @@ def upload_demonstration(
         params={"format": fmt, "name": name},
         content=content,
         headers={"Content-Type": CONTENT_TYPES[fmt]},
-        parse=s.DemonstrationPublic.model_validate,
+        parse=models.DemonstrationPublic.model_validate,
     )
 
 
@@ -130,29 +132,31 @@ def import_demonstrations(data: bytes | str | Path, *, format: str | None = None
         params={"format": fmt},
         content=content,
         headers={"Content-Type": CONTENT_TYPES[fmt]},
-        parse=s.ImportResult.model_validate,
+        parse=models.ImportResult.model_validate,
     )
 
 
 def record_persona(driver_id: str, **options: Any) -> Op:
-    body = s.PersonaRecord(**options).model_dump(exclude_none=True)
+    body = models.PersonaRecord(**options).model_dump(exclude_none=True)
     return Op(
         "POST",
         f"/v1/drivers/{driver_id}/demonstrations/persona",
         json=body,
-        parse=s.DemonstrationPublic.model_validate,
+        parse=models.DemonstrationPublic.model_validate,
     )
 
 
 def list_demonstrations(driver_id: str | None = None, offset: int = 0, limit: int = 100) -> Op:
     params = _clean({"driver_id": driver_id, "offset": offset, "limit": limit})
     return Op(
-        "GET", "/v1/demonstrations", params=params, parse=s.DemonstrationsPublic.model_validate
+        "GET", "/v1/demonstrations", params=params, parse=models.DemonstrationsPublic.model_validate
     )
 
 
 def get_demonstration(demo_id: str) -> Op:
-    return Op("GET", f"/v1/demonstrations/{demo_id}", parse=s.DemonstrationPublic.model_validate)
+    return Op(
+        "GET", f"/v1/demonstrations/{demo_id}", parse=models.DemonstrationPublic.model_validate
+    )
 
 
 def download_demonstration(demo_id: str, format: str = "parquet") -> Op:
@@ -164,16 +168,16 @@ def delete_demonstration(demo_id: str) -> Op:
 
 
 def create_session(scenario: str, **options: Any) -> Op:
-    body = s.SessionCreate(scenario=scenario, **options).model_dump(exclude_none=True)
-    return Op("POST", "/v1/sessions", json=body, parse=s.SessionPublic.model_validate)
+    body = models.SessionCreate(scenario=scenario, **options).model_dump(exclude_none=True)
+    return Op("POST", "/v1/sessions", json=body, parse=models.SessionPublic.model_validate)
 
 
 def list_sessions() -> Op:
-    return Op("GET", "/v1/sessions", parse=s.SessionsPublic.model_validate)
+    return Op("GET", "/v1/sessions", parse=models.SessionsPublic.model_validate)
 
 
 def get_session(session_id: str) -> Op:
-    return Op("GET", f"/v1/sessions/{session_id}", parse=s.SessionPublic.model_validate)
+    return Op("GET", f"/v1/sessions/{session_id}", parse=models.SessionPublic.model_validate)
 
 
 def delete_session(session_id: str) -> Op:
@@ -181,7 +185,7 @@ def delete_session(session_id: str) -> Op:
 
 
 def step(session_id: str, **command: Any) -> Op:
-    body = s.StepCommand(**command).to_worker()
+    body = models.StepCommand(**command).to_worker()
     return Op("POST", f"/v1/sessions/{session_id}/step", json=body)
 
 
@@ -190,7 +194,7 @@ def save_session_demonstration(session_id: str, driver_id: str, name: str = "") 
         "POST",
         f"/v1/sessions/{session_id}/demonstration",
         json={"driver_id": driver_id, "name": name},
-        parse=s.DemonstrationPublic.model_validate,
+        parse=models.DemonstrationPublic.model_validate,
     )
 
 
@@ -275,11 +279,15 @@ def train(
 
 def controllers(driver_id: str | None = None, offset: int = 0, limit: int = 100) -> Op:
     params = _clean({"driver_id": driver_id, "offset": offset, "limit": limit})
-    return Op("GET", "/v1/controllers", params=params, parse=s.ControllersPublic.model_validate)
+    return Op(
+        "GET", "/v1/controllers", params=params, parse=models.ControllersPublic.model_validate
+    )
 
 
 def controller(controller_id: str) -> Op:
-    return Op("GET", f"/v1/controllers/{controller_id}", parse=s.ControllerPublic.model_validate)
+    return Op(
+        "GET", f"/v1/controllers/{controller_id}", parse=models.ControllerPublic.model_validate
+    )
 
 
 def download_controller(controller_id: str) -> Op:
@@ -290,7 +298,7 @@ def activate_controller(controller_id: str) -> Op:
     return Op(
         "POST",
         f"/v1/controllers/{controller_id}/activate",
-        parse=s.ControllerPublic.model_validate,
+        parse=models.ControllerPublic.model_validate,
     )
 
 
@@ -370,7 +378,7 @@ def get_run(job_id: str) -> Op:
 
 
 def list_artifacts(job_id: str) -> Op:
-    return Op("GET", f"/v1/jobs/{job_id}/artifacts", parse=s.ArtifactsPublic.model_validate)
+    return Op("GET", f"/v1/jobs/{job_id}/artifacts", parse=models.ArtifactsPublic.model_validate)
 
 
 def download_artifact(artifact_id: str, *, named: bool = False) -> Op:

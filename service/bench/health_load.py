@@ -166,7 +166,7 @@ def _stream_until_done(client: Any, session_id: str, per_message: int, stop: Any
 
 def _largest_message_steps() -> int:
     """The most steps one stream message may carry (the API's own bound)."""
-    from service.domain.schemas import StepCommand
+    from persona_client.models import StepCommand
 
     field = StepCommand.model_fields["steps"]
     for item in field.metadata:

@@ -17,50 +17,17 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, Field
+from persona_client.models import EvaluationRequest
+from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.domain.schemas import Model
 from service.errors import InvalidInput
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.storage.models import Account, Artifact, Controller, Demonstration, Driver
-
-DEFAULT_SPLIT = 0.7
-
-
-class EvaluationRequest(Model):
-    """``POST /v1/evaluations`` (or ``POST /v1/jobs`` with ``kind: "evaluate"``)."""
-
-    kind: Literal["evaluate"] = "evaluate"
-    controller_ids: list[str] = Field(
-        min_length=1,
-        max_length=20,
-        description="Controllers to score; each drives every demonstration (duplicates count "
-        "once).",
-    )
-    demonstration_ids: list[str] = Field(
-        min_length=1,
-        max_length=200,
-        description="Demonstrations whose recorded leader and driver the controllers are "
-        "compared with (duplicates count once).",
-    )
-    split: float | None = Field(
-        DEFAULT_SPLIT,
-        gt=0,
-        lt=1,
-        description="Score on the part of each demonstration after this fraction (the "
-        "70/30 protocol); null scores whole demonstrations (held-out ones).",
-    )
-    closed_loop: Literal["sumo", "numpy"] = Field(
-        "sumo",
-        description="Drive behind the recorded leader in SUMO's leader_replay scenario, or "
-        "with the same kinematics in numpy.",
-    )
-    plots: bool = Field(True, description="Store the comparison plots as artifacts.")
 
 
 def _normalize(model: BaseModel) -> dict[str, Any]:

@@ -13,6 +13,7 @@ import logging
 from collections.abc import Mapping
 from typing import Any
 
+from persona_client.models import JobEventPublic, JobPublic, JobWorker
 from pydantic import BaseModel
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
@@ -23,7 +24,6 @@ from service.domain.ownership import get_owned, page
 from service.errors import Conflict, InvalidInput, NotFound, TooManyRequests
 from service.jobs import queue
 from service.jobs.kinds import KindRegistry
-from service.jobs.schemas import JobEventPublic, JobPublic, JobWorker
 from service.storage.models import Account, Job, JobEvent, new_id
 
 log = logging.getLogger("persona.jobs")

@@ -8,15 +8,15 @@ and parameters in its metadata so learning can be checked against them.
 from __future__ import annotations
 
 import itertools
-from typing import Any, Literal
+from typing import Any
 
 import pandas as pd
-from pydantic import BaseModel, Field
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from service.domain import demo_format, demonstrations, drivers
 from service.domain.context import ServiceContext
-from service.domain.schemas import PersonaRecord
+from service.domain.schemas import PersonaRecord, RecordRequest
 from service.errors import InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind
 from service.sim.scenarios import ScenarioInfo, get_scenario
@@ -132,13 +132,6 @@ def record(
 
 
 # The record job kind: the same recording in a job process, stored by its commit. --------
-
-
-class RecordRequest(PersonaRecord):
-    """``POST /v1/jobs`` with ``kind: "record"``: record a persona as a background job."""
-
-    kind: Literal["record"]
-    driver_id: str = Field(description="The driver the recorded demonstration belongs to.")
 
 
 def _record_normalize(model: BaseModel) -> dict[str, Any]:

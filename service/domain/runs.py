@@ -17,55 +17,21 @@ import json
 import os
 import re
 import tempfile
-from typing import Any, Literal
+from typing import Any
 
-from pydantic import BaseModel, Field, model_validator
+from persona_client.models import RunRequest
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from service.domain import controllers
-from service.domain.schemas import Model
 from service.errors import InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.sim.fcd import run_plots
 from service.storage.models import Account, Controller
 
-__all__ = ["RunRequest", "MAX_DURATION_S", "VEHICLES_IN_RESULT"]
+__all__ = ["RunRequest", "VEHICLES_IN_RESULT"]
 
-MAX_DURATION_S = 3600.0
 VEHICLES_IN_RESULT = 200  # the job row stays small; metrics.json holds every vehicle
-
-
-class RunRequest(Model):
-    """``POST /v1/runs``: which controllers drive which vehicles, where, for how long."""
-
-    kind: Literal["run"] = "run"
-    scenario: str = Field(min_length=1, max_length=100, examples=["ring_road"])
-    controller_ids: list[str] = Field(
-        min_length=1,
-        max_length=10,
-        description="Controllers assigned round robin to the controlled vehicles.",
-    )
-    count: int | None = Field(
-        None, ge=1, le=1000, description="Drive the first `count` vehicles that appear."
-    )
-    share: float | None = Field(
-        None, gt=0, le=1, description="Drive each appearing vehicle with this probability."
-    )
-    duration_s: float = Field(gt=0, le=MAX_DURATION_S, description="Measured time [s].")
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    step_length: float | None = Field(None, ge=0.01, le=1.0, description="dt [s]")
-    fcd_period_s: float | None = Field(
-        None,
-        ge=0.01,
-        le=60.0,
-        description="FCD output period (default: every step up to 10 min of run, then 1 s).",
-    )
-
-    @model_validator(mode="after")
-    def _one_selection(self) -> RunRequest:
-        if (self.count is None) == (self.share is None):
-            raise ValueError("give exactly one of count (vehicles) or share (0..1 of the flow)")
-        return self
 
 
 # SUMO opens its output with a comment holding the full configuration, i.e. this machine's

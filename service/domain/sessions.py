@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
-from service.domain.schemas import MAX_STEPS_PER_MESSAGE
+from persona_client.models import MAX_STEPS_PER_MESSAGE
+
 from service.errors import InvalidInput, NotFound, SimulationError, TooManyRequests
 from service.storage.models import new_id
 

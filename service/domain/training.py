@@ -8,47 +8,17 @@ job succeeded.
 from __future__ import annotations
 
 import json
-from typing import Any, Literal
+from typing import Any
 
-from pydantic import BaseModel, Field, ValidationError
+from persona_client.models import TrainRequest
+from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.domain import controllers, demonstrations, drivers
-from service.domain.schemas import Model
 from service.errors import InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable, validation_message
 from service.storage.models import Account, Controller, Demonstration
-
-
-class TrainRequest(Model):
-    """``POST /v1/jobs`` with ``kind: "train"``: fit a controller to a driver's demonstrations."""
-
-    kind: Literal["train"]
-    driver_id: str = Field(description="The driver whose controller is trained.")
-    demonstration_ids: list[str] = Field(
-        min_length=1,
-        max_length=1000,
-        description="Demonstrations of that driver to learn from (duplicates count once).",
-    )
-    algorithm: str = Field(
-        "gbirl",
-        min_length=1,
-        max_length=40,
-        description="One of service.irl.ALGORITHMS: gbirl, idm, idm_default, bc.",
-    )
-    config: dict[str, Any] = Field(
-        default_factory=dict,
-        description="The algorithm's options, validated by its config model before the job "
-        "is queued; the job stores them with the defaults filled in.",
-    )
-    train_fraction: float | None = Field(
-        None,
-        gt=0,
-        lt=1,
-        description="Train on the first fraction of each demonstration only (the 70/30 "
-        "protocol: evaluate the rest with an evaluation of split 0.7).",
-    )
 
 
 def _train_normalize(model: BaseModel) -> dict[str, Any]:

@@ -16,9 +16,9 @@ from typing import Any
 
 import httpx
 import pytest
+from persona_client.models import ErrorBody
 
 from service.api.deps import MAX_EVENT_ID
-from service.domain.schemas import ErrorBody
 from tests.conftest import RunningService
 
 pytestmark = pytest.mark.timeout(120)

@@ -105,7 +105,7 @@ def test_a_start_sumo_refuses_is_422_naming_the_field(app_client) -> None:  # ty
 
 def test_a_step_message_is_capped(app_client) -> None:  # type: ignore[no-untyped-def]
     # Before: 10,000 steps per message, 5 of which stalled the event loop for 4.2 s.
-    from service.domain.schemas import MAX_STEPS_PER_MESSAGE, StepCommand
+    from persona_client.models import MAX_STEPS_PER_MESSAGE, StepCommand
 
     assert MAX_STEPS_PER_MESSAGE == STEP_CAP
     with pytest.raises(ValueError, match="less than or equal"):

@@ -3,12 +3,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from fastapi import APIRouter, Response
-from sqlalchemy import text
-
-from service import __version__
-from service.api.deps import AccountDep, AdminDep, ServicesDep
-from service.domain import accounts
-from service.domain.schemas import (
+from persona_client.models import (
     AccountCreate,
     AccountCreated,
     AccountPublic,
@@ -17,6 +12,11 @@ from service.domain.schemas import (
     ApiKeysPublic,
     WhoAmI,
 )
+from sqlalchemy import text
+
+from service import __version__
+from service.api.deps import AccountDep, AdminDep, ServicesDep
+from service.domain import accounts
 from service.storage.models import ApiKey
 
 router = APIRouter(prefix="/v1")

@@ -3,15 +3,15 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Query, Response
-
-from service.api.deps import AccountDep, Limit, Offset, ServicesDep
-from service.domain import controllers
-from service.domain.schemas import (
+from persona_client.models import (
     ArtifactPublic,
     ArtifactsPublic,
     ControllerPublic,
     ControllersPublic,
 )
+
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.domain import controllers
 from service.storage.models import Artifact, Controller
 
 router = APIRouter(prefix="/v1", tags=["controllers"])

@@ -3,19 +3,19 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
-from starlette.concurrency import run_in_threadpool
-
-from service.api.body import read_limited
-from service.api.deps import AccountDep, Limit, Offset, ServicesDep
-from service.domain import demo_format, demonstrations, drivers, personas
-from service.domain.schemas import (
+from persona_client.models import (
     DemonstrationPublic,
     DemonstrationsPublic,
     DriverPublic,
     ImportedDriver,
     ImportResult,
-    PersonaRecord,
 )
+from starlette.concurrency import run_in_threadpool
+
+from service.api.body import read_limited
+from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.domain import demo_format, demonstrations, drivers, personas
+from service.domain.schemas import PersonaRecord
 
 router = APIRouter(prefix="/v1", tags=["demonstrations"])
 

@@ -1,10 +1,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Response
+from persona_client.models import DriverCreate, DriverPublic, DriversPublic
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.domain import drivers
-from service.domain.schemas import DriverCreate, DriverPublic, DriversPublic
 
 router = APIRouter(prefix="/v1/drivers", tags=["drivers"])
 

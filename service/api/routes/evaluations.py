@@ -1,12 +1,12 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Body, Header, Response
+from persona_client.models import JobPublic
 
 from service.api.deps import AccountDep, ServicesDep
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs
 from service.domain.evaluations import EvaluationRequest
-from service.jobs.schemas import JobPublic
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
 

@@ -9,13 +9,13 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Depends, Header, Query, Request, Response
 from fastapi.openapi.models import Example
 from fastapi.responses import StreamingResponse
+from persona_client.models import JobPublic, JobsPublic
 from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import AccountDep, AfterEventId, LastEventId, Limit, Offset, ServicesDep
 from service.domain import jobs
 from service.domain.kinds import JobRequest
 from service.jobs import queue
-from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 

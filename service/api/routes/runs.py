@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
+from persona_client.models import JobPublic, JobsPublic
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs
 from service.domain.runs import RunRequest
-from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/runs", tags=["runs"])
 

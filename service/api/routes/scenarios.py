@@ -3,9 +3,9 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Path
+from persona_client.models import ScenariosPublic
 
 from service.api.deps import AccountDep
-from service.domain.schemas import ScenariosPublic
 from service.sim import scenarios
 
 router = APIRouter(prefix="/v1/scenarios", tags=["scenarios"])

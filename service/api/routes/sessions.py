@@ -7,13 +7,7 @@ from typing import Any
 
 import orjson
 from fastapi import APIRouter, Response, WebSocket, WebSocketDisconnect
-from pydantic import ValidationError
-from starlette.concurrency import run_in_threadpool
-
-from service.api.deps import AccountDep, ServicesDep, websocket_account
-from service.domain import controllers, demo_format, demonstrations, drivers
-from service.domain.personas import recording_frame
-from service.domain.schemas import (
+from persona_client.models import (
     DemonstrationFromSession,
     DemonstrationPublic,
     SessionCreate,
@@ -21,6 +15,12 @@ from service.domain.schemas import (
     SessionsPublic,
     StepCommand,
 )
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from service.api.deps import AccountDep, ServicesDep, websocket_account
+from service.domain import controllers, demo_format, demonstrations, drivers
+from service.domain.personas import recording_frame
 from service.errors import BadRequest, InvalidInput, PersonaError, TooManyRequests
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"])

@@ -22,8 +22,8 @@ from persona_client import (
     find_credentials,
     write_config,
 )
+from persona_client.models import JobPublic
 
-from service.jobs.schemas import JobPublic
 from tests.conftest import ADMIN_KEY, idm_follower
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[3] / "examples" / "cars.csv"

@@ -1,8 +1,5 @@
-"""The base of every wire model (what goes over HTTP), below every layer that defines some.
-
-The domain's models (``service.domain.schemas``) and the job machinery's
-(``service.jobs.schemas``) both build on it; it imports nothing of the service.
-"""
+"""The base of every wire model (what goes over HTTP): the service answers with these models
+and the client reads its answers into the same ones."""
 
 from __future__ import annotations
 
