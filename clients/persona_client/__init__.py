@@ -1,4 +1,5 @@
-"""Typed Python client for the Persona service (sync and async, httpx).
+"""Typed Python client for the Persona service (sync and async, httpx), and the API's wire
+models in :mod:`persona_client.models` (the service validates with the same models).
 
 >>> from persona_client import Client
 >>> with Client("http://127.0.0.1:8000", api_key="pk_...") as client:

@@ -5,12 +5,14 @@ in tests, ``httpx.MockTransport`` for offline code)."""
 from __future__ import annotations
 
 import asyncio
+import importlib
 import inspect
 import json
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import httpx
@@ -100,6 +102,16 @@ def _file_name(response: httpx.Response) -> str:
     header["content-disposition"] = response.headers.get("content-disposition", "")
     name = header.get_param("filename", header="content-disposition")
     return Path(str(name)).name if isinstance(name, str) and name else "download"
+
+
+def _stream_module(name: str) -> ModuleType:
+    """A WebSocket library of the ``stream`` extra, which a plain install leaves out."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as exc:
+        raise PersonaError(
+            f"streaming a session needs {name.split('.')[0]}: pip install 'persona-client[stream]'"
+        ) from exc
 
 
 def _ws_url(base_url: str, path: str) -> str:
@@ -230,9 +242,7 @@ class Client:
     ) -> models.DemonstrationPublic:
         return self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
-    def create_job(
-        self, body: dict[str, Any], idempotency_key: str | None = None
-    ) -> dict[str, Any]:
+    def create_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> dict[str, Any]:
         return self._send(ops.create_job(body, idempotency_key))
 
     def get_job(self, job_id: str) -> dict[str, Any]:
@@ -259,7 +269,7 @@ class Client:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
         return self._send(ops.jobs(**filters))
 
-    def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+    def submit_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
         return self._send(ops.submit_job(body, idempotency_key))
 
@@ -270,13 +280,17 @@ class Client:
         *,
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
+        train_fraction: float | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
+        """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
+        ``train_fraction`` keeps the rest of each demonstration out of training."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
+            train_fraction=train_fraction,
             idempotency_key=idempotency_key,
         )
         return self._send(op)
@@ -305,7 +319,7 @@ class Client:
         controller_ids: list[str],
         demonstration_ids: list[str],
         *,
-        split: float | None = 0.7,
+        split: float | None = models.DEFAULT_EVALUATION_SPLIT,
         closed_loop: str = "sumo",
         plots: bool = True,
         idempotency_key: str | None = None,
@@ -400,16 +414,13 @@ class Client:
         """A WebSocket to a session for lock-step stepping at a high rate."""
         path = f"/v1/sessions/{session_id}/stream"
         if self._custom_transport:
-            from httpx_ws import connect_ws
-
             ws: Any
-            with connect_ws(path, self._http) as ws:
+            with _stream_module("httpx_ws").connect_ws(path, self._http) as ws:
                 yield SessionStream(ws.send_text, ws.receive_text)
             return
         # The websockets library's sync client is a plain blocking socket: the
         # fastest round trip for lock-step stepping.
-        from websockets.sync.client import connect
-
+        connect = _stream_module("websockets.sync.client").connect
         with connect(
             _ws_url(self.base_url, path),
             additional_headers=_headers(self.api_key),
@@ -582,7 +593,7 @@ class AsyncClient:
         return await self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     async def create_job(
-        self, body: dict[str, Any], idempotency_key: str | None = None
+        self, body: ops.JobBody, idempotency_key: str | None = None
     ) -> dict[str, Any]:
         return await self._send(ops.create_job(body, idempotency_key))
 
@@ -610,7 +621,7 @@ class AsyncClient:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
         return await self._send(ops.jobs(**filters))
 
-    async def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+    async def submit_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
         return await self._send(ops.submit_job(body, idempotency_key))
 
@@ -621,13 +632,17 @@ class AsyncClient:
         *,
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
+        train_fraction: float | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
+        """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
+        ``train_fraction`` keeps the rest of each demonstration out of training."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
+            train_fraction=train_fraction,
             idempotency_key=idempotency_key,
         )
         return await self._send(op)
@@ -656,7 +671,7 @@ class AsyncClient:
         controller_ids: list[str],
         demonstration_ids: list[str],
         *,
-        split: float | None = 0.7,
+        split: float | None = models.DEFAULT_EVALUATION_SPLIT,
         closed_loop: str = "sumo",
         plots: bool = True,
         idempotency_key: str | None = None,
@@ -726,8 +741,7 @@ class AsyncClient:
 
     @asynccontextmanager
     async def stream(self, session_id: str) -> AsyncIterator[AsyncSessionStream]:
-        from httpx_ws import aconnect_ws
-
+        aconnect_ws = _stream_module("httpx_ws").aconnect_ws
         ws: Any
         async with aconnect_ws(f"/v1/sessions/{session_id}/stream", self._http) as ws:
             yield AsyncSessionStream(ws)

@@ -198,22 +198,28 @@ def save_session_demonstration(session_id: str, driver_id: str, name: str = "") 
     )
 
 
-# Jobs and controllers: JSON as the service sends it (dicts), until their
-# schemas settle.
+# Jobs and controllers as plain JSON (dicts), for callers that want the service's answer as is.
 
 
 def _idempotency(key: str | None) -> dict[str, str]:
     return {"Idempotency-Key": key} if key else {}
 
 
+# A job's body: one of the kinds' request models, or the same as a dict.
+JobBody = models.JobRequest | dict[str, Any]
+
+
 def _body(body: Any) -> Any:
-    """A request body given as a dict or as a pydantic model (e.g. a typed job request)."""
+    """A request body given as a dict or as a pydantic model (e.g. a typed job request).
+
+    A model goes whole, defaults included: the service reads it into the same model, so the
+    body sent is the request the job stores."""
     if hasattr(body, "model_dump"):
-        return body.model_dump(mode="json", exclude_none=True)
+        return body.model_dump(mode="json")
     return body
 
 
-def create_job(body: Any, idempotency_key: str | None = None) -> Op:
+def create_job(body: JobBody, idempotency_key: str | None = None) -> Op:
     return Op("POST", "/v1/jobs", json=_body(body), headers=_idempotency(idempotency_key))
 
 
@@ -238,7 +244,7 @@ def get_controller(controller_id: str) -> Op:
     return Op("GET", f"/v1/controllers/{controller_id}")
 
 
-# Typed twins: the same routes, answers read into the service's wire models.
+# Typed twins: the same routes, requests built and answers read with the wire models.
 
 
 def job(job_id: str) -> Op:
@@ -249,7 +255,7 @@ def jobs(**filters: Any) -> Op:
     return Op("GET", "/v1/jobs", params=_clean(filters), parse=JobsPublic.model_validate)
 
 
-def submit_job(body: Any, idempotency_key: str | None = None) -> Op:
+def submit_job(body: JobBody, idempotency_key: str | None = None) -> Op:
     return Op(
         "POST",
         "/v1/jobs",
@@ -265,15 +271,17 @@ def train(
     *,
     algorithm: str = "gbirl",
     config: dict[str, Any] | None = None,
+    train_fraction: float | None = None,
     idempotency_key: str | None = None,
 ) -> Op:
-    body = {
-        "kind": "train",
-        "driver_id": driver_id,
-        "demonstration_ids": list(demonstration_ids),
-        "algorithm": algorithm,
-        "config": config or {},
-    }
+    body = models.TrainRequest(
+        kind="train",
+        driver_id=driver_id,
+        demonstration_ids=list(demonstration_ids),
+        algorithm=algorithm,
+        config=config or {},
+        train_fraction=train_fraction,
+    )
     return submit_job(body, idempotency_key)
 
 
@@ -310,22 +318,22 @@ def create_evaluation(
     controller_ids: list[str],
     demonstration_ids: list[str],
     *,
-    split: float | None = 0.7,
+    split: float | None = models.DEFAULT_EVALUATION_SPLIT,
     closed_loop: str = "sumo",
     plots: bool = True,
     idempotency_key: str | None = None,
 ) -> Op:
-    body = {
-        "controller_ids": list(controller_ids),
-        "demonstration_ids": list(demonstration_ids),
-        "split": split,
-        "closed_loop": closed_loop,
-        "plots": plots,
-    }
+    body = models.EvaluationRequest(
+        controller_ids=list(controller_ids),
+        demonstration_ids=list(demonstration_ids),
+        split=split,
+        closed_loop=closed_loop,
+        plots=plots,
+    )
     return Op(
         "POST",
         "/v1/evaluations",
-        json=body,
+        json=_body(body),
         headers=_idempotency(idempotency_key),
         parse=JobPublic.model_validate,
     )
@@ -347,22 +355,20 @@ def create_run(
     fcd_period_s: float | None = None,
     idempotency_key: str | None = None,
 ) -> Op:
-    body = _clean(
-        {
-            "scenario": scenario,
-            "controller_ids": list(controller_ids),
-            "count": count,
-            "share": share,
-            "duration_s": duration_s,
-            "seed": seed,
-            "step_length": step_length,
-            "fcd_period_s": fcd_period_s,
-        }
+    body = models.RunRequest(
+        scenario=scenario,
+        controller_ids=list(controller_ids),
+        count=count,
+        share=share,
+        duration_s=duration_s,
+        seed=seed,
+        step_length=step_length,
+        fcd_period_s=fcd_period_s,
     )
     return Op(
         "POST",
         "/v1/runs",
-        json=body,
+        json=_body(body),
         headers=_idempotency(idempotency_key),
         parse=JobPublic.model_validate,
     )

@@ -48,3 +48,13 @@ def test_irl_contract_names_every_other_part_of_the_service() -> None:
         if (p.suffix == ".py" and p.stem != "__init__") or (p / "__init__.py").exists()
     }
     assert set(contract["forbidden_modules"]) == parts - {"service.irl"}
+
+
+def test_client_contract_forbids_all_of_the_service() -> None:
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    assert {"service", "persona_client"} <= set(config["root_packages"])
+    (contract,) = [c for c in config["contracts"] if c["id"] == "client-alone"]
+    assert contract["source_modules"] == ["persona_client"]
+    assert contract["forbidden_modules"] == ["service"]
+    (cycles,) = [c for c in config["contracts"] if c["id"] == "no-cycles"]
+    assert {"service", "persona_client"} <= set(cycles["ancestors"])
