@@ -11,10 +11,12 @@ from pathlib import Path
 import httpx
 import pytest
 from persona_client import Client, PersonaError, models
+from persona_client import ValidationError as ClientValidationError
 from pydantic import ValidationError
 
 from service.domain import evaluations, personas, runs, schemas, training
 from service.sim.vtype import VTYPE_PARAMS
+from tests.conftest import ADMIN_KEY, idm_follower
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -99,3 +101,19 @@ def test_bad_job_requests_are_refused_before_anything_is_sent() -> None:
     with pytest.raises(ValidationError, match="demonstration_ids"):
         client.train("drv_1", [])
     assert sent == []
+
+
+def test_typed_job_requests_against_the_app(app_client) -> None:  # type: ignore[no-untyped-def]
+    client = Client("http://test", api_key=ADMIN_KEY, transport=app_client._transport)
+    driver = client.create_driver("alice")
+    demo = client.upload_demonstration(driver.id, idm_follower(100).to_csv(index=False).encode())
+    job = client.train(driver.id, [demo.id, demo.id], algorithm="idm", train_fraction=0.7)
+    # The service read the client's model and stored it normalised, defaults filled in.
+    assert (job.kind, job.status) == ("train", "queued")
+    assert job.request["train_fraction"] == 0.7 and job.request["demonstration_ids"] == [demo.id]
+    # What only the service knows is checked there: a scenario that does not exist.
+    with pytest.raises(ClientValidationError, match="no_such_road"):
+        client.create_run("no_such_road", ["ctl_0123456789abcdef"], duration_s=5, count=1)
+    with pytest.raises(ClientValidationError, match="edgeData"):
+        client.record_persona(driver.id, params={"edgeData": 1.0}, duration_s=1)
+    assert [j.id for j in client.jobs().data] == [job.id]
