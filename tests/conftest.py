@@ -4,20 +4,17 @@ from __future__ import annotations
 
 import contextlib
 import os
-import subprocess
-import sys
-import time
+import signal
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pandas as pd
 import pytest
 
-from tests.support import free_port
+from service.bench.local_service import LoopbackService
+from service.bench.synthetic import idm_follower_trace
 
 ADMIN_KEY = "pk_test_admin_key"
 POSTGRES_URL = os.environ.get("PERSONA_TEST_POSTGRES_URL")
@@ -86,39 +83,31 @@ def idm_follower(
     vl = np.clip(
         8 + 5 * np.sin(2 * np.pi * t / 40) + rng.normal(0, 0.05, n).cumsum() * 0.02, 0, None
     )
-    v, s = np.empty(n), np.empty(n)
-    v[0], s[0] = vl[0], s0 + T * vl[0]
-    acc = np.zeros(n)
-    for k in range(n - 1):
-        sstar = s0 + max(0.0, v[k] * T + v[k] * (v[k] - vl[k]) / (2 * np.sqrt(a * b)))
-        acc[k] = np.clip(a * (1 - (v[k] / v0) ** 4 - (sstar / max(s[k], 0.1)) ** 2), -9, a)
-        v[k + 1] = max(0.0, v[k] + acc[k] * dt)
-        s[k + 1] = s[k] + (vl[k] - 0.5 * (v[k] + v[k + 1])) * dt
-    acc[-1] = acc[-2]
-    return pd.DataFrame({"t": t, "speed": v, "gap": s, "leader_speed": vl, "accel": acc})
+    params = {"v0": v0, "T": T, "s0": s0, "a": a, "b": b}
+    trace = idm_follower_trace(vl, dt, params, speed0=vl[0], gap0=s0 + T * vl[0])
+    return pd.DataFrame(
+        {
+            "t": t,
+            "speed": trace["speed"],
+            "gap": trace["gap"],
+            "leader_speed": vl,
+            "accel": trace["accel"],
+        }
+    )
 
 
-@dataclass
-class RunningService:
-    url: str
-    data_dir: Path
-    process: subprocess.Popen[bytes]
-    log: Path
-    admin_key: str = ADMIN_KEY
+class RunningService(LoopbackService):
+    """A started ``persona serve``; ``client()`` gives a ``persona_client.Client``."""
+
+    @property
+    def log(self) -> Path:
+        return self.log_path
 
     def client(self, api_key: str | None = None):  # type: ignore[no-untyped-def]
-        from persona_client import Client
+        return self.api_client(api_key, timeout=120)
 
-        return Client(self.url, api_key=api_key or self.admin_key, timeout=120)
-
-    def stop(self, timeout: float = 20) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5)
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 20) -> None:
+        super().stop(sig, timeout)
 
 
 def start_service(
@@ -130,40 +119,9 @@ def start_service(
     timeout: float = 60,
 ) -> RunningService:
     """``persona serve`` in a subprocess, as a user starts it; waits for health."""
-    port = port or free_port()
-    full_env = {
-        **os.environ,
-        "PERSONA_DATA_DIR": str(data_dir),
-        "PERSONA_PORT": str(port),
-        "PERSONA_HOST": "127.0.0.1",
-        **(env or {}),
-    }
-    if admin_key:
-        full_env["PERSONA_ADMIN_KEY"] = admin_key
-    else:
-        full_env.pop("PERSONA_ADMIN_KEY", None)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    log = data_dir / f"service-{port}.log"
-    handle = log.open("ab")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve"],
-        env=full_env,
-        stdout=handle,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"service exited early:\n{log.read_text()[-4000:]}")
-        try:
-            if httpx.get(f"{url}/v1/health", timeout=2).status_code == 200:
-                return RunningService(url, data_dir, process, log, admin_key or "")
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    process.kill()
-    raise RuntimeError(f"service did not become healthy:\n{log.read_text()[-4000:]}")
+    running = RunningService(data_dir, env, admin_key=admin_key, port=port)
+    running.start(timeout)
+    return running
 
 
 def db_env(database_url: str | None) -> dict[str, str]:
