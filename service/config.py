@@ -67,6 +67,11 @@ class Settings(BaseSettings):
     workers: int = Field(default_factory=_default_workers, ge=1, le=64)
     ray_address: str | None = None
     lease_seconds: float = Field(30.0, gt=1)
+    # A job process heartbeats only once it has started (Python, the kinds' imports, a Ray
+    # worker), which can outlast a lease on a busy machine; the lease of a claim covers it.
+    worker_startup_seconds: float = Field(
+        60.0, gt=0, description="How long a job process may take to send its first heartbeat."
+    )
     heartbeat_seconds: float = Field(5.0, gt=0)
     max_attempts: int = Field(3, ge=1, le=20)
     job_timeout_s: float = Field(3600.0, gt=0)

@@ -71,10 +71,15 @@ def claim(
     owner_prefix: str,
     *,
     lease_seconds: float,
+    startup_seconds: float = 0.0,
     max_running_per_account: int | None = None,
     kinds: Sequence[str] | None = None,
 ) -> Job | None:
     """Take the oldest queued job with a lease, or return None when there is none.
+
+    The first lease lasts ``startup_seconds`` longer: the attempt's process cannot heartbeat
+    before it has started, and a slow start is not a hung worker. Its first heartbeat
+    shortens the lease to the ordinary ``lease_seconds``.
 
     Accounts already at their running quota are skipped, so one account's backlog cannot
     take every worker slot (their jobs stay queued, in order, until a slot of theirs frees).
@@ -100,7 +105,7 @@ def claim(
     job.status = RUNNING
     job.attempts += 1
     job.lease_owner = f"{owner_prefix}/{job.id}/{job.attempts}"
-    job.lease_expires_at = at + timedelta(seconds=lease_seconds)
+    job.lease_expires_at = at + timedelta(seconds=lease_seconds + startup_seconds)
     job.heartbeat_at = at
     job.started_at = job.started_at or at
     job.worker_host = None

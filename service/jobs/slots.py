@@ -235,6 +235,7 @@ class SlotExecutor:
                     db,
                     self.prefix,
                     lease_seconds=settings.lease_seconds,
+                    startup_seconds=settings.worker_startup_seconds,
                     max_running_per_account=settings.max_running_jobs_per_account,
                 )
                 if job is None:
