@@ -54,13 +54,13 @@ class LoopbackService:
         self.url = f"http://127.0.0.1:{self.port}"
         self.admin_key = admin_key or ""
         self.launcher = launcher
-        # The uvicorn launcher passes host and port on its command line instead.
-        address = (
-            {"PERSONA_PORT": str(self.port), "PERSONA_HOST": "127.0.0.1"}
-            if launcher == "cli"
-            else {}
-        )
-        self.env = {**os.environ, "PERSONA_DATA_DIR": str(data_dir), **address, **(env or {})}
+        self.env = {
+            **os.environ,
+            "PERSONA_DATA_DIR": str(data_dir),
+            "PERSONA_PORT": str(self.port),
+            "PERSONA_HOST": "127.0.0.1",
+            **(env or {}),
+        }
         if admin_key:
             self.env["PERSONA_ADMIN_KEY"] = admin_key
         else:
