@@ -14,36 +14,13 @@ installed, else ``record`` (a short SUMO persona recording).
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from service.irl.idm import idm_accel
-
-DEMO_IDM = {"v0": 30.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 2.0}
-
-
-def _demo_csv(seconds: float = 60.0, dt: float = 0.1) -> bytes:
-    """An IDM follower behind a sinusoidal leader, simulated in numpy."""
-    n = int(round(seconds / dt))
-    t = np.arange(n) * dt
-    leader = 15.0 + 4.0 * np.sin(2 * np.pi * t / 25.0)
-    speed, gap = np.empty(n), np.empty(n)
-    speed[0], gap[0] = 15.0, 25.0
-    for k in range(n - 1):
-        accel = float(idm_accel(gap[k], speed[k], leader[k], DEMO_IDM))
-        speed[k + 1] = max(0.0, speed[k] + accel * dt)
-        gap[k + 1] = gap[k] + (leader[k] - (speed[k] + speed[k + 1]) / 2) * dt
-    out = io.StringIO()
-    out.write("t,speed,gap,leader_speed\n")
-    for row in zip(t, speed, gap, leader, strict=True):
-        out.write(",".join(f"{x:.4f}" for x in row) + "\n")
-    return out.getvalue().encode()
+from service.bench.synthetic import demo_csv
 
 
 def _spin(_: int) -> float:
@@ -104,7 +81,7 @@ def _one(
             }
         )
         services = Services.create(settings)
-        canonical = demonstrations.prepare_upload(_demo_csv(), fmt="csv", max_rows=10**6)
+        canonical = demonstrations.prepare_upload(demo_csv(), fmt="csv", max_rows=10**6)
         with services.tx() as db:
             account, _ = accounts.create_account(db, "bench")
             driver = drivers.create(db, account, "bench driver")

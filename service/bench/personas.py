@@ -19,64 +19,14 @@ from typing import Any
 import numpy as np
 
 from service.bench.progress import BenchProgress
+from service.bench.synthetic import PERSONAS, idm_record, stop_and_go
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
-from service.irl.episode import delay_steps, simulate
-from service.irl.idm import equilibrium_gap, idm_accel
+from service.irl.idm import equilibrium_gap
 
-PERSONAS: dict[str, dict[str, float]] = {
-    "aggressive": {"v0": 30.0, "T": 0.8, "s0": 2.0, "a": 2.5, "b": 1.5},
-    "normal": {"v0": 30.0, "T": 1.5, "s0": 2.0, "a": 1.0, "b": 1.5},
-    "cautious": {"v0": 30.0, "T": 2.2, "s0": 2.0, "a": 1.0, "b": 1.0},
-}
+__all__ = ["PERSONAS", "RECORDERS", "idm_record", "run", "stop_and_go", "sumo_record"]
+
 DEFAULT_ALGORITHMS = ("gbirl", "idm", "bc")
 REPORT_NAME = {"idm": "idm_calibrated"}
-
-
-def stop_and_go(duration_s: float, dt: float, seed: int, v_max: float = 16.0) -> np.ndarray:
-    """Leader speed: random cruise levels (incl. full stops) joined by bounded accelerations."""
-    rng = np.random.default_rng(seed)
-    n = int(round(duration_s / dt))
-    v = np.empty(n)
-    cur, target, hold = 8.0, 8.0, 0.0
-    for k in range(n):
-        if hold <= 0:
-            target = 0.0 if rng.random() < 0.25 else rng.uniform(3.0, v_max)
-            hold = rng.uniform(8.0, 25.0)
-        acc = np.clip(target - cur, -1.8 * dt, 1.2 * dt)
-        cur = max(cur + acc, 0.0)
-        v[k] = cur
-        hold -= dt
-    return v
-
-
-def idm_record(
-    params: Mapping[str, float],
-    leader_speed: np.ndarray,
-    dt: float,
-    seed: int,
-    reaction_delay_s: float = 0.0,
-) -> dict[str, np.ndarray]:
-    """Numpy IDM follower behind ``leader_speed`` from its equilibrium gap (default recorder),
-    acting on what it perceived ``reaction_delay_s`` before (0: the classic IDM)."""
-    p = {k: np.array([float(v)]) for k, v in params.items()}
-    v0 = float(leader_speed[0])
-    s_eq = equilibrium_gap(v0, {k: x[0] for k, x in p.items()})
-    sim = simulate(
-        lambda s, v, vl, ap: idm_accel(s, v, vl, p),
-        leader_speed,
-        v0=v0,
-        s0=s_eq,
-        dt=dt,
-        delay=delay_steps(reaction_delay_s, dt),
-    )
-    n = len(leader_speed)
-    return {
-        "t": np.arange(n) * dt,
-        "speed": sim["speed"][0],
-        "gap": sim["gap"][0],
-        "leader_speed": leader_speed,
-        "accel": sim["accel"][0],
-    }
 
 
 def sumo_record(

@@ -6,17 +6,15 @@ directory, and kill its job processes, exactly as production would see it.
 
 from __future__ import annotations
 
-import io
 import signal
 import uuid
 from pathlib import Path
 from typing import Any
 
 import httpx
-import numpy as np
 
 from service.bench.local_service import LoopbackService
-from service.bench.synthetic import idm_follower_trace
+from service.bench.synthetic import demo_csv
 from tests.support import free_port, pid_alive, process_tree, wait_until  # noqa: F401
 
 ADMIN_KEY = "test-admin-key-for-jobs"
@@ -68,19 +66,8 @@ def new_account(service: Service, name: str) -> httpx.Client:
 
 
 def idm_follower_csv(seconds: float = 60.0, *, dt: float = 0.1, seed: int = 0) -> bytes:
-    """An IDM follower simulated in numpy behind a sinusoidal leader (t,speed,gap,leader_speed)."""
-    rng = np.random.default_rng(seed)
-    n = int(round(seconds / dt))
-    t = np.arange(n) * dt
-    leader = 15.0 + 4.0 * np.sin(2 * np.pi * t / 25.0) + rng.normal(0, 0.05, n)
-    leader = np.clip(leader, 0.0, None)
-    params = {"v0": 30.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 2.0}
-    trace = idm_follower_trace(leader, dt, params, speed0=15.0, gap0=25.0)
-    buffer = io.StringIO()
-    buffer.write("t,speed,gap,leader_speed\n")
-    for row in zip(t, trace["speed"], trace["gap"], leader, strict=True):
-        buffer.write(",".join(f"{x:.4f}" for x in row) + "\n")
-    return buffer.getvalue().encode()
+    """An IDM follower behind a noisy sinusoidal leader (t,speed,gap,leader_speed)."""
+    return demo_csv(seconds, dt=dt, noise_seed=seed)
 
 
 def new_driver_with_demo(client: httpx.Client, seconds: float = 60.0) -> tuple[str, str]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.bench.personas import PERSONAS, idm_record, stop_and_go
+from service.bench.synthetic import PERSONAS, idm_record, stop_and_go
 from service.irl import Controller, Episode, closed_loop, fit, simulate
 from service.irl.artifact import DelayedController
 from service.irl.episode import ObservationDelay
