@@ -118,6 +118,14 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         responses=ERROR_RESPONSES,
     )
 
+    _add_error_handlers(app)
+    _include_routes(app)
+    return app
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    """Every error leaves the service as ``{"error": code, "detail": message}``."""
+
     @app.exception_handler(PersonaError)
     async def persona_error(_: Request, exc: PersonaError) -> JSONResponse:
         return JSONResponse({"error": exc.code, "detail": exc.message}, status_code=exc.status_code)
@@ -139,6 +147,8 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
             headers["Allow"] = ", ".join(_allowed_methods(request))
         return JSONResponse({"error": code, "detail": detail}, exc.status_code, headers)
 
+
+def _include_routes(app: FastAPI) -> None:
     from service.api.routes import (
         accounts as accounts_routes,
     )
@@ -172,5 +182,3 @@ def create_app(settings: Settings | None = None, *, start_executor: bool = True)
         @app.get("/", include_in_schema=False)
         def index() -> RedirectResponse:
             return RedirectResponse("/web/")
-
-    return app

@@ -170,93 +170,134 @@ def markdown(results: dict[str, Any]) -> str:
         if "error" in run:
             lines += ["Failed:", "", "```", run["error"].strip()[-1500:], "```", ""]
             continue
-        r = run["result"]
-        if name == "sim":
-            rates = r["steps_per_s"]
-            lines += _table(["loop", "steps/s"], [[k, v] for k, v in rates.items()])
-            lines += [""] + _table(
-                ["ratio", "value", "target"],
-                [[k, v, r.get("targets", {}).get(k)] for k, v in r["ratios"].items()],
-            )
-        elif name == "vdp":
-            rl, irl = r["rl"], r["irl"]
-            lines += _table(
-                ["figure", "value", "target"],
-                [
-                    ["RL iterations to converge", rl["iterations"], None],
-                    ["final ‖x‖ from (1, 1) after 10 s", rl["final_state_norm"], "< 1e-2"],
-                    ["max \\|u\\|", rl["max_abs_u"], None],
-                    ["IRL state RMSE (worst case)", irl["state_rmse"], "< 1e-2"],
-                    ["IRL control RMSE (worst case)", irl["control_rmse"], "< 0.1"],
-                ],
-            )
-        elif name.startswith("personas"):
-            lines += [f"Recorder: {r.get('recorder')}.", ""]
-            lines += _algorithms(r, ["median_spacing_rmspe", "seconds_per_driver"])
-            lines += [
-                "",
-                f"Personalisation win rate: {_fmt(r.get('personalisation_win_rate'))} "
-                "(target ≥ 0.9); GBIRL target spacing RMSPE < 0.10.",
-            ]
-        elif name.startswith("realdata"):
-            lines += [
-                f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "
-                f"{r.get('via', 'one process')}, wall time {r.get('wall_seconds')} s. GBIRL "
-                f"beats calibrated IDM on {_fmt(r.get('gbirl_beats_idm_calibrated_fraction'))} "
-                "of the episodes." + _reference(r.get("data")),
-                "",
-            ]
-            lines += _algorithms(
-                r, ["median_spacing_rmspe", "mean_spacing_rmspe", "median_speed_rmse", "collisions"]
-            )
-            ref = r.get("reference_protocol")
-            if ref:
-                lines += [
-                    "",
-                    "The reference protocol computed in the same run on the same episodes "
-                    f"(its own search and loop, leader held over each step): calibrated IDM "
-                    f"{_fmt(ref['idm_calibrated_median_spacing_rmspe'])}, default IDM "
-                    f"{_fmt(ref['idm_default_median_spacing_rmspe'])}; Persona's calibrated IDM "
-                    "at least as good: "
-                    f"{'yes' if r.get('idm_calibrated_at_least_reference') else 'no'}.",
-                ]
-            cross = r.get("cross_episode")
-            if cross and cross.get("folds"):
-                lines += [
-                    "",
-                    f"Cross-episode protocol ({cross.get('folds')} folds: fit on a driver's other "
-                    "runs, score a whole run of the same driver):",
-                    "",
-                ]
-                keys = ["median_spacing_rmspe", "median_speed_rmse", "episodes"]
-                lines += _algorithms(cross, keys)
-        elif name == "api":
-            lines += [f"{r['concurrency']} concurrent clients, {r['server']}.", ""]
-            lines += _table(
-                ["endpoint", "requests/s", "p50 ms", "p95 ms", "p99 ms", "errors"],
-                [
-                    [
-                        k,
-                        v["requests_per_s"],
-                        v["latency_ms"]["p50"],
-                        v["latency_ms"]["p95"],
-                        v["latency_ms"]["p99"],
-                        v["errors"],
-                    ]
-                    for k, v in r["endpoints"].items()
-                ],
-            )
-        elif name == "health":
-            lines += _health(r)
-        elif name == "fuzz":
-            lines += _fuzz(r)
-        elif name.startswith("jobs"):
-            lines += _table(["workers", "jobs/s"], [[1, r["jobs_per_s_1"]], [2, r["jobs_per_s_2"]]])
-            lines += [
-                "",
-                f"Ratio 2/1: {_fmt(r['ratio'])} (target ≥ 1.8); what the machine "
-                f"allowed two CPU-bound processes at that moment: "
-                f"{_fmt(r.get('machine_parallel_ratio'))}; load {r.get('loadavg_1m')}.",
-            ]
+        lines += _section(name, run["result"])
         lines.append("")
     return "\n".join(lines)
+
+
+def _section(name: str, r: dict[str, Any]) -> list[str]:
+    """The figures of one benchmark run, by the benchmark's name."""
+    if name == "sim":
+        return _sim(r)
+    if name == "vdp":
+        return _vdp(r)
+    if name.startswith("personas"):
+        return _personas(r)
+    if name.startswith("realdata"):
+        return _realdata(r)
+    if name == "api":
+        return _api(r)
+    if name == "health":
+        return _health(r)
+    if name == "fuzz":
+        return _fuzz(r)
+    if name.startswith("jobs"):
+        return _jobs(r)
+    return []
+
+
+def _sim(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    rates = r["steps_per_s"]
+    lines += _table(["loop", "steps/s"], [[k, v] for k, v in rates.items()])
+    lines += [""] + _table(
+        ["ratio", "value", "target"],
+        [[k, v, r.get("targets", {}).get(k)] for k, v in r["ratios"].items()],
+    )
+    return lines
+
+
+def _vdp(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    rl, irl = r["rl"], r["irl"]
+    lines += _table(
+        ["figure", "value", "target"],
+        [
+            ["RL iterations to converge", rl["iterations"], None],
+            ["final ‖x‖ from (1, 1) after 10 s", rl["final_state_norm"], "< 1e-2"],
+            ["max \\|u\\|", rl["max_abs_u"], None],
+            ["IRL state RMSE (worst case)", irl["state_rmse"], "< 1e-2"],
+            ["IRL control RMSE (worst case)", irl["control_rmse"], "< 0.1"],
+        ],
+    )
+    return lines
+
+
+def _personas(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    lines += [f"Recorder: {r.get('recorder')}.", ""]
+    lines += _algorithms(r, ["median_spacing_rmspe", "seconds_per_driver"])
+    lines += [
+        "",
+        f"Personalisation win rate: {_fmt(r.get('personalisation_win_rate'))} "
+        "(target ≥ 0.9); GBIRL target spacing RMSPE < 0.10.",
+    ]
+    return lines
+
+
+def _realdata(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    lines += [
+        f"{r.get('episodes')} episodes, closed loop: {r.get('closed_loop')}, via "
+        f"{r.get('via', 'one process')}, wall time {r.get('wall_seconds')} s. GBIRL "
+        f"beats calibrated IDM on {_fmt(r.get('gbirl_beats_idm_calibrated_fraction'))} "
+        "of the episodes." + _reference(r.get("data")),
+        "",
+    ]
+    lines += _algorithms(
+        r, ["median_spacing_rmspe", "mean_spacing_rmspe", "median_speed_rmse", "collisions"]
+    )
+    ref = r.get("reference_protocol")
+    if ref:
+        lines += [
+            "",
+            "The reference protocol computed in the same run on the same episodes "
+            f"(its own search and loop, leader held over each step): calibrated IDM "
+            f"{_fmt(ref['idm_calibrated_median_spacing_rmspe'])}, default IDM "
+            f"{_fmt(ref['idm_default_median_spacing_rmspe'])}; Persona's calibrated IDM "
+            "at least as good: "
+            f"{'yes' if r.get('idm_calibrated_at_least_reference') else 'no'}.",
+        ]
+    cross = r.get("cross_episode")
+    if cross and cross.get("folds"):
+        lines += [
+            "",
+            f"Cross-episode protocol ({cross.get('folds')} folds: fit on a driver's other "
+            "runs, score a whole run of the same driver):",
+            "",
+        ]
+        keys = ["median_spacing_rmspe", "median_speed_rmse", "episodes"]
+        lines += _algorithms(cross, keys)
+    return lines
+
+
+def _api(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    lines += [f"{r['concurrency']} concurrent clients, {r['server']}.", ""]
+    lines += _table(
+        ["endpoint", "requests/s", "p50 ms", "p95 ms", "p99 ms", "errors"],
+        [
+            [
+                k,
+                v["requests_per_s"],
+                v["latency_ms"]["p50"],
+                v["latency_ms"]["p95"],
+                v["latency_ms"]["p99"],
+                v["errors"],
+            ]
+            for k, v in r["endpoints"].items()
+        ],
+    )
+    return lines
+
+
+def _jobs(r: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    lines += _table(["workers", "jobs/s"], [[1, r["jobs_per_s_1"]], [2, r["jobs_per_s_2"]]])
+    lines += [
+        "",
+        f"Ratio 2/1: {_fmt(r['ratio'])} (target ≥ 1.8); what the machine "
+        f"allowed two CPU-bound processes at that moment: "
+        f"{_fmt(r.get('machine_parallel_ratio'))}; load {r.get('loadavg_1m')}.",
+    ]
+    return lines

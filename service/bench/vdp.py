@@ -96,7 +96,40 @@ def run(**options: Any) -> dict[str, Any]:
     xs_e, us_e = rollout(W_exp, INITIAL[0], cfg)
     t_rl = time.perf_counter() - t0
 
-    # ---------------- IRL from the demonstration starting at (1, 1)
+    W_irl, loss_hist, theta_hist = _learn_cost(cfg, xs_e, us_e)
+    cases = _cases(W_exp, W_irl, cfg)
+    out = {
+        "config": cfg.model_dump(),
+        "basis_functions": SPEC.size,
+        "rl": {
+            "iterations": rl.iterations,
+            "converged": rl.converged,
+            "final_state_norm": float(np.linalg.norm(xs_e[-1])),
+            "max_abs_u": float(np.abs(us_e).max()),
+            "seconds": t_rl,
+        },
+        "irl": {
+            "theta_init": {"q1": cfg.q_init[0], "q2": cfg.q_init[1], "r": cfg.r},
+            "theta_learned": {"q1": theta_hist[-1][0], "q2": theta_hist[-1][1], "r": cfg.r},
+            "theta_expert": {"q1": cfg.q[0], "q2": cfg.q[1], "r": cfg.r},
+            "final_policy_loss": loss_hist[-1] if loss_hist else None,
+            "state_rmse": max(float(c["state_rmse"]) for c in cases),
+            "control_rmse": max(float(c["control_rmse"]) for c in cases),
+            "cases": cases,
+        },
+        "seconds": time.perf_counter() - t0,
+        "targets": {"final_state_norm": 1e-2, "state_rmse": 1e-2, "control_rmse": 0.1},
+    }
+    if plots:
+        out["plots"] = _plots(plots, cfg, rl.history, xs_e, us_e, W_irl, loss_hist, theta_hist)
+    return out
+
+
+def _learn_cost(
+    cfg: VDPConfig, xs_e: np.ndarray, us_e: np.ndarray
+) -> tuple[np.ndarray, list[float], list[list[float]]]:
+    """IRL from the expert's demonstration starting at (1, 1): the learned policy's weights,
+    the policy loss and the cost parameters of every outer step."""
     vi2, xp2, up2 = _problem(cfg, cfg.seed + 1)
     irl_cost = RegulationCost(2, r=cfg.r)
     xd = torch.as_tensor(xs_e[:-1], dtype=DTYPE)
@@ -130,7 +163,11 @@ def run(**options: Any) -> dict[str, Any]:
     ).W
     W_irl = W.numpy()
     theta_hist.append([float(v) for v in irl_cost.values(raw.detach())])
+    return W_irl, loss_hist, theta_hist
 
+
+def _cases(W_exp: np.ndarray, W_irl: np.ndarray, cfg: VDPConfig) -> list[dict[str, Any]]:
+    """Expert and learned policy from every initial state, compared."""
     cases = []
     for x0 in INITIAL:
         xe, ue = rollout(W_exp, x0, cfg)
@@ -145,31 +182,7 @@ def run(**options: Any) -> dict[str, Any]:
                 "expert_final_state_norm": float(np.linalg.norm(xe[-1])),
             }
         )
-    out = {
-        "config": cfg.model_dump(),
-        "basis_functions": SPEC.size,
-        "rl": {
-            "iterations": rl.iterations,
-            "converged": rl.converged,
-            "final_state_norm": float(np.linalg.norm(xs_e[-1])),
-            "max_abs_u": float(np.abs(us_e).max()),
-            "seconds": t_rl,
-        },
-        "irl": {
-            "theta_init": {"q1": cfg.q_init[0], "q2": cfg.q_init[1], "r": cfg.r},
-            "theta_learned": {"q1": theta_hist[-1][0], "q2": theta_hist[-1][1], "r": cfg.r},
-            "theta_expert": {"q1": cfg.q[0], "q2": cfg.q[1], "r": cfg.r},
-            "final_policy_loss": loss_hist[-1] if loss_hist else None,
-            "state_rmse": max(float(c["state_rmse"]) for c in cases),  # type: ignore[arg-type]
-            "control_rmse": max(float(c["control_rmse"]) for c in cases),  # type: ignore[arg-type]
-            "cases": cases,
-        },
-        "seconds": time.perf_counter() - t0,
-        "targets": {"final_state_norm": 1e-2, "state_rmse": 1e-2, "control_rmse": 0.1},
-    }
-    if plots:
-        out["plots"] = _plots(plots, cfg, rl.history, xs_e, us_e, W_irl, loss_hist, theta_hist)
-    return out
+    return cases
 
 
 def _plots(

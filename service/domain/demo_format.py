@@ -27,7 +27,6 @@ Rules that real data needs:
 from __future__ import annotations
 
 import io
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -35,29 +34,40 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+# The column names live in demo_columns and the parsers in demo_reader (both shared with
+# this module); they are re-exported here, so the format has one entry point.
+from service.domain.demo_columns import (
+    CANONICAL_ORDER,
+    KNOWN_COLUMNS,
+    MAX_KEY_LENGTH,
+    MULTI_DRIVER_KEYS,
+    OPTIONAL,
+    REQUIRED,
+)
+from service.domain.demo_reader import guess_format, read_table
 from service.errors import InvalidDemonstration, PayloadTooLarge
 
-REQUIRED = ("t", "speed", "gap", "leader_speed")
-OPTIONAL = (
-    "accel",
-    "requested_accel",
-    "throttle",
-    "brake",
-    "steer",
-    "lane_index",
-    "x",
-    "y",
-    "pos",
-    "episode",
-)
-CANONICAL_ORDER = REQUIRED + OPTIONAL
-MULTI_DRIVER_KEYS = ("driver_id", "episode_id")
-KNOWN_COLUMNS = frozenset(CANONICAL_ORDER + MULTI_DRIVER_KEYS)
-# An imported driver_id becomes a driver's name: the cap of POST /v1/drivers names.
-MAX_KEY_LENGTH = 200
+__all__ = [
+    "CANONICAL_ORDER",
+    "KNOWN_COLUMNS",
+    "MAX_KEY_LENGTH",
+    "MULTI_DRIVER_KEYS",
+    "OPTIONAL",
+    "REQUIRED",
+    "CanonicalDemonstration",
+    "InvalidDemonstration",
+    "PayloadTooLarge",
+    "from_parquet",
+    "guess_format",
+    "read_table",
+    "split_multi_driver",
+    "summarize",
+    "to_parquet",
+    "validate",
+    "validate_columns",
+]
 
 NEGATIVE_SPEED_TOLERANCE = 1.0  # m/s
 MAX_SPEED = 60.0  # m/s
@@ -94,151 +104,6 @@ class CanonicalDemonstration:
     def duration_s(self) -> float:
         t = self.columns["t"]
         return float(t[-1] - t[0])
-
-
-def read_table(
-    data: bytes,
-    fmt: str,
-    *,
-    max_rows: int | None = None,
-    max_json_bytes: int | None = None,
-) -> pd.DataFrame:
-    """Parse an upload. ``fmt`` is ``csv``, ``parquet`` or ``json`` (records).
-
-    Only the format's columns (:data:`KNOWN_COLUMNS`) are decoded: an upload can be a
-    few kB that expands to gigabytes, so each parser is bounded before it builds
-    anything (rows from the line count, the JSON record count or the Parquet footer),
-    and columns nobody reads are never decoded.
-    """
-    if fmt not in ("csv", "parquet", "json"):
-        raise InvalidDemonstration(f"unknown format {fmt!r}; use csv, parquet or json")
-    if fmt == "parquet":
-        return _read_parquet(data, max_rows)
-    try:
-        if fmt == "csv":
-            if max_rows is not None and data.count(b"\n") > max_rows + 1:
-                raise PayloadTooLarge(f"the file has more than the limit of {max_rows} rows")
-            return pd.read_csv(
-                io.BytesIO(data),
-                usecols=lambda name: name in KNOWN_COLUMNS,
-                # Ids are names: "007" stays "007".
-                dtype={key: str for key in MULTI_DRIVER_KEYS},
-            )
-        return _read_json(data, max_rows, max_json_bytes)
-    except (InvalidDemonstration, PayloadTooLarge):
-        raise
-    except Exception as exc:  # the parsers raise many types; all mean "unreadable"
-        raise InvalidDemonstration(f"could not read the file as {fmt}: {exc}") from exc
-
-
-def _read_json(data: bytes, max_rows: int | None, max_json_bytes: int | None) -> pd.DataFrame:
-    # Parsed JSON costs about 10-20 times its size in Python objects, so JSON has its own,
-    # smaller byte cap; every record is an object, so counting "{" bounds the rows unparsed.
-    if max_json_bytes is not None and len(data) > max_json_bytes:
-        raise PayloadTooLarge(
-            f"a JSON upload of {len(data)} bytes is over the limit of {max_json_bytes} bytes; "
-            "send larger files as CSV or Parquet"
-        )
-    if max_rows is not None and data.count(b"{") > max_rows + 1:
-        raise PayloadTooLarge(f"the file has more than the limit of {max_rows} rows")
-    records = json.loads(data)
-    if isinstance(records, dict) and "records" in records:
-        records = records["records"]
-    if not isinstance(records, list):
-        raise InvalidDemonstration("JSON upload must be a list of records (one per row)")
-    present: set[str] = set()
-    for row, record in enumerate(records):
-        if not isinstance(record, dict):
-            raise InvalidDemonstration(f"JSON record {row} is not an object")
-        present.update(key for key in record if key in KNOWN_COLUMNS)
-    # Column by column and only the known keys: a record with a million other keys must
-    # not become a million-column table.
-    columns = {
-        key: pd.Series([record.get(key) for record in records], dtype=object)
-        for key in KNOWN_COLUMNS
-        if key in present
-    }
-    return pd.DataFrame(columns, index=pd.RangeIndex(len(records)))
-
-
-def _read_parquet(data: bytes, max_rows: int | None) -> pd.DataFrame:
-    """Check the footer (rows, columns, types, declared sizes) before decoding any data."""
-    try:
-        parquet = pq.ParquetFile(io.BytesIO(data))
-        meta = parquet.metadata
-        schema = parquet.schema_arrow
-    except Exception as exc:  # pyarrow raises several types for a bad footer
-        raise InvalidDemonstration(f"could not read the file as parquet: {exc}") from exc
-    # The row groups are what the reader decodes; the file-level count could disagree.
-    rows = max(meta.num_rows, sum(meta.row_group(i).num_rows for i in range(meta.num_row_groups)))
-    if max_rows is not None and rows > max_rows:
-        raise PayloadTooLarge(f"{rows} rows is more than the limit of {max_rows}")
-    selected: list[str] = []
-    strings: list[str] = []
-    for field in schema:
-        if field.name not in KNOWN_COLUMNS or field.name in selected:
-            continue
-        kind = field.type
-        numeric = pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_null(kind)
-        text = pa.types.is_string(kind) or pa.types.is_large_string(kind)
-        if numeric or (text and field.name in MULTI_DRIVER_KEYS):
-            selected.append(field.name)
-            if text:
-                strings.append(field.name)
-            continue
-        wanted = "a string or an integer" if field.name in MULTI_DRIVER_KEYS else "a number"
-        raise InvalidDemonstration(
-            f"column {field.name!r} has Parquet type {kind}; it must be {wanted}"
-        )
-    # What the footer says the selected columns decode to; a cell is at most 8 bytes, or a
-    # name of MAX_KEY_LENGTH characters, plus page overhead.
-    declared = 0
-    for i in range(meta.num_row_groups):
-        group = meta.row_group(i)
-        for j in range(group.num_columns):
-            chunk = group.column(j)
-            if chunk.path_in_schema in selected:
-                declared += max(chunk.total_uncompressed_size, 0)
-    per_row = sum(4 * MAX_KEY_LENGTH + 8 if name in strings else 8 for name in selected)
-    allowed = rows * per_row + (1 << 20) * (1 + meta.num_row_groups)
-    if declared > allowed:
-        raise PayloadTooLarge(
-            f"the Parquet file declares {declared} bytes of data for {rows} rows, "
-            f"more than the {allowed} bytes such rows can take"
-        )
-    try:
-        # Names stay dictionary-encoded: a repeated long name is checked once, not copied
-        # into every row.
-        table = pq.read_table(io.BytesIO(data), columns=selected, read_dictionary=strings)
-        frame = {}
-        for name in selected:
-            column = table.column(name)
-            if name in strings:
-                for chunk in column.chunks:
-                    longest = pc.max(pc.utf8_length(chunk.dictionary)).as_py() or 0
-                    if longest > MAX_KEY_LENGTH:
-                        raise InvalidDemonstration(
-                            f"column {name!r}: a value of {longest} characters is longer "
-                            f"than the limit of {MAX_KEY_LENGTH}"
-                        )
-                frame[name] = pd.Series(column.to_pandas(), dtype=object)
-            else:
-                frame[name] = column.to_pandas()
-        return pd.DataFrame(frame, index=pd.RangeIndex(table.num_rows))
-    except InvalidDemonstration:
-        raise
-    except Exception as exc:  # corrupt pages surface only while decoding
-        raise InvalidDemonstration(f"could not read the file as parquet: {exc}") from exc
-
-
-def guess_format(filename: str | None, content_type: str | None) -> str:
-    name = (filename or "").lower()
-    ctype = (content_type or "").lower()
-    if name.endswith(".parquet") or "parquet" in ctype:
-        return "parquet"
-    if name.endswith(".json") or "json" in ctype:
-        return "json"
-    return "csv"
 
 
 def split_multi_driver(frame: pd.DataFrame) -> Iterator[tuple[str, str, dict[str, np.ndarray]]]:
@@ -376,7 +241,21 @@ def validate_columns(
     if rows < MIN_ROWS:
         raise InvalidDemonstration(f"{rows} rows is too short; at least {MIN_ROWS} needed")
     columns = dict(columns)
+    _check_cells(columns)
+    dt, order, same = _time_steps(columns, rows)
+    _check_ranges(columns)
+    if "accel" not in columns:
+        columns["accel"] = _derive_accel(columns["speed"], columns["t"], order, same)
+    _check_accel_and_pedals(columns)
 
+    ordered = {name: columns[name] for name in CANONICAL_ORDER if name in columns}
+    return CanonicalDemonstration(
+        columns=ordered, parquet=_to_parquet(ordered), dt=dt, stats=_summarize(ordered, dt)
+    )
+
+
+def _check_cells(columns: dict[str, np.ndarray]) -> None:
+    """Every cell finite (or empty where the format allows it) and within the bounds."""
     # Empty gap means "no leader"; then leader_speed may be empty as well.
     no_leader = np.isnan(columns["gap"])
     for name, values in columns.items():
@@ -398,6 +277,11 @@ def validate_columns(
         row = _first_bad(np.isnan(columns["leader_speed"]) & ~no_leader)
         raise _refuse("leader_speed", row, "is empty although there is a gap to a leader")
 
+
+def _time_steps(columns: dict[str, np.ndarray], rows: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """The time step of every episode, checked: ``(dt, order, same)``, where ``order`` sorts
+    the rows by episode (stable) and ``same[i]`` says whether sorted rows i and i+1 belong
+    to one episode."""
     episodes = columns.get("episode", np.zeros(rows))
     t = columns["t"]
     # Rows of one episode need not be contiguous: a stable sort by episode puts each
@@ -421,7 +305,11 @@ def validate_columns(
     if irregular.any():
         row = int(later[irregular].min())
         raise _refuse("t", row, f"irregular time step (expected every {dt:g} s)")
+    return dt, order, same
 
+
+def _check_ranges(columns: dict[str, np.ndarray]) -> None:
+    """Speeds in m/s within measurement noise of zero and below MAX_SPEED; gaps in range."""
     for name in ("speed", "leader_speed"):
         values = np.nan_to_num(columns[name], nan=0.0)
         if (values > MAX_SPEED).any():
@@ -448,8 +336,8 @@ def validate_columns(
         row = _first_bad(np.nan_to_num(gap, nan=0.0) > MAX_GAP)
         raise _refuse("gap", row, f"gap {gap[row]:g} m is beyond the bound of {MAX_GAP:g} m")
 
-    if "accel" not in columns:
-        columns["accel"] = _derive_accel(columns["speed"], t, order, same)
+
+def _check_accel_and_pedals(columns: dict[str, np.ndarray]) -> None:
     accel = columns["accel"]
     if (np.abs(accel) > MAX_ABS_ACCEL).any():
         row = _first_bad(np.abs(accel) > MAX_ABS_ACCEL)
@@ -459,11 +347,6 @@ def validate_columns(
             values = np.nan_to_num(columns[name], nan=0.0)
             if ((values < 0) | (values > 1)).any():
                 raise _refuse(name, _first_bad((values < 0) | (values > 1)), "must lie in [0, 1]")
-
-    ordered = {name: columns[name] for name in CANONICAL_ORDER if name in columns}
-    return CanonicalDemonstration(
-        columns=ordered, parquet=_to_parquet(ordered), dt=dt, stats=_summarize(ordered, dt)
-    )
 
 
 def _derive_accel(

@@ -275,33 +275,8 @@ def store_import(
     names = list(dict.fromkeys(driver_name for driver_name, _, _ in prepared))
     shas = [hashlib.sha256(canonical.parquet).hexdigest() for _, _, canonical in prepared]
     with services.tx() as db:
-        existing = {
-            d.name: d
-            for d in db.scalars(
-                select(Driver).where(Driver.account_id == account.id, Driver.name.in_(names))
-            )
-        }
-        # (driver name, sha256) -> the demonstration an existing driver already has.
-        known: dict[tuple[str, str], Demonstration] = {}
-        by_driver = {d.id: name for name, d in existing.items()}
-        if by_driver:
-            for earlier in db.scalars(
-                select(Demonstration)
-                .where(
-                    Demonstration.driver_id.in_(list(by_driver)),
-                    Demonstration.sha256.in_(sorted(set(shas))),
-                )
-                .order_by(Demonstration.created_at, Demonstration.id)
-            ):
-                known.setdefault((by_driver[earlier.driver_id], earlier.sha256), earlier)
-        # Only what is new counts against the quota (and is written): the first episode of
-        # each (driver, content) that the driver does not have yet.
-        fresh: list[int] = []
-        seen = set(known)
-        for i, (driver_name, _, _) in enumerate(prepared):
-            if (driver_name, shas[i]) not in seen:
-                seen.add((driver_name, shas[i]))
-                fresh.append(i)
+        existing, known = _already_stored(db, account, names, shas)
+        fresh = _fresh_episodes(prepared, shas, known)
         check_quota(
             db,
             account,
@@ -353,6 +328,46 @@ def store_import(
         _undo_import(services, stored, created, written)
         raise
     return list(result.values())
+
+
+def _already_stored(
+    db: Session, account: Account, names: list[str], shas: list[str]
+) -> tuple[dict[str, Driver], dict[tuple[str, str], Demonstration]]:
+    """The account's drivers of these names, and (driver name, sha256) -> the earliest
+    demonstration of that content such a driver already has."""
+    existing = {
+        d.name: d
+        for d in db.scalars(
+            select(Driver).where(Driver.account_id == account.id, Driver.name.in_(names))
+        )
+    }
+    known: dict[tuple[str, str], Demonstration] = {}
+    by_driver = {d.id: name for name, d in existing.items()}
+    if by_driver:
+        for earlier in db.scalars(
+            select(Demonstration)
+            .where(
+                Demonstration.driver_id.in_(list(by_driver)),
+                Demonstration.sha256.in_(sorted(set(shas))),
+            )
+            .order_by(Demonstration.created_at, Demonstration.id)
+        ):
+            known.setdefault((by_driver[earlier.driver_id], earlier.sha256), earlier)
+    return existing, known
+
+
+def _fresh_episodes(
+    prepared: PreparedImport, shas: list[str], known: dict[tuple[str, str], Demonstration]
+) -> list[int]:
+    """Only what is new counts against the quota (and is written): the first episode of
+    each (driver, content) that the driver does not have yet."""
+    fresh: list[int] = []
+    seen = set(known)
+    for i, (driver_name, _, _) in enumerate(prepared):
+        if (driver_name, shas[i]) not in seen:
+            seen.add((driver_name, shas[i]))
+            fresh.append(i)
+    return fresh
 
 
 def _undo_import(
