@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -105,9 +104,6 @@ class RunningService(LoopbackService):
 
     def client(self, api_key: str | None = None):  # type: ignore[no-untyped-def]
         return self.api_client(api_key, timeout=120)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 20) -> None:
-        super().stop(sig, timeout)
 
 
 def start_service(

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import os
-import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from service.bench.local_service import free_port
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+__all__ = ["free_port", "pid_alive", "process_tree", "wait_gone", "wait_until"]
 
 
 def wait_until(predicate: Callable[[], Any], timeout: float, *, every: float = 0.2) -> Any:

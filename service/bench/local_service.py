@@ -29,9 +29,6 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-_free_port = free_port  # the name benchmarks imported before the launcher was shared
-
-
 class LoopbackService:
     """``persona serve`` on 127.0.0.1 with its own data directory.
 
@@ -124,21 +121,6 @@ class LoopbackService:
         if self._log_handle is not None:
             self._log_handle.close()
             self._log_handle = None
-
-    def kill(self) -> None:
-        self.stop(signal.SIGKILL)
-
-    def restarted(self, timeout: float = 60) -> LoopbackService:
-        """A new service on the same data directory, port and settings, started."""
-        again = LoopbackService(
-            self.data_dir,
-            self.env,
-            admin_key=self.admin_key or None,
-            port=self.port,
-            launcher=self.launcher,
-            log_name=self.log_path.name,
-        )
-        return again.start(timeout)
 
     def log_text(self, chars: int = 8000) -> str:
         """The end of the service's log."""
