@@ -27,6 +27,7 @@ const state = {
   live: null, // the training job followed over its event stream
   result: null, // the evaluation or run shown on the results tab
   blobUrls: [],
+  refreshes: 0, // periodic refreshes done: what a test waits for instead of sleeping 5 s
 };
 
 class Stale extends Error {}
@@ -1044,4 +1045,6 @@ selectTab(sessionStorage.getItem("persona.tab") || "tab-data");
 state.driver = sessionStorage.getItem("persona.driver") || "";
 if (state.key) { const driver = state.driver; signIn(state.key, false).then(() => { if (driver && state.account) chooseDriver(driver); }); }
 requestAnimationFrame(pollGamepad);
-setInterval(() => { if (state.account && !document.hidden) refreshAll(); }, REFRESH_MS);
+setInterval(() => {
+  if (state.account && !document.hidden) refreshAll().then(() => { state.refreshes += 1; });
+}, REFRESH_MS);

@@ -12,12 +12,13 @@ import os
 import shlex
 import socket
 import subprocess
-import time
 import venv
 from pathlib import Path
 
 import pytest
 from dockerfile_parse import DockerfileParser
+
+from tests.support import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -80,13 +81,14 @@ def test_dockerfile_commands_build_a_service_that_is_healthy(tmp_path: Path) -> 
     check = [a.strip(' "') for a in health.split("CMD", 1)[1].strip().strip("[]").split('", "')]
     check[0] = str(bin_dir / "python")
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
+
+        def healthy() -> bool:
             assert process.poll() is None, process.stdout.read().decode()[-3000:]
-            if subprocess.run(check, env=run_env, capture_output=True).returncode == 0:
-                break
-            time.sleep(1)
-        else:
+            return subprocess.run(check, env=run_env, capture_output=True).returncode == 0
+
+        try:
+            wait_until(healthy, 90, every=1.0)
+        except TimeoutError:
             pytest.fail("the health check never passed")
         assert (tmp_path / "data" / "admin.key").exists()
     finally:

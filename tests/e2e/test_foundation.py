@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import io
 import signal
-import time
 
 import numpy as np
 import pandas as pd
@@ -14,7 +13,7 @@ from persona_client import AuthenticationError, NotFoundError, RateLimitError
 
 from service.domain import demo_format
 from tests.conftest import idm_follower, start_service
-from tests.support import wait_gone
+from tests.support import wait_gone, wait_until
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
 
@@ -152,10 +151,7 @@ def test_session_limits_and_cleanup(tmp_path) -> None:  # type: ignore[no-untype
             client.create_session("ring_road")
         assert "maximum" in str(excinfo.value.detail)
         # Idle sessions time out and their SUMO ends with them.
-        deadline = time.monotonic() + 15
-        while client.list_sessions().count and time.monotonic() < deadline:
-            time.sleep(0.5)
-        assert client.list_sessions().count == 0
+        wait_until(lambda: client.list_sessions().count == 0, 15, every=0.5)
         assert wait_gone(first.pid) and wait_gone(second.pid)
         # When the service stops, its sessions' SUMO processes stop too.
         live = [client.create_session("ring_road").pid for _ in range(2)]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import shutil
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 import pytest
 
 from tests.conftest import ADMIN_KEY, require
+from tests.support import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.sumo, pytest.mark.slow]
 
@@ -62,13 +62,8 @@ def browser(tmp_path):  # type: ignore[no-untyped-def]
 
 
 def wait_for(predicate, timeout: float = 20.0):  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError("condition not met in time")
+    """:func:`tests.support.wait_until`, polling at the page's pace."""
+    return wait_until(predicate, timeout, every=0.1)
 
 
 def test_drive_in_the_browser(service, browser, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -93,11 +88,18 @@ def test_drive_in_the_browser(service, browser, tmp_path) -> None:  # type: igno
     wait_for(lambda: "driving" in browser.find_element(By.ID, "drive-status").text, timeout=60)
 
     body = browser.find_element(By.TAG_NAME, "body")
+
+    def speed() -> float:
+        return float(browser.find_element(By.ID, "r-speed").text.split()[0] or 0)
+
+    def driven() -> float:
+        return float(browser.execute_script("return state.session ? state.session.driven : 0"))
+
+    # Throttle held until the car is moving and 2 s of driving are recorded, then released.
     ActionChains(browser).key_down(Keys.ARROW_UP, body).perform()
-    time.sleep(2.0)
+    wait_for(lambda: speed() > 0.5 and driven() >= 2.0, timeout=30)
     ActionChains(browser).key_up(Keys.ARROW_UP, body).perform()
-    speed = wait_for(lambda: float(browser.find_element(By.ID, "r-speed").text.split()[0] or 0))
-    assert speed > 0.5
+    assert speed() > 0.5
     browser.save_screenshot(str(tmp_path / "drive.png"))
 
     browser.find_element(By.ID, "save").click()

@@ -19,6 +19,7 @@ import pytest
 
 from tests.conftest import ADMIN_KEY, idm_follower, start_service
 from tests.e2e.test_web import headless_chromium, wait_for
+from tests.support import wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.sumo, pytest.mark.slow]
 
@@ -94,13 +95,11 @@ class Account:
         return str(job["result"]["controller_id"])
 
     def wait(self, job_id: str, timeout: float = 120) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        def ended() -> dict[str, Any] | None:
             job = self.http.get(f"/v1/jobs/{job_id}").json()
-            if job["status"] in TERMINAL:
-                return dict(job)
-            time.sleep(0.3)
-        raise AssertionError(f"job {job_id} did not finish in {timeout} s")
+            return dict(job) if job["status"] in TERMINAL else None
+
+        return wait_until(ended, timeout, every=0.3)  # type: ignore[no-any-return]
 
 
 @pytest.fixture
@@ -118,7 +117,14 @@ def screenshot(web: Any, tmp_path: Path, name: str, show: str | None = None) -> 
         web.execute_script(
             "document.querySelector(arguments[0]).scrollIntoView({block: 'center'})", show
         )
-        time.sleep(0.2)
+        wait_for(
+            lambda: web.execute_script(
+                "const r = document.querySelector(arguments[0]).getBoundingClientRect();"
+                "const middle = (r.top + r.bottom) / 2;"
+                "return middle >= 0 && middle <= window.innerHeight",
+                show,
+            )
+        )
     folder = tmp_path / "screenshots"
     folder.mkdir(exist_ok=True)
     path = folder / f"{name}.png"
@@ -128,6 +134,12 @@ def screenshot(web: Any, tmp_path: Path, name: str, show: str | None = None) -> 
         Path(extra).mkdir(parents=True, exist_ok=True)
         shutil.copy(path, Path(extra) / path.name)
     return path
+
+
+def after_refresh(web: Any) -> None:
+    """Return once the page's next periodic refresh (every 5 s) has run to its end."""
+    before = web.execute_script("return state.refreshes")
+    wait_for(lambda: web.execute_script("return state.refreshes") > before, timeout=20)
 
 
 def by_id(web: Any, element_id: str) -> Any:
@@ -257,7 +269,7 @@ def test_drive_20_s_in_ring_road_save_and_find_it(  # type: ignore[no-untyped-de
                 chain.key_down(want, road)
             chain.perform()
             held = want
-        time.sleep(0.05)
+        time.sleep(0.05)  # the driver's reaction time: how often it looks and acts
     if held is not None:
         ActionChains(browser).key_up(held, road).perform()
     screenshot(browser, tmp_path, "drive_ring_road")
@@ -268,7 +280,7 @@ def test_drive_20_s_in_ring_road_save_and_find_it(  # type: ignore[no-untyped-de
     assert fastest > 2.0
 
     # The drop-down survives the page's periodic refresh (it used to reset every 5 s).
-    time.sleep(5.5)
+    after_refresh(browser)
     chosen = browser.execute_script("return document.querySelector('#session-driver').value")
     assert chosen.startswith("drv_")
 
@@ -444,7 +456,7 @@ def test_lists_are_paginated_and_keep_the_keyboard_focus(  # type: ignore[no-unt
     # A button in a list keeps the focus through the page's periodic refresh.
     choose_button = browser.find_element(By.CSS_SELECTOR, "#drivers tbody tr button")
     browser.execute_script("arguments[0].focus()", choose_button)
-    time.sleep(5.5)
+    after_refresh(browser)
     assert browser.execute_script("return document.activeElement === arguments[0]", choose_button)
     choose_button.send_keys(Keys.ENTER)
     wait_for(lambda: "driver-" in text(browser, "demos-filter"))

@@ -324,7 +324,7 @@ def _probe(url: str, path: str, headers: dict[str, str], count: int) -> list[flo
             answer = http.get(path)
             latencies.append(time.perf_counter() - started)
             assert answer.status_code == 200, answer.text
-            time.sleep(0.005)
+            time.sleep(0.005)  # the probe's pace (200/s), not a wait for anything
     return latencies
 
 
@@ -342,7 +342,7 @@ done = [0]
 def report():
     while True:
         Path(progress).write_text(str(done[0]))
-        time.sleep(0.05)
+        time.sleep(0.05)  # the progress file's pace, not a wait
 
 threading.Thread(target=report, daemon=True).start()
 if mode == "ws":  # stream ring_road sessions lock-step, `arg` steps per message

@@ -110,6 +110,16 @@ def wait_worker(client: httpx.Client, job_id: str, timeout: float = 30) -> dict[
     return wait_until(check, timeout, every=0.1)  # type: ignore[no-any-return]
 
 
+def past(client: httpx.Client, moment: str, *, seconds: float = 0.0) -> bool:
+    """Whether the service's clock (its HTTP ``Date``, whole seconds, so never ahead) is
+    more than ``seconds`` past ``moment`` (an ISO time the service gave)."""
+    from datetime import datetime, timedelta
+    from email.utils import parsedate_to_datetime
+
+    now = parsedate_to_datetime(client.get("/v1/health").headers["date"])
+    return now > datetime.fromisoformat(moment) + timedelta(seconds=seconds)
+
+
 def read_sse(client: httpx.Client, path: str, timeout: float = 60) -> list[tuple[str, dict]]:
     import json
 

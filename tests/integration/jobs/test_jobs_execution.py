@@ -20,6 +20,7 @@ from tests.integration.jobs.harness import (
     TERMINAL,
     new_account,
     new_driver_with_demo,
+    past,
     pid_alive,
     process_tree,
     read_sse,
@@ -138,8 +139,8 @@ def test_cancel_running_job_ends_its_processes(make_service: ServiceFactory) -> 
     job = record(client, driver_id, LONG)
     running = wait_worker(client, job["id"])
     pid = running["worker"]["pid"]
-    time.sleep(1.0)  # let it start SUMO
-    tree = process_tree(pid)
+    # The job has started its SUMO process (a child of the job process).
+    tree = wait_until(lambda: len(found := process_tree(pid)) > 1 and found, 30)
     assert pid_alive(pid)
     started = time.monotonic()
     response = client.post(f"/v1/jobs/{job['id']}/cancel")
@@ -148,7 +149,10 @@ def test_cancel_running_job_ends_its_processes(make_service: ServiceFactory) -> 
     final = wait_job(client, job["id"], 5.0)
     assert time.monotonic() - started < 5.5
     assert final["status"] == "cancelled" and final["attempts"] == 1
-    time.sleep(2.0)  # no retry comes later
+    # No retry comes later. One could only come from the supervisor requeueing the
+    # cancelled attempt's lease, which ran out at the latest a lease after the job ended:
+    # wait, by the service's own clock, until then and a supervisor pass (1 s) more.
+    wait_until(lambda: past(client, final["finished_at"], seconds=4.0 + 1.0), 30)
     final = client.get(f"/v1/jobs/{job['id']}").json()
     assert final["status"] == "cancelled" and final["attempts"] == 1
     assert final["result"] == {}
@@ -160,7 +164,8 @@ def test_killed_worker_is_retried(make_service: ServiceFactory) -> None:
     driver_id, _ = new_driver_with_demo(client, seconds=20)
     job = record(client, driver_id, LONG)
     running = wait_worker(client, job["id"])
-    time.sleep(0.5)
+    # Killed while it works, not while it starts: it has begun simulating.
+    wait_until(lambda: client.get(f"/v1/jobs/{job['id']}").json()["phase"] == "simulating", 30)
     os.kill(running["worker"]["pid"], signal.SIGKILL)
     killed = time.monotonic()
     lease = 4.0

@@ -10,26 +10,23 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 from sqlalchemy import update
 
-from service.config import Settings
 from service.jobs import queue
-from service.jobs.local import LocalExecutor
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
 from service.storage.models import Job
+from tests.support import wait_until
+from tests.unit.jobs.spawned import TargetExecutor, job_row, leased_services
 from tests.unit.jobs.test_queue import add_job
 
-# Long enough for a spawned job process to start and send its first heartbeat on a loaded
-# 2-core machine (at 2 s, a rehearsal beside two benchmarks timed out every attempt before
-# it could freeze); the bound checked below scales with it.
+# The bound checked below scales with the lease. (The spawned process's start-up, which
+# once had to fit in it, is covered by the claim's start-up allowance now.)
 LEASE_S = 5.0
 
 
@@ -54,38 +51,10 @@ def freeze_inside_a_write(spec: AttemptSpec, database_url: str) -> None:
         os.kill(os.getpid(), signal.SIGSTOP)
 
 
-class FreezingExecutor(LocalExecutor):
-    def launch(self, spec: AttemptSpec) -> Any:
-        process = self._context.Process(
-            target=freeze_inside_a_write,
-            args=(spec, self.settings.resolved_database_url),
-            daemon=True,
-        )
-        process.start()
-        return process
-
-
 @pytest.fixture
 def services(tmp_path: Path) -> Iterator[Services]:
-    settings = Settings.model_validate(
-        {
-            "data_dir": tmp_path,
-            "executor": "none",
-            "admin_key": "admin-key-for-tests",
-            "lease_seconds": LEASE_S,
-            "heartbeat_seconds": 0.5,
-        }
-    )
-    services = Services.create(settings)
-    yield services
-    services.engine.dispose()
-
-
-def job_row(services: Services, job_id: str) -> Job:
-    with services.read() as db:
-        job = db.get(Job, job_id)
-        assert job is not None
-        return job
+    with leased_services(tmp_path, LEASE_S) as services:
+        yield services
 
 
 def stopped(pid: int) -> bool:
@@ -97,29 +66,27 @@ def stopped(pid: int) -> bool:
 
 def test_frozen_writer_is_killed_and_its_job_requeued(services: Services) -> None:
     job_id = add_job(services)
-    executor = FreezingExecutor(services, workers=1).start()
+    executor = TargetExecutor(services, freeze_inside_a_write, workers=1).start()
     frozen_pid = None
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
+
+        def frozen() -> int | None:
             pid = job_row(services, job_id).worker_pid
-            if pid and stopped(pid):
-                frozen_pid = pid
-                break
-            time.sleep(0.05)
-        assert frozen_pid is not None, "the first attempt never froze"
+            return pid if pid and stopped(pid) else None
+
+        frozen_pid = wait_until(frozen, 30, every=0.05)
         # Requeued and claimed again by its lease alone. The wait is bounded by a few leases,
         # well below the 30 s the lock's busy timeout would cost, so a requeue that had to
         # wait for the lock is not seen in time; how fast it really is belongs to the bench.
-        deadline = time.monotonic() + 4 * LEASE_S
-        while time.monotonic() < deadline and job_row(services, job_id).attempts < 2:
-            time.sleep(0.05)
-        assert job_row(services, job_id).attempts >= 2, "the frozen attempt was not requeued"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and job_row(services, job_id).status != queue.SUCCEEDED:
-            time.sleep(0.05)
-        job = job_row(services, job_id)
-        assert job.status == queue.SUCCEEDED, (job.status, job.error)
+        try:
+            wait_until(lambda: job_row(services, job_id).attempts >= 2, 4 * LEASE_S, every=0.05)
+        except TimeoutError:
+            pytest.fail("the frozen attempt was not requeued")
+        job = wait_until(
+            lambda: (row := job_row(services, job_id)).status == queue.SUCCEEDED and row,
+            60,
+            every=0.05,
+        )
         assert job.attempts == 2
         assert not Path(f"/proc/{frozen_pid}").exists() or not stopped(frozen_pid)
     finally:

@@ -15,18 +15,15 @@ import time
 from collections.abc import Iterator
 from datetime import UTC, timedelta
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from service.config import Settings
 from service.jobs import queue
-from service.jobs.local import LocalExecutor
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
-from service.storage.models import Job
 from tests.support import wait_until
+from tests.unit.jobs.spawned import TargetExecutor, job_row, leased_services
 from tests.unit.jobs.test_queue import add_job
 
 pytestmark = pytest.mark.slow
@@ -54,44 +51,15 @@ def start_slowly_then_finish(spec: AttemptSpec, database_url: str) -> None:
             queue.finish(db, spec.job_id, spec.owner, queue.SUCCEEDED, result={"ok": True})
 
 
-class SlowStartExecutor(LocalExecutor):
-    def launch(self, spec: AttemptSpec) -> Any:
-        process = self._context.Process(
-            target=start_slowly_then_finish,
-            args=(spec, self.settings.resolved_database_url),
-            daemon=True,
-        )
-        process.start()
-        return process
-
-
 @pytest.fixture
 def services(tmp_path: Path) -> Iterator[Services]:
-    settings = Settings.model_validate(
-        {
-            "data_dir": tmp_path,
-            "executor": "none",
-            "admin_key": "admin-key-for-tests",
-            "lease_seconds": LEASE_S,
-            "heartbeat_seconds": 0.5,
-            "worker_startup_seconds": 4 * START_S,
-        }
-    )
-    services = Services.create(settings)
-    yield services
-    services.engine.dispose()
-
-
-def job_row(services: Services, job_id: str) -> Job:
-    with services.read() as db:
-        job = db.get(Job, job_id)
-        assert job is not None
-        return job
+    with leased_services(tmp_path, LEASE_S, worker_startup_seconds=4 * START_S) as services:
+        yield services
 
 
 def test_a_slow_start_uses_no_retry(services: Services) -> None:
     job_id = add_job(services)
-    executor = SlowStartExecutor(services, workers=1).start()
+    executor = TargetExecutor(services, start_slowly_then_finish, workers=1).start()
     try:
         final = wait_until(
             lambda: (job := job_row(services, job_id)).status in queue.TERMINAL and job,
