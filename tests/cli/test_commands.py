@@ -80,6 +80,7 @@ def test_mistakes_are_one_clear_line(cli: Cli, tmp_path: Path) -> None:
     )
 
 
+@pytest.mark.slow
 def test_an_ambiguous_prefix_is_refused(cli: Cli) -> None:
     cli.key = account_key(cli, "cli-prefix")
     driver = _driver(cli, "carol")

@@ -13,6 +13,7 @@ from tests.cli.conftest import EXAMPLE_CSV, Cli, account_key, assert_one_line_er
 pytestmark = pytest.mark.sumo
 
 
+@pytest.mark.slow
 def test_import_train_evaluate_run(cli: Cli, tmp_path: Path) -> None:
     cli.key = account_key(cli, "cli-flow")
     assert cli("demos", "import", str(EXAMPLE_CSV)).exit_code == 0

@@ -50,6 +50,7 @@ def test_personalisation_counts_own_wins_per_algorithm() -> None:
     assert np.asarray(result["spacing_rmspe"]).shape == (4, 2)
 
 
+@pytest.mark.slow
 def test_plots_are_png() -> None:
     t = np.arange(50) * 0.1
     run = {"speed": np.ones(50), "gap": np.full(50, 10.0), "accel": np.zeros(50)}

@@ -20,6 +20,7 @@ def is_png(image: bytes, min_size: int = 5000) -> bool:
     return image.startswith(PNG) and len(image) > min_size
 
 
+@pytest.mark.slow
 def test_space_time_is_a_png() -> None:
     rng = np.random.default_rng(0)
     t = np.repeat(np.arange(100) * 0.5, 10)
@@ -44,6 +45,7 @@ def test_space_time_without_samples_is_an_empty_figure_and_bad_input_raises() ->
         plots.run_space_time([0.0, 1.0], [0.0], [1.0, 1.0], ["a", "a"], [True, True], title="x")
 
 
+@pytest.mark.slow
 def test_distributions_is_a_png() -> None:
     rng = np.random.default_rng(1)
     groups = {
@@ -61,6 +63,7 @@ def test_distributions_is_a_png() -> None:
     assert is_png(plots.run_distributions(groups, title="x"))
 
 
+@pytest.mark.slow
 def test_distributions_of_empty_groups_is_an_empty_figure() -> None:
     assert is_png(plots.run_distributions({}, title="nothing"), 2000)
     groups = {"controlled": {}, "SUMO-driven": {"speed": [3.0, 4.0], "ttc": []}}
@@ -160,6 +163,7 @@ def test_fcd_plot_data_on_an_open_road(tmp_path: Path) -> None:
     assert data["groups"]["controlled"]["speed"] == []
 
 
+@pytest.mark.slow
 def test_run_plots_from_an_fcd_file(tmp_path: Path) -> None:
     fcd = tmp_path / "fcd.xml"
     steps = []

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import scipy.linalg
 import torch
 
@@ -8,6 +9,7 @@ from service.irl.dynamics import VanDerPol
 from service.irl.rewards import RegulationCost
 
 
+@pytest.mark.slow
 def test_lqr_matches_discounted_riccati():
     A = np.array([[1.0, 0.1], [0.0, 1.0]])
     B = np.array([[0.005], [0.1]])
@@ -41,6 +43,7 @@ def test_lqr_matches_discounted_riccati():
     np.testing.assert_allclose(u_vi, -(xs @ K.T)[:, 0], atol=1e-8)
 
 
+@pytest.mark.slow
 def test_van_der_pol_converges_and_regulates():
     rng = np.random.default_rng(0)
     x = rng.uniform(-2, 2, (500, 2))

@@ -18,6 +18,7 @@ def controllers(episode):
     }
 
 
+@pytest.mark.slow
 def test_round_trip_identical_behaviour(controllers, tmp_path):
     rng = np.random.default_rng(0)
     s, v = rng.uniform(2, 40, 50), rng.uniform(0, 15, 50)
@@ -36,6 +37,7 @@ def test_round_trip_identical_behaviour(controllers, tmp_path):
         assert all({"value", "unit"} <= set(p) for p in c.parameters.values())
 
 
+@pytest.mark.slow
 def test_unknown_format_refused(controllers):
     import io
     import json

@@ -10,8 +10,12 @@ from service.irl.idm import IDM_DEFAULT, idm_spacing_errors
     [
         ("idm", {"iterations": 5, "population": 48, "search_restarts": 1}),
         ("idm_default", {}),
-        ("bc", {"epochs": 50}),
-        ("gbirl", {"n_patterns": 200, "restarts": 2, "refine": 1, "outer_steps": 1}),
+        pytest.param("bc", {"epochs": 50}, marks=pytest.mark.slow),
+        pytest.param(
+            "gbirl",
+            {"n_patterns": 200, "restarts": 2, "refine": 1, "outer_steps": 1},
+            marks=pytest.mark.slow,
+        ),
     ],
 )
 def test_smoke_same_interface(episode, alg, cfg):
@@ -24,6 +28,7 @@ def test_smoke_same_interface(episode, alg, cfg):
     assert np.isfinite(spacing_rmspe(sim["gap"], val.gap))
 
 
+@pytest.mark.slow
 def test_idm_calibration_recovers_persona():
     from .conftest import make_episode
 

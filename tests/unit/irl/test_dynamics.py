@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 import service.irl as irl
 from service.irl.dynamics import CarKinematics, LearnedCarDynamics
@@ -12,6 +13,7 @@ def test_kinematics_limits_and_speed_floor():
     assert xn[1, 1] == 5.3  # clipped to max accel 3
 
 
+@pytest.mark.slow
 def test_learned_dynamics_fits_kinematics():
     rng = np.random.default_rng(0)
     x = np.column_stack(
@@ -25,6 +27,7 @@ def test_learned_dynamics_fits_kinematics():
     assert err[0] < 0.05 and err[1] < 0.05
 
 
+@pytest.mark.slow
 def test_gbirl_with_learned_dynamics_smoke(episode):
     cfg = {"n_patterns": 200, "restarts": 1, "refine": 1, "outer_steps": 1, "dynamics": "learned"}
     res = irl.fit("gbirl", [episode], cfg)

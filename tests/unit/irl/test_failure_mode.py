@@ -1,6 +1,7 @@
 """The thesis's failure on car data (regulation cost), reproduced, and its fix (tracking)."""
 
 import numpy as np
+import pytest
 
 from service.irl import closed_loop, make_config, spacing_rmspe
 from service.irl.gbirl import fit_gbirl
@@ -13,6 +14,7 @@ def _run(c, val):
     return closed_loop(c, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
 
 
+@pytest.mark.slow
 def test_regulation_cost_stops_the_car_tracking_reward_follows(episode):
     cal, val = episode.split(0.7)
     # Plain RL with the regulation cost (thesis weights, no IRL): the optimum is standing still.

@@ -53,6 +53,7 @@ def _problem(episode):
     return vi, reward, cost, loss
 
 
+@pytest.mark.slow
 def test_implicit_gradient_matches_finite_differences(episode):
     vi, reward, cost, loss = _problem(episode)
     raw = reward.raw_from_values({"w_gap": 0.3, "w_dv": 1.0, "w_jerk": 0.5})
@@ -72,6 +73,7 @@ def test_implicit_gradient_matches_finite_differences(episode):
         assert g[i].item() == pytest.approx(fd, rel=2e-3, abs=1e-7), reward.params[i].name
 
 
+@pytest.mark.slow
 def test_gbirl_smoke_fits_and_tracks(episode):
     cal, val = episode.split(0.7)
     cfg = make_config("gbirl", {"n_patterns": 400, "restarts": 3, "refine": 1, "outer_steps": 3})

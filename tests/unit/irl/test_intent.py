@@ -48,6 +48,7 @@ def test_standardizer_round_trips_transform_parameters():
     assert "transform_params" not in plain.to_dict()  # old artifacts stay byte-identical
 
 
+@pytest.mark.slow
 def test_gbirl_with_intent_is_at_least_its_idm_on_calibration(episode):
     cal, val = episode.split()
     cfg = {"intent": "idm", "n_patterns": 600, "restarts": 3, "refine": 1, "outer_steps": 2}
@@ -106,6 +107,7 @@ def unshrunk(episode):
     return fit("gbirl", [cal], {**SMALL, "shrinkage": "none"})
 
 
+@pytest.mark.slow
 def test_blend_runs_from_the_intent_to_the_policy(unshrunk):
     from service.irl.gbirl import blended
 
@@ -132,6 +134,7 @@ def test_the_simplest_candidate_wins_unless_clearly_beaten():
     assert prefer_simplest([1.0, 0.5, 0.5], 0.0) == 1  # ties go to the simpler
 
 
+@pytest.mark.slow
 def test_holdout_shrinkage_keeps_the_best_held_out_weight(episode, unshrunk):
     cal, _ = episode.split()
     res = fit("gbirl", [cal], SMALL)  # shrinkage="holdout" is the default

@@ -93,6 +93,7 @@ def _delayed_driver_episode(delay_s: float) -> Episode:
     return Episode.from_columns(cols, name=f"delay-{delay_s}", driver="delayed")
 
 
+@pytest.mark.slow
 def test_gbirl_finds_a_drivers_reaction_time_and_keeps_none_without_one():
     cal, val = _delayed_driver_episode(0.6).split()
     res = fit("gbirl", [cal], SMALL)

@@ -24,6 +24,7 @@ def _params(res) -> np.ndarray:
     return np.array([res.controller.parameters[k]["value"] for k in NAMES])
 
 
+@pytest.mark.slow
 def test_the_fit_reports_the_selections_choice(episode):
     cal, _ = episode.split()
     res = fit("gbirl", [cal], SMALL)
@@ -64,6 +65,7 @@ def test_a_strong_prior_pulls_the_calibration_to_the_textbook_parameters():
     np.testing.assert_array_equal(_params(again), _params(free))
 
 
+@pytest.mark.slow
 def test_gbirl_calibrates_its_intent_with_the_prior(episode):
     cal, _ = episode.split()
     small = {

@@ -27,6 +27,8 @@ from tests.unit.jobs.test_queue import add_job
 
 # The bound checked below scales with the lease. (The spawned process's start-up, which
 # once had to fit in it, is covered by the claim's start-up allowance now.)
+pytestmark = pytest.mark.slow  # a real job process, frozen and requeued: seconds
+
 LEASE_S = 5.0
 
 

@@ -26,8 +26,6 @@ from tests.support import wait_until
 from tests.unit.jobs.spawned import TargetExecutor, job_row, leased_services
 from tests.unit.jobs.test_queue import add_job
 
-pytestmark = pytest.mark.slow
-
 LEASE_S = 2.0
 # Longer than the lease: what a start under load looks like to the supervisor.
 START_S = 2.5 * LEASE_S
@@ -57,6 +55,7 @@ def services(tmp_path: Path) -> Iterator[Services]:
         yield services
 
 
+@pytest.mark.slow  # a real job process that takes seconds to start
 def test_a_slow_start_uses_no_retry(services: Services) -> None:
     job_id = add_job(services)
     executor = TargetExecutor(services, start_slowly_then_finish, workers=1).start()
