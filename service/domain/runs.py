@@ -80,9 +80,10 @@ def _controller_blobs(ctx: JobContext, request: dict[str, Any]) -> list[bytes]:
     return blobs
 
 
-def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
-    blobs = _controller_blobs(ctx, request)
-
+def _simulate(
+    ctx: JobContext, request: dict[str, Any], blobs: list[bytes]
+) -> tuple[dict[str, Any], bytes, dict[str, bytes]]:
+    """The traffic run itself: its output, the FCD file's bytes and the run's figures."""
     from service.sim.traffic import run_traffic  # the job process is the SUMO process
 
     ctx.progress("simulating", 0.0, message=f"{request['scenario']} for {request['duration_s']} s")
@@ -114,6 +115,13 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
         except Exception as exc:  # a figure never costs the simulated run
             figures = {}
             ctx.log(f"run plots failed, stored without them: {exc!r}", "warning")
+    return out, fcd, figures
+
+
+def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
+    blobs = _controller_blobs(ctx, request)
+
+    out, fcd, figures = _simulate(ctx, request, blobs)
     metrics = jsonable(out["metrics"])
     vehicles = jsonable(out["vehicles"])
     metrics["controller_ids"] = list(request["controller_ids"])
