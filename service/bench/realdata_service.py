@@ -14,6 +14,7 @@ held-out run's episodes.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
 from collections import defaultdict
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from service.bench.local_service import LocalService
+from service.bench.progress import BenchProgress
 from service.bench.realdata import (
     DEFAULT_ALGORITHMS,
     REPORT_NAME,
@@ -32,6 +34,7 @@ from service.bench.realdata import (
 )
 
 SPLIT = 0.7
+PAIR_KEYS = ("spacing_rmspe", "speed_rmse", "accel_ks", "jerk_ks", "min_ttc_s", "collision")
 
 
 def _run_of(episode_id: str) -> str:
@@ -39,8 +42,17 @@ def _run_of(episode_id: str) -> str:
     return episode_id.split("-", 1)[0]
 
 
-def _wait_all(client: Any, jobs: list[dict[str, Any]], timeout: float) -> list[dict[str, Any]]:
-    done = [client.wait_job(j["id"], timeout=timeout) for j in jobs]
+def _wait_all(
+    client: Any,
+    jobs: list[dict[str, Any]],
+    timeout: float,
+    report: BenchProgress | None = None,
+) -> list[dict[str, Any]]:
+    done = []
+    for j in jobs:
+        done.append(client.wait_job(j["id"], timeout=timeout))
+        if report is not None:
+            report.step(f"{done[-1]['kind']} {done[-1]['status']}")
     failed = [j for j in done if j["status"] != "succeeded"]
     if failed:
         raise RuntimeError(f"{len(failed)} job(s) failed, first: {failed[0].get('error')}")
@@ -60,19 +72,10 @@ def _summary(per: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
     return out
 
 
-def run(
-    data: str,
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    algorithms: tuple[str, ...] = DEFAULT_ALGORITHMS,
-    executor: str = "local",
-    workers: int | None = None,
-    ray_address: str | None = None,
-    cross_episode: bool = False,
-    closed_loop: str = "sumo",
-    timeout: float = 7200.0,
-) -> dict[str, Any]:
+def _service_env(
+    executor: str, workers: int | None, ray_address: str | None, timeout: float
+) -> dict[str, str]:
+    """The loopback service's settings: quotas out of the way of a benchmark's many jobs."""
     env = {
         "PERSONA_EXECUTOR": executor,
         "PERSONA_MAX_QUEUED_JOBS_PER_ACCOUNT": "100000",
@@ -86,76 +89,113 @@ def run(
         if not ray_address:
             raise ValueError("--executor ray needs --ray-address (or PERSONA_RAY_ADDRESS)")
         env["PERSONA_RAY_ADDRESS"] = ray_address
+    return env
+
+
+def _chosen_episodes(imported: Any, limit: int | None, seed: int) -> list[tuple[Any, Any]]:
+    """(driver, demonstration) of every episode, or the same random subset as ``select``."""
+    episodes = [(item.driver, demo) for item in imported.drivers for demo in item.demonstrations]
+    if limit is not None and limit < len(episodes):
+        rng = np.random.default_rng(seed)
+        keep = np.sort(rng.choice(len(episodes), size=limit, replace=False))
+        episodes = [episodes[i] for i in keep]
+    return episodes
+
+
+def _train_all(
+    client: Any,
+    episodes: list[tuple[Any, Any]],
+    algorithms: tuple[str, ...],
+    seed: int,
+    timeout: float,
+    report: BenchProgress | None,
+) -> dict[tuple[str, str], str]:
+    """One train job per (episode, algorithm) on its first 70 %; the controller ids."""
+    keys, jobs = [], []
+    for driver, demo in episodes:
+        for algorithm in algorithms:
+            keys.append((demo.id, algorithm))
+            jobs.append(
+                client.create_job(
+                    {
+                        "kind": "train",
+                        "driver_id": driver.id,
+                        "demonstration_ids": [demo.id],
+                        "algorithm": algorithm,
+                        "config": {"seed": seed},
+                        "train_fraction": SPLIT,
+                    }
+                )
+            )
+    trained = _wait_all(client, jobs, timeout, report)
+    return {key: job["result"]["controller_id"] for key, job in zip(keys, trained, strict=True)}
+
+
+def _score_all(
+    client: Any,
+    episodes: list[tuple[Any, Any]],
+    algorithms: tuple[str, ...],
+    controller_of: dict[tuple[str, str], str],
+    closed_loop: str,
+    timeout: float,
+    report: BenchProgress | None,
+) -> list[dict[str, Any]]:
+    """One evaluate job per episode, all its controllers on the last 30 %; a row each."""
+    jobs = [
+        client.create_job(
+            {
+                "kind": "evaluate",
+                "demonstration_ids": [demo.id],
+                "split": SPLIT,
+                "closed_loop": closed_loop,
+                "plots": False,
+                "controller_ids": [controller_of[(demo.id, a)] for a in algorithms],
+            }
+        )
+        for _, demo in episodes
+    ]
+    scored = _wait_all(client, jobs, timeout, report)
+    per = []
+    for (driver, demo), job in zip(episodes, scored, strict=True):
+        row: dict[str, Any] = {"episode": demo.name, "driver": driver.name}
+        pairs = {p["controller_id"]: p for p in job["result"]["pairs"]}
+        for algorithm in algorithms:
+            pair = pairs[controller_of[(demo.id, algorithm)]]
+            row[REPORT_NAME.get(algorithm, algorithm)] = {k: pair[k] for k in PAIR_KEYS}
+        per.append(row)
+    return per
+
+
+def run(
+    data: str,
+    *,
+    limit: int | None = None,
+    seed: int = 0,
+    algorithms: tuple[str, ...] = DEFAULT_ALGORITHMS,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    cross_episode: bool = False,
+    closed_loop: str = "sumo",
+    timeout: float = 7200.0,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """The protocol through a loopback service; with ``progress``, each finished job and the
+    time left on stderr."""
+    env = _service_env(executor, workers, ray_address, timeout)
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp, LocalService(Path(tmp), env) as service:
         client = service.client()
         imported = client.import_demonstrations(data)
-        episodes = [
-            (item.driver, demo) for item in imported.drivers for demo in item.demonstrations
-        ]
-        if limit is not None and limit < len(episodes):
-            rng = np.random.default_rng(seed)
-            keep = np.sort(rng.choice(len(episodes), size=limit, replace=False))
-            episodes = [episodes[i] for i in keep]
+        episodes = _chosen_episodes(imported, limit, seed)
         names = [REPORT_NAME.get(a, a) for a in algorithms]
-        train = []
-        for driver, demo in episodes:
-            for algorithm in algorithms:
-                train.append(
-                    (
-                        (demo.id, algorithm),
-                        client.create_job(
-                            {
-                                "kind": "train",
-                                "driver_id": driver.id,
-                                "demonstration_ids": [demo.id],
-                                "algorithm": algorithm,
-                                "config": {"seed": seed},
-                                "train_fraction": SPLIT,
-                            }
-                        ),
-                    )
-                )
-        trained = _wait_all(client, [j for _, j in train], timeout)
-        controller_of = {
-            key: job["result"]["controller_id"]
-            for (key, _), job in zip(train, trained, strict=True)
-        }
-        evaluations = [
-            client.create_job(
-                {
-                    "kind": "evaluate",
-                    "demonstration_ids": [demo.id],
-                    "split": SPLIT,
-                    "closed_loop": closed_loop,
-                    "plots": False,
-                    "controller_ids": [controller_of[(demo.id, a)] for a in algorithms],
-                }
+        total = len(episodes) * (len(algorithms) + 1)
+        report = BenchProgress("job", total) if progress else None
+        with report or contextlib.nullcontext():
+            controller_of = _train_all(client, episodes, algorithms, seed, timeout, report)
+            per = _score_all(
+                client, episodes, algorithms, controller_of, closed_loop, timeout, report
             )
-            for _, demo in episodes
-        ]
-        scored = _wait_all(client, evaluations, timeout)
-        per = []
-        for (driver, demo), job in zip(episodes, scored, strict=True):
-            row: dict[str, Any] = {"episode": demo.name, "driver": driver.name}
-            for algorithm, name in zip(algorithms, names, strict=True):
-                pair = next(
-                    p
-                    for p in job["result"]["pairs"]
-                    if p["controller_id"] == controller_of[(demo.id, algorithm)]
-                )
-                row[name] = {
-                    k: pair[k]
-                    for k in (
-                        "spacing_rmspe",
-                        "speed_rmse",
-                        "accel_ks",
-                        "jerk_ks",
-                        "min_ttc_s",
-                        "collision",
-                    )
-                }
-            per.append(row)
         result: dict[str, Any] = {
             "data": Path(data).name,
             "episodes": len(per),
@@ -175,7 +215,7 @@ def run(
             add_reference(result, select(load_episodes(data), limit, seed))
         if cross_episode:
             result["cross_episode"] = _cross_episode(
-                client, imported, algorithms, names, seed, closed_loop, timeout
+                client, imported, algorithms, names, seed, closed_loop, timeout, progress
             )
     result["wall_seconds"] = round(time.monotonic() - started, 1)
     return result
@@ -189,6 +229,7 @@ def _cross_episode(
     seed: int,
     closed_loop: str,
     timeout: float,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Fit on a driver's other runs, score on a held-out run (whole episodes)."""
     folds = []
@@ -214,6 +255,7 @@ def _cross_episode(
             ]
             folds.append((item.driver.name, held_out, test_demos, jobs))
     per = []
+    report = BenchProgress("cross-episode fold", len(folds)) if progress else None
     for driver, held_out, test_demos, jobs in folds:
         trained = _wait_all(client, jobs, timeout)
         ids = [j["result"]["controller_id"] for j in trained]
@@ -242,6 +284,8 @@ def _cross_episode(
                     **{k: pair[k] for k in ("spacing_rmspe", "speed_rmse", "collision")},
                 }
             )
+        if report is not None:
+            report.step(f"{driver}, held-out run {held_out}")
     summary = {}
     for name in names:
         rows = [p for p in per if p["algorithm"] == name]

@@ -71,6 +71,7 @@ def bench_realdata(
             workers=workers,
             ray_address=ray_address,
             cross_episode=cross_episode,
+            progress=True,
         )
     else:
         from service.bench import realdata
