@@ -193,6 +193,7 @@ def _export_minari(demo_ids: list[str], root: Path, dataset_id: str, as_json: bo
                 driver_name=names[demo.driver_id],
                 name=demo.name or demo.id,
                 demonstration_id=demo.id,
+                meta=demo.meta,
             )
         )
     directory = minari_format.write_dataset(root, dataset_id, episodes)

@@ -416,6 +416,7 @@ def export(
             driver_name=driver_name or demo.driver_id,
             name=demo.name or demo.id,
             demonstration_id=demo.id,
+            meta=demo.meta,
         )
         return minari_format.dataset_zip(f"persona/{demo.id}-v0", [episode]), "application/zip"
     if fmt == "parquet":

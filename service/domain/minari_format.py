@@ -1,18 +1,27 @@
 """Demonstrations as Minari datasets (Farama's format for offline RL), both ways.
 
-A dataset holds one Minari episode per demonstration, with the spaces of
-:mod:`service.domain.spaces`. A demonstration of N rows is N observations (row k's state)
-and N - 1 actions (row k's acceleration, which takes row k to row k + 1); rewards are 0
-(a demonstration has none: use a controller's learned reward), the last step is truncated.
-``infos`` carry, for every observation, the row's ``t``, ``accel`` and the format's optional
-columns (NaN where a row or a demonstration has none), so a dataset gives back exactly the
-rows it was made of. Each episode's metadata names its ``driver_name``, ``name`` and
-``demonstration_id``.
+A dataset holds one Minari episode per demonstration, in the spaces of the Gymnasium
+environments (:mod:`persona_client.spaces`, the one definition). A demonstration of N rows is
+N observations (row k's state, with row k - 1's ``accel`` as ``prev_accel``) and N - 1
+actions (row k's acceleration, which takes row k to row k + 1): the environment's
+``reset(seed)`` observation and the observation after each ``step(action)``, so a session's
+demonstration replays in ``persona/<Scenario>-v0`` with its seed. Rewards are 0 (a
+demonstration has none: use a controller's learned reward), the last step is truncated.
+
+The action space is the environment's (the default ego's limits, -9..3 m/s²); a recorded
+acceleration outside it (a measured trace, a step SUMO's car-following drove) is clipped into
+it, and the number of clipped steps is the dataset's and each episode's ``clipped_actions``.
+``infos`` carry, for every observation, the row's ``t``, the raw ``accel`` and the format's
+optional columns (NaN where a row or a demonstration has none), so a dataset gives back
+exactly the rows it was made of. Each episode's metadata names its ``driver_name``, ``name``,
+``demonstration_id`` and, for a session's recording, the ``scenario`` and ``seed`` it was
+driven in.
 
 Writing uses the ``minari`` library (``pip install 'persona-driving[minari]'``) on the arrow
 storage. Reading is the upload path and never trusts the archive: it is read in memory
 (nothing is unpacked to disk), member names and sizes are checked before anything is
-decoded, the spaces must be Persona's, and the Arrow files must be uncompressed with
+decoded, the spaces must be Persona's (float64 boxes of its shapes: exports whose action box
+was the demonstration format's ±20 m/s² read too), and the Arrow files must be uncompressed with
 fixed-width columns, so decoding costs at most the bytes sent. ``metadata.json`` is read as
 JSON only: the library's own loader would build the environment its ``env_spec`` names,
 i.e. import code an uploaded file chooses.
@@ -35,7 +44,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from service.domain import demo_format, spaces
+from persona_client import spaces
+
+from service.domain import demo_format
 from service.errors import InvalidDemonstration, PayloadTooLarge
 
 __all__ = ["DATA_FORMAT", "Episode", "read_zip", "write_dataset", "zip_dataset"]
@@ -55,19 +66,43 @@ class Episode:
     driver_name: str
     name: str
     demonstration_id: str
+    scenario: str | None = None
+    seed: int | None = None
 
 
-def episode(frame: Any, *, driver_name: str, name: str, demonstration_id: str) -> Episode:
-    """An :class:`Episode` from a demonstration's table (its stored Parquet, as pandas)."""
+def episode(
+    frame: Any,
+    *,
+    driver_name: str,
+    name: str,
+    demonstration_id: str,
+    meta: dict[str, Any] | None = None,
+) -> Episode:
+    """An :class:`Episode` from a demonstration's table (its stored Parquet, as pandas) and
+    its ``meta`` (a session's names the scenario and seed it was driven in)."""
+    meta = meta or {}
+    scenario, seed = meta.get("scenario"), meta.get("seed")
     return Episode(
         columns={column: frame[column].to_numpy(dtype=np.float64) for column in frame.columns},
         driver_name=driver_name,
         name=name,
         demonstration_id=demonstration_id,
+        scenario=scenario if isinstance(scenario, str) else None,
+        seed=int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else None,
     )
 
 
 # Writing ------------------------------------------------------------------------------------
+
+
+EGO = spaces.EgoLimits()  # the environments' default ego: their action box
+
+
+def _actions(accel: np.ndarray) -> tuple[np.ndarray, int]:
+    """Steps' accelerations as actions within the environments' action box, and how many
+    had to be clipped into it."""
+    actions = np.clip(accel[:-1, None], -EGO.max_decel, EGO.max_accel)
+    return actions, int(np.count_nonzero(actions[:, 0] != accel[:-1]))
 
 
 def _buffer(episode: Episode, index: int) -> Any:
@@ -77,7 +112,7 @@ def _buffer(episode: Episode, index: int) -> Any:
     rows = len(cols["t"])
     accel = np.asarray(cols["accel"], dtype=np.float64)
     prev = np.concatenate(([0.0], accel[:-1]))
-    observations = spaces.ego_observation(cols["speed"], cols["gap"], cols["leader_speed"], prev)
+    observations = spaces.ego_observations(cols["speed"], cols["gap"], cols["leader_speed"], prev)
     # Lists, not arrays: minari stores a 1-D array per step in a way it cannot read back.
     infos = {
         name: np.asarray(cols[name], dtype=np.float64).tolist() if name in cols else [np.nan] * rows
@@ -88,7 +123,7 @@ def _buffer(episode: Episode, index: int) -> Any:
     return EpisodeBuffer(
         id=index,
         observations=observations,
-        actions=accel[:-1, None],
+        actions=_actions(accel)[0],
         rewards=np.zeros(rows - 1),
         terminations=np.zeros(rows - 1, dtype=bool),
         truncations=truncations,
@@ -123,10 +158,11 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
     storage = MinariStorage.new(
         data_path,
         observation_space=spaces.observation_space(),
-        action_space=spaces.action_space(),
+        action_space=spaces.action_space(EGO),
         data_format=DATA_FORMAT,
         jpeg_encoding=False,
     )
+    clipped = [_actions(np.asarray(e.columns["accel"], dtype=np.float64))[1] for e in episodes]
     storage.update_metadata(
         {
             "dataset_id": dataset_id,
@@ -135,18 +171,29 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
             "algorithm_name": "recorded demonstrations",
             "description": "Car-following demonstrations exported by Persona; observation "
             f"{list(spaces.EGO_OBSERVATION)}, action {list(spaces.ACTION)} [m/s²], "
-            f"infos {list(INFO_COLUMNS)}.",
+            f"infos {list(INFO_COLUMNS)} (accel: as recorded, the action clipped into the "
+            "action space).",
             "requirements": [],
+            "clipped_actions": sum(clipped),
         }
     )
     storage.update_episodes([_buffer(e, i) for i, e in enumerate(episodes)])
-    storage.update_episode_metadata(
-        [
-            {"driver_name": e.driver_name, "name": e.name, "demonstration_id": e.demonstration_id}
-            for e in episodes
-        ]
-    )
+    storage.update_episode_metadata([_episode_metadata(e, n) for e, n in zip(episodes, clipped)])
     return directory
+
+
+def _episode_metadata(episode: Episode, clipped: int) -> dict[str, Any]:
+    meta: dict[str, Any] = {
+        "driver_name": episode.driver_name,
+        "name": episode.name,
+        "demonstration_id": episode.demonstration_id,
+        "clipped_actions": clipped,
+    }
+    if episode.scenario is not None:
+        meta["scenario"] = episode.scenario
+    if episode.seed is not None:
+        meta["seed"] = episode.seed
+    return meta
 
 
 def zip_dataset(directory: Path, root: Path) -> bytes:
@@ -233,11 +280,11 @@ def _dataset_files(files: dict[str, bytes]) -> tuple[dict[str, Any], dict[str, b
             f"Minari data_format {fmt!r} is not read; only {DATA_FORMAT!r} datasets are "
             "(create yours with data_format='arrow')"
         )
-    for key, expected in (
-        ("observation_space", spaces.observation_space()),
-        ("action_space", spaces.action_space()),
+    for key, width in (
+        ("observation_space", len(spaces.EGO_OBSERVATION)),
+        ("action_space", len(spaces.ACTION)),
     ):
-        _check_space(metadata.get(key), expected, key)
+        _check_space(metadata.get(key), width, key)
     inside = {n[len(data_dir) :]: b for n, b in files.items() if n.startswith(data_dir)}
     return metadata, inside
 
@@ -251,8 +298,9 @@ def _json(content: bytes, name: str) -> Any:
         raise InvalidDemonstration(f"{name} is not JSON: {exc}") from exc
 
 
-def _check_space(serialized: Any, expected: Any, key: str) -> None:
-    """The dataset's space must be Persona's: a float64 Box of the same shape."""
+def _check_space(serialized: Any, width: int, key: str) -> None:
+    """The dataset's space must be Persona's: a float64 Box of shape ``(width,)``. The bounds
+    are not compared: the rows are validated as a demonstration's, whatever the box says."""
     try:
         space = json.loads(serialized) if isinstance(serialized, str) else None
     except ValueError:
@@ -261,12 +309,12 @@ def _check_space(serialized: Any, expected: Any, key: str) -> None:
         isinstance(space, dict)
         and space.get("type") == "Box"
         and space.get("dtype") == "float64"
-        and space.get("shape") == list(expected.shape)
+        and space.get("shape") == [width]
     )
     if not ok:
         raise InvalidDemonstration(
             f"the dataset's {key} is not Persona's (a float64 Box of shape "
-            f"{list(expected.shape)}; see the spaces in the documentation): {serialized!r:.200}"
+            f"[{width}]; see the spaces in the documentation): {serialized!r:.200}"
         )
 
 
@@ -357,7 +405,7 @@ def _matrix(column: pa.ChunkedArray, width: int) -> np.ndarray:
 def _columns(table: pa.Table) -> dict[str, np.ndarray]:
     """An episode's table as the demonstration format's columns."""
     observations = _matrix(table.column("observations"), len(spaces.EGO_OBSERVATION))
-    state = spaces.split_observation(observations)
+    state = spaces.split_observations(observations)
     infos: dict[str, np.ndarray] = {}
     if "infos" in table.column_names:
         struct_column = table.column("infos").combine_chunks()

@@ -7,7 +7,7 @@ import pytest
 import torch
 from persona_client.gym import LearnedReward, LearnedRewardWrapper
 from persona_client.gym.reward import default_reward
-from persona_client.gym.spaces import EgoLimits
+from persona_client.spaces import EgoLimits
 
 from service.irl import Controller
 from service.irl.rewards import CarTrackingReward

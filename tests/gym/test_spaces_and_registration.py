@@ -7,10 +7,11 @@ import numpy as np
 import persona_client.gym as pg
 import pytest
 from persona_client import _plugins
-from persona_client.gym import backends, spaces
+from persona_client import spaces
+from persona_client.gym import backends
 
 from service.sim.scenarios import list_scenarios
-from service.sim.simulation import NEARBY_CAP, NEARBY_RADIUS
+from service.sim.ego import NEARBY_CAP, NEARBY_RADIUS
 from service.sim.vehicle import VehicleLimits
 
 

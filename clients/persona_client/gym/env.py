@@ -4,7 +4,7 @@ One class, two back ends (:mod:`persona_client.gym.backends`): ``backend="local"
 libsumo in this process (fast; libsumo runs one SUMO per process, so one live local
 environment per process, or ``worker=True`` for a SUMO process of its own, or
 :func:`persona_client.gym.make_vector_env`), ``backend="remote"`` steps a Persona session
-over its WebSocket. Spaces: :mod:`persona_client.gym.spaces`; rewards:
+over its WebSocket. Spaces: :mod:`persona_client.spaces`; rewards:
 :mod:`persona_client.gym.reward`.
 
 Episodes: ``reset(seed=s)`` starts the scenario with SUMO's seed ``s`` (the same seed, the
@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from persona_client.gym import spaces as sp
+from persona_client import spaces as sp
 from persona_client.gym.backends import Backend, backend_class
 from persona_client.gym.render import RoadView
 from persona_client.gym.reward import LearnedReward, default_reward

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from persona_client.gym.spaces import EgoLimits
+from persona_client.spaces import EgoLimits
 
 __all__ = ["LearnedReward", "default_reward"]
 

@@ -12,7 +12,9 @@ import pandas as pd
 import pyarrow as pa
 import pytest
 
-from service.domain import demo_format, minari_format, spaces
+from persona_client import spaces
+
+from service.domain import demo_format, minari_format
 from service.errors import InvalidDemonstration, PayloadTooLarge
 
 minari = pytest.importorskip("minari")
@@ -74,6 +76,52 @@ def test_an_export_loads_with_minari_in_the_documented_spaces(written: tuple[Pat
     np.testing.assert_array_equal(first.observations[1:, 4], columns["accel"][:-1])
     np.testing.assert_array_equal(first.infos["t"], columns["t"])
     assert first.truncations[-1] and not first.terminations.any()
+
+
+def test_actions_outside_the_environments_box_are_clipped_and_counted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    demo = _demonstration()
+    frame = demo.frame.copy()
+    frame.loc[5, "accel"], frame.loc[6, "accel"] = -12.0, 4.5  # hard braking, a measured spike
+    demo = demo_format.validate(frame, max_rows=10_000)
+    meta = {"scenario": "ring_road", "seed": 7, "session_id": "ses_x"}
+    episode = minari_format.episode(
+        demo.frame, driver_name="bob", name="spiky", demonstration_id="dem_s", meta=meta
+    )
+    directory = minari_format.write_dataset(tmp_path, "persona/clipped-v0", [episode])
+    dataset = minari.load_dataset("persona/clipped-v0")
+    recorded = next(dataset.iterate_episodes())
+    assert dataset.action_space == spaces.action_space()  # the environment's, -9..3
+    assert (recorded.actions[5, 0], recorded.actions[6, 0]) == (-9.0, 3.0)
+    assert all(dataset.action_space.contains(a) for a in recorded.actions)
+    assert recorded.infos["accel"][5] == -12.0  # the raw value stays in the infos
+    # The observation after a clipped step still holds what was recorded (prev_accel).
+    assert recorded.observations[6, 4] == -12.0
+    assert dataset.storage.metadata["clipped_actions"] == 2
+    (episode_meta,) = dataset.storage.get_episode_metadata([0])
+    assert episode_meta["clipped_actions"] == 2
+    assert (episode_meta["scenario"], episode_meta["seed"]) == ("ring_road", 7)
+    # And the round trip to Persona's rows is exact, clipped or not.
+    ((_, _, back),) = minari_format.read_zip(
+        minari_format.zip_dataset(directory, tmp_path), max_rows=10_000, max_bytes=LIMIT
+    )
+    assert back.parquet == demo.parquet
+
+
+def test_exports_with_the_formats_action_bounds_still_import(
+    written: tuple[Path, list], tmp_path: Path
+) -> None:
+    """Datasets exported before the action box was the environment's (±20 m/s²) read."""
+    directory, demos = written
+    files = _files(directory, tmp_path)
+    meta_name = "persona/test-v0/data/metadata.json"
+    metadata = json.loads(files[meta_name])
+    old = {"type": "Box", "dtype": "float64", "shape": [1], "low": [-20.0], "high": [20.0]}
+    files[meta_name] = json.dumps({**metadata, "action_space": json.dumps(old)}).encode()
+    prepared = minari_format.read_zip(_zip(files), max_rows=10_000, max_bytes=LIMIT)
+    assert [back.parquet for _, _, back in prepared] == [d.parquet for d in demos]
 
 
 def test_reading_it_back_gives_the_same_rows(written: tuple[Path, list], tmp_path: Path) -> None:
