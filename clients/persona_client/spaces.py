@@ -117,9 +117,7 @@ def action_space(limits: EgoLimits = EgoLimits()) -> spaces.Box:
     return spaces.Box(np.array([-limits.max_decel]), np.array([limits.max_accel]), dtype=np.float64)
 
 
-def ego_observations(
-    speed: Any, gap: Any, leader_speed: Any, prev_accel: Any
-) -> np.ndarray:
+def ego_observations(speed: Any, gap: Any, leader_speed: Any, prev_accel: Any) -> np.ndarray:
     """Ego observations, one row per sample, from arrays (or scalars); a NaN gap or leader
     speed means no leader. Clipped into the box, as the environments' are."""
     speed = np.atleast_1d(np.asarray(speed, dtype=np.float64))

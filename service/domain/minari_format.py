@@ -43,7 +43,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-
 from persona_client import spaces
 
 from service.domain import demo_format
@@ -178,7 +177,9 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
         }
     )
     storage.update_episodes([_buffer(e, i) for i, e in enumerate(episodes)])
-    storage.update_episode_metadata([_episode_metadata(e, n) for e, n in zip(episodes, clipped)])
+    storage.update_episode_metadata(
+        [_episode_metadata(e, n) for e, n in zip(episodes, clipped, strict=True)]
+    )
     return directory
 
 

@@ -14,11 +14,13 @@ Call it once per step, before ``simulationStep``::
 Each listed vehicle is driven as a session drives its ego: the controller acts on the gap and
 speed of its leader (the nearest vehicle ahead within the session's look-ahead, the gap
 bumper to bumper), the speed and the previous acceleration, through its driver's reaction
-delay (one delay line per vehicle: :meth:`Controller.driven`); the answer is clipped to the
+delay (one :class:`~service.sim.control.Pilot` per vehicle); the answer is clipped to the
 controller's limits and the vehicle's top speed (:func:`~service.sim.vehicle.clip_accel`) and
 applied by setting the next speed with all of SUMO's checks off. A step the safety envelope
-refuses (time to collision under 1 s or a gap under 0.5 m after it, as in a session) or a NaN
-answer is driven by SUMO's own car-following model instead (an intervention). A vehicle left
+(:func:`~service.sim.control.would_collide`, the sessions' own) refuses or a NaN answer is
+driven by SUMO's own car-following model instead (an intervention). The rules are
+:mod:`service.sim.control`'s, shared with sessions and traffic runs; this module only keeps
+each vehicle's state between calls. A vehicle left
 out of ``vehicle_ids`` goes back to SUMO; one that left the network is forgotten.
 """
 
@@ -29,16 +31,11 @@ import os
 import weakref
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Any
 
-from service.irl.artifact import Controller, DelayedController
-from service.sim.simulation import (
-    LEADER_LOOKAHEAD,
-    SPEED_MODE_MANUAL,
-    SPEED_MODE_SUMO,
-    Simulation,
-)
+from service.irl.artifact import Controller
+from service.sim import control
+from service.sim.control import Pilot, leader_ahead, next_speed, set_speed_mode, would_collide
 from service.sim.vehicle import VehicleLimits, clip_accel
 
 __all__ = ["Fleet", "Step", "drive", "load_controller"]
@@ -49,16 +46,8 @@ def load_controller(source: str | os.PathLike[str] | bytes | Controller) -> Cont
     if isinstance(source, Controller):
         return source
     if isinstance(source, bytes | bytearray):
-        return Controller.from_bytes(bytes(source))
+        return control.load_controller(bytes(source))
     return Controller.load(source)
-
-
-def _would_collide(
-    gap: float | None, speed: float, leader_speed: float | None, accel: float, dt: float
-) -> bool:
-    # The session's envelope itself (not a copy): it reads only the step length of its owner.
-    observation = {"gap": gap, "speed": speed, "leader_speed": leader_speed}
-    return bool(Simulation._would_collide(SimpleNamespace(dt=dt), observation, accel))  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -75,7 +64,7 @@ class Step:
 
 @dataclass
 class _Driven:
-    pilot: Controller | DelayedController
+    pilot: Pilot
     prev_accel: float = 0.0
     last_speed: float | None = None
     manual: bool = False
@@ -96,30 +85,33 @@ class Fleet:
         wanted = [v for v in dict.fromkeys(vehicle_ids) if v in present]
         for vid in set(self.vehicles) - set(wanted):
             if vid in present and self.vehicles[vid].manual:
-                veh.setSpeedMode(vid, SPEED_MODE_SUMO)
-                veh.setSpeed(vid, -1.0)
+                set_speed_mode(veh, vid, manual=False)
             del self.vehicles[vid]
         return {vid: self._drive_one(veh, vid, dt) for vid in wanted}
 
     def _drive_one(self, veh: Any, vid: str, dt: float) -> Step:
         state = self.vehicles.get(vid)
         if state is None:
-            state = self.vehicles[vid] = _Driven(self.controller.driven(dt))
+            state = self.vehicles[vid] = _Driven(Pilot(self.controller, dt))
         speed = float(veh.getSpeed(vid))
         if state.last_speed is not None and not state.manual:
             state.prev_accel = (speed - state.last_speed) / dt  # SUMO drove the last step
-        leader = veh.getLeader(vid, LEADER_LOOKAHEAD)
+        leader = leader_ahead(veh, vid, float(veh.getMinGap(vid)))
         gap = leader_speed = None
-        if leader and leader[0]:
-            gap = float(leader[1]) + float(veh.getMinGap(vid))  # SUMO: front bumper + minGap
-            leader_speed = float(veh.getSpeed(leader[0]))
-        requested = float(state.pilot.act(gap, speed, leader_speed, state.prev_accel))
+        if leader is not None:
+            gap, leader_speed = leader[1], float(veh.getSpeed(leader[0]))
+        observation = {
+            "gap": gap,
+            "speed": speed,
+            "leader_speed": leader_speed,
+            "accel": state.prev_accel,
+        }
+        requested = state.pilot(observation)
         state.last_speed = speed
-        if not math.isfinite(requested) or _would_collide(gap, speed, leader_speed, requested, dt):
+        if not math.isfinite(requested) or would_collide(gap, speed, leader_speed, requested, dt):
             self.interventions += 1
             if state.manual:
-                veh.setSpeedMode(vid, SPEED_MODE_SUMO)
-                veh.setSpeed(vid, -1.0)  # hand the speed back to the car-following model
+                set_speed_mode(veh, vid, manual=False)
                 state.manual = False
             return Step(math.nan, requested, True)
         limits = VehicleLimits(
@@ -130,9 +122,9 @@ class Fleet:
         )
         applied = clip_accel(requested, speed, dt, limits)
         if not state.manual:
-            veh.setSpeedMode(vid, SPEED_MODE_MANUAL)
+            set_speed_mode(veh, vid, manual=True)
             state.manual = True
-        veh.setSpeed(vid, max(0.0, speed + applied * dt))
+        veh.setSpeed(vid, next_speed(speed, applied, dt))
         state.prev_accel = applied
         return Step(applied, requested, False)
 

@@ -6,12 +6,11 @@ import gymnasium as gym
 import numpy as np
 import persona_client.gym as pg
 import pytest
-from persona_client import _plugins
-from persona_client import spaces
+from persona_client import _plugins, spaces
 from persona_client.gym import backends
 
-from service.sim.scenarios import list_scenarios
 from service.sim.ego import NEARBY_CAP, NEARBY_RADIUS
+from service.sim.scenarios import list_scenarios
 from service.sim.vehicle import VehicleLimits
 
 

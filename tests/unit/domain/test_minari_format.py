@@ -11,7 +11,6 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pytest
-
 from persona_client import spaces
 
 from service.domain import demo_format, minari_format
