@@ -422,6 +422,10 @@ class Client:
         """A succeeded run's SUMO replay bundle: a zip; ``sumo-gui -c bundle.sumocfg``."""
         return self._send(ops.Op("GET", f"/v1/runs/{job_id}/bundle", raw=True))
 
+    def scenario(self, name: str) -> dict[str, Any]:
+        """One scenario's metadata and ``geometry`` (its lanes as x, y polylines [m])."""
+        return dict(self._send(ops.Op("GET", f"/v1/scenarios/{name}")))
+
 
 class SessionStream:
     """Lock-step stepping over a session's WebSocket."""
@@ -735,6 +739,10 @@ class AsyncClient:
         ws: Any
         async with aconnect_ws(f"/v1/sessions/{session_id}/stream", self._http) as ws:
             yield AsyncSessionStream(ws)
+
+    async def scenario(self, name: str) -> dict[str, Any]:
+        """One scenario's metadata and ``geometry`` (its lanes as x, y polylines [m])."""
+        return dict(await self._send(ops.Op("GET", f"/v1/scenarios/{name}")))
 
 
 class AsyncSessionStream:

@@ -81,9 +81,7 @@ class RemoteBackend:
 
     def describe(self) -> dict[str, Any]:
         if self._description is None:
-            response = self.client._http.get(f"/v1/scenarios/{self.scenario}")
-            response.raise_for_status()
-            self._description = dict(response.json())
+            self._description = self.client.scenario(self.scenario)
         return self._description
 
     def _end_session(self) -> None:

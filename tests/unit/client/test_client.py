@@ -82,3 +82,28 @@ def test_async_client_over_asgi_transport(tmp_path) -> None:  # type: ignore[no-
                     await c.get_driver("drv_missing")
 
     asyncio.run(scenario())
+
+
+def test_scenario_gives_the_metadata_and_geometry_sync_and_async(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from service.app import create_app
+    from service.config import Settings
+
+    app = create_app(Settings(data_dir=tmp_path, admin_key=ADMIN_KEY, executor="none"))
+
+    async def scenario() -> dict:
+        async with app.router.lifespan_context(app):
+            transport = httpx.ASGITransport(app=app)
+            async with AsyncClient("http://test", api_key=ADMIN_KEY, transport=transport) as c:
+                with pytest.raises(NotFoundError):
+                    await c.scenario("moon_base")
+                return await c.scenario("ring_road")
+
+    ring = asyncio.run(scenario())
+    assert ring["name"] == "ring_road" and ring["geometry"]["lanes"]
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        assert (request.method, request.url.path) == ("GET", "/v1/scenarios/ring_road")
+        return httpx.Response(200, json=ring)
+
+    client = Client("http://test", api_key="k", transport=httpx.MockTransport(handler))
+    assert client.scenario("ring_road") == ring
