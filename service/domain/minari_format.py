@@ -33,6 +33,7 @@ import io
 import json
 import posixpath
 import re
+import shutil
 import struct
 import tempfile
 import zipfile
@@ -149,12 +150,24 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
         parse_dataset_id(dataset_id)
     except Exception as exc:
         raise InvalidDemonstration(f"invalid Minari dataset id {dataset_id!r}: {exc}") from exc
-    directory = Path(root) / dataset_id
+    # Absolute: minari resolves an episode's files against a relative path a second time.
+    directory = Path(root).resolve() / dataset_id
     if directory.exists():
         raise InvalidDemonstration(f"{directory} already exists; choose another dataset id")
     data_path = directory / "data"
     data_path.mkdir(parents=True)
-    storage = MinariStorage.new(
+    try:
+        _fill(MinariStorage, data_path, dataset_id, minari.__version__, episodes)
+    except BaseException:
+        shutil.rmtree(directory, ignore_errors=True)  # no half-written dataset stays behind
+        raise
+    return directory
+
+
+def _fill(
+    storage_class: Any, data_path: Path, dataset_id: str, version: str, episodes: Sequence[Episode]
+) -> None:
+    storage = storage_class.new(
         data_path,
         observation_space=spaces.observation_space(),
         action_space=spaces.action_space(EGO),
@@ -165,7 +178,7 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
     storage.update_metadata(
         {
             "dataset_id": dataset_id,
-            "minari_version": minari.__version__,
+            "minari_version": version,
             "author": {"Persona"},
             "algorithm_name": "recorded demonstrations",
             "description": "Car-following demonstrations exported by Persona; observation "
@@ -180,7 +193,6 @@ def write_dataset(root: Path, dataset_id: str, episodes: Sequence[Episode]) -> P
     storage.update_episode_metadata(
         [_episode_metadata(e, n) for e, n in zip(episodes, clipped, strict=True)]
     )
-    return directory
 
 
 def _episode_metadata(episode: Episode, clipped: int) -> dict[str, Any]:

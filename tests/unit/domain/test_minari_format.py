@@ -220,3 +220,21 @@ def test_compressed_arrow_files_are_refused(written: tuple[Path, list], tmp_path
     assert minari_format._ipc_compressed(sink.getvalue())
     _refused(_zip({**files, part: sink.getvalue()}), "episode 0", "compressed")
     _refused(_zip({**files, part: b"ARROW1 not really"}), "episode 0", "unreadable")
+
+
+def test_a_relative_root_works_and_a_failed_export_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "datasets")
+    directory = minari_format.write_dataset(
+        Path("datasets"), "persona/relative-v0", [_episode(_demonstration(), "0")]
+    )
+    assert directory == tmp_path / "datasets" / "persona" / "relative-v0"
+    assert minari.load_dataset("persona/relative-v0").total_episodes == 1
+    broken = minari_format.Episode(
+        columns={"t": np.arange(3.0)}, driver_name="x", name="x", demonstration_id="dem_x"
+    )
+    with pytest.raises(KeyError):
+        minari_format.write_dataset(Path("datasets"), "persona/broken-v0", [broken])
+    assert not (tmp_path / "datasets" / "persona" / "broken-v0").exists()
