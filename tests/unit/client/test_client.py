@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
 
 import httpx
 import persona_client
@@ -61,42 +64,41 @@ def test_unreachable_service_is_a_transport_error() -> None:
         client.health()
 
 
-def test_async_client_over_asgi_transport(tmp_path) -> None:  # type: ignore[no-untyped-def]
+@asynccontextmanager
+async def asgi_client(data_dir: Path) -> AsyncIterator[AsyncClient]:
+    """An async client of the app in this process (its lifespan running)."""
     from service.app import create_app
     from service.config import Settings
 
-    app = create_app(Settings(data_dir=tmp_path, admin_key=ADMIN_KEY, executor="none"))
+    app = create_app(Settings(data_dir=data_dir, admin_key=ADMIN_KEY, executor="none"))
+    async with app.router.lifespan_context(app):
+        transport = httpx.ASGITransport(app=app)
+        async with AsyncClient("http://test", api_key=ADMIN_KEY, transport=transport) as c:
+            yield c
 
+
+def test_async_client_over_asgi_transport(tmp_path) -> None:  # type: ignore[no-untyped-def]
     async def scenario() -> None:
-        async with app.router.lifespan_context(app):
-            transport = httpx.ASGITransport(app=app)
-            async with AsyncClient("http://test", api_key=ADMIN_KEY, transport=transport) as c:
-                driver = await c.create_driver("async-alice")
-                demo = await c.upload_demonstration(
-                    driver.id, idm_follower(100).to_csv(index=False).encode(), format="csv"
-                )
-                assert (await c.list_demonstrations(driver.id)).count == 1
-                data = await c.download_demonstration(demo.id)
-                assert data.startswith(b"PAR1")
-                with pytest.raises(NotFoundError):
-                    await c.get_driver("drv_missing")
+        async with asgi_client(tmp_path) as c:
+            driver = await c.create_driver("async-alice")
+            demo = await c.upload_demonstration(
+                driver.id, idm_follower(100).to_csv(index=False).encode(), format="csv"
+            )
+            assert (await c.list_demonstrations(driver.id)).count == 1
+            data = await c.download_demonstration(demo.id)
+            assert data.startswith(b"PAR1")
+            with pytest.raises(NotFoundError):
+                await c.get_driver("drv_missing")
 
     asyncio.run(scenario())
 
 
-def test_scenario_gives_the_metadata_and_geometry_sync_and_async(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    from service.app import create_app
-    from service.config import Settings
-
-    app = create_app(Settings(data_dir=tmp_path, admin_key=ADMIN_KEY, executor="none"))
-
+def test_scenario_gives_the_metadata_and_geometry_sync_and_async(tmp_path: Path) -> None:
     async def scenario() -> dict:
-        async with app.router.lifespan_context(app):
-            transport = httpx.ASGITransport(app=app)
-            async with AsyncClient("http://test", api_key=ADMIN_KEY, transport=transport) as c:
-                with pytest.raises(NotFoundError):
-                    await c.scenario("moon_base")
-                return await c.scenario("ring_road")
+        async with asgi_client(tmp_path) as c:
+            with pytest.raises(NotFoundError):
+                await c.scenario("moon_base")
+            return await c.scenario("ring_road")
 
     ring = asyncio.run(scenario())
     assert ring["name"] == "ring_road" and ring["geometry"]["lanes"]

@@ -114,9 +114,7 @@ def test_exports_with_the_formats_action_bounds_still_import(
 ) -> None:
     """Datasets exported before the action box was the environment's (±20 m/s²) read."""
     directory, demos = written
-    files = _files(directory, tmp_path)
-    meta_name = "persona/test-v0/data/metadata.json"
-    metadata = json.loads(files[meta_name])
+    files, meta_name, metadata = _with_metadata(directory, tmp_path)
     old = {"type": "Box", "dtype": "float64", "shape": [1], "low": [-20.0], "high": [20.0]}
     files[meta_name] = json.dumps({**metadata, "action_space": json.dumps(old)}).encode()
     prepared = minari_format.read_zip(_zip(files), max_rows=10_000, max_bytes=LIMIT)
@@ -150,6 +148,13 @@ def _files(directory: Path, root: Path) -> dict[str, bytes]:
     }
 
 
+def _with_metadata(directory: Path, root: Path) -> tuple[dict[str, bytes], str, dict]:
+    """The written dataset's files, the name of its metadata file and that metadata."""
+    files = _files(directory, root)
+    meta_name = "persona/test-v0/data/metadata.json"
+    return files, meta_name, json.loads(files[meta_name])
+
+
 def _refused(data: bytes, *needles: str, error: type = InvalidDemonstration) -> None:
     with pytest.raises(error) as caught:
         minari_format.read_zip(data, max_rows=10_000, max_bytes=LIMIT)
@@ -161,9 +166,7 @@ def test_what_is_not_a_dataset_is_refused_clearly(
     written: tuple[Path, list], tmp_path: Path
 ) -> None:
     directory, _ = written
-    files = _files(directory, tmp_path)
-    meta_name = "persona/test-v0/data/metadata.json"
-    metadata = json.loads(files[meta_name])
+    files, meta_name, metadata = _with_metadata(directory, tmp_path)
     _refused(b"t,speed\n1,2\n", "must be a zip")
     _refused(_zip({"readme.txt": b"hi"}), "not a Minari dataset")
     _refused(_zip({**files, "../evil.txt": b"x"}), "unsafe path")
