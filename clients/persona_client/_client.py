@@ -5,23 +5,25 @@ in tests, ``httpx.MockTransport`` for offline code)."""
 from __future__ import annotations
 
 import asyncio
+import importlib
 import inspect
 import json
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import httpx
 import orjson
 
 from persona_client import _ops as ops
+from persona_client import models
 from persona_client._config import DEFAULT_URL as DEFAULT_URL
 from persona_client._config import Credentials, default_url, find_credentials
 from persona_client.errors import AuthenticationError, PersonaError, TransportError, error_for
-from service.domain import schemas as s
-from service.jobs.schemas import JobPublic, JobsPublic
+from persona_client.models import JobPublic, JobsPublic
 
 TERMINAL_JOB_STATES = frozenset({"succeeded", "failed", "cancelled"})
 
@@ -102,6 +104,16 @@ def _file_name(response: httpx.Response) -> str:
     return Path(str(name)).name if isinstance(name, str) and name else "download"
 
 
+def _stream_module(name: str) -> ModuleType:
+    """A WebSocket library of the ``stream`` extra, which a plain install leaves out."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as exc:
+        raise PersonaError(
+            f"streaming a session needs {name.split('.')[0]}: pip install 'persona-client[stream]'"
+        ) from exc
+
+
 def _ws_url(base_url: str, path: str) -> str:
     return base_url.replace("https://", "wss://").replace("http://", "ws://").rstrip("/") + path
 
@@ -150,17 +162,17 @@ class Client:
     def health(self) -> dict[str, Any]:
         return self._send(ops.health())
 
-    def me(self) -> s.WhoAmI:
+    def me(self) -> models.WhoAmI:
         return self._send(ops.me())
 
-    def create_account(self, name: str) -> s.AccountCreated:
+    def create_account(self, name: str) -> models.AccountCreated:
         return self._send(ops.create_account(name))
 
-    def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+    def list_keys(self, account_id: str | None = None) -> models.ApiKeysPublic:
         """Your keys; with ``account_id``, that account's (admin)."""
         return self._send(ops.list_keys(account_id))
 
-    def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+    def create_key(self, account_id: str | None = None) -> models.ApiKeyCreated:
         """A new key (shown once) for you; with ``account_id``, for that account (admin)."""
         return self._send(ops.create_key(account_id))
 
@@ -168,16 +180,16 @@ class Client:
         """Revoke a key: it answers 401 from its next request."""
         return self._send(ops.revoke_key(key_id))
 
-    def list_scenarios(self) -> s.ScenariosPublic:
+    def list_scenarios(self) -> models.ScenariosPublic:
         return self._send(ops.list_scenarios())
 
-    def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
+    def create_driver(self, name: str, description: str = "") -> models.DriverPublic:
         return self._send(ops.create_driver(name, description))
 
-    def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
+    def list_drivers(self, offset: int = 0, limit: int = 100) -> models.DriversPublic:
         return self._send(ops.list_drivers(offset, limit))
 
-    def get_driver(self, driver_id: str) -> s.DriverPublic:
+    def get_driver(self, driver_id: str) -> models.DriverPublic:
         return self._send(ops.get_driver(driver_id))
 
     def delete_driver(self, driver_id: str) -> None:
@@ -185,23 +197,23 @@ class Client:
 
     def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
-    ) -> s.ImportResult:
+    ) -> models.ImportResult:
         return self._send(ops.import_demonstrations(data, format=format))
 
-    def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
+    def record_persona(self, driver_id: str, **options: Any) -> models.DemonstrationPublic:
         return self._send(ops.record_persona(driver_id, **options))
 
     def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.DemonstrationsPublic:
+    ) -> models.DemonstrationsPublic:
         return self._send(ops.list_demonstrations(driver_id, offset, limit))
 
-    def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
+    def get_demonstration(self, demo_id: str) -> models.DemonstrationPublic:
         return self._send(ops.get_demonstration(demo_id))
 
     def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
@@ -210,13 +222,13 @@ class Client:
     def delete_demonstration(self, demo_id: str) -> None:
         return self._send(ops.delete_demonstration(demo_id))
 
-    def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
+    def create_session(self, scenario: str, **options: Any) -> models.SessionPublic:
         return self._send(ops.create_session(scenario, **options))
 
-    def list_sessions(self) -> s.SessionsPublic:
+    def list_sessions(self) -> models.SessionsPublic:
         return self._send(ops.list_sessions())
 
-    def get_session(self, session_id: str) -> s.SessionPublic:
+    def get_session(self, session_id: str) -> models.SessionPublic:
         return self._send(ops.get_session(session_id))
 
     def delete_session(self, session_id: str) -> None:
@@ -227,12 +239,10 @@ class Client:
 
     def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
-    def create_job(
-        self, body: dict[str, Any], idempotency_key: str | None = None
-    ) -> dict[str, Any]:
+    def create_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> dict[str, Any]:
         return self._send(ops.create_job(body, idempotency_key))
 
     def get_job(self, job_id: str) -> dict[str, Any]:
@@ -259,7 +269,7 @@ class Client:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
         return self._send(ops.jobs(**filters))
 
-    def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+    def submit_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
         return self._send(ops.submit_job(body, idempotency_key))
 
@@ -270,30 +280,34 @@ class Client:
         *,
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
+        train_fraction: float | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
+        """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
+        ``train_fraction`` keeps the rest of each demonstration out of training."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
+            train_fraction=train_fraction,
             idempotency_key=idempotency_key,
         )
         return self._send(op)
 
-    def controller(self, controller_id: str) -> s.ControllerPublic:
+    def controller(self, controller_id: str) -> models.ControllerPublic:
         return self._send(ops.controller(controller_id))
 
     def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.ControllersPublic:
+    ) -> models.ControllersPublic:
         return self._send(ops.controllers(driver_id, offset, limit))
 
     def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
         return self._send(ops.download_controller(controller_id))
 
-    def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+    def activate_controller(self, controller_id: str) -> models.ControllerPublic:
         """Make it the controller that drives for its driver."""
         return self._send(ops.activate_controller(controller_id))
 
@@ -305,7 +319,7 @@ class Client:
         controller_ids: list[str],
         demonstration_ids: list[str],
         *,
-        split: float | None = 0.7,
+        split: float | None = models.DEFAULT_EVALUATION_SPLIT,
         closed_loop: str = "sumo",
         plots: bool = True,
         idempotency_key: str | None = None,
@@ -337,7 +351,7 @@ class Client:
     def get_run(self, job_id: str) -> JobPublic:
         return self._send(ops.get_run(job_id))
 
-    def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+    def list_artifacts(self, job_id: str) -> models.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
         return self._send(ops.list_artifacts(job_id))
 
@@ -400,16 +414,13 @@ class Client:
         """A WebSocket to a session for lock-step stepping at a high rate."""
         path = f"/v1/sessions/{session_id}/stream"
         if self._custom_transport:
-            from httpx_ws import connect_ws
-
             ws: Any
-            with connect_ws(path, self._http) as ws:
+            with _stream_module("httpx_ws").connect_ws(path, self._http) as ws:
                 yield SessionStream(ws.send_text, ws.receive_text)
             return
         # The websockets library's sync client is a plain blocking socket: the
         # fastest round trip for lock-step stepping.
-        from websockets.sync.client import connect
-
+        connect = _stream_module("websockets.sync.client").connect
         with connect(
             _ws_url(self.base_url, path),
             additional_headers=_headers(self.api_key),
@@ -512,31 +523,31 @@ class AsyncClient:
     async def health(self) -> dict[str, Any]:
         return await self._send(ops.health())
 
-    async def me(self) -> s.WhoAmI:
+    async def me(self) -> models.WhoAmI:
         return await self._send(ops.me())
 
-    async def create_account(self, name: str) -> s.AccountCreated:
+    async def create_account(self, name: str) -> models.AccountCreated:
         return await self._send(ops.create_account(name))
 
-    async def list_keys(self, account_id: str | None = None) -> s.ApiKeysPublic:
+    async def list_keys(self, account_id: str | None = None) -> models.ApiKeysPublic:
         return await self._send(ops.list_keys(account_id))
 
-    async def create_key(self, account_id: str | None = None) -> s.ApiKeyCreated:
+    async def create_key(self, account_id: str | None = None) -> models.ApiKeyCreated:
         return await self._send(ops.create_key(account_id))
 
     async def revoke_key(self, key_id: str) -> None:
         return await self._send(ops.revoke_key(key_id))
 
-    async def list_scenarios(self) -> s.ScenariosPublic:
+    async def list_scenarios(self) -> models.ScenariosPublic:
         return await self._send(ops.list_scenarios())
 
-    async def create_driver(self, name: str, description: str = "") -> s.DriverPublic:
+    async def create_driver(self, name: str, description: str = "") -> models.DriverPublic:
         return await self._send(ops.create_driver(name, description))
 
-    async def list_drivers(self, offset: int = 0, limit: int = 100) -> s.DriversPublic:
+    async def list_drivers(self, offset: int = 0, limit: int = 100) -> models.DriversPublic:
         return await self._send(ops.list_drivers(offset, limit))
 
-    async def get_driver(self, driver_id: str) -> s.DriverPublic:
+    async def get_driver(self, driver_id: str) -> models.DriverPublic:
         return await self._send(ops.get_driver(driver_id))
 
     async def delete_driver(self, driver_id: str) -> None:
@@ -544,23 +555,23 @@ class AsyncClient:
 
     async def upload_demonstration(
         self, driver_id: str, data: bytes | str | Path, *, format: str | None = None, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return await self._send(ops.upload_demonstration(driver_id, data, format=format, name=name))
 
     async def import_demonstrations(
         self, data: bytes | str | Path, *, format: str | None = None
-    ) -> s.ImportResult:
+    ) -> models.ImportResult:
         return await self._send(ops.import_demonstrations(data, format=format))
 
-    async def record_persona(self, driver_id: str, **options: Any) -> s.DemonstrationPublic:
+    async def record_persona(self, driver_id: str, **options: Any) -> models.DemonstrationPublic:
         return await self._send(ops.record_persona(driver_id, **options))
 
     async def list_demonstrations(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.DemonstrationsPublic:
+    ) -> models.DemonstrationsPublic:
         return await self._send(ops.list_demonstrations(driver_id, offset, limit))
 
-    async def get_demonstration(self, demo_id: str) -> s.DemonstrationPublic:
+    async def get_demonstration(self, demo_id: str) -> models.DemonstrationPublic:
         return await self._send(ops.get_demonstration(demo_id))
 
     async def download_demonstration(self, demo_id: str, format: str = "parquet") -> bytes:
@@ -569,13 +580,13 @@ class AsyncClient:
     async def delete_demonstration(self, demo_id: str) -> None:
         return await self._send(ops.delete_demonstration(demo_id))
 
-    async def create_session(self, scenario: str, **options: Any) -> s.SessionPublic:
+    async def create_session(self, scenario: str, **options: Any) -> models.SessionPublic:
         return await self._send(ops.create_session(scenario, **options))
 
-    async def list_sessions(self) -> s.SessionsPublic:
+    async def list_sessions(self) -> models.SessionsPublic:
         return await self._send(ops.list_sessions())
 
-    async def get_session(self, session_id: str) -> s.SessionPublic:
+    async def get_session(self, session_id: str) -> models.SessionPublic:
         return await self._send(ops.get_session(session_id))
 
     async def delete_session(self, session_id: str) -> None:
@@ -586,11 +597,11 @@ class AsyncClient:
 
     async def save_session_demonstration(
         self, session_id: str, driver_id: str, name: str = ""
-    ) -> s.DemonstrationPublic:
+    ) -> models.DemonstrationPublic:
         return await self._send(ops.save_session_demonstration(session_id, driver_id, name))
 
     async def create_job(
-        self, body: dict[str, Any], idempotency_key: str | None = None
+        self, body: ops.JobBody, idempotency_key: str | None = None
     ) -> dict[str, Any]:
         return await self._send(ops.create_job(body, idempotency_key))
 
@@ -618,7 +629,7 @@ class AsyncClient:
         """Jobs, filtered by ``status``, ``kind``, ``driver_id``; ``offset``, ``limit``."""
         return await self._send(ops.jobs(**filters))
 
-    async def submit_job(self, body: Any, idempotency_key: str | None = None) -> JobPublic:
+    async def submit_job(self, body: ops.JobBody, idempotency_key: str | None = None) -> JobPublic:
         """Queue a job from its body: a dict or a typed request model (``kind`` decides)."""
         return await self._send(ops.submit_job(body, idempotency_key))
 
@@ -629,30 +640,34 @@ class AsyncClient:
         *,
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
+        train_fraction: float | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
+        """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
+        ``train_fraction`` keeps the rest of each demonstration out of training."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
+            train_fraction=train_fraction,
             idempotency_key=idempotency_key,
         )
         return await self._send(op)
 
-    async def controller(self, controller_id: str) -> s.ControllerPublic:
+    async def controller(self, controller_id: str) -> models.ControllerPublic:
         return await self._send(ops.controller(controller_id))
 
     async def controllers(
         self, driver_id: str | None = None, offset: int = 0, limit: int = 100
-    ) -> s.ControllersPublic:
+    ) -> models.ControllersPublic:
         return await self._send(ops.controllers(driver_id, offset, limit))
 
     async def download_controller(self, controller_id: str) -> bytes:
         """The controller's ``.npz`` (a JSON header and arrays, no pickle)."""
         return await self._send(ops.download_controller(controller_id))
 
-    async def activate_controller(self, controller_id: str) -> s.ControllerPublic:
+    async def activate_controller(self, controller_id: str) -> models.ControllerPublic:
         """Make it the controller that drives for its driver."""
         return await self._send(ops.activate_controller(controller_id))
 
@@ -664,7 +679,7 @@ class AsyncClient:
         controller_ids: list[str],
         demonstration_ids: list[str],
         *,
-        split: float | None = 0.7,
+        split: float | None = models.DEFAULT_EVALUATION_SPLIT,
         closed_loop: str = "sumo",
         plots: bool = True,
         idempotency_key: str | None = None,
@@ -698,7 +713,7 @@ class AsyncClient:
     async def get_run(self, job_id: str) -> JobPublic:
         return await self._send(ops.get_run(job_id))
 
-    async def list_artifacts(self, job_id: str) -> s.ArtifactsPublic:
+    async def list_artifacts(self, job_id: str) -> models.ArtifactsPublic:
         """The files a job produced (plots, FCD, metrics)."""
         return await self._send(ops.list_artifacts(job_id))
 
@@ -734,8 +749,7 @@ class AsyncClient:
 
     @asynccontextmanager
     async def stream(self, session_id: str) -> AsyncIterator[AsyncSessionStream]:
-        from httpx_ws import aconnect_ws
-
+        aconnect_ws = _stream_module("httpx_ws").aconnect_ws
         ws: Any
         async with aconnect_ws(f"/v1/sessions/{session_id}/stream", self._http) as ws:
             yield AsyncSessionStream(ws)

@@ -7,12 +7,12 @@ from typing import Any
 
 from fastapi import APIRouter, Body, Header, Query, Response
 from fastapi.openapi.models import Example
+from persona_client.models import JobPublic, JobsPublic
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs, runs
 from service.domain.runs import RunRequest
-from service.jobs.schemas import JobPublic, JobsPublic
 
 router = APIRouter(prefix="/v1/runs", tags=["runs"])
 
