@@ -113,9 +113,17 @@ def test_the_declared_entry_points_name_what_exists() -> None:
     import tomllib
     from pathlib import Path
 
-    project = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
-    declared = project["project"]["entry-points"]
-    for group in ("persona_client.backends", "persona_client.sumo", "gymnasium.envs"):
+    # The server declares the parts the client loads from it; the client its environments.
+    root = Path(__file__).parents[2]
+    server, client = (
+        tomllib.loads((root / path).read_text())["project"]["entry-points"]
+        for path in ("pyproject.toml", "clients/pyproject.toml")
+    )
+    for declared, group in (
+        (server, "persona_client.backends"),
+        (server, "persona_client.sumo"),
+        (client, "gymnasium.envs"),
+    ):
         for target in declared[group].values():
             module, _, attribute = target.partition(":")
             assert callable(getattr(importlib.import_module(module), attribute)), target
