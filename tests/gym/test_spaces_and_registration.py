@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import persona_client.gym as pg
 import pytest
-from persona_client import _plugins
-from persona_client.gym import backends, spaces
+from persona_client import _plugins, spaces
+from persona_client.gym import backends
 
+from service.sim.ego import NEARBY_CAP, NEARBY_RADIUS
 from service.sim.scenarios import list_scenarios
-from service.sim.simulation import NEARBY_CAP, NEARBY_RADIUS
 from service.sim.vehicle import VehicleLimits
 
 
@@ -113,9 +113,17 @@ def test_the_declared_entry_points_name_what_exists() -> None:
     import tomllib
     from pathlib import Path
 
-    project = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
-    declared = project["project"]["entry-points"]
-    for group in ("persona_client.backends", "persona_client.sumo", "gymnasium.envs"):
+    # The server declares the parts the client loads from it; the client its environments.
+    root = Path(__file__).parents[2]
+    server, client = (
+        tomllib.loads((root / path).read_text())["project"]["entry-points"]
+        for path in ("pyproject.toml", "clients/pyproject.toml")
+    )
+    for declared, group in (
+        (server, "persona_client.backends"),
+        (server, "persona_client.sumo"),
+        (client, "gymnasium.envs"),
+    ):
         for target in declared[group].values():
             module, _, attribute = target.partition(":")
             assert callable(getattr(importlib.import_module(module), attribute)), target

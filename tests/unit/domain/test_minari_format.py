@@ -11,8 +11,9 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pytest
+from persona_client import spaces
 
-from service.domain import demo_format, minari_format, spaces
+from service.domain import demo_format, minari_format
 from service.errors import InvalidDemonstration, PayloadTooLarge
 
 minari = pytest.importorskip("minari")
@@ -76,6 +77,50 @@ def test_an_export_loads_with_minari_in_the_documented_spaces(written: tuple[Pat
     assert first.truncations[-1] and not first.terminations.any()
 
 
+def test_actions_outside_the_environments_box_are_clipped_and_counted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    demo = _demonstration()
+    frame = demo.frame.copy()
+    frame.loc[5, "accel"], frame.loc[6, "accel"] = -12.0, 4.5  # hard braking, a measured spike
+    demo = demo_format.validate(frame, max_rows=10_000)
+    meta = {"scenario": "ring_road", "seed": 7, "session_id": "ses_x"}
+    episode = minari_format.episode(
+        demo.frame, driver_name="bob", name="spiky", demonstration_id="dem_s", meta=meta
+    )
+    directory = minari_format.write_dataset(tmp_path, "persona/clipped-v0", [episode])
+    dataset = minari.load_dataset("persona/clipped-v0")
+    recorded = next(dataset.iterate_episodes())
+    assert dataset.action_space == spaces.action_space()  # the environment's, -9..3
+    assert (recorded.actions[5, 0], recorded.actions[6, 0]) == (-9.0, 3.0)
+    assert all(dataset.action_space.contains(a) for a in recorded.actions)
+    assert recorded.infos["accel"][5] == -12.0  # the raw value stays in the infos
+    # The observation after a clipped step still holds what was recorded (prev_accel).
+    assert recorded.observations[6, 4] == -12.0
+    assert dataset.storage.metadata["clipped_actions"] == 2
+    (episode_meta,) = dataset.storage.get_episode_metadata([0])
+    assert episode_meta["clipped_actions"] == 2
+    assert (episode_meta["scenario"], episode_meta["seed"]) == ("ring_road", 7)
+    # And the round trip to Persona's rows is exact, clipped or not.
+    ((_, _, back),) = minari_format.read_zip(
+        minari_format.zip_dataset(directory, tmp_path), max_rows=10_000, max_bytes=LIMIT
+    )
+    assert back.parquet == demo.parquet
+
+
+def test_exports_with_the_formats_action_bounds_still_import(
+    written: tuple[Path, list], tmp_path: Path
+) -> None:
+    """Datasets exported before the action box was the environment's (±20 m/s²) read."""
+    directory, demos = written
+    files, meta_name, metadata = _with_metadata(directory, tmp_path)
+    old = {"type": "Box", "dtype": "float64", "shape": [1], "low": [-20.0], "high": [20.0]}
+    files[meta_name] = json.dumps({**metadata, "action_space": json.dumps(old)}).encode()
+    prepared = minari_format.read_zip(_zip(files), max_rows=10_000, max_bytes=LIMIT)
+    assert [back.parquet for _, _, back in prepared] == [d.parquet for d in demos]
+
+
 def test_reading_it_back_gives_the_same_rows(written: tuple[Path, list], tmp_path: Path) -> None:
     directory, demos = written
     prepared = minari_format.read_zip(
@@ -103,6 +148,13 @@ def _files(directory: Path, root: Path) -> dict[str, bytes]:
     }
 
 
+def _with_metadata(directory: Path, root: Path) -> tuple[dict[str, bytes], str, dict]:
+    """The written dataset's files, the name of its metadata file and that metadata."""
+    files = _files(directory, root)
+    meta_name = "persona/test-v0/data/metadata.json"
+    return files, meta_name, json.loads(files[meta_name])
+
+
 def _refused(data: bytes, *needles: str, error: type = InvalidDemonstration) -> None:
     with pytest.raises(error) as caught:
         minari_format.read_zip(data, max_rows=10_000, max_bytes=LIMIT)
@@ -114,9 +166,7 @@ def test_what_is_not_a_dataset_is_refused_clearly(
     written: tuple[Path, list], tmp_path: Path
 ) -> None:
     directory, _ = written
-    files = _files(directory, tmp_path)
-    meta_name = "persona/test-v0/data/metadata.json"
-    metadata = json.loads(files[meta_name])
+    files, meta_name, metadata = _with_metadata(directory, tmp_path)
     _refused(b"t,speed\n1,2\n", "must be a zip")
     _refused(_zip({"readme.txt": b"hi"}), "not a Minari dataset")
     _refused(_zip({**files, "../evil.txt": b"x"}), "unsafe path")
@@ -173,3 +223,21 @@ def test_compressed_arrow_files_are_refused(written: tuple[Path, list], tmp_path
     assert minari_format._ipc_compressed(sink.getvalue())
     _refused(_zip({**files, part: sink.getvalue()}), "episode 0", "compressed")
     _refused(_zip({**files, part: b"ARROW1 not really"}), "episode 0", "unreadable")
+
+
+def test_a_relative_root_works_and_a_failed_export_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "datasets")
+    directory = minari_format.write_dataset(
+        Path("datasets"), "persona/relative-v0", [_episode(_demonstration(), "0")]
+    )
+    assert directory == tmp_path / "datasets" / "persona" / "relative-v0"
+    assert minari.load_dataset("persona/relative-v0").total_episodes == 1
+    broken = minari_format.Episode(
+        columns={"t": np.arange(3.0)}, driver_name="x", name="x", demonstration_id="dem_x"
+    )
+    with pytest.raises(KeyError):
+        minari_format.write_dataset(Path("datasets"), "persona/broken-v0", [broken])
+    assert not (tmp_path / "datasets" / "persona" / "broken-v0").exists()
