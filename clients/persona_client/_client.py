@@ -8,17 +8,17 @@ import asyncio
 import inspect
 import json
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 from typing import Any
 
 import httpx
-import orjson
 
 from persona_client import _ops as ops
 from persona_client._config import DEFAULT_URL as DEFAULT_URL
 from persona_client._config import Credentials, default_url, find_credentials
+from persona_client._stream import BlockingWebSocket, SessionStream, stream_path
 from persona_client.errors import AuthenticationError, PersonaError, TransportError, error_for
 from service.domain import schemas as s
 from service.jobs.schemas import JobPublic, JobsPublic
@@ -396,48 +396,26 @@ class Client:
             yield from _parse_sse(response.iter_lines())
 
     @contextmanager
-    def stream(self, session_id: str) -> Iterator[SessionStream]:
-        """A WebSocket to a session for lock-step stepping at a high rate."""
-        path = f"/v1/sessions/{session_id}/stream"
+    def stream(
+        self, session_id: str, *, format: str = "binary", fields: Sequence[str] | None = None
+    ) -> Iterator[SessionStream]:
+        """A WebSocket to a session for lock-step stepping at a high rate.
+
+        ``format``: ``"binary"`` (observations in binary frames, the fastest) or ``"json"``
+        (text frames, the service's default); the observations are the same dicts either way.
+        ``fields``: only these observation keys (``done`` always comes too)."""
+        path = stream_path(session_id, format, fields)
         if self._custom_transport:
             from httpx_ws import connect_ws
 
             ws: Any
             with connect_ws(path, self._http) as ws:
-                yield SessionStream(ws.send_text, ws.receive_text)
+                yield SessionStream(ws.send_text, lambda: ws.receive().data)
             return
-        # The websockets library's sync client is a plain blocking socket: the
-        # fastest round trip for lock-step stepping.
-        from websockets.sync.client import connect
-
-        with connect(
-            _ws_url(self.base_url, path),
-            additional_headers=_headers(self.api_key),
-            max_size=2**24,
-            compression=None,
-        ) as ws:
-            yield SessionStream(ws.send, ws.recv)
-
-
-class SessionStream:
-    """Lock-step stepping over a session's WebSocket."""
-
-    def __init__(self, send: Any, receive: Any) -> None:
-        self._send = send
-        self._receive = receive
-
-    def step(self, **command: Any) -> dict[str, Any]:
-        self._send(orjson.dumps(command).decode())
-        message = orjson.loads(self._receive())
-        if isinstance(message, dict) and "error" in message and "t" not in message:
-            raise error_for(422, message)
-        return message
-
-    def send(self, message: dict[str, Any]) -> None:
-        self._send(json.dumps(message))
-
-    def receive(self) -> dict[str, Any]:
-        return json.loads(self._receive())
+        with BlockingWebSocket(
+            _ws_url(self.base_url, path), _headers(self.api_key), max_size=2**24
+        ) as connection:
+            yield SessionStream(connection.send, connection.recv)
 
 
 def _parse_sse(lines: Iterator[str]) -> Iterator[dict[str, Any]]:

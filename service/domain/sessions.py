@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
+import orjson
+
 from service.domain.schemas import MAX_STEPS_PER_MESSAGE
 from service.errors import InvalidInput, NotFound, SimulationError, TooManyRequests
 from service.storage.models import new_id
@@ -44,7 +46,10 @@ class LiveSession:
     last_used_at: datetime = field(default_factory=lambda: datetime.now(UTC))
     steps: int = 0
     controller_id: str | None = None
-    observation: dict[str, Any] | None = None
+    # The last observation as the worker encoded it (JSON); decoded only when someone asks
+    # (GET /v1/sessions/{id}), not on every step. ``many``: it is a list (a batch's answer).
+    observation_json: bytes | None = None
+    observation_json_many: bool = False
     # One request at a time talks to a worker: its pipe is a strict request/reply channel.
     # An asyncio lock: waiting for it holds no thread.
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
@@ -52,6 +57,18 @@ class LiveSession:
     def touch(self) -> None:
         self.last_used = time.monotonic()
         self.last_used_at = datetime.now(UTC)
+
+    @property
+    def observation(self) -> dict[str, Any] | None:
+        """The last observation sent (only the fields its client asked for)."""
+        if self.observation_json is None:
+            return None
+        decoded = orjson.loads(self.observation_json)
+        return decoded[-1] if self.observation_json_many else decoded
+
+    def remember(self, observation_json: bytes, *, many: bool = False) -> None:
+        self.observation_json = observation_json
+        self.observation_json_many = many
 
     def public(self) -> dict[str, Any]:
         return {
@@ -68,6 +85,33 @@ class LiveSession:
             "alive": bool(getattr(self.handle, "alive", False)),
             "observation": self.observation,
         }
+
+
+STREAM_FORMATS = ("json", "binary")
+
+
+@dataclass(frozen=True)
+class StreamFormat:
+    """What a WebSocket client negotiated (``?format=...&fields=...``).
+
+    ``binary``: observations go out as binary frames (the JSON bytes the worker encoded, with
+    no text decoding on either side); errors stay JSON text frames, so the frame type alone
+    tells them apart. ``fields``: the observation keys to send (``done`` always)."""
+
+    binary: bool = False
+    fields: tuple[str, ...] | None = None
+
+    @classmethod
+    def parse(cls, format: str | None, fields: str | None) -> StreamFormat:
+        from service.sim.encoding import check_fields
+
+        chosen = format or "json"
+        if chosen not in STREAM_FORMATS:
+            raise InvalidInput(f"format: one of {', '.join(STREAM_FORMATS)}, got {chosen!r}")
+        return cls(
+            binary=chosen == "binary",
+            fields=check_fields(fields.split(",")) if fields is not None else None,
+        )
 
 
 class TokenBucket:
@@ -216,7 +260,7 @@ class SessionPool:
                 controller_id=controller_id,
             )
             try:
-                session.observation = handle.observe()
+                session.remember(handle.call_json("observe"))
             except Exception:
                 handle.close()
                 raise
@@ -261,11 +305,14 @@ class SessionPool:
 
     async def call(self, session: LiveSession, method: str, **kwargs: Any) -> Any:
         """Run one request on the session's worker; a dead worker closes the session."""
+        return await self._locked(session, session.handle.acall, method, **kwargs)
+
+    async def _locked(self, session: LiveSession, acall: Any, *args: Any, **kwargs: Any) -> Any:
         async with session.lock:
             if session.id not in self._sessions:
                 raise NotFound(f"session {session.id} not found")
             try:
-                result = await session.handle.acall(method, **kwargs)
+                result = await acall(*args, **kwargs)
             except SimulationError:
                 if not getattr(session.handle, "alive", False):
                     with self._guard:
@@ -297,16 +344,46 @@ class SessionPool:
                     "slow down"
                 )
 
-    async def step(self, session: LiveSession, command: dict[str, Any]) -> dict[str, Any]:
-        """One step message: rate-limited per account, then run on the worker."""
+    async def step(
+        self,
+        session: LiveSession,
+        command: dict[str, Any],
+        fields: tuple[str, ...] | None = None,
+    ) -> bytes:
+        """One step message: rate-limited per account, then run on the worker.
+
+        Returns the observation as JSON bytes, as the worker encoded it (only ``fields``, a
+        :func:`service.sim.encoding.check_fields` tuple, when given)."""
         steps = int(command.get("steps", 1))
         if not 1 <= steps <= MAX_STEPS_PER_MESSAGE:
             raise InvalidInput(f"steps: 1 to {MAX_STEPS_PER_MESSAGE} per message, got {steps}")
         self._limit(session.account_id, steps)
-        observation = await self.call(session, "step", **command)
+        raw = await self._locked(session, session.handle.acall_json, "step", fields, **command)
         session.steps += steps
-        session.observation = observation
-        return observation
+        session.remember(raw)
+        return raw
+
+    async def step_batch(
+        self,
+        session: LiveSession,
+        commands: list[dict[str, Any]],
+        fields: tuple[str, ...] | None = None,
+    ) -> bytes:
+        """One message of several step commands (one observation each, a JSON array): one
+        message and all of its steps against the rate limits, at most
+        ``MAX_STEPS_PER_MESSAGE`` steps in all."""
+        steps = sum(int(c.get("steps", 1)) for c in commands)
+        if not commands or steps > MAX_STEPS_PER_MESSAGE:
+            raise InvalidInput(
+                f"batch: 1 to {MAX_STEPS_PER_MESSAGE} steps per message in all, got {steps}"
+            )
+        self._limit(session.account_id, steps)
+        raw = await self._locked(
+            session, session.handle.acall_json, "steps", fields, commands=commands
+        )
+        session.steps += steps
+        session.remember(raw, many=True)
+        return raw
 
     # Idle reaper ---------------------------------------------------------------------------
 

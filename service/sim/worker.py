@@ -5,9 +5,13 @@ process of its own, started with the multiprocessing *spawn* context (a fresh in
 inherited locks, threads or sockets from the API process) and driven over one ``Pipe``. This
 module never imports libsumo; only the child does, inside :func:`_child_main`.
 
-Protocol: the parent sends ``(method, kwargs)``, the child answers ``("ok", result)`` or
-``("err", error_class_name, message)``. One round trip per call, small dicts, so a step costs a
-few tens of microseconds on top of SUMO's own work.
+Protocol: the parent sends ``(method, kwargs, reply)``; the child answers one frame: a tag
+byte, then either the pickle of ``("ok", result)`` / ``("err", error_class_name, message)``
+(tag ``P``) or, when ``reply`` asks for JSON, the result's JSON text (tag ``J``, see
+:func:`encode_json`). The JSON reply is what the API forwards to a client as it is: the
+observation is encoded once, in the session's own process, and the API process (which serves
+every session) neither unpickles nor re-encodes it. ``steps`` (a list of step commands, one
+observation each) is served by the child itself: several steps for one round trip.
 
 :meth:`SessionProcess.acall` is the same round trip for an asyncio event loop: the request is
 written (a few hundred bytes, the socket never fills in a strict request/reply exchange) and
@@ -41,10 +45,18 @@ from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
+import orjson
+
 from service.errors import InvalidInput, NotFound, PersonaError, SimulationError, SumoNotFound
+from service.sim.encoding import encode_json
 from service.sim.scenarios import get_scenario
 
 __all__ = ["SessionProcess"]
+
+# Methods whose result is an observation or a list of them, so it can be sent as JSON.
+_OBSERVATION_METHODS = frozenset({"step", "observe", "steps"})
+_PICKLED, _JSON = b"P", b"J"
+
 
 _CTX = mp.get_context("spawn")
 _WATCHDOG_PERIOD = 0.5  # s between parent-pid checks in the child
@@ -77,24 +89,23 @@ def _child_main(conn: Any, parent_pid: int, kwargs: dict[str, Any]) -> None:
     try:
         while True:
             try:
-                method, kw = conn.recv()
+                method, kw, reply = conn.recv()
             except (EOFError, OSError):
                 break  # the parent is gone
             if method == "close":
                 break
             try:
-                if method.startswith("_"):
-                    raise SimulationError(f"unknown session method {method!r}")
-                fn = getattr(sim, method, None)
-                if fn is None or not callable(fn):
-                    raise SimulationError(f"unknown session method {method!r}")
-                result = fn(**kw)
-                conn.send(("ok", result))
+                result = _serve(sim, method, kw)
+                if reply is not None and method in _OBSERVATION_METHODS:
+                    frame = _JSON + encode_json(result, reply.get("fields"))
+                else:
+                    frame = _PICKLED + pickle.dumps(("ok", result), pickle.HIGHEST_PROTOCOL)
+                conn.send_bytes(frame)
             except (EOFError, OSError, BrokenPipeError):
                 break
             except BaseException as exc:  # noqa: BLE001 - errors go back over the pipe
                 try:
-                    conn.send(("err", type(exc).__name__, f"{exc}"))
+                    conn.send_bytes(_PICKLED + pickle.dumps(("err", type(exc).__name__, f"{exc}")))
                 except (EOFError, OSError):
                     break
     finally:
@@ -103,11 +114,25 @@ def _child_main(conn: Any, parent_pid: int, kwargs: dict[str, Any]) -> None:
             conn.close()
 
 
+def _serve(sim: Any, method: str, kw: dict[str, Any]) -> Any:
+    """Run one call on the child's Simulation."""
+    if method == "steps":
+        # One observation per command; the commands were validated (and their steps counted
+        # against the per-message cap) by the caller.
+        return [dict(sim.step(**command)) for command in kw["commands"]]
+    if method.startswith("_"):
+        raise SimulationError(f"unknown session method {method!r}")
+    fn = getattr(sim, method, None)
+    if fn is None or not callable(fn):
+        raise SimulationError(f"unknown session method {method!r}")
+    return fn(**kw)
+
+
 def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
     """Make sure ``proc`` is gone: polite close, then SIGTERM, then SIGKILL."""
     with contextlib.suppress(Exception):
         if proc.is_alive():
-            conn.send(("close", {}))
+            conn.send(("close", {}, None))
     with contextlib.suppress(Exception):
         proc.join(timeout)
     if proc.is_alive():
@@ -295,22 +320,29 @@ class SessionProcess:
     # ---------------------------------------------------------------- calls
     def call(self, method: str, **kwargs: Any) -> Any:
         """Call ``Simulation.<method>(**kwargs)`` in the worker and return its result."""
+        return self._decode(self._call(method, kwargs, None))
+
+    def call_json(self, method: str, fields: tuple[str, ...] | None = None, **kwargs: Any) -> bytes:
+        """:meth:`call` for ``step``/``observe``/``steps``: the result as JSON bytes, limited
+        to ``fields`` (:mod:`service.sim.encoding`)."""
+        return self._json(self._call(method, kwargs, {"fields": fields}))
+
+    def _call(self, method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None) -> bytes:
         if self._closed:
             raise SimulationError("the session process is closed")
         if self._reader is not None and self._reader.attached:
             raise SimulationError("this session is driven by an event loop: use acall")
         try:
             while self._owed:
-                self._conn.recv()
+                self._conn.recv_bytes()
                 self._owed -= 1
-            self._conn.send((method, kwargs))
-            reply = self._conn.recv()
+            self._conn.send((method, kwargs, reply))
+            return self._conn.recv_bytes()
         except (EOFError, OSError, BrokenPipeError) as exc:
             self.close(timeout=0.5)
             raise SimulationError(
                 f"the SUMO worker died (exit code {self._proc.exitcode})"
             ) from exc
-        return self._result(reply)
 
     async def acall(self, method: str, **kwargs: Any) -> Any:
         """:meth:`call` without blocking the running event loop (and without a thread).
@@ -319,6 +351,20 @@ class SessionProcess:
         Callers serialise calls per handle, as for :meth:`call`. Once used, the handle stays
         with this loop: :meth:`detach` on the loop before :meth:`close` from elsewhere.
         """
+        frame = await self._acall(method, kwargs, None)
+        if len(frame) > _BIG_REPLY:
+            return await asyncio.to_thread(self._decode, frame)
+        return self._decode(frame)
+
+    async def acall_json(
+        self, method: str, fields: tuple[str, ...] | None = None, **kwargs: Any
+    ) -> bytes:
+        """:meth:`call_json` on the event loop, as :meth:`acall`: the bytes are not decoded."""
+        return self._json(await self._acall(method, kwargs, {"fields": fields}))
+
+    async def _acall(
+        self, method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None
+    ) -> bytes:
         if self._closed:
             raise SimulationError("the session process is closed")
         loop = asyncio.get_running_loop()
@@ -329,7 +375,7 @@ class SessionProcess:
             while self._owed:
                 await reader.next()
                 self._owed -= 1
-            self._conn.send((method, kwargs))
+            self._conn.send((method, kwargs, reply))
             self._owed += 1
             frame = await reader.next()
             self._owed -= 1
@@ -339,11 +385,7 @@ class SessionProcess:
             raise SimulationError(
                 f"the SUMO worker died (exit code {self._proc.exitcode})"
             ) from exc
-        if len(frame) > _BIG_REPLY:
-            reply = await asyncio.to_thread(pickle.loads, frame)
-        else:
-            reply = pickle.loads(frame)
-        return self._result(reply)
+        return frame
 
     def detach(self) -> None:
         """Stop the event loop watching this handle's pipe (call it on the loop's thread)."""
@@ -351,14 +393,28 @@ class SessionProcess:
             self._reader.detach()
 
     @staticmethod
-    def _result(reply: Any) -> Any:
+    def _decode(frame: bytes) -> Any:
+        if frame[:1] == _JSON:
+            return orjson.loads(frame[1:])
+        reply = pickle.loads(frame[1:])
         if reply[0] == "ok":
             return reply[1]
         raise _ERRORS.get(reply[1], SimulationError)(reply[2])
 
+    @classmethod
+    def _json(cls, frame: bytes) -> bytes:
+        if frame[:1] == _JSON:
+            return frame[1:]
+        # An error (or a result that is not an observation): raised or returned as JSON.
+        return orjson.dumps(cls._decode(frame))
+
     def step(self, **command: Any) -> dict[str, Any]:
         """One (or ``steps``) simulation steps; see :meth:`Simulation.step`."""
         return self.call("step", **command)
+
+    def steps(self, commands: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """One step per command in one round trip; the observation after each."""
+        return self.call("steps", commands=list(commands))
 
     def observe(self) -> dict[str, Any]:
         return self.call("observe")

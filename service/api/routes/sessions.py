@@ -14,6 +14,7 @@ from service.api.deps import AccountDep, ServicesDep, websocket_account
 from service.domain import controllers, demo_format, demonstrations, drivers
 from service.domain.personas import recording_frame
 from service.domain.schemas import (
+    MAX_STEPS_PER_MESSAGE,
     DemonstrationFromSession,
     DemonstrationPublic,
     SessionCreate,
@@ -21,6 +22,7 @@ from service.domain.schemas import (
     SessionsPublic,
     StepCommand,
 )
+from service.domain.sessions import StreamFormat
 from service.errors import BadRequest, InvalidInput, PersonaError, TooManyRequests
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
@@ -71,17 +73,19 @@ async def delete_session(session_id: str, account: AccountDep, services: Service
     return Response(status_code=204)
 
 
-@router.post("/{session_id}/step")
+@router.post("/{session_id}/step", response_model=dict[str, Any])
 async def step_session(
     session_id: str, command: StepCommand, account: AccountDep, services: ServicesDep
-) -> dict[str, Any]:
+) -> Response:
     """Advance the simulation; the observation reports requested and applied acceleration.
 
     In a session whose ego has a controller, a step without a control lets the controller
     drive; a step with one is the human taking over for that step. At most 1000 steps per
     call; steps and calls are rate-limited per account (429)."""
     session = services.sessions.get(account.id, session_id)
-    return await services.sessions.step(session, command.to_worker())
+    # The worker's JSON as it is: no decoding and re-encoding in this process.
+    observation = await services.sessions.step(session, command.to_worker())
+    return Response(observation, media_type="application/json")
 
 
 @router.post("/{session_id}/demonstration", status_code=201)
@@ -129,9 +133,11 @@ async def save_demonstration(
 
 # WebSocket ---------------------------------------------------------------------------------
 #
-# Close codes (docs/sim.md): 4401 no or bad key, 4404 no such session of this account,
-# 4429 too many streams open for this account. Everything else a client sends wrongly is
-# answered with an error message and the connection stays open.
+# Close codes (docs/sim.md): 4400 bad stream options (format, fields), 4401 no or bad key,
+# 4404 no such session of this account, 4429 too many streams open for this account.
+# Everything else a client sends wrongly is answered with an error message and the connection
+# stays open.
+CLOSE_BAD_OPTIONS = 4400
 CLOSE_UNAUTHORIZED = 4401
 CLOSE_NOT_FOUND = 4404
 CLOSE_TOO_MANY = 4429
@@ -169,9 +175,11 @@ def _reason(text: str) -> str:
 async def stream_session(websocket: WebSocket, session_id: str) -> None:
     """Lock-step: every message is a step command, every reply its observation.
 
-    Real time: send ``{"realtime": {"rate_hz": 10}}``; the server then steps at
-    that rate with the latest command it received (held until replaced) and
-    sends each observation; ``{"realtime": null}`` returns to lock-step.
+    ``{"batch": [command, ...]}`` is several steps in one message, answered by the list of
+    their observations. Real time: send ``{"realtime": {"rate_hz": 10}}``; the server then
+    steps at that rate with the latest command it received (held until replaced) and sends
+    each observation; ``{"realtime": null}`` returns to lock-step. ``?format=binary`` sends
+    observations as binary frames, ``?fields=speed,gap`` only those keys (see StreamFormat).
     """
     services = websocket.app.state.services
     pool = services.sessions
@@ -186,30 +194,54 @@ async def stream_session(websocket: WebSocket, session_id: str) -> None:
         await websocket.close(code=code, reason=_reason(exc.message))
         return
     try:
+        params = websocket.query_params
+        wire = StreamFormat.parse(params.get("format"), params.get("fields"))
+    except PersonaError as exc:
+        await websocket.close(code=CLOSE_BAD_OPTIONS, reason=_reason(exc.message))
+        return
+    try:
         # Only taking the slot can raise TooManyRequests here: inside, every PersonaError
         # becomes an error message.
         with pool.stream(account.id):
-            await _lock_step(websocket, pool, session)
+            await _lock_step(_Stream(websocket, wire), pool, session)
     except TooManyRequests as exc:
         await websocket.close(code=CLOSE_TOO_MANY, reason=_reason(exc.message))
     except WebSocketDisconnect:
         return
 
 
-async def _receive(websocket: WebSocket) -> Any:
-    """The next message, parsed; a :class:`_Bad` for a frame that is not a JSON text."""
-    message = await websocket.receive()
-    if message["type"] == "websocket.disconnect":
-        raise WebSocketDisconnect(message.get("code", 1000))
-    text = message.get("text")
-    if text is None:
-        return _Bad(BadRequest("binary frames are not accepted: send JSON text messages"))
-    if len(text) > MAX_MESSAGE_CHARS:
-        return _Bad(BadRequest(f"a message is at most {MAX_MESSAGE_CHARS} characters"))
-    try:
-        return orjson.loads(text)
-    except orjson.JSONDecodeError as exc:
-        return _Bad(BadRequest(f"not JSON: {exc}"))
+class _Stream:
+    """One client's WebSocket and the format it negotiated."""
+
+    def __init__(self, websocket: WebSocket, wire: StreamFormat) -> None:
+        self.websocket = websocket
+        self.wire = wire
+
+    async def receive(self) -> Any:
+        """The next message, parsed; a :class:`_Bad` for a frame that is not a JSON text."""
+        message = await self.websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(message.get("code", 1000))
+        text = message.get("text")
+        if text is None:
+            return _Bad(BadRequest("binary frames are not accepted: send JSON text messages"))
+        if len(text) > MAX_MESSAGE_CHARS:
+            return _Bad(BadRequest(f"a message is at most {MAX_MESSAGE_CHARS} characters"))
+        try:
+            return orjson.loads(text)
+        except orjson.JSONDecodeError as exc:
+            return _Bad(BadRequest(f"not JSON: {exc}"))
+
+    async def send_error(self, exc: Exception) -> None:
+        # Always a text frame: in the binary format, the frame type tells errors apart.
+        await self.websocket.send_text(orjson.dumps(_error(exc)).decode())
+
+    async def send_observation(self, observation: bytes) -> None:
+        """The worker's JSON, forwarded as it is."""
+        if self.wire.binary:
+            await self.websocket.send_bytes(observation)
+        else:
+            await self.websocket.send_text(observation.decode())
 
 
 class _Bad:
@@ -217,39 +249,53 @@ class _Bad:
         self.error = error
 
 
-async def _next_message(websocket: WebSocket, session: Any) -> tuple[bool, Any]:
+async def _next_message(stream: _Stream, session: Any) -> tuple[bool, Any]:
     """The next usable message: ``(True, rate)`` for a ``realtime`` switch (rate None means
     lock-step) or ``(False, message)`` for a step command. A frame that is neither gets its
     error message here and the connection waits for the next one."""
     while True:
-        message = await _receive(websocket)
+        message = await stream.receive()
         if isinstance(message, _Bad):
-            await _send(websocket, _error(message.error))
+            await stream.send_error(message.error)
             continue
         if isinstance(message, dict) and "realtime" in message:
             try:
                 return True, _realtime_rate(message, session)
             except PersonaError as exc:
-                await _send(websocket, _error(exc))
+                await stream.send_error(exc)
                 continue
         return False, message
 
 
-async def _lock_step(websocket: WebSocket, pool: Any, session: Any) -> None:
+async def _lock_step(stream: _Stream, pool: Any, session: Any) -> None:
+    fields = stream.wire.fields
     while True:
-        is_switch, message = await _next_message(websocket, session)
+        is_switch, message = await _next_message(stream, session)
         if is_switch:
             if message is not None:
-                await _realtime(websocket, pool, session, message)
+                await _realtime(stream, pool, session, message)
             continue
         try:
             # The worker steps in its own process; the loop awaits the reply on the pipe and
             # serves everyone else meanwhile.
-            observation = await pool.step(session, _command(message))
+            if isinstance(message, dict) and "batch" in message:
+                observation = await pool.step_batch(session, _batch(message), fields)
+            else:
+                observation = await pool.step(session, _command(message), fields)
         except (PersonaError, ValidationError) as exc:
-            await _send(websocket, _error(exc))
+            await stream.send_error(exc)
             continue
-        await _send(websocket, observation)
+        await stream.send_observation(observation)
+
+
+def _batch(message: dict[str, Any]) -> list[dict[str, Any]]:
+    """The commands of a ``{"batch": [...]}`` message, each validated as a step message."""
+    commands = message["batch"]
+    if len(message) != 1 or not isinstance(commands, list):
+        raise InvalidInput('batch: send it alone, as {"batch": [command, ...]}')
+    if len(commands) > MAX_STEPS_PER_MESSAGE:
+        raise InvalidInput(f"batch: at most {MAX_STEPS_PER_MESSAGE} commands per message")
+    return [_command(command) for command in commands]
 
 
 def _realtime_rate(message: dict[str, Any], session: Any) -> float | None:
@@ -285,28 +331,24 @@ def _command(message: Any) -> dict[str, Any]:
     return StepCommand.model_validate(message).to_worker()
 
 
-async def _send(websocket: WebSocket, data: dict[str, Any]) -> None:
-    await websocket.send_text(orjson.dumps(data).decode())
-
-
-async def _realtime(websocket: WebSocket, pool: Any, session: Any, rate: float) -> None:
+async def _realtime(stream: _Stream, pool: Any, session: Any, rate: float) -> None:
     latest: dict[str, Any] = {}
     stop = asyncio.Event()
 
     async def receive() -> None:
         nonlocal latest
         while not stop.is_set():
-            is_switch, message = await _next_message(websocket, session)
+            is_switch, message = await _next_message(stream, session)
             if is_switch:
                 if message is None:
                     stop.set()
                     return
-                await _send(websocket, _error(BadRequest("already real time; send null first")))
+                await stream.send_error(BadRequest("already real time; send null first"))
                 continue
             try:
                 latest = _command(message)
             except ValidationError as exc:
-                await _send(websocket, _error(exc))
+                await stream.send_error(exc)
 
     receiver = asyncio.create_task(receive())
     period = 1.0 / rate
@@ -314,12 +356,12 @@ async def _realtime(websocket: WebSocket, pool: Any, session: Any, rate: float) 
     try:
         while not stop.is_set() and not receiver.done():
             try:
-                observation = await pool.step(session, dict(latest))
+                observation = await pool.step(session, dict(latest), stream.wire.fields)
             except PersonaError as exc:
-                await _send(websocket, _error(exc))
+                await stream.send_error(exc)
                 break
-            await _send(websocket, observation)
-            if observation.get("done"):
+            await stream.send_observation(observation)
+            if orjson.loads(observation).get("done"):
                 break
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
