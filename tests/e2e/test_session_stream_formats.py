@@ -62,8 +62,10 @@ def test_binary_frames_carry_observations_and_text_frames_errors(service) -> Non
         observation = ws.recv()
         assert isinstance(observation, bytes) and orjson.loads(observation)["step"] == 1
     for options in ("?format=xml", "?fields=speed,nope"):
-        with connect(url + options, additional_headers=headers) as ws:
-            with pytest.raises(ConnectionClosed) as closed:
-                ws.recv()
+        with (
+            connect(url + options, additional_headers=headers) as ws,
+            pytest.raises(ConnectionClosed) as closed,
+        ):
+            ws.recv()
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 4400
     client.delete_session(session.id)
