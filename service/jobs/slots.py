@@ -166,11 +166,23 @@ class SlotExecutor:
         self._fill()
 
     def _reap(self) -> None:
+        ended_attempts: dict[str, tuple[RunningAttempt, str]] = {}
         for job_id, attempt in list(self.running.items()):
             ended = self.poll(attempt.handle)
-            if ended is None:
-                continue
-            del self.running[job_id]
+            if ended is not None:
+                del self.running[job_id]
+                ended_attempts[job_id] = (attempt, ended)
+        if not ended_attempts:
+            return
+        # Look before taking the write lock: an attempt normally wrote its own end, and a
+        # write transaction here per finished job (SQLite: the one write lock, which the
+        # other workers' commits then wait for) would release nothing.
+        with self.services.read() as db:
+            leases = queue.leases_of(db, list(ended_attempts))
+        for job_id, (attempt, ended) in ended_attempts.items():
+            lease = leases.get(job_id)
+            if lease is None or lease.status != queue.RUNNING or lease.owner != attempt.owner:
+                continue  # finished by its attempt, or no longer this attempt's
             with self.services.tx() as db:
                 # No-op when the attempt wrote its own final status (the lease is gone).
                 status = queue.release_owned(
