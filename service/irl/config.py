@@ -301,7 +301,26 @@ def _check_removed(key: str, value: Any) -> None:
 
 
 class IDMConfig(_Base):
-    """IDM calibrated per driver on closed-loop spacing (cross-entropy search)."""
+    """IDM calibrated per driver on closed-loop spacing (cross-entropy search).
+
+    The defaults are the reference protocol's calibration (its search, its loop with the leader
+    held over each step, IDM's own acceleration clip at ``a`` <= 4 m/s^2) plus restarts of the
+    objective from observed states, which only act where at least a minute of data follows
+    them; docs/irl.md, "The baseline on any data", says why."""
+
+    max_accel: float = Field(
+        default=4.0,
+        gt=0,
+        le=10,
+        description="Vehicle acceleration limit [m/s^2] (4: the search box's largest a, so "
+        "only IDM's own clip at a acts, as in the reference protocol).",
+    )
+    leader_motion: Literal["held", "ballistic"] = Field(
+        default="held",
+        description="How the recorded leader moves within a step of the calibration loop: "
+        "'held' (its speed held over the step, the reference protocol's loop) or 'ballistic' "
+        "(as in SUMO and the scoring loop).",
+    )
 
     iterations: int = Field(default=25, ge=1, le=1000, description="Cross-entropy iterations.")
     population: int = Field(default=192, ge=8, le=10_000, description="Candidates per iteration.")

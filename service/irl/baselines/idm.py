@@ -112,6 +112,7 @@ def calibrate_by_delay(
             cfg.max_decel,
             cfg.restarts,
             cfg.restart_min_s,
+            cfg.leader_motion,
         )
         if not cfg.prior_strength:
             return errs

@@ -49,11 +49,16 @@ def fit_intents(
     progress: ProgressFn | None = None,
 ) -> list[dict[str, float]]:
     """:func:`fit_intent` for each reaction time, the searches run together."""
+    # GBIRL's own choices, not the baseline's defaults: the intent is calibrated in the loop
+    # the controller is scored and driven in (the leader moving ballistically, as in SUMO),
+    # with GBIRL's acceleration limit.
     idm_cfg = IDMConfig(
         seed=cfg.seed,
         max_accel=cfg.max_accel,
         max_decel=cfg.max_decel,
         prior_strength=cfg.reward.intent_prior_strength,
+        restarts=2,
+        leader_motion="ballistic",
     )
     found = calibrate_by_delay(episodes, idm_cfg, delays_s, progress)
     return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]

@@ -77,7 +77,9 @@ def test_gbirl_calibrates_its_intent_with_the_prior(episode):
     }
     none = fit("gbirl", [cal], {**small, "intent_prior_strength": 0.0})
     strong = fit("gbirl", [cal], {**small, "intent_prior_strength": 10.0})
-    idm = fit("idm", [cal], {})
+    # the baseline's search in GBIRL's loop and with its limit (the baseline's own defaults
+    # are the reference protocol's: the leader held over a step, a <= 4 m/s^2)
+    idm = fit("idm", [cal], {"leader_motion": "ballistic", "max_accel": 3.0})
 
     def intent(res) -> np.ndarray:
         return np.array([res.controller.meta["reward"]["intent"][k] for k in NAMES])
