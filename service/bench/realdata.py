@@ -15,13 +15,14 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from service.bench.progress import BenchProgress
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 
+T = TypeVar("T")
 DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
 REPORT_NAME = {"idm": "idm_calibrated"}
 
@@ -44,8 +45,9 @@ def load_episodes(path: str) -> list[Episode]:
     return eps
 
 
-def select(episodes: Sequence[Episode], limit: int | None, seed: int) -> list[Episode]:
-    """All episodes in file order, or a reproducible random subset of ``limit`` (file order)."""
+def select(episodes: Sequence[T], limit: int | None, seed: int) -> list[T]:
+    """All episodes in file order, or a reproducible random subset of ``limit`` (file order);
+    the same subset for the file's episodes and for the service's demonstrations of them."""
     if limit is None or limit >= len(episodes):
         return list(episodes)
     rng = np.random.default_rng(seed)

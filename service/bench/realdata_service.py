@@ -92,16 +92,6 @@ def _service_env(
     return env
 
 
-def _chosen_episodes(imported: Any, limit: int | None, seed: int) -> list[tuple[Any, Any]]:
-    """(driver, demonstration) of every episode, or the same random subset as ``select``."""
-    episodes = [(item.driver, demo) for item in imported.drivers for demo in item.demonstrations]
-    if limit is not None and limit < len(episodes):
-        rng = np.random.default_rng(seed)
-        keep = np.sort(rng.choice(len(episodes), size=limit, replace=False))
-        episodes = [episodes[i] for i in keep]
-    return episodes
-
-
 def _train_all(
     client: Any,
     episodes: list[tuple[Any, Any]],
@@ -187,7 +177,11 @@ def run(
     with tempfile.TemporaryDirectory() as tmp, LocalService(Path(tmp), env) as service:
         client = service.client()
         imported = client.import_demonstrations(data)
-        episodes = _chosen_episodes(imported, limit, seed)
+        episodes = select(
+            [(item.driver, demo) for item in imported.drivers for demo in item.demonstrations],
+            limit,
+            seed,
+        )
         names = [REPORT_NAME.get(a, a) for a in algorithms]
         total = len(episodes) * (len(algorithms) + 1)
         report = BenchProgress("job", total) if progress else None

@@ -48,9 +48,10 @@ def check_fields(fields: Iterable[str] | None) -> tuple[str, ...] | None:
     chosen = list(dict.fromkeys(f for f in fields if f))
     unknown = [f for f in chosen if f not in OBSERVATION_FIELDS]
     if unknown:
+        # the client's strings, bounded: a URL may carry kilobytes of them
+        shown = ", ".join(repr(f[:40]) for f in unknown[:5]) + (", ..." if len(unknown) > 5 else "")
         raise InvalidInput(
-            f"fields: unknown observation field(s) {', '.join(map(repr, unknown))}; "
-            f"known: {', '.join(OBSERVATION_FIELDS)}"
+            f"fields: unknown observation field(s) {shown}; known: {', '.join(OBSERVATION_FIELDS)}"
         )
     if "done" not in chosen:
         chosen.append("done")
