@@ -386,6 +386,23 @@ def _progress(progress: Path) -> int:
         return 0
 
 
+def _probe_while_loaded(
+    url: str, path: str, headers: dict[str, str], count: int, progresses: list[Path]
+) -> list[float]:
+    """At least `count` probes, and on until every load has made progress during the probing.
+
+    A 1000-step message, or the next episode's SUMO start, can outlast the first probes on a
+    loaded machine; a load that never moves again fails the test rather than passing it idle.
+    """
+    before = [_progress(p) for p in progresses]
+    latencies = _probe(url, path, headers, count)
+    deadline = time.monotonic() + 60
+    while not all(_progress(p) > b for p, b in zip(progresses, before, strict=True)):
+        assert time.monotonic() < deadline, "a load stopped making progress"
+        latencies += _probe(url, path, headers, 20)
+    return latencies
+
+
 def _stop(process: subprocess.Popen[bytes]) -> None:
     process.terminate()
     process.wait(30)
@@ -398,14 +415,11 @@ def test_health_stays_fast_while_clients_stream(service, tmp_path) -> None:  # t
     loads = [_load(service, tmp_path, "ws", steps) for steps in (1, STEP_CAP)]
     try:
         wait_until(lambda: all(_progress(p) > 5 for _, p in loads), timeout=60, every=0.05)
-        before = [_progress(p) for _, p in loads]
-        latencies = _probe(service.url, "/v1/health", {}, 200)
-        after = [_progress(p) for _, p in loads]
+        latencies = _probe_while_loaded(service.url, "/v1/health", {}, 200, [p for _, p in loads])
     finally:
         for process, _ in loads:
             _stop(process)
     print(f"health while streaming: {_figures(latencies)}")
-    assert all(a > b for a, b in zip(after, before, strict=True))  # both streamed meanwhile
     assert _p99_ms(latencies) < 100, sorted(latencies)[-5:]
 
 
@@ -418,13 +432,10 @@ def test_fifty_rest_steps_on_one_session_do_not_hold_another_account(service, tm
     process, progress = _load(service, tmp_path, "rest", session.id)
     try:
         wait_until(lambda: _progress(progress) > 20, timeout=60, every=0.05)
-        before = _progress(progress)
-        latencies = _probe(service.url, "/v1/me", bystander, 100)
+        latencies = _probe_while_loaded(service.url, "/v1/me", bystander, 100, [progress])
         assert process.poll() is None  # every step answered 200 so far
-        after = _progress(progress)
     finally:
         _stop(process)
         admin.delete_session(session.id)
     print(f"/v1/me under 50 REST steppers: {_figures(latencies)}")
-    assert after > before
     assert max(latencies) < 0.5, sorted(latencies)[-5:]
