@@ -76,6 +76,42 @@ class GBIRLInner(_Group):
     )
 
 
+IDM_PARAMETERS = ("v0", "T", "s0", "a", "b")
+
+
+class IntentPrior(_Group):
+    """A prior on the IDM intent other than the textbook one: typically a population model's
+    prediction for this driver (``source`` names the model). The intent's calibration adds
+    ``strength * sum(((ln p - ln centre) / scale)^2)`` to its spacing RMSPE."""
+
+    centre: dict[str, float] = Field(
+        description="IDM parameters at the prior's centre (v0, T, s0, a, b; SI units)."
+    )
+    scale: dict[str, float] = Field(
+        description="Standard deviation of each parameter's logarithm (0.01 .. 5)."
+    )
+    strength: float = Field(ge=0, le=10, description="Weight of the prior in the calibration.")
+    source: str = Field(
+        default="",
+        max_length=100,
+        pattern=r"^[A-Za-z0-9_.:-]*$",
+        description="Where the prior comes from, e.g. the population model's id.",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> IntentPrior:
+        for name, values, lo, hi in (
+            ("centre", self.centre, 1e-3, 1e3),
+            ("scale", self.scale, 0.01, 5.0),
+        ):
+            if set(values) != set(IDM_PARAMETERS):
+                raise ValueError(f"{name} needs exactly the keys {', '.join(IDM_PARAMETERS)}")
+            bad = [k for k, v in values.items() if not lo <= v <= hi]
+            if bad:
+                raise ValueError(f"{name}: {', '.join(bad)} outside {lo:g} .. {hi:g}")
+        return self
+
+
 class GBIRLReward(_Group):
     """The form of the learned reward."""
 
@@ -93,6 +129,11 @@ class GBIRLReward(_Group):
         le=10,
         description="With intent='idm': the intent's IDM is a MAP estimate under a prior of this "
         "strength towards the textbook parameters (IDMConfig.prior_strength).",
+    )
+    intent_prior: IntentPrior | None = Field(
+        default=None,
+        description="With intent='idm': a prior that replaces the textbook one (and "
+        "intent_prior_strength), e.g. from a population model.",
     )
     gap_form: Literal["linear", "ratio"] = Field(
         default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -78,7 +79,33 @@ def prior_penalty(p: np.ndarray) -> np.ndarray:
     """Squared distance of each candidate row of ``p`` from the textbook parameters, in log
     space and in units of the search box's log-width (so each parameter counts alike; 0 at
     IDM_DEFAULT, at most about 1 per parameter at the box's corners)."""
-    return np.asarray((((np.log(p) - _LOG_DEFAULT) / _LOG_RANGE) ** 2).sum(-1))
+    return TEXTBOOK_PRIOR.penalty(p)
+
+
+@dataclass(frozen=True)
+class IDMPrior:
+    """A Gaussian prior over the five IDM parameters in log space: the calibration adds
+    ``strength * sum(((ln p - centre) / scale)^2)`` to the spacing RMSPE (a MAP estimate).
+
+    The textbook prior is centred on IDM_DEFAULT with the search box's log-widths; a
+    population model's prior (:mod:`service.irl.population`) is centred where the other
+    drivers' data predict this driver, as wide as that prediction's error.
+    """
+
+    centre: np.ndarray  # ln of (v0, T, s0, a, b)
+    scale: np.ndarray  # standard deviation of each, in log units
+    strength: float = 1.0
+
+    def penalty(self, p: np.ndarray) -> np.ndarray:
+        """The squared standard scores of each candidate row of ``p``, summed (no strength)."""
+        return np.asarray((((np.log(p) - self.centre) / self.scale) ** 2).sum(-1))
+
+    def centre_parameters(self) -> dict[str, float]:
+        """The prior's centre as IDM parameters."""
+        return dict(zip(NAMES, map(float, np.exp(self.centre)), strict=True))
+
+
+TEXTBOOK_PRIOR = IDMPrior(centre=_LOG_DEFAULT, scale=_LOG_RANGE)
 
 
 def population_policy(p: np.ndarray, max_decel: float) -> PolicyFn:

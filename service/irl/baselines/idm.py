@@ -12,6 +12,7 @@ one driver are fitted jointly (mean RMSPE). The model itself and the search are 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -25,7 +26,9 @@ from ..idm import (
     IDM_DEFAULT,
     LO,
     NAMES,
+    TEXTBOOK_PRIOR,
     UNITS,
+    IDMPrior,
     cross_entropy_search,
     cross_entropy_searches,
     idm_spacing_errors,
@@ -93,11 +96,17 @@ def calibrate_by_delay(
     cfg: IDMConfig,
     delays_s: Sequence[float],
     progress: ProgressFn | None = None,
+    prior: IDMPrior | None = None,
 ) -> list[tuple[dict[str, float], float, list[float]]]:
     """:func:`fit_idm`'s search once per reaction time in ``delays_s`` (``cfg``'s own delay
     aside), each exactly as alone (its own random stream from ``cfg.seed``), all in lockstep
     so that one closed loop scores every search's candidates. Per delay: the parameters, their
-    calibration error and the best error of each iteration."""
+    calibration error and the best error of each iteration.
+
+    ``prior`` (with its own strength) replaces the config's textbook prior, e.g. a population
+    model's prediction for this driver."""
+    if prior is None and cfg.prior_strength:
+        prior = dataclasses.replace(TEXTBOOK_PRIOR, strength=cfg.prior_strength)
     rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]
     best: list[tuple[dict[str, float], float]] = [({}, np.inf) for _ in delays_s]
     hist: list[list[float]] = [[] for _ in delays_s]
@@ -114,9 +123,9 @@ def calibrate_by_delay(
             cfg.restart_min_s,
             cfg.leader_motion,
         )
-        if not cfg.prior_strength:
+        if prior is None or not prior.strength:
             return errs
-        return [e + cfg.prior_strength * prior_penalty(p) for e, p in zip(errs, ps, strict=True)]
+        return [e + prior.strength * prior.penalty(p) for e, p in zip(errs, ps, strict=True)]
 
     for r in range(cfg.search_restarts):
 

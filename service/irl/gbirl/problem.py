@@ -16,6 +16,7 @@ from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
 from ..episode import Episode, delay_steps, expert_arrays
+from ..idm import NAMES, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
 from .data import (
@@ -49,10 +50,17 @@ def fit_intents(
     progress: ProgressFn | None = None,
 ) -> list[dict[str, float]]:
     """:func:`fit_intent` for each reaction time, the searches run together."""
-    # GBIRL's own choices, not the baseline's defaults: the intent is calibrated in the loop
-    # the controller is scored and driven in (the leader moving ballistically, as in SUMO),
-    # with GBIRL's acceleration limit.
-    idm_cfg = IDMConfig(
+    found = calibrate_by_delay(
+        episodes, intent_idm_config(cfg), delays_s, progress, intent_prior(cfg)
+    )
+    return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
+
+
+def intent_idm_config(cfg: GBIRLConfig) -> IDMConfig:
+    """The calibration GBIRL's intent gets: GBIRL's own choices, not the baseline's defaults.
+    The intent is calibrated in the loop the controller is scored and driven in (the leader
+    moving ballistically, as in SUMO), with GBIRL's acceleration limit."""
+    return IDMConfig(
         seed=cfg.seed,
         max_accel=cfg.max_accel,
         max_decel=cfg.max_decel,
@@ -60,8 +68,19 @@ def fit_intents(
         restarts=2,
         leader_motion="ballistic",
     )
-    found = calibrate_by_delay(episodes, idm_cfg, delays_s, progress)
-    return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
+
+
+def intent_prior(cfg: GBIRLConfig) -> IDMPrior | None:
+    """The config's own prior on the intent as the calibration applies it (None: the
+    textbook prior at ``intent_prior_strength``)."""
+    given = cfg.reward.intent_prior
+    if given is None:
+        return None
+    return IDMPrior(
+        centre=np.log([given.centre[k] for k in NAMES]),
+        scale=np.array([given.scale[k] for k in NAMES]),
+        strength=given.strength,
+    )
 
 
 @dataclass
