@@ -19,12 +19,16 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from service.bench.population import GroupedPopulation
 from service.bench.progress import BenchProgress
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
+from service.irl.config import IntentPrior
 
 T = TypeVar("T")
-DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
+DEFAULT_ALGORITHMS = ("gbirl", "gbirl_solo", "idm", "idm_default", "bc")
 REPORT_NAME = {"idm": "idm_calibrated"}
+# "gbirl" is GBIRL with a population model under the grouped protocol, "gbirl_solo" without.
+FITTED_AS = {"gbirl_solo": "gbirl"}
 
 
 def load_episodes(path: str) -> list[Episode]:
@@ -114,16 +118,22 @@ def run(
     configs = configs or {}
     cl = closed_loop_fn or closed_loop
     eps = select(load_episodes(data), limit, seed)
+    grouped = None
+    if "gbirl" in algorithms:
+        samples = BenchProgress("population sample", len(eps)) if progress else None
+        grouped = GroupedPopulation(eps, seed=seed, progress=samples)
     report = BenchProgress("episode", len(eps)) if progress else None
     per: list[dict[str, Any]] = []
     secs: dict[str, list[float]] = {a: [] for a in algorithms}
-    for ep in eps:
+    for i, ep in enumerate(eps):
         cal, val = ep.split(0.7)
         row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver, "n": len(ep)}
         for alg in algorithms:
             cfg = {"seed": seed, **configs.get(alg, {})}
+            if alg == "gbirl" and grouped is not None:
+                cfg = with_intent_prior(cfg, grouped.intent_prior(i))
             t0 = time.perf_counter()
-            res = fit(alg, [cal], cfg)
+            res = fit(FITTED_AS.get(alg, alg), [cal], cfg)
             secs[alg].append(time.perf_counter() - t0)
             sim = cl(res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt)
             name = REPORT_NAME.get(alg, alg)
@@ -165,6 +175,13 @@ def run(
         g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
         d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
         out["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+    if grouped is not None:
+        out["population"] = grouped.describe()
     if "idm" in algorithms:
         add_reference(out, eps)
     return out
+
+
+def with_intent_prior(cfg: dict[str, Any], prior: IntentPrior) -> dict[str, Any]:
+    """A GBIRL config dict with ``prior`` on its intent."""
+    return {**cfg, "reward": {**cfg.get("reward", {}), "intent_prior": prior.model_dump()}}

@@ -26,7 +26,6 @@ import numpy as np
 from service.bench.local_service import LocalService
 from service.bench.progress import BenchProgress
 from service.bench.realdata import (
-    DEFAULT_ALGORITHMS,
     REPORT_NAME,
     add_reference,
     load_episodes,
@@ -34,6 +33,8 @@ from service.bench.realdata import (
 )
 
 SPLIT = 0.7
+# The service's own algorithms (the in-process benchmark's "gbirl_solo" is a protocol, not one).
+DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
 PAIR_KEYS = ("spacing_rmspe", "speed_rmse", "accel_ks", "jerk_ks", "min_ttc_s", "collision")
 
 

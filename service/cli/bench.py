@@ -83,6 +83,22 @@ def bench_realdata(
     _bench_output(result, as_json, out)
 
 
+@bench_app.command("population")
+def bench_population(
+    data: Annotated[list[Path], typer.Option(help="Multi-driver car-following CSV (repeat).")],
+    seed: int = 0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+) -> None:
+    """Choose the population model's ridge and strength by grouped cross-validation inside
+    the calibration parts of every file (the benchmark's test parts are never read)."""
+    from service.bench import population
+    from service.bench.realdata import load_episodes
+
+    files = {p.name: load_episodes(str(p)) for p in data}
+    _bench_output(population.choose(files, seed=seed, progress=True), as_json, out)
+
+
 @bench_app.command("personas")
 def bench_personas(
     recorder: Annotated[str, typer.Option(help="sumo (leader_replay) | numpy")] = "sumo",

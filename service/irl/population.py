@@ -57,6 +57,10 @@ REFERENCE_SECONDS = 60.0
 # Below this residual spread (log units) a prior would pin a parameter the data cannot.
 MIN_SCALE = 0.05
 MIN_DRIVERS = 3
+# Chosen by grouped (driver-held-out) cross-validation inside the shared real files'
+# calibration parts (`persona bench population`; docs/irl.md has the table).
+DEFAULT_RIDGE = 1.0
+DEFAULT_STRENGTH = 0.003
 
 
 def population_idm_config(cfg: GBIRLConfig | None = None) -> IDMConfig:
@@ -255,8 +259,8 @@ def fit_population(
     samples: Sequence[DriverSample],
     idm: IDMConfig,
     *,
-    ridge: float = 1.0,
-    strength: float = 0.003,
+    ridge: float = DEFAULT_RIDGE,
+    strength: float = DEFAULT_STRENGTH,
     meta: Mapping[str, Any] | None = None,
 ) -> PopulationModel:
     """The population model of these samples (one per demonstration: a driver with several

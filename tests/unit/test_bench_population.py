@@ -1,0 +1,87 @@
+"""The grouped protocol: every episode's prior comes from a population that never saw its
+driver, the benchmark's JSON says so, and the choice of strength reads no test part."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.bench import population, realdata
+from service.bench.synthetic import idm_record, stop_and_go
+from service.irl import Episode
+
+HEADWAYS = {"d1": 0.9, "d2": 1.2, "d3": 1.5, "d4": 1.8, "d5": 2.1}
+SMALL_GBIRL = {
+    "inner": {"n_patterns": 300},
+    "outer": {"restarts": 2, "refine": 1, "outer_steps": 2},
+}
+
+
+def _episode(driver: str, T: float, seed: int, seconds: float = 40.0) -> Episode:
+    params = {"v0": 25.0, "T": T, "s0": 2.0, "a": 1.2, "b": 1.8}
+    cols = idm_record(params, stop_and_go(seconds, 0.1, seed, v_max=12.0), 0.1, seed)
+    return Episode.from_columns(cols, name=f"{driver}-{seed}", driver=driver)
+
+
+def _csv(path: Path) -> Path:
+    rows = ["driver_id,episode_id,t,speed,gap,leader_speed,accel"]
+    for k, (driver, T) in enumerate(HEADWAYS.items()):
+        ep = _episode(driver, T, k)
+        for i in range(len(ep)):
+            vals = (ep.t[i], ep.speed[i], ep.gap[i], ep.leader_speed[i], ep.accel[i])
+            rows.append(f"{driver},{ep.name}," + ",".join(f"{float(x):.5f}" for x in vals))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_folds_hold_every_driver_out_once() -> None:
+    folds = population.driver_folds(["a", "b", "c", "a", "d", "e", "f"], folds=5, seed=3)
+    assert sorted(folds) == ["a", "b", "c", "d", "e", "f"]
+    assert set(folds.values()) == set(range(5))
+    assert folds == population.driver_folds(["f", "e", "d", "c", "b", "a"], folds=5, seed=3)
+
+
+def test_no_episode_gets_a_prior_from_its_own_driver() -> None:
+    eps = [_episode(d, T, s, 20.0) for s in (1, 2) for d, T in HEADWAYS.items()]
+    grouped = population.GroupedPopulation(eps, seed=0)
+    for i, ep in enumerate(eps):
+        model = grouped.model_for(i)
+        same_fold = {d for d, k in grouped.fold_of.items() if k == grouped.fold_of[ep.driver]}
+        assert model.drivers == len(HEADWAYS) - len(same_fold)
+        prior = grouped.intent_prior(i)
+        assert prior.source == f"fold{grouped.fold_of[ep.driver]}" and prior.strength > 0
+
+
+@pytest.mark.slow
+def test_realdata_reports_gbirl_with_and_without_a_population(tmp_path: Path) -> None:
+    data = _csv(tmp_path / "five.csv")
+    result = realdata.run(
+        str(data),
+        algorithms=("gbirl", "gbirl_solo", "idm"),
+        configs={"gbirl": SMALL_GBIRL, "gbirl_solo": SMALL_GBIRL},
+    )
+    assert set(result["algorithms"]) == {"gbirl", "gbirl_solo", "idm_calibrated"}
+    assert result["population"]["protocol"] == "grouped-kfold-driver"
+    assert result["population"]["folds"] == 5 and result["population"]["drivers"] == 5
+    for row in result["per_episode"]:
+        assert np.isfinite(row["gbirl"]["spacing_rmspe"])
+        assert np.isfinite(row["gbirl_solo"]["spacing_rmspe"])
+
+
+def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch) -> None:
+    eps = [_episode(d, T, s, 30.0) for s in (1, 2) for d, T in HEADWAYS.items()]
+    seen: list[int] = []
+    split = Episode.split
+
+    def recording_split(self: Episode, fraction: float = 0.7) -> tuple[Episode, Episode]:
+        seen.append(len(self))
+        return split(self, fraction)
+
+    monkeypatch.setattr(Episode, "split", recording_split)
+    out = population.choose({"five": eps}, ridges=(1.0,), strengths=(0.01, 0.1))
+    full = {len(ep) for ep in eps}
+    # the whole episodes are split once each (into calibration and test parts), never scored
+    assert seen.count(len(eps[0])) == len(eps) and full == {len(eps[0])}
+    assert out["best"]["strength"] in (0.01, 0.1) and len(out["files"]["five"]["rows"]) == 2
