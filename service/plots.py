@@ -93,6 +93,23 @@ def weight_history(weights: Sequence[Sequence[float]], *, title: str) -> bytes:
     return _png(fig)
 
 
+def coldstart_curve(
+    lengths: Sequence[float | str], medians: dict[str, Sequence[float]], *, title: str
+) -> bytes:
+    """Median spacing RMSPE of each algorithm against how much data it was fitted on."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    x = np.arange(len(lengths))
+    for name, values in medians.items():
+        ax.plot(x, values, marker="o", label=name)
+    ax.set_xticks(x, [f"{v:g} s" if not isinstance(v, str) else v for v in lengths])
+    ax.set_xlabel("data fitted on (first part of each episode's 70 %)")
+    ax.set_ylabel("median spacing RMSPE, last 30 %")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _png(fig)
+
+
 def personalisation_matrix(
     matrix: np.ndarray, controllers: Sequence[str], drivers: Sequence[str], *, metric: str
 ) -> bytes:

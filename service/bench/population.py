@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -28,6 +28,7 @@ from service.irl.population import (
     DEFAULT_STRENGTH,
     DriverSample,
     PopulationModel,
+    as_intent_prior,
     driver_sample,
     fit_population,
     population_idm_config,
@@ -96,14 +97,7 @@ class GroupedPopulation:
         """Episode ``index``'s prior, from its first part's features (already computed)."""
         sample = self.samples[index]
         prior = self.model_for(index).prior(sample.features, sample.seconds)
-        return IntentPrior.model_validate(
-            {
-                "centre": prior.centre_parameters(),
-                "scale": dict(zip(NAMES, map(float, prior.scale), strict=True)),
-                "strength": min(prior.strength, 10.0),
-                "source": f"fold{self.fold_of[sample.driver]}",
-            }
-        )
+        return as_intent_prior(prior, f"fold{self.fold_of[sample.driver]}")
 
     def describe(self) -> dict[str, Any]:
         """The ``population`` object of the benchmark's JSON."""
@@ -120,7 +114,7 @@ class GroupedPopulation:
 
 
 def choose(
-    files: dict[str, Sequence[Episode]],
+    files: Mapping[str, Sequence[Episode]],
     *,
     ridges: Sequence[float] = RIDGES,
     strengths: Sequence[float] = STRENGTHS,
@@ -220,3 +214,38 @@ def _best(table: dict[str, Any]) -> dict[str, Any]:
         "ratios_to_solo": ratios[key],
         "loses_nowhere": bool(safe),
     }
+
+
+# Where the shipped default population model's data come from (the files' own README).
+SOURCES = {
+    "ring_road_tucson.csv": "2016 ring-road experiments in Tucson (Stern et al. 2018, "
+    "Transportation Research Part C; trajectories by Wu et al. 2019), via the public repository "
+    "georgegunter/Car-Following-Stability-Analysis",
+    "openacc_zalazone.csv": "JRC OpenACC database, ZalaZONE runs of October 2019 with driver "
+    "assistance off, via the public repository thibault-charlottin/ACC-platoon-fuel-consumption",
+}
+
+
+def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> PopulationModel:
+    """One population model of every episode of ``files`` (the shipped default's recipe), with
+    the chosen ridge and strength and the files' sources in its metadata."""
+    idm = population_idm_config()
+    eps = [ep for episodes in files.values() for ep in episodes]
+    report = BenchProgress("population sample", len(eps)) if progress else None
+    started = time.perf_counter()
+    samples = []
+    for name, episodes in files.items():
+        for ep in episodes:
+            # one driver id per file: the two files' drivers are different people
+            samples.append(driver_sample(f"{name}:{ep.driver}", [ep], idm))
+            if report is not None:
+                report.step(f"{name}: {ep.name}")
+    meta = {
+        "name": "default",
+        "files": {
+            name: {"episodes": len(episodes), "source": SOURCES.get(name, "")}
+            for name, episodes in files.items()
+        },
+        "seconds_to_fit": round(time.perf_counter() - started, 1),
+    }
+    return fit_population(samples, idm, meta=meta)

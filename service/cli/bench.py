@@ -89,6 +89,10 @@ def bench_population(
     seed: int = 0,
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    model_out: Annotated[
+        Path | None,
+        typer.Option(help="Instead: fit one model on every episode (the default's recipe)."),
+    ] = None,
 ) -> None:
     """Choose the population model's ridge and strength by grouped cross-validation inside
     the calibration parts of every file (the benchmark's test parts are never read)."""
@@ -96,7 +100,39 @@ def bench_population(
     from service.bench.realdata import load_episodes
 
     files = {p.name: load_episodes(str(p)) for p in data}
+    if model_out:
+        model = population.build(files, progress=True)
+        model_out.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
+        return
     _bench_output(population.choose(files, seed=seed, progress=True), as_json, out)
+
+
+@bench_app.command("coldstart")
+def bench_coldstart(
+    data: Annotated[Path, typer.Option(help="Multi-driver car-following CSV.")],
+    seconds: Annotated[str, typer.Option(help="Lengths fitted on: seconds or 'all'.")] = (
+        "10,30,60,all"
+    ),
+    limit: int | None = None,
+    seed: int = 0,
+    as_json: JsonOpt = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Also draw the curve as a PNG here.")] = None,
+) -> None:
+    """Fit on the first seconds of every episode's 70 %, score on its last 30 %."""
+    from service.bench import coldstart
+
+    try:
+        lengths = coldstart.parse_seconds(seconds)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--seconds") from e
+    result = coldstart.run(str(data), seconds=lengths, limit=limit, seed=seed, progress=True)
+    if plot:
+        from service import plots
+
+        medians = {k: v["median_spacing_rmspe"] for k, v in result["algorithms"].items()}
+        plot.write_bytes(plots.coldstart_curve(lengths, medians, title=result["data"]))
+    _bench_output(result, as_json, out)
 
 
 @bench_app.command("personas")

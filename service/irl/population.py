@@ -122,6 +122,17 @@ def data_seconds(episodes: Sequence[Episode]) -> float:
     return float(sum(len(ep) * ep.dt for ep in episodes))
 
 
+def as_intent_prior(prior: IDMPrior, source: str = "") -> IntentPrior:
+    """An :class:`IDMPrior` as GBIRL's config takes it (centre inside the search box)."""
+    centre = np.clip(np.exp(prior.centre), LO, HI)
+    return IntentPrior(
+        centre=dict(zip(NAMES, map(float, centre), strict=True)),
+        scale=dict(zip(NAMES, map(float, np.clip(prior.scale, 0.01, 5.0)), strict=True)),
+        strength=min(prior.strength, 10.0),
+        source=source,
+    )
+
+
 @dataclass(frozen=True)
 class DriverSample:
     """What one demonstration (or one driver's pooled data) contributes: features of the first
@@ -180,14 +191,7 @@ class PopulationModel:
 
     def intent_prior(self, episodes: Sequence[Episode], source: str = "") -> IntentPrior:
         """:meth:`prior_for` these episodes as GBIRL's config takes it."""
-        prior = self.prior_for(episodes)
-        centre = np.clip(np.exp(prior.centre), LO, HI)  # the calibration's own search box
-        return IntentPrior(
-            centre=dict(zip(NAMES, map(float, centre), strict=True)),
-            scale=dict(zip(NAMES, map(float, np.clip(prior.scale, 0.01, 5.0)), strict=True)),
-            strength=min(prior.strength, 10.0),
-            source=source,
-        )
+        return as_intent_prior(self.prior_for(episodes), source)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON artifact."""

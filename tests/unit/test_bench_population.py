@@ -85,3 +85,37 @@ def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch
     # the whole episodes are split once each (into calibration and test parts), never scored
     assert seen.count(len(eps[0])) == len(eps) and full == {len(eps[0])}
     assert out["best"]["strength"] in (0.01, 0.1) and len(out["files"]["five"]["rows"]) == 2
+
+
+@pytest.mark.slow
+def test_coldstart_curve_has_aligned_lists(tmp_path: Path) -> None:
+    from service.bench import coldstart
+
+    data = _csv(tmp_path / "five.csv")
+    result = coldstart.run(
+        str(data),
+        seconds=[10.0, "all"],
+        configs={"gbirl": SMALL_GBIRL, "gbirl_solo": SMALL_GBIRL},
+    )
+    assert result["seconds"] == [10.0, "all"]
+    assert set(result["algorithms"]) == {"gbirl", "gbirl_solo", "idm_calibrated"}
+    for figures in result["algorithms"].values():
+        assert len(figures["median_spacing_rmspe"]) == 2
+        assert all(np.isfinite(figures["median_spacing_rmspe"]))
+    assert result["population"]["protocol"] == "grouped-kfold-driver"
+
+
+def test_coldstart_lengths_are_checked() -> None:
+    from service.bench.coldstart import parse_seconds
+
+    assert parse_seconds("10, 30,all") == [10.0, 30.0, "all"]
+    for bad in ("0", "-5", "1e9", "nan", "ten", ",".join(["10"] * 11)):
+        with pytest.raises(ValueError):
+            parse_seconds(bad)
+
+
+def test_the_default_recipe_names_its_sources() -> None:
+    eps = [_episode(d, T, 1, 20.0) for d, T in HEADWAYS.items()]
+    model = population.build({"ring_road_tucson.csv": eps})
+    assert model.drivers == len(HEADWAYS)
+    assert "Tucson" in model.meta["files"]["ring_road_tucson.csv"]["source"]
