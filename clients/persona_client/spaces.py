@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from persona_client.runtime.vehicle import DEFAULT_LIMITS
+
 if TYPE_CHECKING:
     from gymnasium import spaces
 
@@ -87,12 +89,12 @@ NEARBY_HIGH = np.array([1.0, NEARBY_RADIUS, NEARBY_RADIUS, MAX_SPEED, MAX_LANES 
 
 @dataclass(frozen=True)
 class EgoLimits:
-    """The ego's limits that bound the action (a session's defaults: the server's
-    ``VehicleLimits``)."""
+    """The ego's limits that bound the action (by default a session's:
+    :data:`~persona_client.runtime.vehicle.DEFAULT_LIMITS`, the server's own)."""
 
-    max_accel: float = 3.0
-    max_decel: float = 9.0
-    max_speed: float = 50.0
+    max_accel: float = DEFAULT_LIMITS.max_accel
+    max_decel: float = DEFAULT_LIMITS.max_decel
+    max_speed: float = DEFAULT_LIMITS.max_speed
 
 
 def observation_space(kind: str = "box") -> spaces.Space[Any]:

@@ -8,12 +8,16 @@ protocol's script (tools/idm_reference.py) holds the leader's speed over each st
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+
+# The delay line and the collision filter are part of a controller at drive time: they live in
+# the client's controller runtime and are re-exported here for the library's closed loops.
+from persona_client.runtime.delay import ObservationDelay, delay_steps
+from persona_client.runtime.safety import safety_cap  # noqa: F401
 
 MAX_ACCEL = 3.0
 MAX_DECEL = 9.0
@@ -146,66 +150,6 @@ def expert_arrays(episodes: Sequence[Episode]) -> tuple[np.ndarray, np.ndarray]:
         xs.append(np.stack([ep.gap, ep.speed, ep.leader_speed, ep.prev_accel()], axis=1))
         us.append(ep.kinematic_accel()[:, None])
     return np.concatenate(xs), np.concatenate(us)
-
-
-def safety_cap(
-    gap: Any, speed: Any, leader_speed: Any, u: Any, *, min_gap: float, urgent_decel: float
-) -> Any:
-    """Collision filter applied after a learned policy (numpy or torch).
-
-    If matching the leader's speed before the gap shrinks to ``min_gap`` needs more than
-    ``urgent_decel`` of braking (constant-deceleration kinematics), brake at least that hard;
-    inside ``min_gap`` never accelerate towards the leader. A polynomial or network policy has
-    no built-in collision barrier (IDM's (s*/s)^2 is one), and at stops a small residual push
-    makes it creep into the leader.
-    """
-    if type(u).__module__.startswith("torch"):
-        import torch
-
-        closing = torch.clamp(speed - leader_speed, min=0.0)
-        room = torch.clamp(gap - min_gap, min=0.05)
-        need = closing**2 / (2 * room)
-        capped = torch.where(need > urgent_decel, torch.minimum(u, -need), u)
-        inside = gap < min_gap
-        return torch.where(inside, torch.minimum(capped, -closing / 0.5), capped)
-    closing = np.maximum(speed - leader_speed, 0.0)
-    room = np.maximum(gap - min_gap, 0.05)
-    need = closing**2 / (2 * room)
-    capped = np.where(need > urgent_decel, np.minimum(u, -need), u)
-    return np.where(gap < min_gap, np.minimum(capped, -closing / 0.5), capped)
-
-
-class ObservationDelay:
-    """What a driver perceived ``steps`` steps ago: a reaction time as a delay line.
-
-    ``delayed(obs)`` takes this step's observation (a tuple of arrays or floats) and returns
-    the one from ``steps`` calls before; until that many have been seen it returns the first
-    (a driver who has just taken the wheel perceives the state they found). ``steps`` = 0
-    passes the observation through. One delay line per driven vehicle (or per fixed batch).
-    """
-
-    def __init__(self, steps: int) -> None:
-        if steps < 0:
-            raise ValueError(f"a reaction delay cannot be negative, got {steps} steps")
-        self.steps = int(steps)
-        self._seen: deque[tuple[Any, ...]] = deque()
-
-    def reset(self) -> None:
-        self._seen.clear()
-
-    def delayed(self, obs: tuple[Any, ...]) -> tuple[Any, ...]:
-        if self.steps == 0:
-            return obs
-        obs = tuple(np.array(x, dtype=float, copy=True) for x in obs)
-        if not self._seen:
-            self._seen.extend([obs] * self.steps)
-        self._seen.append(obs)
-        return self._seen.popleft()
-
-
-def delay_steps(delay_s: float, dt: float) -> int:
-    """A reaction delay in seconds as a whole number of closed-loop steps of ``dt``."""
-    return max(int(round(float(delay_s) / float(dt))), 0)
 
 
 def restart_points(n: int, dt: float, restarts: int, min_s: float) -> list[int]:

@@ -58,3 +58,24 @@ def test_client_contract_forbids_all_of_the_service() -> None:
     assert contract["forbidden_modules"] == ["service"]
     (cycles,) = [c for c in config["contracts"] if c["id"] == "no-cycles"]
     assert {"service", "persona_client"} <= set(cycles["ancestors"])
+
+
+def test_the_runtime_contracts_name_every_other_part_of_the_client() -> None:
+    # The controller runtime installs with numpy alone, and the learning library may use of
+    # the client only the runtime: a new module of the client must be named in both lists.
+    import persona_client
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    package = Path(persona_client.__file__).parent
+    parts = {
+        f"persona_client.{p.stem}"
+        for p in package.iterdir()
+        if (p.suffix == ".py" and p.stem != "__init__") or (p / "__init__.py").exists()
+    }
+    for contract_id, source in (
+        ("runtime-alone", "persona_client.runtime"),
+        ("irl-client-runtime", "service.irl"),
+    ):
+        (contract,) = [c for c in config["contracts"] if c["id"] == contract_id]
+        assert contract["source_modules"] == [source]
+        assert set(contract["forbidden_modules"]) == parts - {"persona_client.runtime"}
