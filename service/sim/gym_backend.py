@@ -78,8 +78,11 @@ class LocalBackend:
         return dict(self._sim.step(acceleration=float(acceleration)))
 
     def describe(self) -> dict[str, Any]:
-        """What ``GET /v1/scenarios/{name}`` answers, from the same functions."""
-        return {**self.info.to_public(), "geometry": net_geometry(self.info).to_public()}
+        """What ``GET /v1/scenarios/{name}`` answers, from the same functions, with this
+        back end's ego limits (a local episode may set its own: ``ego={"limits": ...}``)."""
+        public = self.info.to_public()
+        public["ego"] = {**public["ego"], "limits": dict(self.limits)}
+        return {**public, "geometry": net_geometry(self.info).to_public()}
 
     def _end(self) -> None:
         global _LIVE

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from service.errors import InvalidInput, NotFound, SimulationError, SumoNotFound
+from service.sim.vehicle import DEFAULT_LIMITS
 
 __all__ = [
     "EdgeInfo",
@@ -67,6 +68,9 @@ class EgoSpec:
             "depart_pos": self.depart_pos,
             "depart_speed": self.depart_speed,
             "gap": self.gap,
+            # A session's ego: the API takes no limits of its own, so every session of the
+            # scenario drives with these (a remote Gymnasium environment's action box).
+            "limits": DEFAULT_LIMITS.to_dict(),
         }
 
 

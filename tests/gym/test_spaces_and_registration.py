@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import persona_client.gym as pg
@@ -10,7 +13,7 @@ from persona_client import _plugins, spaces
 from persona_client.gym import backends
 
 from service.sim.ego import NEARBY_CAP, NEARBY_RADIUS
-from service.sim.scenarios import list_scenarios
+from service.sim.scenarios import get_scenario, list_scenarios
 from service.sim.vehicle import VehicleLimits
 
 
@@ -37,7 +40,11 @@ def test_spaces_are_the_documented_ones() -> None:
     assert spaces.EgoLimits() == spaces.EgoLimits(
         limits.max_accel, limits.max_decel, limits.max_speed
     )
-    assert backends.RemoteBackend.limits == {
+    # What the server's scenario description gives a session's ego, and a remote environment
+    # reads from it.
+    described = get_scenario("ring_road").to_public()["ego"]["limits"]
+    assert described == limits.to_dict()
+    assert backends.ego_limits({"ego": {"limits": described}}) == {
         "max_accel": limits.max_accel,
         "max_decel": limits.max_decel,
         "max_speed": limits.max_speed,
@@ -85,9 +92,11 @@ def test_unknown_back_end_and_missing_server_package_say_what_to_do(
     monkeypatch.setattr(_plugins.importlib, "import_module", no_server)
     with pytest.raises(_plugins.PluginMissing, match="pip install persona-driving"):
         backends.backend_class("local")
+    # drive() is the client's own (tests/deploy runs it where only the client is installed);
+    # what it is handed must be a loaded controller.
     from persona_client import sumo
 
-    with pytest.raises(_plugins.PluginMissing, match="drive"):
+    with pytest.raises(TypeError, match="load_controller"):
         sumo.drive(object(), [], object())
 
 
@@ -106,6 +115,25 @@ def test_the_local_back_end_is_found_through_its_entry_point(
 
     monkeypatch.setattr(_plugins, "entry_points", only)
     assert backends.backend_class("local") == "the declared back end"
+
+
+class DescribedLimits:
+    """A client whose server describes an ego with limits other than the defaults."""
+
+    def scenario(self, name: str) -> dict[str, Any]:
+        limits = {"max_accel": 2.0, "max_decel": 6.5, "max_speed": 30.0, "length": 4.5}
+        return {"name": name, "ego": {"limits": limits}}
+
+
+def test_a_remote_environment_takes_the_limits_the_server_describes() -> None:
+    env = pg.PersonaDrivingEnv("ring_road", backend="remote", client=DescribedLimits())
+    try:
+        assert env.limits == spaces.EgoLimits(max_accel=2.0, max_decel=6.5, max_speed=30.0)
+        assert (env.action_space.low[0], env.action_space.high[0]) == (-6.5, 2.0)
+    finally:
+        env.close()
+    # A server that does not describe them ran its sessions with the defaults.
+    assert backends.ego_limits({"name": "ring_road", "ego": {}}) == asdict(spaces.EgoLimits())
 
 
 def test_the_declared_entry_points_name_what_exists() -> None:

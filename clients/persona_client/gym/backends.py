@@ -10,11 +10,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager
+from dataclasses import asdict
 from typing import Any, Protocol
 
 from persona_client._plugins import load_plugin
+from persona_client.spaces import EgoLimits
 
-__all__ = ["Backend", "RemoteBackend", "backend_class"]
+__all__ = ["Backend", "RemoteBackend", "backend_class", "ego_limits"]
 
 BACKEND_GROUP = "persona_client.backends"
 LOCAL_FALLBACK = "service.sim.gym_backend:LocalBackend"
@@ -39,10 +41,9 @@ class RemoteBackend:
     ``client``: a :class:`persona_client.Client`; else one is made from ``base_url`` and
     ``api_key`` (or ``PERSONA_URL`` / ``PERSONA_API_KEY`` and the user's config, as the client
     finds them). ``session_options`` go to ``create_session`` (``ego``, ``leader_profile``,
-    ``step_length``, ``driver_id``). The ego's limits are a session's defaults.
+    ``step_length``, ``driver_id``). The ego's limits (the action box) are the ones the
+    server's scenario description gives its sessions' ego (``ego.limits``).
     """
-
-    limits: Mapping[str, float] = {"max_accel": 3.0, "max_decel": 9.0, "max_speed": 50.0}
 
     def __init__(
         self,
@@ -64,6 +65,12 @@ class RemoteBackend:
         self._stream_context: AbstractContextManager[Any] | None = None
         self._stream: Any = None
         self._description: dict[str, Any] | None = None
+        try:
+            self.limits: Mapping[str, float] = ego_limits(self.describe())
+        except BaseException:
+            if self._own_client:
+                self.client.close()
+            raise
 
     def start(self, seed: int) -> dict[str, Any]:
         self._end_session()
@@ -98,6 +105,16 @@ class RemoteBackend:
         finally:
             if self._own_client:
                 self.client.close()
+
+
+def ego_limits(description: Mapping[str, Any]) -> dict[str, float]:
+    """``max_accel``, ``max_decel`` and ``max_speed`` of the ego of a scenario description
+    (``GET /v1/scenarios/{name}``); a server too old to describe them drove its sessions with
+    :class:`~persona_client.spaces.EgoLimits`' defaults."""
+    given = (description.get("ego") or {}).get("limits")
+    if given is None:
+        return asdict(EgoLimits())
+    return {key: float(given[key]) for key in ("max_accel", "max_decel", "max_speed")}
 
 
 def backend_class(name: str) -> Callable[..., Backend]:
