@@ -15,7 +15,7 @@ it, and the number of clipped steps is the dataset's and each episode's ``clippe
 optional columns (NaN where a row or a demonstration has none), so a dataset gives back
 exactly the rows it was made of. Each episode's metadata names its ``driver_name``, ``name``,
 ``demonstration_id`` and, for a session's recording, the ``scenario`` and ``seed`` it was
-driven in.
+driven in; a dataset of one scenario's sessions names ``persona/<Scenario>-v0`` (``env_spec``).
 
 Writing uses the ``minari`` library (``pip install 'persona-driving[minari]'``) on the arrow
 storage. Reading is the upload path and never trusts the archive: it is read in memory
@@ -171,6 +171,7 @@ def _fill(
         data_path,
         observation_space=spaces.observation_space(),
         action_space=spaces.action_space(EGO),
+        env_spec=_environment_spec(episodes),
         data_format=DATA_FORMAT,
         jpeg_encoding=False,
     )
@@ -193,6 +194,14 @@ def _fill(
     storage.update_episode_metadata(
         [_episode_metadata(e, n) for e, n in zip(episodes, clipped, strict=True)]
     )
+
+
+def _environment_spec(episodes: Sequence[Episode]) -> Any:
+    """The environment's spec if every demonstration was driven in one scenario of ours."""
+    from persona_client.gym.registration import registered_spec  # noqa: PLC0415 - gymnasium
+
+    scenarios = {e.scenario for e in episodes}
+    return registered_spec(scenarios.pop()) if len(scenarios) == 1 else None
 
 
 def _episode_metadata(episode: Episode, clipped: int) -> dict[str, Any]:

@@ -10,7 +10,6 @@ import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import persona_client.gym as pg
 import pytest
@@ -72,8 +71,11 @@ def test_a_sessions_dataset_replays_in_the_environment_with_its_seed(
     assert recorded.actions.shape == (STEPS - 1, 1)
     assert meta["clipped_actions"] == 0  # a session applies only what its limits allow
 
-    env = gym.make(pg.env_id(meta["scenario"]), backend="local")
+    # The dataset names its environment: Minari's own recover_environment() builds it.
+    assert dataset.env_spec is not None and dataset.env_spec.id == pg.env_id(scenario)
+    env = dataset.recover_environment()
     try:
+        assert env.spec is not None and env.spec.id == pg.env_id(meta["scenario"])
         assert env.observation_space == dataset.observation_space
         assert env.action_space == dataset.action_space
         obs, _ = env.reset(seed=meta["seed"])

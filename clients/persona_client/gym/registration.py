@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["DEFAULT_MAX_EPISODE_STEPS", "SCENARIOS", "env_id", "register_envs"]
+__all__ = [
+    "DEFAULT_MAX_EPISODE_STEPS",
+    "SCENARIOS",
+    "env_id",
+    "register_envs",
+    "registered_spec",
+]
 
 # The scenarios of the server's sumo_scenarios package (a test keeps the two lists equal).
 SCENARIOS = ("highway_merge", "highway_straight", "leader_replay", "ring_road", "urban_arterial")
@@ -39,3 +45,12 @@ def register_envs() -> None:
             kwargs={"scenario": scenario},
             max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
         )
+
+
+def registered_spec(scenario: str | None) -> gym.envs.registration.EnvSpec | None:
+    """The registered spec of ``scenario``'s environment (what a Minari dataset of its
+    demonstrations names as its ``env_spec``), or None when it is not one of Persona's."""
+    if scenario not in SCENARIOS:
+        return None
+    register_envs()
+    return gym.spec(env_id(scenario))
