@@ -14,6 +14,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from service.irl import Controller
+from service.sim.vehicle import VehicleLimits
 from tests.conftest import RunningService, start_service
 from tests.gym.conftest import SMALL_GBIRL
 from tests.gym.test_learned_reward import torch_cost
@@ -62,10 +63,11 @@ def test_a_remote_episode_is_the_local_episode_of_the_same_seed(
     trained: tuple[RunningService, str],
 ) -> None:
     running, _ = trained
-    traces = []
+    traces, limits = [], []
     for options in (remote(running), {"backend": "local"}):
         env = pg.PersonaDrivingEnv("ring_road", **options)
         try:
+            limits.append((env.limits, env.action_space))
             obs, _ = env.reset(seed=5)
             trace = [obs]
             for k in range(40):
@@ -74,6 +76,10 @@ def test_a_remote_episode_is_the_local_episode_of_the_same_seed(
         finally:
             env.close()
     np.testing.assert_allclose(traces[0], traces[1], rtol=0, atol=1e-9)
+    # The remote environment's action box is the one the server's sessions drive with.
+    assert limits[0] == limits[1]
+    described = running.client().scenario("ring_road")["ego"]["limits"]
+    assert limits[0][0].max_accel == described["max_accel"] == VehicleLimits().max_accel
 
 
 def test_the_controllers_learned_reward_is_its_negated_cost(
