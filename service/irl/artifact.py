@@ -8,13 +8,7 @@ library builds its controllers with the same class.
 
 from __future__ import annotations
 
-from persona_client.runtime.artifact import (
-    FORMAT,
-    KINDS,
-    READABLE_VERSIONS,
-    VERSION,
-    Controller,
-    DelayedController,
-)
+from persona_client.runtime import artifact as _runtime
+from persona_client.runtime.artifact import *  # noqa: F403 - the one implementation
 
-__all__ = ["FORMAT", "KINDS", "READABLE_VERSIONS", "VERSION", "Controller", "DelayedController"]
+__all__ = _runtime.__all__

@@ -7,34 +7,7 @@ there with numpy alone, and the learning library trains with the same functions.
 
 from __future__ import annotations
 
-from persona_client.runtime.basis import (
-    BOX_MODES,
-    IDM_INTENT_KEYS,
-    TRANSFORMS,
-    BasisSpec,
-    BasisTables,
-    Standardizer,
-    argmin_u,
-    control_monomials,
-    features,
-    grad_u,
-    q_coefficients,
-    state_monomials,
-    state_transform,
-)
+from persona_client.runtime import basis as _runtime
+from persona_client.runtime.basis import *  # noqa: F403 - the one implementation
 
-__all__ = [
-    "BOX_MODES",
-    "IDM_INTENT_KEYS",
-    "TRANSFORMS",
-    "BasisSpec",
-    "BasisTables",
-    "Standardizer",
-    "argmin_u",
-    "control_monomials",
-    "features",
-    "grad_u",
-    "q_coefficients",
-    "state_monomials",
-    "state_transform",
-]
+__all__ = _runtime.__all__

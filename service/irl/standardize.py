@@ -4,11 +4,7 @@ implementation: a controller stores them and rebuilds its policy from them at dr
 
 from __future__ import annotations
 
-from persona_client.runtime.standardize import (
-    IDM_INTENT_KEYS,
-    TRANSFORMS,
-    Standardizer,
-    state_transform,
-)
+from persona_client.runtime import standardize as _runtime
+from persona_client.runtime.standardize import *  # noqa: F403 - the one implementation
 
-__all__ = ["IDM_INTENT_KEYS", "TRANSFORMS", "Standardizer", "state_transform"]
+__all__ = _runtime.__all__

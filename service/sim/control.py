@@ -14,37 +14,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from persona_client.runtime.control import (
-    LEADER_LOOKAHEAD,
-    MIN_SAFE_GAP_M,
-    SPEED_MODE_MANUAL,
-    SPEED_MODE_SUMO,
-    TTC_THRESHOLD_S,
-    Pilot,
-    leader_ahead,
-    next_speed,
-    set_speed_mode,
-    would_collide,
-)
+from persona_client.runtime import control as _runtime
+from persona_client.runtime.control import *  # noqa: F403 - the one implementation
 
 from service.errors import SimulationError
 
 if TYPE_CHECKING:
     from persona_client.runtime.artifact import Controller
 
-__all__ = [
-    "LEADER_LOOKAHEAD",
-    "MIN_SAFE_GAP_M",
-    "SPEED_MODE_MANUAL",
-    "SPEED_MODE_SUMO",
-    "TTC_THRESHOLD_S",
-    "Pilot",
-    "leader_ahead",
-    "load_controller",
-    "next_speed",
-    "set_speed_mode",
-    "would_collide",
-]
+__all__ = [*_runtime.__all__, "load_controller"]
 
 
 def load_controller(data: bytes) -> Controller:

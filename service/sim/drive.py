@@ -3,6 +3,7 @@ name the server package's ``persona_client.sumo`` entry points declare."""
 
 from __future__ import annotations
 
-from persona_client.runtime.drive import Fleet, Step, drive, load_controller
+from persona_client.runtime import drive as _runtime
+from persona_client.runtime.drive import *  # noqa: F403 - the one implementation
 
-__all__ = ["Fleet", "Step", "drive", "load_controller"]
+__all__ = _runtime.__all__

@@ -5,12 +5,7 @@ SUMO."""
 
 from __future__ import annotations
 
-from persona_client.runtime.vehicle import (
-    DEFAULT_LIMITS,
-    VehicleLimits,
-    accel_to_pedals,
-    clip_accel,
-    pedals_to_accel,
-)
+from persona_client.runtime import vehicle as _runtime
+from persona_client.runtime.vehicle import *  # noqa: F403 - the one implementation
 
-__all__ = ["VehicleLimits", "DEFAULT_LIMITS", "pedals_to_accel", "accel_to_pedals", "clip_accel"]
+__all__ = _runtime.__all__

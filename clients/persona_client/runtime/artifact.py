@@ -34,6 +34,15 @@ from .delay import ObservationDelay, delay_steps
 from .idm import idm_accel
 from .safety import safety_cap
 
+__all__ = [
+    "FORMAT",
+    "KINDS",
+    "READABLE_VERSIONS",
+    "VERSION",
+    "Controller",
+    "DelayedController",
+]
+
 FORMAT = "persona-controller"
 # 2: optional qpolicy "blend" with the reward's intent; 3: optional "reaction_delay_s".
 # A reader that ignored the delay would drive a different controller, hence the new version.
