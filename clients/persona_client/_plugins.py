@@ -1,8 +1,8 @@
 """Parts of the client that live in the server package, found through entry points.
 
 The client distribution imports nothing of the server (``service``): what needs it (the local
-SUMO back end of the environments, ``drive()`` with the controller runtime) is declared by the
-server package as an entry point and loaded here by name. A source checkout that is on the
+SUMO back end of the environments) is declared by the server package as an entry point and
+loaded here by name. A source checkout that is on the
 path but not installed has no entry-point metadata, so the server's documented module is the
 fallback; without the server package the error says what to install.
 """
@@ -16,8 +16,7 @@ from typing import Any
 __all__ = ["PluginMissing", "load_plugin"]
 
 SERVER_PACKAGE_HINT = (
-    "it comes with the Persona server package (`pip install persona-driving`, which brings "
-    "SUMO and the controller runtime)"
+    "it comes with the Persona server package (`pip install persona-driving`, which brings SUMO)"
 )
 
 
