@@ -24,8 +24,6 @@ import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from .delay import ObservationDelay, delay_steps
-
 if TYPE_CHECKING:
     from .artifact import Controller
 
@@ -61,6 +59,10 @@ class Pilot:
     """
 
     def __init__(self, controller: Controller, dt: float) -> None:
+        # The delay line holds numpy arrays; imported here so a plain session (no controller)
+        # does not load numpy.
+        from .delay import ObservationDelay, delay_steps  # noqa: PLC0415
+
         self.controller = controller
         self.delay_steps = delay_steps(getattr(controller, "reaction_delay_s", 0.0), dt)
         self._line = ObservationDelay(self.delay_steps)
