@@ -61,7 +61,9 @@ def _run_without(blocked: str, code: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_importing_the_client_needs_no_numpy_and_drive_says_which_extra() -> None:
-    plain = _run_without("numpy", "import persona_client, persona_client.runtime; print('ok')")
+    # The driving rules and limits too: a session's worker without a controller loads no numpy.
+    rules = "import persona_client.runtime.control, persona_client.runtime.vehicle"
+    plain = _run_without("numpy", f"import persona_client\n{rules}\nprint('ok')")
     assert plain.returncode == 0 and plain.stdout.strip() == "ok", plain.stderr
     needing = _run_without("numpy", "import persona_client.sumo")
     assert needing.returncode != 0
