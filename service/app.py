@@ -158,6 +158,7 @@ def _include_routes(app: FastAPI) -> None:
         drivers,
         evaluations,
         jobs,
+        populations,
         runs,
         scenarios,
         sessions,
@@ -173,6 +174,7 @@ def _include_routes(app: FastAPI) -> None:
         controllers,
         evaluations,
         runs,
+        populations,
     ):
         app.include_router(module.router)
 

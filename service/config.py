@@ -80,6 +80,13 @@ class Settings(BaseSettings):
     # Queued and running together: what one account may have in flight at once.
     max_active_jobs_per_account: int = Field(20, ge=1)
 
+    # Population models (the ``population`` job kind): the fewest drivers with demonstrations
+    # one is trained from; below it the regression has nothing to learn across. At least
+    # service.irl.population.MIN_DRIVERS, which the library itself requires.
+    population_min_drivers: int = Field(
+        5, ge=3, le=1000, description="Fewest drivers with demonstrations a population needs."
+    )
+
     @field_validator("data_dir")
     @classmethod
     def _absolute(cls, value: Path) -> Path:

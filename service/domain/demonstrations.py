@@ -420,6 +420,26 @@ def read_frame(blobs: BlobStore, demo: Demonstration) -> pd.DataFrame:
     return demo_format.from_parquet(blobs.get(demo.sha256))
 
 
+EPISODE_COLUMNS = ("t", "speed", "gap", "leader_speed", "accel")
+
+
+def episodes(
+    blobs: BlobStore, demos: list[Demonstration], train_fraction: float | None = None
+) -> list[Any]:
+    """The demonstrations as the IRL library's episodes (named by id, of their driver); with
+    ``train_fraction``, only that first part of each (the 70/30 protocol)."""
+    from service.irl import Episode
+
+    loaded = []
+    for demo in demos:
+        frame = read_frame(blobs, demo)
+        if train_fraction:
+            frame = frame.iloc[: int(train_fraction * len(frame))]
+        columns = {c: frame[c].to_numpy(dtype=float) for c in EPISODE_COLUMNS if c in frame}
+        loaded.append(Episode.from_columns(columns, name=demo.id, driver=demo.driver_id))
+    return loaded
+
+
 def export(
     blobs: BlobStore, demo: Demonstration, fmt: str, *, driver_name: str = ""
 ) -> tuple[bytes, str]:

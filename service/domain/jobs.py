@@ -118,6 +118,8 @@ def submit(
                 if earlier is not None:
                     return _replay(earlier, digest, idempotency_key), False
             driver_id = kind.authorize(db, account, request)
+            if kind.admit is not None:
+                kind.admit(db, account, request, services.settings)
             _check_quota(db, services, account)
             job = Job(
                 id=new_id("job"),
@@ -217,7 +219,7 @@ def events(db: Session, job_id: str, *, after: int = 0, limit: int = 500) -> lis
 
 def public(job: Job) -> JobPublic:
     links = {"self": f"/v1/jobs/{job.id}", "events": f"/v1/jobs/{job.id}/events"}
-    for key in ("controller", "demonstration"):
+    for key in ("controller", "demonstration", "population"):
         value = (job.result or {}).get(key)
         if isinstance(value, str):
             links[key] = value

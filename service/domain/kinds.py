@@ -13,18 +13,19 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, Field
 
-from service.domain import evaluations, personas, runs, training
+from service.domain import evaluations, personas, populations, runs, training
 from service.domain.evaluations import EvaluationRequest
 from service.domain.personas import RecordRequest
+from service.domain.populations import PopulationRequest
 from service.domain.runs import RunRequest
 from service.domain.training import TrainRequest
 from service.jobs.kinds import JobKind, KindRegistry
 
-KINDS = KindRegistry([training.KIND, personas.KIND, evaluations.KIND, runs.KIND])
+KINDS = KindRegistry([training.KIND, personas.KIND, evaluations.KIND, runs.KIND, populations.KIND])
 
 # ``POST /v1/jobs``: one of the kinds' request models, chosen by the body's ``kind``.
 JobRequest = Annotated[
-    TrainRequest | RecordRequest | EvaluationRequest | RunRequest,
+    TrainRequest | RecordRequest | EvaluationRequest | RunRequest | PopulationRequest,
     Field(discriminator="kind"),
 ]
 
@@ -35,6 +36,7 @@ __all__ = [
     "RecordRequest",
     "EvaluationRequest",
     "RunRequest",
+    "PopulationRequest",
     "get_kind",
     "kinds",
     "parse_request",

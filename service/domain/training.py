@@ -15,7 +15,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.domain import controllers, demonstrations, drivers
+from service.domain import controllers, demonstrations, drivers, populations
 from service.errors import InvalidInput, PersonaError
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable, validation_message
 from service.storage.models import Account, Controller, Demonstration
@@ -38,6 +38,8 @@ def _train_normalize(model: BaseModel) -> dict[str, Any]:
         raise InvalidInput(f"config: {validation_message(exc)}") from exc
     except (ValueError, TypeError) as exc:
         raise InvalidInput(f"config: {exc}") from exc
+    if model.population is not None:
+        populations.check_train_request(model.algorithm, dict(model.config), config)
     request = model.model_dump(mode="json")
     # The resolved config (defaults filled in) is what the job runs and what it records.
     request["config"] = jsonable(config.model_dump(mode="json"))
@@ -53,10 +55,10 @@ def _train_authorize(db: Session, account: Account, request: dict[str, Any]) -> 
             raise InvalidInput(
                 f"demonstration {demo_id} belongs to driver {demo.driver_id}, not to {driver.id}"
             )
+    if request.get("population"):
+        # Stored as the id it names ("default": pop_default), so the job reads that one.
+        request["population"] = populations.resolve(db, account, request["population"])
     return driver.id
-
-
-EPISODE_COLUMNS = ("t", "speed", "gap", "leader_speed", "accel")
 
 
 def _sumo_version() -> str | None:
@@ -66,19 +68,6 @@ def _sumo_version() -> str | None:
         return version("eclipse-sumo")
     except PackageNotFoundError:
         return None
-
-
-def _episodes(ctx: JobContext, request: dict[str, Any], demos: list[Demonstration]) -> list[Any]:
-    from service.irl import Episode
-
-    episodes = []
-    for demo in demos:
-        frame = demonstrations.read_frame(ctx.blobs, demo)
-        if request.get("train_fraction"):
-            frame = frame.iloc[: int(request["train_fraction"] * len(frame))]
-        columns = {c: frame[c].to_numpy(dtype=float) for c in EPISODE_COLUMNS if c in frame}
-        episodes.append(Episode.from_columns(columns, name=demo.id, driver=request["driver_id"]))
-    return episodes
 
 
 def _lineage(
@@ -96,6 +85,35 @@ def _lineage(
         "scenarios": sorted({str(d.meta.get("scenario")) for d in demos if d.meta.get("scenario")}),
         "sumo_version": _sumo_version(),
     }
+
+
+def _with_population(
+    lineage: dict[str, Any], population: populations.Loaded | None, episodes: list[Any]
+) -> dict[str, Any]:
+    """The lineage whose config carries the population's prior for these episodes: the
+    config the fit runs, and the controller records, names the model as its source."""
+    if population is None:
+        return lineage
+    prior = population.model.intent_prior(episodes, source=population.id)
+    return {
+        **lineage,
+        "config": populations.with_intent_prior(lineage["config"], prior),
+        "population_id": population.id,
+        "population": population.lineage(),
+    }
+
+
+def _fit_progress(ctx: JobContext) -> Any:
+    def on_progress(event: Any) -> None:
+        ctx.progress(
+            str(getattr(event, "phase", "fit")),
+            float(getattr(event, "fraction", 0.0)),
+            int(getattr(event, "iteration", 0) or 0),
+            getattr(event, "loss", None),
+            str(getattr(event, "message", "") or ""),
+        )
+
+    return on_progress
 
 
 def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
@@ -116,23 +134,20 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             if demo is None:
                 raise InvalidInput(f"demonstration {demo_id} was deleted before training")
             demos.append(demo)
+        # Deleted or unreadable since the job was queued: the job fails, saying which.
+        population = (
+            populations.load(db, ctx.blobs, ctx.account_id, request["population"])
+            if request.get("population")
+            else None
+        )
 
     from service.irl import fit, make_config
 
     ctx.progress("loading", 0.0, message=f"{len(demos)} demonstration(s)")
-    episodes = _episodes(ctx, request, demos)
-    config = make_config(algorithm, dict(request["config"]))
-
-    def on_progress(event: Any) -> None:
-        ctx.progress(
-            str(getattr(event, "phase", "fit")),
-            float(getattr(event, "fraction", 0.0)),
-            int(getattr(event, "iteration", 0) or 0),
-            getattr(event, "loss", None),
-            str(getattr(event, "message", "") or ""),
-        )
-
-    fitted = fit(algorithm, episodes, config, progress=on_progress)
+    episodes = demonstrations.episodes(ctx.blobs, demos, request.get("train_fraction"))
+    lineage = _with_population(_lineage(ctx, request, demos), population, episodes)
+    config = make_config(algorithm, dict(lineage["config"]))
+    fitted = fit(algorithm, episodes, config, progress=_fit_progress(ctx))
     controller = fitted.controller
     blob = controller.to_bytes()
     metrics = jsonable(dict(fitted.metrics or {}))
@@ -156,7 +171,7 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             sha256=sha,
             parameters=parameters,
             metrics=metrics,
-            lineage=_lineage(ctx, request, demos),
+            lineage=lineage,
         )
         artifact = controllers.add_artifact(
             db,
@@ -167,7 +182,10 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
             sha256=history_sha,
             size=len(history_bytes),
         )
-        return {**controllers.result_links(row), "artifacts": [artifact.id]}
+        result = {**controllers.result_links(row), "artifacts": [artifact.id]}
+        if population is not None:
+            result["population_id"] = population.id
+        return result
 
     return commit
 

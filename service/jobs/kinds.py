@@ -3,7 +3,9 @@
 A kind is a :class:`JobKind`: ``request_model`` validates the request body (the API turns it
 into OpenAPI), ``normalize`` adds the validation a model cannot express and returns what the
 job stores, ``authorize`` checks ownership inside the API's transaction (404 for another
-account's objects) and ``run`` does the work in the job's own process. ``run`` does its slow
+account's objects), the optional ``admit`` refuses a request the service's settings rule out
+(e.g. too few drivers for a population) in the same transaction, and ``run`` does the work
+in the job's own process. ``run`` does its slow
 work outside any transaction and returns a *commit* function; the worker calls it inside the
 transaction that marks the job succeeded, so a job's results and its status are committed
 together or not at all.
@@ -74,6 +76,8 @@ class JobKind:
     # Ownership checks in the API transaction; returns the job's driver id (or None).
     authorize: Callable[[Session, Account, dict[str, Any]], str | None]
     run: Callable[[JobContext, dict[str, Any]], Commit]
+    # Checks that need the settings (``service.config.Settings``), after ``authorize``.
+    admit: Callable[[Session, Account, dict[str, Any], Any], None] | None = None
 
 
 def validation_message(exc: ValidationError) -> str:

@@ -6,7 +6,8 @@ renamed into place, so a crash never leaves a half-written blob under a valid na
 
 Because identical bytes share one blob, deleting a row must not delete its blob while
 another row still points at it: :func:`release_unreferenced` checks every table that holds
-a blob's sha256 (demonstrations, controllers, artifacts) inside the deleting transaction.
+a blob's sha256 (demonstrations, controllers, artifacts, population models) inside the
+deleting transaction.
 """
 
 from __future__ import annotations
@@ -24,13 +25,13 @@ from sqlalchemy import event, select, union
 from sqlalchemy.orm import Session
 
 from service.errors import NotFound
-from service.storage.models import Artifact, Controller, Demonstration
+from service.storage.models import Artifact, Controller, Demonstration, Population
 
 log = logging.getLogger("persona.blobs")
 
 # Every column that names a blob. A new table that stores a sha256 must be listed here, or
 # deleting another row with the same bytes would take its blob away.
-BLOB_COLUMNS = (Demonstration.sha256, Controller.sha256, Artifact.sha256)
+BLOB_COLUMNS = (Demonstration.sha256, Controller.sha256, Artifact.sha256, Population.sha256)
 
 
 class BlobStore:

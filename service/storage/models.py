@@ -182,3 +182,24 @@ class Artifact(Base):
     sha256: Mapped[str] = mapped_column(String(64))
     size: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Population(Base):
+    """A population model an account trained (the ``population`` job kind): what many of its
+    drivers' fits say about a new driver's IDM intent. The artifact (JSON) is a blob."""
+
+    __tablename__ = "population_models"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    account_id: Mapped[str] = mapped_column(
+        ForeignKey("accounts.id", ondelete="CASCADE"), index=True
+    )
+    # Unique: a job yields at most one population model, even when it is retried.
+    job_id: Mapped[str | None] = mapped_column(String(40), unique=True, nullable=True)
+    name: Mapped[str] = mapped_column(String(200))
+    drivers: Mapped[int] = mapped_column(Integer)
+    samples: Mapped[int] = mapped_column(Integer)
+    sha256: Mapped[str] = mapped_column(String(64))
+    # Driver and demonstration ids, the job, and the prior's summary (listing reads no blob).
+    meta: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

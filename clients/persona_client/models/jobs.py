@@ -11,11 +11,15 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_serializer, model_validator
+from pydantic import Field, field_serializer, field_validator, model_validator
 
 from persona_client.models._base import Model
 from persona_client.models.resources import PersonaRecord
 
+# A population model: the most drivers one job learns from, and how a model is named in a
+# train request ("default": the one shipped with the service).
+MAX_POPULATION_DRIVERS = 1000
+POPULATION_REF = r"^(default|pop_[a-z0-9]{1,36})$"
 # A run's longest measured time [s].
 MAX_RUN_DURATION_S = 3600.0
 # The part of each demonstration an evaluation scores by default: after the first 70 %.
@@ -52,7 +56,8 @@ class JobPublic(Model):
     request: dict[str, Any]
     result: dict[str, Any] = Field(
         description="train: controller_id, controller (link), metrics, artifacts; "
-        "record: demonstration_id, demonstration (link)"
+        "record: demonstration_id, demonstration (link); population: population_id, "
+        "population (link)"
     )
     worker: JobWorker | None
     links: dict[str, str]
@@ -115,6 +120,39 @@ class TrainRequest(Model):
         description="Train on the first fraction of each demonstration only (the 70/30 "
         "protocol: evaluate the rest with an evaluation of split 0.7).",
     )
+    population: str | None = Field(
+        None,
+        max_length=40,
+        pattern=POPULATION_REF,
+        description="A population model whose prediction for this driver becomes the prior "
+        "on GBIRL's IDM intent (reward.intent_prior): 'default' (shipped with the service) or "
+        "the id of one of the account's (pop_...). Only with algorithm gbirl, intent idm.",
+    )
+
+
+class PopulationRequest(Model):
+    """``POST /v1/populations`` (or ``POST /v1/jobs`` with ``kind: "population"``): learn a
+    population model from many of the account's drivers."""
+
+    kind: Literal["population"] = "population"
+    name: str | None = Field(
+        None, min_length=1, max_length=200, description="Default: 'population of N drivers'."
+    )
+    driver_ids: list[str] | None = Field(
+        None,
+        min_length=1,
+        max_length=MAX_POPULATION_DRIVERS,
+        description="Drivers to learn from (duplicates count once); default: every driver of "
+        "the account that has demonstrations. Each of their demonstrations is one sample.",
+    )
+
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, value: str | None) -> str | None:
+        # Names end up in tables and terminals: no control characters, not blank.
+        if value is not None and (not value.strip() or not value.isprintable()):
+            raise ValueError("a name must be printable and not blank")
+        return value
 
 
 class RecordRequest(PersonaRecord):
@@ -190,6 +228,6 @@ class RunRequest(Model):
 
 # ``POST /v1/jobs``: one of the kinds' request models, chosen by the body's ``kind``.
 JobRequest = Annotated[
-    TrainRequest | RecordRequest | EvaluationRequest | RunRequest,
+    TrainRequest | RecordRequest | EvaluationRequest | RunRequest | PopulationRequest,
     Field(discriminator="kind"),
 ]

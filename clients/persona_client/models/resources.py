@@ -297,3 +297,31 @@ class ArtifactPublic(Model):
 class ArtifactsPublic(Model):
     data: list[ArtifactPublic]
     count: int
+
+
+# Population models -------------------------------------------------------------------------------
+
+
+class PopulationPrior(Model):
+    """One IDM parameter of a population: the population's centre and the prior's width."""
+
+    centre: float = Field(description="exp of the population mean of the parameter's log [SI].")
+    width: float = Field(description="residual_scale: the regression's spread in log units.")
+
+
+class PopulationPublic(Model):
+    id: str = Field(description="pop_... or pop_default (shipped with the service, read-only).")
+    name: str
+    read_only: bool = Field(description="The shipped default: it cannot be deleted.")
+    job_id: str | None
+    drivers: int
+    samples: int = Field(description="Demonstrations it learned from.")
+    prior: dict[str, PopulationPrior] = Field(description="By IDM parameter name.")
+    sources: list[str]
+    meta: dict[str, Any] = Field(description="Driver and demonstration ids, job, strength.")
+    created_at: datetime
+
+
+class PopulationsPublic(Model):
+    data: list[PopulationPublic]
+    count: int

@@ -39,6 +39,7 @@ SUBMIT_EXAMPLES: dict[str, Example] = {
             "duration_s": 120,
         }
     },
+    "population": {"value": {"kind": "population", "name": "fleet"}},
 }
 
 
@@ -64,9 +65,9 @@ def create_job(
     body: JobRequest = Body(..., discriminator="kind", openapi_examples=SUBMIT_EXAMPLES),  # noqa: B008
     idempotency_key: str | None = Header(None, alias="Idempotency-Key"),
 ) -> JobPublic:
-    """Queue a job (``kind``: train | record | evaluate | run). 202 with the new job; 200
-    with the earlier job when the same Idempotency-Key comes with the same body (409 with
-    another body)."""
+    """Queue a job (``kind``: train | record | evaluate | run | population). 202 with the
+    new job; 200 with the earlier job when the same Idempotency-Key comes with the same body
+    (409 with another body)."""
     job, created = jobs.submit(
         services, account, body, idempotency_key=idempotency_key, as_sent=as_sent
     )
