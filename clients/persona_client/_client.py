@@ -281,19 +281,49 @@ class Client:
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
         train_fraction: float | None = None,
+        population: str | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
         """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
-        ``train_fraction`` keeps the rest of each demonstration out of training."""
+        ``train_fraction`` keeps the rest of each demonstration out of training;
+        ``population`` ("default" or a pop_... id) puts that population model's prior on
+        GBIRL's intent."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
             train_fraction=train_fraction,
+            population=population,
             idempotency_key=idempotency_key,
         )
         return self._send(op)
+
+    def create_population(
+        self,
+        name: str | None = None,
+        driver_ids: list[str] | None = None,
+        *,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        """Learn a population model from the account's drivers (a job; see ``wait_for``);
+        default: every driver with demonstrations."""
+        op = ops.create_population(name, driver_ids, idempotency_key=idempotency_key)
+        return self._send(op)
+
+    def populations(self, offset: int = 0, limit: int = 100) -> models.PopulationsPublic:
+        """The shipped default (where installed) and the account's population models."""
+        return self._send(ops.populations(offset, limit))
+
+    def population(self, population_id: str) -> models.PopulationPublic:
+        return self._send(ops.population(population_id))
+
+    def population_artifact(self, population_id: str) -> dict[str, Any]:
+        """The population model's JSON artifact."""
+        return self._send(ops.population_artifact(population_id))
+
+    def delete_population(self, population_id: str) -> None:
+        return self._send(ops.delete_population(population_id))
 
     def controller(self, controller_id: str) -> models.ControllerPublic:
         return self._send(ops.controller(controller_id))
@@ -620,19 +650,49 @@ class AsyncClient:
         algorithm: str = "gbirl",
         config: dict[str, Any] | None = None,
         train_fraction: float | None = None,
+        population: str | None = None,
         idempotency_key: str | None = None,
     ) -> JobPublic:
         """Fit a controller to the driver's demonstrations (a job; see ``wait_for``);
-        ``train_fraction`` keeps the rest of each demonstration out of training."""
+        ``train_fraction`` keeps the rest of each demonstration out of training;
+        ``population`` ("default" or a pop_... id) puts that population model's prior on
+        GBIRL's intent."""
         op = ops.train(
             driver_id,
             demonstration_ids,
             algorithm=algorithm,
             config=config,
             train_fraction=train_fraction,
+            population=population,
             idempotency_key=idempotency_key,
         )
         return await self._send(op)
+
+    async def create_population(
+        self,
+        name: str | None = None,
+        driver_ids: list[str] | None = None,
+        *,
+        idempotency_key: str | None = None,
+    ) -> JobPublic:
+        """Learn a population model from the account's drivers (a job; see ``wait_for``);
+        default: every driver with demonstrations."""
+        op = ops.create_population(name, driver_ids, idempotency_key=idempotency_key)
+        return await self._send(op)
+
+    async def populations(self, offset: int = 0, limit: int = 100) -> models.PopulationsPublic:
+        """The shipped default (where installed) and the account's population models."""
+        return await self._send(ops.populations(offset, limit))
+
+    async def population(self, population_id: str) -> models.PopulationPublic:
+        return await self._send(ops.population(population_id))
+
+    async def population_artifact(self, population_id: str) -> dict[str, Any]:
+        """The population model's JSON artifact."""
+        return await self._send(ops.population_artifact(population_id))
+
+    async def delete_population(self, population_id: str) -> None:
+        return await self._send(ops.delete_population(population_id))
 
     async def controller(self, controller_id: str) -> models.ControllerPublic:
         return await self._send(ops.controller(controller_id))

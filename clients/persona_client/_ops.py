@@ -273,6 +273,7 @@ def train(
     algorithm: str = "gbirl",
     config: dict[str, Any] | None = None,
     train_fraction: float | None = None,
+    population: str | None = None,
     idempotency_key: str | None = None,
 ) -> Op:
     body = models.TrainRequest(
@@ -282,6 +283,7 @@ def train(
         algorithm=algorithm,
         config=config or {},
         train_fraction=train_fraction,
+        population=population,
     )
     return submit_job(body, idempotency_key)
 
@@ -390,3 +392,42 @@ def list_artifacts(job_id: str) -> Op:
 
 def download_artifact(artifact_id: str, *, named: bool = False) -> Op:
     return Op("GET", f"/v1/artifacts/{artifact_id}/download", raw=True, named=named)
+
+
+def create_population(
+    name: str | None = None,
+    driver_ids: list[str] | None = None,
+    *,
+    idempotency_key: str | None = None,
+) -> Op:
+    body = models.PopulationRequest(
+        name=name, driver_ids=list(driver_ids) if driver_ids is not None else None
+    )
+    return Op(
+        "POST",
+        "/v1/populations",
+        json=_body(body),
+        headers=_idempotency(idempotency_key),
+        parse=JobPublic.model_validate,
+    )
+
+
+def populations(offset: int = 0, limit: int = 100) -> Op:
+    params = {"offset": offset, "limit": limit}
+    return Op(
+        "GET", "/v1/populations", params=params, parse=models.PopulationsPublic.model_validate
+    )
+
+
+def population(population_id: str) -> Op:
+    return Op(
+        "GET", f"/v1/populations/{population_id}", parse=models.PopulationPublic.model_validate
+    )
+
+
+def population_artifact(population_id: str) -> Op:
+    return Op("GET", f"/v1/populations/{population_id}/artifact")
+
+
+def delete_population(population_id: str) -> Op:
+    return Op("DELETE", f"/v1/populations/{population_id}")

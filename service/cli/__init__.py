@@ -15,6 +15,7 @@ from service.cli import demos as _demos  # noqa: F401
 from service.cli import sessions as _sessions  # noqa: F401
 from service.cli import jobs as _jobs  # noqa: F401
 from service.cli import runs as _runs  # noqa: F401
+from service.cli import populations as _populations  # noqa: F401
 from service.cli import bench as _bench  # noqa: F401
 from service.cli._common import app
 # isort: on

@@ -85,6 +85,10 @@ controllers_app = typer.Typer(
 )
 artifacts_app = typer.Typer(help="Files that jobs produced (plots, FCD).", no_args_is_help=True)
 runs_app = typer.Typer(help="Finished runs: their SUMO replay bundle.", no_args_is_help=True)
+population_app = typer.Typer(
+    help="Population models (a prior for new drivers): train, list, show, delete.",
+    no_args_is_help=True,
+)
 app.add_typer(drivers_app, name="drivers")
 app.add_typer(demos_app, name="demos")
 app.add_typer(sessions_app, name="sessions")
@@ -95,6 +99,7 @@ app.add_typer(bench_app, name="bench")
 app.add_typer(controllers_app, name="controllers")
 app.add_typer(artifacts_app, name="artifacts")
 app.add_typer(runs_app, name="runs")
+app.add_typer(population_app, name="population")
 
 console = Console()
 err = Console(stderr=True)
@@ -177,7 +182,13 @@ def fail(message: str) -> None:
 
 # A full id: the kind's prefix and 16 hex digits (service.storage.models.new_id).
 FULL_ID = re.compile(r"^[a-z]{3}_[0-9a-f]{16}$")
-KINDS = {"drv": "driver", "dem": "demonstration", "ctl": "controller", "job": "job"}
+KINDS = {
+    "drv": "driver",
+    "dem": "demonstration",
+    "ctl": "controller",
+    "job": "job",
+    "pop": "population model",
+}
 PAGE = 1000  # the service's largest page
 
 
@@ -187,6 +198,7 @@ def _all_ids(c: Any, prefix: str) -> list[str]:
         "dem": lambda offset: c.list_demonstrations(offset=offset, limit=PAGE),
         "ctl": lambda offset: c.controllers(offset=offset, limit=PAGE),
         "job": lambda offset: c.jobs(offset=offset, limit=PAGE),
+        "pop": lambda offset: c.populations(offset=offset, limit=PAGE),
     }[prefix]
     ids: list[str] = []
     while True:
@@ -216,6 +228,13 @@ def resolve_id(c: Any, prefix: str, value: str) -> str:
 
 def resolve_ids(c: Any, prefix: str, values: list[str]) -> list[str]:
     return [resolve_id(c, prefix, v) for v in values]
+
+
+def resolve_population(c: Any, value: str) -> str:
+    """``default`` (the shipped model), or a population model's id or unique prefix."""
+    if value.strip() in ("default", "pop_default"):
+        return "default"
+    return resolve_id(c, "pop", value)
 
 
 def resolve_driver(c: Any, driver: str) -> str:

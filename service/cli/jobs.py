@@ -26,6 +26,7 @@ from service.cli._common import (
     resolve_driver,
     resolve_id,
     resolve_ids,
+    resolve_population,
     run_client,
 )
 
@@ -129,6 +130,10 @@ def train(
         float | None,
         typer.Option(help="Train on this first fraction of each demonstration only (0..1)."),
     ] = None,
+    population: Annotated[
+        str | None,
+        typer.Option(help="A population model's id, or 'default': its prior on GBIRL's intent."),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Train a personal controller for DRIVER from demonstrations (a background job)."""
@@ -146,6 +151,8 @@ def train(
     }
     if train_fraction is not None:
         body["train_fraction"] = train_fraction
+    if population is not None:
+        body["population"] = resolve_population(c, population)
     job = run_client(lambda: c.create_job(body, idempotency_key))
     if not wait:
         emit(job, as_json, text=job["id"])
