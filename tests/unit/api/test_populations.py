@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from sqlalchemy import select
 
 from service.config import Settings
 from service.domain import populations
@@ -21,6 +22,7 @@ from service.irl.population import (
     fit_population,
     population_idm_config,
 )
+from service.storage.models import Account, Population
 from tests.conftest import idm_follower
 
 # Drivers who differ in their time gap and acceleration, one short demonstration each.
@@ -358,3 +360,32 @@ def test_an_unreadable_model_fails_the_job_that_loads_it(
     services = app_client.app.state.services
     with services.read() as db, pytest.raises(InvalidInput, match="unreadable"):
         populations.load(db, services.blobs, "acc_any", "pop_default")
+
+
+def test_pages_count_the_default_once(app_client: Any, shipped: Path) -> None:
+    alice = _account(app_client, "pages")
+    services = app_client.app.state.services
+    with services.tx() as db:
+        account = db.scalars(select(Account).where(Account.name == "pages")).one()
+        for i in range(3):
+            db.add(
+                Population(
+                    id=f"pop_{i:016x}",
+                    account_id=account.id,
+                    name=f"p{i}",
+                    drivers=5,
+                    samples=5,
+                    sha256=f"{i}" * 64,
+                    meta={},
+                )
+            )
+    seen = []
+    for offset in range(5):
+        page = app_client.get(
+            "/v1/populations", params={"offset": offset, "limit": 1}, headers=alice
+        ).json()
+        assert page["count"] == 4
+        seen += [p["id"] for p in page["data"]]
+    assert seen == ["pop_default", *(f"pop_{i:016x}" for i in range(3))]
+    two = app_client.get("/v1/populations", params={"limit": 2}, headers=alice).json()
+    assert [p["id"] for p in two["data"]] == seen[:2]
