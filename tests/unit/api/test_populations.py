@@ -217,20 +217,11 @@ def test_another_accounts_drivers_and_models_are_not_found(
     for path in (f"/v1/populations/{population_id}", f"/v1/populations/{population_id}/artifact"):
         assert app_client.get(path, headers=bob).status_code == 404
     assert app_client.delete(f"/v1/populations/{population_id}", headers=bob).status_code == 404
-    train = {
-        "kind": "train",
-        "driver_id": bobs[0],
-        "demonstration_ids": [_demo_of(app_client, bob, bobs[0])],
-        "population": population_id,
-    }
+    train = _train(app_client, bob, bobs[0], population_id)
     assert app_client.post("/v1/jobs", json=train, headers=bob).status_code == 404
 
     # Alice's train job with it stores the id; deleting it leaves a job that fails clearly.
-    mine = {
-        **train,
-        "driver_id": alices[0],
-        "demonstration_ids": [_demo_of(app_client, alice, alices[0])],
-    }
+    mine = _train(app_client, alice, alices[0], population_id)
     queued = app_client.post("/v1/jobs", json=mine, headers=alice)
     assert queued.status_code == 202, queued.text
     assert queued.json()["request"]["population"] == population_id
@@ -241,9 +232,18 @@ def test_another_accounts_drivers_and_models_are_not_found(
         populations.load(db, services.blobs, "acc_any", population_id)
 
 
-def _demo_of(app_client: Any, headers: dict[str, str], driver_id: str) -> str:
+def _train(
+    app_client: Any, headers: dict[str, str], driver_id: str, population: str
+) -> dict[str, Any]:
+    """A GBIRL train body for the driver's first demonstration, naming ``population``."""
     listed = app_client.get("/v1/demonstrations", params={"driver_id": driver_id}, headers=headers)
-    return str(listed.json()["data"][0]["id"])
+    demo_id = listed.json()["data"][0]["id"]
+    return {
+        "kind": "train",
+        "driver_id": driver_id,
+        "demonstration_ids": [demo_id],
+        "population": population,
+    }
 
 
 def test_without_a_shipped_default_it_is_neither_listed_nor_usable(
@@ -253,12 +253,7 @@ def test_without_a_shipped_default_it_is_neither_listed_nor_usable(
     (driver_id,) = _drivers(app_client, headers, 1, "n")
     assert app_client.get("/v1/populations", headers=headers).json()["count"] == 0
     assert app_client.get("/v1/populations/pop_default", headers=headers).status_code == 404
-    train = {
-        "kind": "train",
-        "driver_id": driver_id,
-        "demonstration_ids": [_demo_of(app_client, headers, driver_id)],
-        "population": "default",
-    }
+    train = _train(app_client, headers, driver_id, "default")
     answer = app_client.post("/v1/jobs", json=train, headers=headers)
     assert answer.status_code == 422 and "no default population model" in answer.json()["detail"]
     assert _jobs(app_client, headers) == 0
@@ -281,12 +276,7 @@ def test_the_shipped_default_is_listed_read_only_and_usable(app_client: Any, shi
     assert refused.status_code == 409 and "read-only" in refused.json()["detail"]
     assert shipped.exists()
 
-    train = {
-        "kind": "train",
-        "driver_id": driver_id,
-        "demonstration_ids": [_demo_of(app_client, headers, driver_id)],
-        "population": "default",
-    }
+    train = _train(app_client, headers, driver_id, "default")
     queued = app_client.post("/v1/jobs", json=train, headers=headers)
     assert queued.status_code == 202, queued.text
     assert queued.json()["request"]["population"] == "pop_default"
@@ -299,12 +289,7 @@ def test_the_shipped_default_is_listed_read_only_and_usable(app_client: Any, shi
 def test_an_unknown_population_is_not_found(app_client: Any, no_default: None) -> None:
     headers = _account(app_client, "unknownpop")
     (driver_id,) = _drivers(app_client, headers, 1, "u")
-    train = {
-        "kind": "train",
-        "driver_id": driver_id,
-        "demonstration_ids": [_demo_of(app_client, headers, driver_id)],
-        "population": "pop_0123456789abcdef",
-    }
+    train = _train(app_client, headers, driver_id, "pop_0123456789abcdef")
     answer = app_client.post("/v1/jobs", json=train, headers=headers)
     assert answer.status_code == 404 and answer.json()["error"] == "not_found"
 
@@ -338,13 +323,7 @@ def test_train_requests_that_cannot_use_a_population_are_refused(
 ) -> None:
     headers = _account(app_client, "trainchecks")
     (driver_id,) = _drivers(app_client, headers, 1, "t")
-    train = {
-        "kind": "train",
-        "driver_id": driver_id,
-        "demonstration_ids": [_demo_of(app_client, headers, driver_id)],
-        "population": "default",
-        **change,
-    }
+    train = {**_train(app_client, headers, driver_id, "default"), **change}
     answer = app_client.post("/v1/jobs", json=train, headers=headers)
     assert answer.status_code == 422, answer.text
     assert words in answer.json()["detail"]

@@ -12,12 +12,14 @@ from service.storage import db
 from tests.unit.storage.test_migration_0004 import _config, _insert
 
 
-def _population(conn: sa.Connection, population_id: str, job_id: str) -> None:
+def _population(
+    conn: sa.Connection, population_id: str, job_id: str | None, account_id: str = "acc_a"
+) -> None:
     _insert(
         conn,
         "population_models",
         id=population_id,
-        account_id="acc_a",
+        account_id=account_id,
         job_id=job_id,
         name="fleet",
         drivers=5,
@@ -41,19 +43,7 @@ def test_population_models_come_and_go(tmp_path: Path, database_url: str | None)
     with pytest.raises(sa.exc.IntegrityError), engine.begin() as conn:
         _population(conn, "pop_2", "job_1")  # a job makes one population model
     with pytest.raises(sa.exc.IntegrityError), engine.begin() as conn:
-        _insert(
-            conn,
-            "population_models",
-            id="pop_3",
-            account_id="acc_nobody",  # owned by an account that exists
-            job_id=None,
-            name="x",
-            drivers=5,
-            samples=5,
-            sha256="2" * 64,
-            meta="{}",
-            created_at="2026-01-02 00:00:00",
-        )
+        _population(conn, "pop_3", None, account_id="acc_nobody")  # no such account
     with engine.begin() as conn:
         assert conn.execute(sa.text("SELECT id FROM population_models")).scalars().all() == [
             "pop_1"
