@@ -243,7 +243,7 @@ def test_request_hash_ignores_key_order() -> None:
 def test_unknown_kind_is_invalid_input() -> None:
     with pytest.raises(InvalidInput, match="unknown job kind"):
         KINDS.parse({"kind": "nope"})
-    assert KINDS.names() == ["evaluate", "record", "run", "train"]
+    assert KINDS.names() == ["evaluate", "population", "record", "run", "train"]
 
 
 def test_retried_train_job_reuses_its_controller(services: Services) -> None:
