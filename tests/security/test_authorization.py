@@ -2,11 +2,11 @@
 
 One account (alice) owns one object of every kind, made through the real service with a real
 job worker: a driver, a demonstration, a live session, a trained controller, a job with an
-artifact, an evaluation and a run. A second account (bob) then calls every operation of the
-OpenAPI schema that takes an id, with alice's ids in the path and in the body. Every answer
-must be 404 (never 2xx, never a hint that the object exists), and afterwards alice's objects
-are all there, unchanged. The sweep is driven by the schema, so a new route with an id that is
-not covered here fails the test instead of escaping it.
+artifact, an evaluation, a run and a population model. A second account (bob) then calls every
+operation of the OpenAPI schema that takes an id, with alice's ids in the path and in the body.
+Every answer must be 404 (never 2xx, never a hint that the object exists), and afterwards
+alice's objects are all there, unchanged. The sweep is driven by the schema, so a new route
+with an id that is not covered here fails the test instead of escaping it.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ PARAMS = {
     "artifact_id": "artifact",
     "account_id": "account",
     "key_id": "key",
+    "population_id": "population",
 }
 # Routes answered for everybody (no object behind the id) or admin-only (404 for bob anyway).
 PUBLIC_PATHS = {"/v1/scenarios/{name}"}
@@ -46,7 +47,9 @@ PUBLIC_PATHS = {"/v1/scenarios/{name}"}
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     data = Path(tmp_path_factory.mktemp("authz")) / "data"
-    service = Service(data, PERSONA_EXECUTOR="local", PERSONA_WORKERS="1").start()
+    service = Service(
+        data, PERSONA_EXECUTOR="local", PERSONA_WORKERS="1", PERSONA_POPULATION_MIN_DRIVERS="3"
+    ).start()
     alice, bob = new_account(service, "alice"), new_account(service, "bob")
     try:
         driver_id, demo_id = new_driver_with_demo(alice, seconds=30)
@@ -69,7 +72,11 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
                   "duration_s": 5},
         )  # fmt: skip
         assert run.status_code == 202, run.text
-        for job in (evaluation, run):
+        for _ in range(2):
+            new_driver_with_demo(alice, seconds=30)
+        population = alice.post("/v1/populations", json={"name": "alice's"})
+        assert population.status_code == 202, population.text
+        for job in (evaluation, run, population):
             assert wait_job(alice, job.json()["id"], 180)["status"] == "succeeded"
         artifacts = alice.get(f"/v1/jobs/{run.json()['id']}/artifacts").json()["data"]
         assert artifacts
@@ -87,6 +94,7 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
             "artifact": artifacts[0]["id"],
             "account": me["id"],
             "key": keys.json()["data"][0]["id"] if keys.status_code == 200 else "key_none",
+            "population": wait_job(alice, population.json()["id"], 1)["result"]["population_id"],
         }
         yield {"service": service, "alice": alice, "bob": bob, "ids": ids}
     finally:
@@ -117,13 +125,14 @@ def _snapshot(alice: httpx.Client, ids: dict[str, str]) -> dict[str, Any]:
         "job": alice.get(f"/v1/jobs/{ids['job']}").json()["status"],
         "artifact": alice.get(f"/v1/artifacts/{ids['artifact']}/download").content,
         "session": alice.get(f"/v1/sessions/{ids['session']}").json()["steps"],
+        "population": alice.get(f"/v1/populations/{ids['population']}").json(),
     }
 
 
 def test_no_route_reveals_or_changes_another_accounts_objects(world: dict[str, Any]) -> None:
     alice, bob, ids = world["alice"], world["bob"], world["ids"]
     before = _snapshot(alice, ids)
-    bob_driver = bob.post("/v1/drivers", json={"name": "bob's"}).json()["id"]
+    bob_driver, bob_demo = new_driver_with_demo(bob, seconds=30)
     schema = bob.get("/openapi.json").json()
     checked: list[str] = []
     for path, operations in schema["paths"].items():
@@ -158,6 +167,9 @@ def test_no_route_reveals_or_changes_another_accounts_objects(world: dict[str, A
         ("/v1/sessions", {"scenario": "leader_replay", "driver_id": ids["driver"]}),
         ("/v1/sessions", {"scenario": "leader_replay",
                           "ego": {"controller_id": ids["controller"]}}),
+        ("/v1/populations", {"driver_ids": [bob_driver, ids["driver"]]}),
+        ("/v1/jobs", {"kind": "train", "driver_id": bob_driver,
+                      "demonstration_ids": [bob_demo], "population": ids["population"]}),
     ]  # fmt: skip
     for url, body in bodies:
         answer = bob.post(url, json=body)
@@ -169,6 +181,7 @@ def test_no_route_reveals_or_changes_another_accounts_objects(world: dict[str, A
         "/v1/jobs",
         "/v1/runs",
         "/v1/sessions",
+        "/v1/populations",
     ):
         answer = bob.get(url)
         assert answer.status_code in (200, 404), url

@@ -23,7 +23,14 @@ from tests.conftest import RunningService
 
 pytestmark = pytest.mark.timeout(120)
 
-LIST_ROUTES = ["/v1/drivers", "/v1/demonstrations", "/v1/jobs", "/v1/controllers", "/v1/runs"]
+LIST_ROUTES = [
+    "/v1/drivers",
+    "/v1/demonstrations",
+    "/v1/jobs",
+    "/v1/controllers",
+    "/v1/runs",
+    "/v1/populations",
+]
 HUGE = [str(2**63), str(2**64), "9" * 40, "-1", "1e3", "nan"]
 
 
