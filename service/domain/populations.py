@@ -14,6 +14,7 @@ naming it is refused.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from functools import lru_cache
@@ -31,6 +32,8 @@ from service.errors import Conflict, InvalidInput, NotFound
 from service.jobs.kinds import Commit, JobContext, JobKind, jsonable
 from service.storage.blobs import BlobStore, release_unreferenced
 from service.storage.models import Account, Demonstration, Population, new_id, utcnow
+
+log = logging.getLogger("persona.populations")
 
 DEFAULT_ID = "pop_default"
 # Read by path, not by importing the IRL library: listing populations stays cheap.
@@ -197,7 +200,12 @@ def list_(
     db: Session, account: Account, *, offset: int = 0, limit: int = 100
 ) -> tuple[list[PopulationPublic], int]:
     """The shipped default first (where there is one), then the account's, oldest first."""
-    shipped = default_public()
+    try:
+        shipped = default_public()
+    except InvalidInput as exc:
+        # A broken package file must not hide the account's own models; naming it says why.
+        log.error("population.default_unreadable %s", exc.message)
+        shipped = None
     skip = 1 if shipped is not None else 0
     query = select(Population).where(Population.account_id == account.id)
     rows, count = page(

@@ -225,9 +225,13 @@ def test_another_accounts_drivers_and_models_are_not_found(
     queued = app_client.post("/v1/jobs", json=mine, headers=alice)
     assert queued.status_code == 202, queued.text
     assert queued.json()["request"]["population"] == population_id
-    assert app_client.delete(f"/v1/populations/{population_id}", headers=alice).status_code == 204
-    assert app_client.get(f"/v1/populations/{population_id}", headers=alice).status_code == 404
     services = app_client.app.state.services
+    with services.read() as db:
+        sha = db.get(Population, population_id).sha256
+    assert services.blobs.exists(sha)
+    assert app_client.delete(f"/v1/populations/{population_id}", headers=alice).status_code == 204
+    assert not services.blobs.exists(sha)  # its artifact goes with its only reference
+    assert app_client.get(f"/v1/populations/{population_id}", headers=alice).status_code == 404
     with services.read() as db, pytest.raises(InvalidInput, match="was deleted"):
         populations.load(db, services.blobs, "acc_any", population_id)
 
@@ -339,6 +343,10 @@ def test_an_unreadable_model_fails_the_job_that_loads_it(
     services = app_client.app.state.services
     with services.read() as db, pytest.raises(InvalidInput, match="unreadable"):
         populations.load(db, services.blobs, "acc_any", "pop_default")
+    # Listing still answers (without it); naming it says why it cannot be used.
+    assert app_client.get("/v1/populations").json() == {"data": [], "count": 0}
+    shown = app_client.get("/v1/populations/pop_default")
+    assert shown.status_code == 422 and "unreadable" in shown.json()["detail"]
 
 
 def test_pages_count_the_default_once(app_client: Any, shipped: Path) -> None:
