@@ -242,6 +242,9 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
                 report.step(f"{name}: {ep.name}")
     meta = {
         "name": "default",
+        "sources": [SOURCES.get(name, name) for name in files],
+        "samples": len(samples),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "files": {
             name: {"episodes": len(episodes), "source": SOURCES.get(name, "")}
             for name, episodes in files.items()

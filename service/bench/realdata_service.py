@@ -24,17 +24,19 @@ from typing import Any
 import numpy as np
 
 from service.bench.local_service import LocalService
+from service.bench.population import FOLDS, PROTOCOL, driver_folds
 from service.bench.progress import BenchProgress
 from service.bench.realdata import (
+    DEFAULT_ALGORITHMS,
+    FITTED_AS,
     REPORT_NAME,
     add_reference,
     load_episodes,
     select,
 )
+from service.irl.population import MIN_DRIVERS
 
 SPLIT = 0.7
-# The service's own algorithms (the in-process benchmark's "gbirl_solo" is a protocol, not one).
-DEFAULT_ALGORITHMS = ("gbirl", "idm", "idm_default", "bc")
 PAIR_KEYS = ("spacing_rmspe", "speed_rmse", "accel_ks", "jerk_ks", "min_ttc_s", "collision")
 
 
@@ -83,6 +85,8 @@ def _service_env(
         "PERSONA_MAX_RUNNING_JOBS_PER_ACCOUNT": "64",
         "PERSONA_MAX_ACTIVE_JOBS_PER_ACCOUNT": "100000",
         "PERSONA_JOB_TIMEOUT_S": str(timeout),
+        # a fold's population model is learned from the other folds' drivers only
+        "PERSONA_POPULATION_MIN_DRIVERS": str(MIN_DRIVERS),
     }
     if workers:
         env["PERSONA_WORKERS"] = str(workers)
@@ -93,6 +97,51 @@ def _service_env(
     return env
 
 
+def _fold_populations(
+    client: Any, drivers: list[Any], seed: int, timeout: float
+) -> tuple[dict[str, str], dict[str, Any]]:
+    """The grouped protocol in the service: one population job per fold, of the other folds'
+    drivers; per driver id, the population model that never saw that driver."""
+    fold_of = driver_folds([d.name for d in drivers], FOLDS, seed)
+    folds = sorted(set(fold_of.values()))  # fewer drivers than folds: some folds are empty
+    others = {k: [d.id for d in drivers if fold_of[d.name] != k] for k in folds}
+    if min(len(ids) for ids in others.values()) < MIN_DRIVERS:
+        raise ValueError(
+            f"the grouped protocol needs at least {MIN_DRIVERS} drivers outside every fold; "
+            f"this file has {len(drivers)} drivers"
+        )
+    jobs = [
+        client.create_job({"kind": "population", "name": f"fold{k}", "driver_ids": others[k]})
+        for k in folds
+    ]
+    done = _wait_all(client, jobs, timeout)
+    model_of_fold = {k: j["result"]["population_id"] for k, j in zip(folds, done, strict=True)}
+    described = {"protocol": PROTOCOL, "folds": FOLDS, "seed": seed, "drivers": len(drivers)}
+    return {d.id: model_of_fold[fold_of[d.name]] for d in drivers}, described
+
+
+def _train_body(
+    driver_id: str,
+    demo_ids: list[str],
+    algorithm: str,
+    seed: int,
+    populations: dict[str, str],
+    **extra: Any,
+) -> dict[str, Any]:
+    """A train job's body; "gbirl" with the driver's fold population, "gbirl_solo" without."""
+    body = {
+        "kind": "train",
+        "driver_id": driver_id,
+        "demonstration_ids": demo_ids,
+        "algorithm": FITTED_AS.get(algorithm, algorithm),
+        "config": {"seed": seed},
+        **extra,
+    }
+    if algorithm == "gbirl" and driver_id in populations:
+        body["population"] = populations[driver_id]
+    return body
+
+
 def _train_all(
     client: Any,
     episodes: list[tuple[Any, Any]],
@@ -100,24 +149,17 @@ def _train_all(
     seed: int,
     timeout: float,
     report: BenchProgress | None,
+    populations: dict[str, str],
 ) -> dict[tuple[str, str], str]:
     """One train job per (episode, algorithm) on its first 70 %; the controller ids."""
     keys, jobs = [], []
     for driver, demo in episodes:
         for algorithm in algorithms:
             keys.append((demo.id, algorithm))
-            jobs.append(
-                client.create_job(
-                    {
-                        "kind": "train",
-                        "driver_id": driver.id,
-                        "demonstration_ids": [demo.id],
-                        "algorithm": algorithm,
-                        "config": {"seed": seed},
-                        "train_fraction": SPLIT,
-                    }
-                )
+            body = _train_body(
+                driver.id, [demo.id], algorithm, seed, populations, train_fraction=SPLIT
             )
+            jobs.append(client.create_job(body))
     trained = _wait_all(client, jobs, timeout, report)
     return {key: job["result"]["controller_id"] for key, job in zip(keys, trained, strict=True)}
 
@@ -186,8 +228,15 @@ def run(
         names = [REPORT_NAME.get(a, a) for a in algorithms]
         total = len(episodes) * (len(algorithms) + 1)
         report = BenchProgress("job", total) if progress else None
+        populations: dict[str, str] = {}
+        described = None
+        if "gbirl" in algorithms:
+            drivers = [item.driver for item in imported.drivers]
+            populations, described = _fold_populations(client, drivers, seed, timeout)
         with report or contextlib.nullcontext():
-            controller_of = _train_all(client, episodes, algorithms, seed, timeout, report)
+            controller_of = _train_all(
+                client, episodes, algorithms, seed, timeout, report, populations
+            )
             per = _score_all(
                 client, episodes, algorithms, controller_of, closed_loop, timeout, report
             )
@@ -206,11 +255,21 @@ def run(
             g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
             d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
             result["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+        if described is not None:
+            result["population"] = described
         if "idm" in algorithms:
             add_reference(result, select(load_episodes(data), limit, seed))
         if cross_episode:
             result["cross_episode"] = _cross_episode(
-                client, imported, algorithms, names, seed, closed_loop, timeout, progress
+                client,
+                imported,
+                algorithms,
+                names,
+                seed,
+                closed_loop,
+                timeout,
+                progress,
+                populations,
             )
     result["wall_seconds"] = round(time.monotonic() - started, 1)
     return result
@@ -225,8 +284,10 @@ def _cross_episode(
     closed_loop: str,
     timeout: float,
     progress: bool = False,
+    populations: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """Fit on a driver's other runs, score on a held-out run (whole episodes)."""
+    """Fit on a driver's other runs, score on a held-out run (whole episodes); GBIRL's
+    population model is the driver's fold's, as in the 70/30 protocol."""
     folds = []
     for item in imported.drivers:
         runs: dict[str, list[Any]] = defaultdict(list)
@@ -238,13 +299,7 @@ def _cross_episode(
             train_ids = [d.id for r, ds in runs.items() if r != held_out for d in ds]
             jobs = [
                 client.create_job(
-                    {
-                        "kind": "train",
-                        "driver_id": item.driver.id,
-                        "demonstration_ids": train_ids,
-                        "algorithm": a,
-                        "config": {"seed": seed},
-                    }
+                    _train_body(item.driver.id, train_ids, a, seed, populations or {})
                 )
                 for a in algorithms
             ]

@@ -41,3 +41,34 @@ def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ign
     assert cross["folds"] == 4  # two drivers, each run held out once
     assert cross["algorithms"]["idm_calibrated"]["episodes"] == 4
     assert cross["algorithms"]["idm_calibrated"]["median_spacing_rmspe"] < 0.05
+
+
+def test_grouped_protocol_gives_each_driver_a_population_that_never_saw_them(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from service.bench.local_service import LocalService
+
+    parts = []
+    for k, (driver, T) in enumerate((("d1", 1.0), ("d2", 1.4), ("d3", 1.8), ("d4", 2.2))):
+        part = idm_follower(200, T=T, seed=k)
+        part.insert(0, "episode_id", f"runA-{driver}-0")
+        part.insert(0, "driver_id", driver)
+        parts.append(part)
+    path = tmp_path / "cars.csv"
+    pd.concat(parts).to_csv(path, index=False)
+    env = realdata_service._service_env("local", 2, None, 600.0)
+    with LocalService(tmp_path / "svc", env) as service:
+        client = service.client()
+        imported = client.import_demonstrations(str(path))
+        drivers = [item.driver for item in imported.drivers]
+        population_of, described = realdata_service._fold_populations(client, drivers, 0, 600.0)
+        assert described["protocol"] == "grouped-kfold-driver" and described["folds"] == 5
+        for driver in drivers:
+            model = client.population(population_of[driver.id])
+            assert driver.id not in model.meta["driver_ids"]
+        body = realdata_service._train_body(drivers[0].id, ["dem_x"], "gbirl", 0, population_of)
+        assert body["population"] == population_of[drivers[0].id]
+        solo = realdata_service._train_body(
+            drivers[0].id, ["dem_x"], "gbirl_solo", 0, population_of
+        )
+        assert solo["algorithm"] == "gbirl" and "population" not in solo
+        with pytest.raises(ValueError, match="at least 3 drivers outside every fold"):
+            realdata_service._fold_populations(client, drivers[:3], 0, 600.0)
