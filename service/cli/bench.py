@@ -144,13 +144,39 @@ def bench_personas(
     algorithms: Annotated[
         str | None, typer.Option(help="Comma-separated algorithms to compare.")
     ] = None,
+    models: Annotated[
+        str, typer.Option(help="Comma-separated car-following models: IDM,Krauss,EIDM,ACC,W99.")
+    ] = "IDM",
+    duration_s: Annotated[
+        float,
+        typer.Option(help="Seconds of each recording (fitted and held out).", min=10.0, max=1800.0),
+    ] = 300.0,
 ) -> None:
-    """Three synthetic IDM personas: accuracy and personalisation."""
+    """Synthetic personas (IDM, or SUMO's other car-following models): accuracy and
+    personalisation."""
     from service.bench import personas
 
+    if recorder not in personas.RECORDERS:
+        choices = " | ".join(personas.RECORDERS)
+        raise typer.BadParameter(f"{recorder!r}: use {choices}", param_hint="--recorder")
+    try:
+        chosen_models = personas.parse_models(models)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--models") from e
+    if recorder == "numpy" and chosen_models != ("IDM",):
+        raise typer.BadParameter(
+            "the numpy recorder drives IDM only; use --recorder sumo for other models",
+            param_hint="--recorder",
+        )
     chosen = tuple(algorithms.split(",")) if algorithms else personas.DEFAULT_ALGORITHMS
-    record = personas.RECORDERS[recorder]
-    result = personas.run(seed=seed, algorithms=chosen, record_fn=record, progress=True)
+    result = personas.run(
+        seed=seed,
+        duration_s=duration_s,
+        algorithms=chosen,
+        record_fn=personas.RECORDERS[recorder],
+        progress=True,
+        models=chosen_models,
+    )
     _bench_output(result, as_json, out)
 
 
