@@ -194,10 +194,8 @@ def sumo_record(
     return out
 
 
-RECORDERS = {"numpy": idm_record, "sumo": sumo_record}
-
-
 RecordFn = Callable[..., Mapping[str, Any]]
+RECORDERS: dict[str, RecordFn] = {"numpy": idm_record, "sumo": sumo_record}
 
 
 def _record(
