@@ -11,16 +11,26 @@ from tests.conftest import idm_follower
 pytestmark = [pytest.mark.slow, pytest.mark.sumo, pytest.mark.timeout(600)]
 
 
-def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def _cars_csv(tmp_path, runs):  # type: ignore[no-untyped-def]
+    """A multi-driver CSV of IDM followers: (driver, T, run, seed, samples) per episode."""
     parts = []
-    for driver, T in (("d1", 1.0), ("d2", 2.0)):
-        for run, seed in (("runA", 1), ("runB", 2)):
-            part = idm_follower(300, T=T, seed=seed)
-            part.insert(0, "episode_id", f"{run}-{driver}-0")
-            part.insert(0, "driver_id", driver)
-            parts.append(part)
+    for driver, T, run, seed, samples in runs:
+        part = idm_follower(samples, T=T, seed=seed)
+        part.insert(0, "episode_id", f"{run}-{driver}-0")
+        part.insert(0, "driver_id", driver)
+        parts.append(part)
     path = tmp_path / "cars.csv"
     pd.concat(parts).to_csv(path, index=False)
+    return path
+
+
+def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    runs = [
+        (driver, T, run, seed, 300)
+        for driver, T in (("d1", 1.0), ("d2", 2.0))
+        for run, seed in (("runA", 1), ("runB", 2))
+    ]
+    path = _cars_csv(tmp_path, runs)
     result = realdata_service.run(
         str(path),
         algorithms=("idm", "idm_default"),
@@ -46,14 +56,8 @@ def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ign
 def test_grouped_protocol_gives_each_driver_a_population_that_never_saw_them(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from service.bench.local_service import LocalService
 
-    parts = []
-    for k, (driver, T) in enumerate((("d1", 1.0), ("d2", 1.4), ("d3", 1.8), ("d4", 2.2))):
-        part = idm_follower(200, T=T, seed=k)
-        part.insert(0, "episode_id", f"runA-{driver}-0")
-        part.insert(0, "driver_id", driver)
-        parts.append(part)
-    path = tmp_path / "cars.csv"
-    pd.concat(parts).to_csv(path, index=False)
+    drivers = (("d1", 1.0), ("d2", 1.4), ("d3", 1.8), ("d4", 2.2))
+    path = _cars_csv(tmp_path, [(d, T, "runA", k, 200) for k, (d, T) in enumerate(drivers)])
     env = realdata_service._service_env("local", 2, None, 600.0)
     with LocalService(tmp_path / "svc", env) as service:
         client = service.client()
