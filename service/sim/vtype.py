@@ -63,7 +63,9 @@ VTYPE_PARAMS: dict[str, VTypeParam] = {
     "actionStepLength": VTypeParam(0.0, 1.0, meaning="reaction interval [s]; 0 = every step"),
     # IDM / EIDM.
     "delta": VTypeParam(1.0, 10.0, meaning="acceleration exponent"),
-    "stepping": VTypeParam(1, 100, integer=True, meaning="internal integration steps"),
+    # SUMO reads it as a time: iterations per simulation step = step length / stepping
+    # (MSCFModel_IDM: MAX2(1, int(TS / stepping + .5)); default 0.25 s).
+    "stepping": VTypeParam(0.001, 10.0, meaning="internal integration step [s]"),
     # EIDM.
     "tPersDrive": VTypeParam(0.1, 20.0),
     "tPersEstimate": VTypeParam(0.1, 20.0),

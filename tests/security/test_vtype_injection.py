@@ -47,7 +47,8 @@ def test_unknown_keys_are_refused() -> None:
         {"accel": float("inf")},
         {"accel": True},
         {"accel": "2"},
-        {"stepping": 2.5},
+        {"stepping": 0.0},
+        {"stepping": 100},
     ],
 )
 def test_values_are_typed_and_bounded(params: dict) -> None:
