@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from service.bench.progress import BenchProgress
 from service.bench.synthetic import demo_csv
 
 
@@ -140,16 +141,25 @@ def run(
     *,
     kind: str | None = None,
     ray_address: str | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """Throughput of ``n`` identical jobs on 1 and on 2 workers; ``ratio`` = 2-worker / 1."""
+    """Throughput of ``n`` identical jobs on 1 and on 2 workers; ``ratio`` = 2-worker / 1
+    (with ``progress``, each stage on stderr)."""
     kind = kind or _default_kind()
     if executor == "ray":
         ray_address = ray_address or os.environ.get("PERSONA_RAY_ADDRESS")
         if not ray_address:
             raise ValueError("the Ray bench needs --ray-address or PERSONA_RAY_ADDRESS")
+    report = BenchProgress("stage", 3) if progress else None
     machine = machine_parallel_ratio()
+    if report is not None:
+        report.step(f"the machine runs 2 processes {machine:.2f}x as fast as 1")
     one = _one(n, 1, executor, kind, ray_address, warmup=True)
+    if report is not None:
+        report.step(f"1 worker: {one['jobs_per_s']:.2f} jobs/s")
     two = _one(n, 2, executor, kind, ray_address, warmup=True)
+    if report is not None:
+        report.step(f"2 workers: {two['jobs_per_s']:.2f} jobs/s")
     return {
         "machine_parallel_ratio": machine,
         "loadavg_1m": round(os.getloadavg()[0], 2),

@@ -31,6 +31,7 @@ import numpy as np
 
 from service.bench import sim
 from service.bench.local_service import LocalService
+from service.bench.progress import BenchProgress
 from service.bench.sim import EGO_SPEED
 
 BATCH = 10  # commands a message in websocket_batch
@@ -99,10 +100,17 @@ def bench_rest(service: LocalService, scenario: str, steps: int) -> float:
         client.close()
 
 
-def run(scenario: str = "highway_straight", steps: int = 2000, rounds: int = 3) -> dict[str, Any]:
+def run(
+    scenario: str = "highway_straight",
+    steps: int = 2000,
+    rounds: int = 3,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Every loop ``rounds`` times, interleaved (a, b, e, c, d, a, b, ...), so that a drift
     in the machine's speed hits all of them alike; rates are medians over the rounds and
-    each ratio is the median of the per-round ratios."""
+    each ratio is the median of the per-round ratios. With ``progress``, each finished round
+    and the time left on stderr."""
+    report = BenchProgress("round", rounds) if progress else None
     names = ("libsumo", "session", "session_process", "traci", "websocket", "websocket_json")
     samples: dict[str, list[float]] = {k: [] for k in (*names, "websocket_batch", "rest")}
     cpu: dict[str, list[dict[str, float]]] = {"binary": [], "json": []}
@@ -119,6 +127,8 @@ def run(scenario: str = "highway_straight", steps: int = 2000, rounds: int = 3) 
             rate, _ = bench_websocket(service, scenario, steps, "binary", batch=BATCH)
             samples["websocket_batch"].append(rate)
             samples["rest"].append(bench_rest(service, scenario, steps))
+            if report is not None:
+                report.step(f"websocket {samples['websocket'][-1]:.0f} steps/s")
 
     def ratio(a: str, b: str) -> float:
         per_round = [x / y for x, y in zip(samples[a], samples[b], strict=True)]

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from service.bench.progress import BenchProgress
 from service.irl.adhdp import DTYPE, ValueIteration
 from service.irl.basis import BasisSpec, Standardizer, argmin_u
 from service.irl.config import VDPConfig
@@ -79,6 +80,7 @@ def rollout(
 
 def run(**options: Any) -> dict[str, Any]:
     plots = options.pop("plots", None)
+    report = BenchProgress("stage", 3) if options.pop("progress", False) else None
     cfg = VDPConfig(**options)
     t0 = time.perf_counter()
     # ---------------- RL (the expert)
@@ -95,9 +97,14 @@ def run(**options: Any) -> dict[str, Any]:
     W_exp = rl.W.numpy()
     xs_e, us_e = rollout(W_exp, INITIAL[0], cfg)
     t_rl = time.perf_counter() - t0
-
+    if report is not None:
+        report.step("the expert's Q-function (RL)")
     W_irl, loss_hist, theta_hist = _learn_cost(cfg, xs_e, us_e)
+    if report is not None:
+        report.step("the cost learned back (IRL)")
     cases = _cases(W_exp, W_irl, cfg)
+    if report is not None:
+        report.step("both regulated from every start")
     out = {
         "config": cfg.model_dump(),
         "basis_functions": SPEC.size,

@@ -36,7 +36,9 @@ def bench_vdp(
     """The thesis's Van der Pol reproduction (Table 4)."""
     from service.bench import vdp
 
-    _bench_output(vdp.run(plots=str(plots) if plots else None, seed=seed), as_json, out)
+    _bench_output(
+        vdp.run(plots=str(plots) if plots else None, seed=seed, progress=True), as_json, out
+    )
 
 
 @bench_app.command("realdata")
@@ -190,7 +192,7 @@ def bench_sim(
     """Steps per second: bare libsumo, session, WebSocket, REST, TraCI."""
     from service.bench import service_sim
 
-    _bench_output(service_sim.run(scenario=scenario, steps=steps), as_json, out)
+    _bench_output(service_sim.run(scenario=scenario, steps=steps, progress=True), as_json, out)
 
 
 @bench_app.command("jobs")
@@ -207,7 +209,9 @@ def bench_jobs(
     """Throughput of N identical short jobs on 1 vs 2 workers."""
     from service.bench import jobs
 
-    _bench_output(jobs.run(n, executor, kind=kind, ray_address=ray_address), as_json, out)
+    _bench_output(
+        jobs.run(n, executor, kind=kind, ray_address=ray_address, progress=True), as_json, out
+    )
 
 
 @bench_app.command("api")

@@ -77,3 +77,14 @@ def test_bench_stdout_stays_json_while_stderr_reports_progress(tmp_path: Path) -
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert lines[0].startswith("episode 1/2, ") and "left: normal-0: idm_default" in lines[0]
     assert lines[1].startswith("episode 2/2, ")
+
+
+def test_vdp_reports_its_stages_on_stderr(capsys) -> None:  # type: ignore[no-untyped-def]
+    from service.bench import vdp
+
+    result = vdp.run(n_patterns=50, iterations=20, irl_steps=2, horizon_s=1.0, progress=True)
+    captured = capsys.readouterr()
+    assert captured.out == ""  # the JSON is the caller's to print
+    lines = [line for line in captured.err.splitlines() if line.strip()]
+    assert [line.split(",")[0] for line in lines] == ["stage 1/3", "stage 2/3", "stage 3/3"]
+    assert result["config"]["irl_steps"] == 2 and "irl" in result
