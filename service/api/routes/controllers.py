@@ -11,6 +11,7 @@ from persona_client.models import (
 )
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.api.download import attachment
 from service.domain import controllers
 from service.storage.models import Artifact, Controller
 
@@ -66,14 +67,8 @@ def download_controller(controller_id: str, account: AccountDep, services: Servi
     """The artifact: an ``.npz`` holding a JSON header and arrays (no pickle)."""
     with services.read() as db:
         controller = controllers.get(db, account, controller_id)
-    return Response(
-        controllers.load_bytes(services.blobs, controller),
-        media_type="application/octet-stream",
-        headers={
-            "Content-Disposition": f'attachment; filename="{controller.id}.npz"',
-            "X-Content-SHA256": controller.sha256,
-        },
-    )
+    data = controllers.load_bytes(services.blobs, controller)
+    return attachment(data, "application/octet-stream", f"{controller.id}.npz", controller.sha256)
 
 
 @router.post("/controllers/{controller_id}/activate")
@@ -112,8 +107,4 @@ def list_job_artifacts(job_id: str, account: AccountDep, services: ServicesDep) 
 def download_artifact(artifact_id: str, account: AccountDep, services: ServicesDep) -> Response:
     with services.read() as db:
         artifact = controllers.get_artifact(db, account, artifact_id)
-    return Response(
-        services.blobs.get(artifact.sha256),
-        media_type=artifact.media_type,
-        headers={"Content-Disposition": f'attachment; filename="{artifact.name}"'},
-    )
+    return attachment(services.blobs.get(artifact.sha256), artifact.media_type, artifact.name)

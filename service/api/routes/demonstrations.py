@@ -14,6 +14,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.body import read_limited
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.api.download import attachment
 from service.domain import demo_format, demonstrations, drivers, personas
 from service.domain.schemas import PersonaRecord
 
@@ -210,14 +211,7 @@ def download_demonstration(
         driver = drivers.get(db, account, demo.driver_id)
     data, media_type = demonstrations.export(services.blobs, demo, format, driver_name=driver.name)
     suffix = "zip" if format == "minari" else format
-    return Response(
-        data,
-        media_type=media_type,
-        headers={
-            "Content-Disposition": f'attachment; filename="{demo.id}.{suffix}"',
-            "X-Content-SHA256": demo.sha256,
-        },
-    )
+    return attachment(data, media_type, f"{demo.id}.{suffix}", demo.sha256)
 
 
 @router.delete("/demonstrations/{demo_id}", status_code=204)

@@ -6,6 +6,7 @@ from fastapi import APIRouter, Body, Header, Response
 from persona_client.models import JobPublic, PopulationPublic, PopulationsPublic
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.api.download import attachment
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs, populations
 from service.domain.populations import PopulationRequest
@@ -60,11 +61,7 @@ def population_artifact(population_id: str, account: AccountDep, services: Servi
     """The model as JSON (what :meth:`PopulationModel.from_dict` reads)."""
     with services.read() as db:
         data = populations.artifact(db, services.blobs, account, population_id)
-    return Response(
-        data,
-        media_type="application/json",
-        headers={"Content-Disposition": f'attachment; filename="{population_id}.json"'},
-    )
+    return attachment(data, "application/json", f"{population_id}.json")
 
 
 @router.delete("/{population_id}", status_code=204)

@@ -10,6 +10,7 @@ from fastapi.openapi.models import Example
 from persona_client.models import JobPublic, JobsPublic
 
 from service.api.deps import AccountDep, Limit, Offset, ServicesDep
+from service.api.download import attachment
 from service.api.routes.jobs import BodyAsSent, accepted
 from service.domain import jobs, runs
 from service.domain.runs import RunRequest
@@ -90,8 +91,4 @@ def get_run_bundle(job_id: str, account: AccountDep, services: ServicesDep) -> R
     """A succeeded run as a SUMO replay bundle (409 while it is not succeeded)."""
     with services.read() as db:
         data = runs.bundle(db, services.blobs, account, job_id)
-    return Response(
-        data,
-        media_type="application/zip",
-        headers={"Content-Disposition": f'attachment; filename="{job_id}-bundle.zip"'},
-    )
+    return attachment(data, "application/zip", f"{job_id}-bundle.zip")
