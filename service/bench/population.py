@@ -26,7 +26,9 @@ from service.irl.idm import NAMES, idm_spacing_errors, parameter_rows
 from service.irl.population import (
     DEFAULT_RIDGE,
     DEFAULT_STRENGTH,
+    MIN_DRIVERS,
     DriverSample,
+    PopulationError,
     PopulationModel,
     as_intent_prior,
     driver_sample,
@@ -65,6 +67,13 @@ class GroupedPopulation:
     ) -> None:
         self.idm = idm or population_idm_config()
         self.folds, self.seed = folds, seed
+        self.fold_of = driver_folds([ep.driver for ep in episodes], folds, seed)
+        outside = [sum(k != f for k in self.fold_of.values()) for f in set(self.fold_of.values())]
+        if min(outside) < MIN_DRIVERS:  # checked before the samples' minutes of work
+            raise PopulationError(
+                f"the grouped protocol needs at least {MIN_DRIVERS} drivers outside every "
+                f"fold; these episodes have {len(self.fold_of)} drivers"
+            )
         started = time.perf_counter()
         self.samples: list[DriverSample] = []
         for ep in episodes:
@@ -72,7 +81,6 @@ class GroupedPopulation:
             if progress is not None:
                 progress.step(f"population sample of {ep.name}")
         self.sample_seconds = time.perf_counter() - started
-        self.fold_of = driver_folds([s.driver for s in self.samples], folds, seed)
         self.models: list[PopulationModel] = []
         self.refit(ridge, strength)
 

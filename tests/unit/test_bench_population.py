@@ -119,3 +119,11 @@ def test_the_default_recipe_names_its_sources() -> None:
     model = population.build({"ring_road_tucson.csv": eps})
     assert model.drivers == len(HEADWAYS)
     assert "Tucson" in model.meta["files"]["ring_road_tucson.csv"]["source"]
+
+
+def test_too_few_drivers_are_refused_before_any_sample() -> None:
+    from service.irl.population import PopulationError
+
+    eps = [_episode(d, T, s, 20.0) for s in (1, 2) for d, T in list(HEADWAYS.items())[:3]]
+    with pytest.raises(PopulationError, match="outside every fold; these episodes have 3"):
+        population.GroupedPopulation(eps, seed=0)
