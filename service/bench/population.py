@@ -49,6 +49,18 @@ def driver_folds(drivers: Sequence[str], folds: int = FOLDS, seed: int = 0) -> d
     return {unique[i]: k % folds for k, i in enumerate(order)}
 
 
+def checked_folds(drivers: Sequence[str], folds: int = FOLDS, seed: int = 0) -> dict[str, int]:
+    """:func:`driver_folds`, refused unless every fold leaves enough drivers to learn from."""
+    fold_of = driver_folds(drivers, folds, seed)
+    used = set(fold_of.values())
+    if min(sum(k != f for k in fold_of.values()) for f in used) < MIN_DRIVERS:
+        raise PopulationError(
+            f"the grouped protocol needs at least {MIN_DRIVERS} drivers outside every "
+            f"fold; these episodes have {len(fold_of)} drivers"
+        )
+    return fold_of
+
+
 class GroupedPopulation:
     """One sample per episode (features of its first ``fraction``, target fitted on all of
     it), and per fold a population model of the other folds' drivers only."""
@@ -67,13 +79,8 @@ class GroupedPopulation:
     ) -> None:
         self.idm = idm or population_idm_config()
         self.folds, self.seed = folds, seed
-        self.fold_of = driver_folds([ep.driver for ep in episodes], folds, seed)
-        outside = [sum(k != f for k in self.fold_of.values()) for f in set(self.fold_of.values())]
-        if min(outside) < MIN_DRIVERS:  # checked before the samples' minutes of work
-            raise PopulationError(
-                f"the grouped protocol needs at least {MIN_DRIVERS} drivers outside every "
-                f"fold; these episodes have {len(self.fold_of)} drivers"
-            )
+        # checked before the samples' minutes of work
+        self.fold_of = checked_folds([ep.driver for ep in episodes], folds, seed)
         started = time.perf_counter()
         self.samples: list[DriverSample] = []
         for ep in episodes:

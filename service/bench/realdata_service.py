@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from service.bench.local_service import LocalService
-from service.bench.population import FOLDS, PROTOCOL, driver_folds
+from service.bench.population import FOLDS, PROTOCOL, checked_folds
 from service.bench.progress import BenchProgress
 from service.bench.realdata import (
     DEFAULT_ALGORITHMS,
@@ -102,14 +102,9 @@ def _fold_populations(
 ) -> tuple[dict[str, str], dict[str, Any]]:
     """The grouped protocol in the service: one population job per fold, of the other folds'
     drivers; per driver id, the population model that never saw that driver."""
-    fold_of = driver_folds([d.name for d in drivers], FOLDS, seed)
+    fold_of = checked_folds([d.name for d in drivers], FOLDS, seed)
     folds = sorted(set(fold_of.values()))  # fewer drivers than folds: some folds are empty
     others = {k: [d.id for d in drivers if fold_of[d.name] != k] for k in folds}
-    if min(len(ids) for ids in others.values()) < MIN_DRIVERS:
-        raise ValueError(
-            f"the grouped protocol needs at least {MIN_DRIVERS} drivers outside every fold; "
-            f"this file has {len(drivers)} drivers"
-        )
     jobs = [
         client.create_job({"kind": "population", "name": f"fold{k}", "driver_ids": others[k]})
         for k in folds

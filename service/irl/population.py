@@ -283,11 +283,13 @@ def fit_population(
     scale = np.where(scale > 1e-9, scale, 1.0)  # a constant feature carries nothing
     Z = (X - mean) / scale
     intercept = Y.mean(0)
-    coef = np.linalg.solve(Z.T @ Z + ridge * np.eye(Z.shape[1]), Z.T @ (Y - intercept))
+    # (Z'Z + ridge I)^-1 Z': the coefficients and the hat matrix from one solve
+    projector = np.linalg.solve(Z.T @ Z + ridge * np.eye(Z.shape[1]), Z.T)
+    coef = projector @ (Y - intercept)
     residual = Y - intercept - Z @ coef
     # the residual's spread, corrected for the fit's own degrees of freedom (ridge: fewer
     # than the features), floored so that a tight training set does not pin a parameter
-    hat = Z @ np.linalg.solve(Z.T @ Z + ridge * np.eye(Z.shape[1]), Z.T)
+    hat = Z @ projector
     dof = max(len(samples) - float(np.trace(hat)), 1.0)
     residual_scale = np.maximum(np.sqrt((residual**2).sum(0) / dof), MIN_SCALE)
     cov = np.cov(Y.T) if len(samples) > 1 else np.eye(len(NAMES))
