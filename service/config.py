@@ -31,6 +31,10 @@ class Settings(BaseSettings):
     admin_key: str | None = Field(
         None, description="Admin API key; when unset one is generated into data_dir on first start."
     )
+    # How long a working key's account is remembered between requests. A revocation through
+    # this process takes effect at once; through another API process on the same database,
+    # within this time. 0 looks every request up.
+    auth_cache_s: float = Field(2.0, ge=0, le=60)
 
     # Sessions: each is a SUMO in its own worker process.
     max_sessions: int = Field(8, ge=1, le=256)

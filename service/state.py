@@ -16,6 +16,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
+from service.domain.accounts import KeyCache
 from service.domain.kinds import KINDS
 from service.domain.sessions import SessionPool
 from service.jobs.kinds import KindRegistry
@@ -31,6 +32,7 @@ class Services:
     blobs: BlobStore
     sessions: SessionPool
     executor: Any = None
+    keys: KeyCache = field(default_factory=lambda: KeyCache(0.0))
     extras: dict[str, Any] = field(default_factory=dict)
     # The job kinds this service accepts and its executor runs (the domain's list).
     kinds: KindRegistry = field(default_factory=lambda: KINDS)
@@ -47,6 +49,7 @@ class Services:
             engine=engine,
             factory=storage_db.make_session_factory(engine),
             blobs=BlobStore(settings.blob_dir),
+            keys=KeyCache(settings.auth_cache_s),
             sessions=SessionPool(
                 max_sessions=settings.max_sessions,
                 idle_timeout_s=settings.session_idle_timeout_s,

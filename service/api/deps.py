@@ -6,8 +6,8 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Query, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
 
-from service.domain import accounts
 from service.errors import NotFound
 from service.state import Services
 from service.storage.models import Account
@@ -15,20 +15,25 @@ from service.storage.models import Account
 bearer = HTTPBearer(auto_error=False, description="API key: `Authorization: Bearer <key>`")
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
+    # async: FastAPI runs a plain function dependency in the thread pool, a hand-off per request.
     return request.app.state.services
 
 
 ServicesDep = Annotated[Services, Depends(get_services)]
 
 
-def get_account(
+async def get_account(
     services: ServicesDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Account:
+    # On the event loop: a remembered key costs no thread hand-off (most of a REST step's
+    # time in the API was the lookup); a lookup in the database goes to the thread pool.
     key = credentials.credentials if credentials else None
-    with services.read() as db:
-        return accounts.authenticate(db, key)
+    account = services.keys.cached(key)
+    if account is None:
+        account = await run_in_threadpool(services.keys.authenticate, services.read, key)
+    return account
 
 
 AccountDep = Annotated[Account, Depends(get_account)]
@@ -75,5 +80,4 @@ def websocket_account(websocket: WebSocket) -> Account:
     services: Services = websocket.app.state.services
     header = websocket.headers.get("authorization", "")
     key = header[7:] if header.lower().startswith("bearer ") else websocket.query_params.get("key")
-    with services.read() as db:
-        return accounts.authenticate(db, key)
+    return services.keys.authenticate(services.read, key)

@@ -8,8 +8,12 @@ only admin key: every other admin key is revoked at start-up, so rotating the va
 and restarting locks the old key out.
 
 Keys are listed, created and revoked per account; a revoked key answers 401 on its next
-request (every request looks its key up). Rotation is: create a new key, then revoke the
-old one.
+request. Rotation is: create a new key, then revoke the old one.
+
+A working key's account is remembered for a couple of seconds (:class:`KeyCache`), because a
+client stepping a session over REST sends hundreds of requests a second and the two lookups
+were most of a step's cost in the API. Revoking through this process forgets the key at once;
+another API process sharing the database notices within the cache's lifetime.
 """
 
 from __future__ import annotations
@@ -18,7 +22,11 @@ import hashlib
 import logging
 import os
 import secrets
+import threading
+import time
+from collections import OrderedDict
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
@@ -97,12 +105,8 @@ def _make_only_admin_key(db: Session, admin: Account, admin_key: str, key_file: 
         key_file.unlink()
 
 
-def authenticate(db: Session, key: str | None) -> Account:
-    if not key:
-        raise Unauthorized("missing API key: send 'Authorization: Bearer <key>'")
-    row = db.scalar(
-        select(ApiKey).where(ApiKey.key_hash == hash_key(key), ApiKey.revoked.is_(False))
-    )
+def _account_of_hash(db: Session, key_hash: str) -> Account:
+    row = db.scalar(select(ApiKey).where(ApiKey.key_hash == key_hash, ApiKey.revoked.is_(False)))
     if row is None:
         raise Unauthorized("unknown or revoked API key")
     account = db.get(Account, row.account_id)
@@ -191,3 +195,65 @@ def revoke_key(
 
 def list_accounts(db: Session) -> list[Account]:
     return list(db.scalars(select(Account).order_by(Account.created_at)))
+
+
+class KeyCache:
+    """The accounts of recently authenticated keys, each for ``ttl_s`` seconds (0: off).
+
+    Only working keys are remembered (an unknown key always reaches the database), at most
+    ``max_entries`` of them, least recently used first out. :meth:`forget` is called when a
+    key is revoked; it also bumps a generation so that a lookup which read the database
+    *before* the revocation committed cannot put the key back afterwards.
+    """
+
+    def __init__(self, ttl_s: float, max_entries: int = 4096) -> None:
+        self.ttl_s = ttl_s
+        self.max_entries = max_entries
+        self._entries: OrderedDict[str, tuple[float, Account]] = OrderedDict()
+        self._generation = 0
+        self._lock = threading.Lock()
+
+    def cached(self, key: str | None) -> Account | None:
+        """The key's account if it is remembered (raises 401 for no key at all)."""
+        return self._lookup(key)[0]
+
+    def _lookup(self, key: str | None) -> tuple[Account | None, str, int]:
+        # (the cached account or None, the key's hash, the generation to remember it with)
+        if not key:
+            raise Unauthorized("missing API key: send 'Authorization: Bearer <key>'")
+        key_hash = hash_key(key)
+        now = time.monotonic()
+        with self._lock:
+            entry = self._entries.get(key_hash)
+            if entry is not None and entry[0] > now:
+                self._entries.move_to_end(key_hash)
+                return entry[1], key_hash, self._generation
+            if entry is not None:
+                del self._entries[key_hash]
+            return None, key_hash, self._generation
+
+    def _remember(self, key_hash: str, account: Account, generation: int) -> None:
+        if self.ttl_s <= 0:
+            return
+        with self._lock:
+            if generation != self._generation:
+                return  # a key was revoked while this one was being looked up
+            self._entries[key_hash] = (time.monotonic() + self.ttl_s, account)
+            self._entries.move_to_end(key_hash)
+            while len(self._entries) > self.max_entries:
+                self._entries.popitem(last=False)
+
+    def forget(self, key_hash: str) -> None:
+        with self._lock:
+            self._generation += 1
+            self._entries.pop(key_hash, None)
+
+    def authenticate(self, db_read: Any, key: str | None) -> Account:
+        """:func:`authenticate`, from the cache when it can; ``db_read()`` opens a read."""
+        account, key_hash, generation = self._lookup(key)
+        if account is not None:
+            return account
+        with db_read() as db:
+            account = _account_of_hash(db, key_hash)
+        self._remember(key_hash, account, generation)
+        return account

@@ -160,3 +160,41 @@ def test_the_migration_upgrades_an_existing_database(tmp_path: Path) -> None:
         rows = dict(conn.execute(sa.text("SELECT id, revoked_at FROM api_keys")).all())
     engine.dispose()
     assert rows["key_live"] is None and rows["key_dead"] is not None
+
+
+@pytest.mark.parametrize("cache_s", ["0", "3"])
+def test_a_key_revoked_by_another_process_stops_within_the_cache_lifetime(
+    tmp_path: Path, cache_s: str
+) -> None:
+    """Another API process on the same database revokes a key (here: the row written
+    directly): this process answers 401 once ``PERSONA_AUTH_CACHE_S`` has passed, at once
+    with 0."""
+    import time
+
+    running = start_service(tmp_path / "data", env={**NO_JOBS, "PERSONA_AUTH_CACHE_S": cache_s})
+    try:
+        with running.client() as admin:
+            key = admin.create_account("elsewhere").api_key
+        # Remembered from a moment after this on (unless 0), so until at least ttl after it.
+        remembered_from = time.monotonic()
+        assert _me(running.url, key).status_code == 200
+        engine = sa.create_engine(f"sqlite:///{running.data_dir / 'persona.db'}")
+        with engine.begin() as conn:
+            conn.execute(
+                sa.text("UPDATE api_keys SET revoked = 1 WHERE prefix = :p"), {"p": key[:10]}
+            )
+        engine.dispose()
+        ttl = float(cache_s)
+        first = _me(running.url, key).status_code
+        if ttl == 0:
+            assert first == 401
+        elif time.monotonic() - remembered_from < ttl:
+            assert first == 200  # still remembered: the lookup was skipped
+        deadline = time.monotonic() + ttl + 30  # bounded wait, by condition
+        while _me(running.url, key).status_code != 401:
+            assert time.monotonic() < deadline, "the revoked key kept working"
+            time.sleep(0.1)
+        assert time.monotonic() - remembered_from >= ttl
+        assert _me(running.url, running.admin_key).status_code == 200
+    finally:
+        running.stop()

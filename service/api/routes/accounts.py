@@ -88,7 +88,8 @@ def create_my_key(account: AccountDep, services: ServicesDep) -> ApiKeyCreated:
 def revoke_key(key_id: str, account: AccountDep, services: ServicesDep) -> Response:
     """Revoke one of your keys (the admin: any key); it answers 401 from the next request."""
     with services.tx() as db:
-        accounts.revoke_key(db, account, key_id, env_admin_key=services.settings.admin_key)
+        row = accounts.revoke_key(db, account, key_id, env_admin_key=services.settings.admin_key)
+    services.keys.forget(row.key_hash)  # after the commit: nothing can cache it again
     return Response(status_code=204)
 
 
