@@ -145,6 +145,12 @@ def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
         conn.close()
 
 
+def _request(method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None) -> bytes:
+    # What ``Connection.send`` writes (the child's ``recv`` reads it as it is), without the
+    # ForkingPickler it builds per call: about 8 % of the API's CPU in a WebSocket step.
+    return pickle.dumps((method, kwargs, reply), pickle.HIGHEST_PROTOCOL)
+
+
 # Replies larger than this are unpickled in a thread rather than on the event loop.
 _BIG_REPLY = 256 * 1024
 _CHUNK = 64 * 1024  # below malloc's mmap threshold: a read allocates this much
@@ -336,7 +342,7 @@ class SessionProcess:
             while self._owed:
                 self._conn.recv_bytes()
                 self._owed -= 1
-            self._conn.send((method, kwargs, reply))
+            self._conn.send_bytes(_request(method, kwargs, reply))
             return self._conn.recv_bytes()
         except (EOFError, OSError, BrokenPipeError) as exc:
             self.close(timeout=0.5)
@@ -375,7 +381,7 @@ class SessionProcess:
             while self._owed:
                 await reader.next()
                 self._owed -= 1
-            self._conn.send((method, kwargs, reply))
+            self._conn.send_bytes(_request(method, kwargs, reply))
             self._owed += 1
             frame = await reader.next()
             self._owed -= 1
