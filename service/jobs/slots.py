@@ -134,15 +134,24 @@ class SlotExecutor:
             self._shutdown_attempts()
 
     def _shutdown_attempts(self) -> None:
-        for attempt in list(self.running.values()):
+        # Every job is given back first, then the attempts are killed: a kill can take
+        # seconds (Ray's cancel on a loaded machine), and a stop that is cut short by a
+        # SIGKILL must not have used up a retry of the jobs not yet released. A job given
+        # back is fenced from its old attempt by the lease, as after any requeue.
+        attempts = list(self.running.values())
+        for attempt in attempts:
             try:
-                self.kill(attempt.handle)
                 with self.services.tx() as db:
                     queue.release_owned(
                         db, attempt.job_id, attempt.owner, "service stopped", count_attempt=False
                     )
             except Exception:
                 log.exception("executor.shutdown_failed id=%s", attempt.job_id)
+        for attempt in attempts:
+            try:
+                self.kill(attempt.handle)
+            except Exception:
+                log.exception("executor.shutdown_kill_failed id=%s", attempt.job_id)
         self.running.clear()
 
     # One tick ----------------------------------------------------------------------------
@@ -184,9 +193,15 @@ class SlotExecutor:
             if lease is None or lease.status != queue.RUNNING or lease.owner != attempt.owner:
                 continue  # finished by its attempt, or no longer this attempt's
             with self.services.tx() as db:
-                # No-op when the attempt wrote its own final status (the lease is gone).
+                # No-op when the attempt wrote its own final status (the lease is gone). An
+                # attempt that died while the service stops may have died of the stop (Ray
+                # tears its workers down): that costs the job no retry.
                 status = queue.release_owned(
-                    db, job_id, attempt.owner, ended or "worker ended without a result"
+                    db,
+                    job_id,
+                    attempt.owner,
+                    ended or "worker ended without a result",
+                    count_attempt=not self._stop.is_set(),
                 )
             if status is not None:
                 log.warning("job.worker_lost id=%s how=%r now=%s", job_id, ended, status)
