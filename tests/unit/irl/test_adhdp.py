@@ -75,3 +75,64 @@ def test_van_der_pol_converges_and_regulates():
         us = argmin_u(spec.tables(), res.W.numpy(), xs, np.array([-10.0]), np.array([10.0]))
         xs = dyn.step(xs, us)
     assert np.linalg.norm(xs) < 1e-2
+
+
+def _autograd_jacobian(vi: ValueIteration, W: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    return torch.autograd.functional.jacobian(lambda w: vi.G(w, c), W)
+
+
+def test_the_envelope_jacobian_equals_autograds_on_every_branch_of_the_policy():
+    """dG/dW in closed form (one control: the envelope theorem) against autograd through the
+    policy, at a converged W and at random ones, whose parabolas are concave for some
+    patterns (minimum on a bound) and whose vertices are clipped for others."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-2, 2, (300, 2))
+    u = rng.uniform(-4, 4, (300, 1))
+    spec = BasisSpec(n_x=2, state_degree=3, u_linear_degree=1, u_linear_min_degree=1)
+    vi = ValueIteration(
+        spec.tables(),
+        Standardizer.identity(2, 1),
+        x,
+        u,
+        VanDerPol().step(x, u),
+        u_lo=np.array([-2.0]),
+        u_hi=np.array([2.0]),
+        gamma=0.9,
+    )
+    c = torch.as_tensor((x**2).sum(1) + 0.5 * u[:, 0] ** 2, dtype=DTYPE)
+    converged = vi.solve(c, iterations=300, tol=1e-10).W
+    branches = set()
+    for W in [converged, *(torch.as_tensor(rng.normal(0, 1, vi.p), dtype=DTYPE) for _ in range(4))]:
+        v = vi.policy_next(W).numpy()[:, 0]
+        branches |= {"bound" if abs(abs(b) - 2.0) < 1e-12 else "inside" for b in v}
+        np.testing.assert_allclose(
+            vi.jacobian(W, c).numpy(), _autograd_jacobian(vi, W, c).numpy(), atol=1e-11, rtol=1e-9
+        )
+    assert branches == {"bound", "inside"}
+
+
+def test_implicit_vjp_equals_the_autograd_formula():
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-2, 2, (200, 2))
+    u = rng.uniform(-4, 4, (200, 1))
+    spec = BasisSpec(n_x=2, state_degree=2, u_linear_degree=1, u_linear_min_degree=1)
+    vi = ValueIteration(
+        spec.tables(),
+        Standardizer.identity(2, 1),
+        x,
+        u,
+        VanDerPol().step(x, u),
+        u_lo=np.array([-3.0]),
+        u_hi=np.array([3.0]),
+        gamma=0.8,
+    )
+    c = torch.as_tensor((x**2).sum(1) + u[:, 0] ** 2, dtype=DTYPE)
+    W = vi.solve(c, iterations=300, tol=1e-10).W
+    grad_W = torch.as_tensor(rng.normal(0, 1, vi.p), dtype=DTYPE)
+    A = torch.eye(vi.p, dtype=DTYPE) - _autograd_jacobian(vi, W, c)
+    lam = torch.linalg.solve(A.T, grad_W)
+    c_req = c.clone().requires_grad_(True)
+    (expected,) = torch.autograd.grad(vi.G(W, c_req), c_req, grad_outputs=lam)
+    np.testing.assert_allclose(
+        vi.implicit_vjp(W, c, grad_W).numpy(), expected.numpy(), atol=1e-12, rtol=1e-9
+    )
