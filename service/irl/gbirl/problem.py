@@ -19,6 +19,7 @@ from ..episode import Episode, delay_steps, expert_arrays
 from ..idm import NAMES, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
+from .adjoint import RolloutSpacing, SpacingLoss, covers
 from .data import (
     CAR_FEATURES_INTENT,
     CAR_FEATURES_INV,
@@ -108,6 +109,9 @@ class Problem:
     obs_sq: float
     expert: tuple[torch.Tensor, torch.Tensor]
     u_var: float
+    # The closed-loop loss with its reverse pass by hand, where it covers the basis (None:
+    # torch's autograd through torch_rollout).
+    spacing: RolloutSpacing | None = None
 
     def cost(self, raw: torch.Tensor) -> torch.Tensor:
         """Stage cost of every pattern for the raw reward parameters."""
@@ -133,19 +137,22 @@ class Problem:
         cfg = self.cfg
         # squared-RMSPE scale of the loss is ~0.01, hence the prior's smaller weight here
         total = 0.1 * cfg.outer.prior_weight * self.prior(raw)
-        win = self.windows
-        sim = torch_rollout(
-            self.tables,
-            self.std,
-            W,
-            win,
-            self.dt,
-            cfg.max_accel,
-            cfg.max_decel,
-            self.safety,
-            self.delay,
-        )
-        total = total + ((sim - win["obs"]) ** 2).sum() / self.obs_sq
+        if self.spacing is not None:
+            total = total + SpacingLoss.apply(W, self.spacing)
+        else:
+            win = self.windows
+            sim = torch_rollout(
+                self.tables,
+                self.std,
+                W,
+                win,
+                self.dt,
+                cfg.max_accel,
+                cfg.max_decel,
+                self.safety,
+                self.delay,
+            )
+            total = total + ((sim - win["obs"]) ** 2).sum() / self.obs_sq
         v_lo = np.array([-cfg.max_decel]) / self.std.u_scale
         v_hi = np.array([cfg.max_accel]) / self.std.u_scale
         xe, ue = self.expert
@@ -217,6 +224,19 @@ def prepare(
         ridge=cfg.inner.ridge,
     )
     windows, obs_sq = _windows(episodes, cfg, dt)
+    spacing = None
+    if covers(tables, std):
+        spacing = RolloutSpacing(
+            tables,
+            std,
+            {k: v.numpy() for k, v in windows.items()},
+            dt,
+            cfg.max_accel,
+            cfg.max_decel,
+            safety,
+            delay,
+            obs_sq,
+        )
     Xe, Ue = delayed_pairs(episodes, delay)
     return Problem(
         cfg=cfg,
@@ -240,6 +260,7 @@ def prepare(
         obs_sq=obs_sq,
         expert=(torch.as_tensor(Xe, dtype=DTYPE), torch.as_tensor(Ue[:, 0], dtype=DTYPE)),
         u_var=float(U.var()) + 1e-3,
+        spacing=spacing,
     )
 
 
