@@ -81,25 +81,32 @@ def _autograd_jacobian(vi: ValueIteration, W: torch.Tensor, c: torch.Tensor) -> 
     return torch.autograd.functional.jacobian(lambda w: vi.G(w, c), W)
 
 
-def test_the_envelope_jacobian_equals_autograds_on_every_branch_of_the_policy():
-    """dG/dW in closed form (one control: the envelope theorem) against autograd through the
-    policy, at a converged W and at random ones, whose parabolas are concave for some
-    patterns (minimum on a bound) and whose vertices are clipped for others."""
-    rng = np.random.default_rng(3)
-    x = rng.uniform(-2, 2, (300, 2))
-    u = rng.uniform(-4, 4, (300, 1))
-    spec = BasisSpec(n_x=2, state_degree=3, u_linear_degree=1, u_linear_min_degree=1)
+def _van_der_pol_problem(
+    seed: int, n: int, degree: int, bound: float, gamma: float, effort: float
+) -> tuple[ValueIteration, torch.Tensor, np.random.Generator]:
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-2, 2, (n, 2))
+    u = rng.uniform(-4, 4, (n, 1))
+    spec = BasisSpec(n_x=2, state_degree=degree, u_linear_degree=1, u_linear_min_degree=1)
     vi = ValueIteration(
         spec.tables(),
         Standardizer.identity(2, 1),
         x,
         u,
         VanDerPol().step(x, u),
-        u_lo=np.array([-2.0]),
-        u_hi=np.array([2.0]),
-        gamma=0.9,
+        u_lo=np.array([-bound]),
+        u_hi=np.array([bound]),
+        gamma=gamma,
     )
-    c = torch.as_tensor((x**2).sum(1) + 0.5 * u[:, 0] ** 2, dtype=DTYPE)
+    c = torch.as_tensor((x**2).sum(1) + effort * u[:, 0] ** 2, dtype=DTYPE)
+    return vi, c, rng
+
+
+def test_the_envelope_jacobian_equals_autograds_on_every_branch_of_the_policy():
+    """dG/dW in closed form (one control: the envelope theorem) against autograd through the
+    policy, at a converged W and at random ones, whose parabolas are concave for some
+    patterns (minimum on a bound) and whose vertices are clipped for others."""
+    vi, c, rng = _van_der_pol_problem(3, 300, 3, 2.0, 0.9, 0.5)
     converged = vi.solve(c, iterations=300, tol=1e-10).W
     branches = set()
     for W in [converged, *(torch.as_tensor(rng.normal(0, 1, vi.p), dtype=DTYPE) for _ in range(4))]:
@@ -112,21 +119,7 @@ def test_the_envelope_jacobian_equals_autograds_on_every_branch_of_the_policy():
 
 
 def test_implicit_vjp_equals_the_autograd_formula():
-    rng = np.random.default_rng(4)
-    x = rng.uniform(-2, 2, (200, 2))
-    u = rng.uniform(-4, 4, (200, 1))
-    spec = BasisSpec(n_x=2, state_degree=2, u_linear_degree=1, u_linear_min_degree=1)
-    vi = ValueIteration(
-        spec.tables(),
-        Standardizer.identity(2, 1),
-        x,
-        u,
-        VanDerPol().step(x, u),
-        u_lo=np.array([-3.0]),
-        u_hi=np.array([3.0]),
-        gamma=0.8,
-    )
-    c = torch.as_tensor((x**2).sum(1) + u[:, 0] ** 2, dtype=DTYPE)
+    vi, c, rng = _van_der_pol_problem(4, 200, 2, 3.0, 0.8, 1.0)
     W = vi.solve(c, iterations=300, tol=1e-10).W
     grad_W = torch.as_tensor(rng.normal(0, 1, vi.p), dtype=DTYPE)
     A = torch.eye(vi.p, dtype=DTYPE) - _autograd_jacobian(vi, W, c)
