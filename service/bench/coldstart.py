@@ -17,11 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from service.bench.population import GroupedPopulation
+from service.bench.population import GroupedPopulation, part_of
 from service.bench.progress import BenchProgress
 from service.bench.realdata import REPORT_NAME, load_episodes, select, with_intent_prior
-from service.irl import Episode, closed_loop, fit, spacing_rmspe
-from service.irl.population import as_intent_prior, data_seconds, driver_features
+from service.irl import closed_loop, fit, spacing_rmspe
 
 ALGORITHMS = ("gbirl", "gbirl_solo", "idm")
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, 60.0, "all")
@@ -42,13 +41,6 @@ def parse_seconds(text: str) -> list[float | str]:
     if not out or len(out) > 10:
         raise ValueError("give 1 to 10 lengths")
     return out
-
-
-def _first(cal: Episode, seconds: float | str) -> Episode:
-    if seconds == "all":
-        return cal
-    n = min(len(cal), max(int(round(float(seconds) / cal.dt)), 3))
-    return cal.slice(0, n, tag=f"first{seconds:g}s")
 
 
 def run(
@@ -72,17 +64,16 @@ def run(
     per = []
     for i, ep in enumerate(eps):
         cal, val = ep.split(0.7)
-        model = grouped.model_for(i)
         row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver}
         for j, length in enumerate(seconds):
-            part = _first(cal, length)
-            prior = model.prior(driver_features([part], grouped.idm), data_seconds([part]))
+            # the prefixes the population's samples were made of reuse their features
+            part = part_of(cal, length)
             for alg, name in zip(ALGORITHMS, names, strict=True):
                 cfg = {"seed": seed, **configs.get(alg, {})}
                 if alg == "gbirl":
-                    cfg = with_intent_prior(cfg, as_intent_prior(prior, "grouped"))
+                    cfg = with_intent_prior(cfg, grouped.intent_prior(i, part))
                 t0 = time.perf_counter()
-                res = fit("gbirl" if alg == "gbirl_solo" else alg, [part], cfg)
+                res = fit("gbirl" if alg == "gbirl_solo" else alg, part, cfg)
                 spent[name] += time.perf_counter() - t0
                 sim = closed_loop(
                     res.controller, val.leader_speed, v0=val.speed[0], s0=val.gap[0], dt=val.dt

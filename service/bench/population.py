@@ -2,18 +2,21 @@
 population model that has never seen its driver (grouped K-fold by driver), and the model's
 own choices (ridge, strength) are made by grouped cross-validation inside the calibration parts.
 
-    persona bench population --data FILE.csv [--data FILE2.csv] --json
+    persona bench population --data FILE.csv [--data FILE2.csv] [--workers 2] --json
 
-prints the choice's table: for each (ridge, strength) the median held-out spacing RMSPE of the
-IDM intent calibrated under the population prior, on the last fifth of every episode's first
-70 % (the benchmark's test parts are never read), next to the same calibration without a prior.
+prints the choice's table: for each (ridge, strength) and each length of data (10 s, 30 s, all)
+the median held-out spacing RMSPE of the IDM intent calibrated under the textbook prior plus
+the population's, on the last fifth of every episode's first 70 % (the benchmark's test parts
+are never read), next to the same calibration under the textbook prior alone (GBIRL solo's
+intent).
 """
 
 from __future__ import annotations
 
-import itertools
+import dataclasses
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -21,8 +24,9 @@ import numpy as np
 from service.bench.progress import BenchProgress
 from service.irl import Episode
 from service.irl.baselines.idm import calibrate_by_delay
-from service.irl.config import IDMConfig, IntentPrior
-from service.irl.idm import NAMES, idm_spacing_errors, parameter_rows
+from service.irl.config import GBIRLConfig, IDMConfig, IntentPrior
+from service.irl.gbirl.problem import intent_idm_config
+from service.irl.idm import TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parameter_rows
 from service.irl.population import (
     DEFAULT_RIDGE,
     DEFAULT_STRENGTH,
@@ -31,7 +35,10 @@ from service.irl.population import (
     PopulationError,
     PopulationModel,
     as_intent_prior,
-    driver_sample,
+    data_seconds,
+    driver_features,
+    driver_samples,
+    first_seconds,
     fit_population,
     population_idm_config,
 )
@@ -39,7 +46,10 @@ from service.irl.population import (
 FOLDS = 5
 PROTOCOL = "grouped-kfold-driver"
 RIDGES = (1.0, 10.0)
-STRENGTHS = (0.001, 0.003, 0.01, 0.03, 0.1)
+# 0 is the textbook prior alone: always among the settings, so "the population adds nothing"
+# is a possible answer.
+STRENGTHS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
+CV_SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 
 
 def driver_folds(drivers: Sequence[str], folds: int = FOLDS, seed: int = 0) -> dict[str, int]:
@@ -61,9 +71,14 @@ def checked_folds(drivers: Sequence[str], folds: int = FOLDS, seed: int = 0) -> 
     return fold_of
 
 
+def part_of(episode: Episode, seconds: float | str) -> list[Episode]:
+    """The first ``seconds`` of ``episode`` (``"all"``: all of it)."""
+    return [episode] if seconds == "all" else first_seconds([episode], float(seconds))
+
+
 class GroupedPopulation:
-    """One sample per episode (features of its first ``fraction``, target fitted on all of
-    it), and per fold a population model of the other folds' drivers only."""
+    """Samples per episode (features of prefixes of its first ``fraction``, target fitted on
+    all of it), and per fold a population model of the other folds' drivers only."""
 
     def __init__(
         self,
@@ -82,11 +97,12 @@ class GroupedPopulation:
         # checked before the samples' minutes of work
         self.fold_of = checked_folds([ep.driver for ep in episodes], folds, seed)
         started = time.perf_counter()
-        self.samples: list[DriverSample] = []
+        # per episode, its prefixes' samples, the whole first part's last
+        self.episode_samples: list[list[DriverSample]] = []
         for ep in episodes:
-            self.samples.append(driver_sample(ep.driver, [ep], self.idm, fraction))
+            self.episode_samples.append(driver_samples(ep.driver, [ep], self.idm, fraction))
             if progress is not None:
-                progress.step(f"population sample of {ep.name}")
+                progress.step(f"population samples of {ep.name}")
         self.sample_seconds = time.perf_counter() - started
         self.models: list[PopulationModel] = []
         self.refit(ridge, strength)
@@ -96,7 +112,12 @@ class GroupedPopulation:
         self.ridge, self.strength = ridge, strength
         self.models = [
             fit_population(
-                [s for s in self.samples if self.fold_of[s.driver] != k],
+                [
+                    s
+                    for group in self.episode_samples
+                    if self.fold_of[group[0].driver] != k
+                    for s in group
+                ],
                 self.idm,
                 ridge=ridge,
                 strength=strength,
@@ -104,15 +125,33 @@ class GroupedPopulation:
             for k in range(self.folds)
         ]
 
+    def fold(self, index: int) -> int:
+        """Episode ``index``'s driver's fold."""
+        return self.fold_of[self.episode_samples[index][0].driver]
+
     def model_for(self, index: int) -> PopulationModel:
         """The population model that never saw episode ``index``'s driver."""
-        return self.models[self.fold_of[self.samples[index].driver]]
+        return self.models[self.fold(index)]
 
-    def intent_prior(self, index: int) -> IntentPrior:
-        """Episode ``index``'s prior, from its first part's features (already computed)."""
-        sample = self.samples[index]
-        prior = self.model_for(index).prior(sample.features, sample.seconds)
-        return as_intent_prior(prior, f"fold{self.fold_of[sample.driver]}")
+    def prior(self, index: int, part: Sequence[Episode] | None = None) -> IDMPrior:
+        """Episode ``index``'s prior from ``part`` of its data (default: the whole first
+        part); a prefix that is one of its samples' reuses that sample's features."""
+        seconds = data_seconds(part) if part is not None else None
+        known = [
+            s
+            for s in self.episode_samples[index]
+            if seconds is None or abs(s.seconds - seconds) < 1e-6
+        ]
+        if known:
+            features, seconds = known[-1].features, known[-1].seconds
+        else:
+            assert part is not None and seconds is not None
+            features = driver_features(part, self.idm)
+        return self.model_for(index).prior(features, seconds)
+
+    def intent_prior(self, index: int, part: Sequence[Episode] | None = None) -> IntentPrior:
+        """:meth:`prior` as GBIRL's config takes it (added to the textbook prior)."""
+        return as_intent_prior(self.prior(index, part), f"fold{self.fold(index)}")
 
     def describe(self) -> dict[str, Any]:
         """The ``population`` object of the benchmark's JSON."""
@@ -121,11 +160,17 @@ class GroupedPopulation:
             "folds": self.folds,
             "seed": self.seed,
             "drivers": len(self.fold_of),
-            "samples": len(self.samples),
+            "samples": sum(len(group) for group in self.episode_samples),
             "ridge": self.ridge,
             "strength": self.strength,
             "sample_seconds": self.sample_seconds,
         }
+
+
+def settings(ridges: Sequence[float], strengths: Sequence[float]) -> list[tuple[float, float]]:
+    """The grid: (ridge, strength) pairs, strength 0 once (the ridge does not matter there)."""
+    grid = [(ridge, strength) for ridge in ridges for strength in strengths if strength > 0]
+    return ([(ridges[0], 0.0)] if 0.0 in strengths else []) + grid
 
 
 def choose(
@@ -133,64 +178,95 @@ def choose(
     *,
     ridges: Sequence[float] = RIDGES,
     strengths: Sequence[float] = STRENGTHS,
+    seconds: Sequence[float | str] = CV_SECONDS,
     seed: int = 0,
+    workers: int = 1,
     progress: bool = False,
 ) -> dict[str, Any]:
     """The grouped cross-validation of (ridge, strength) inside the calibration parts.
 
     Per file, each episode's first 70 % plays the whole episode: its samples' features come
-    from its first 80 % and their targets from all of it; the intent is calibrated on that 80 %
-    under the prior of the model that never saw the driver, and scored on the last 20 %. The
-    benchmark's test parts (the last 30 %) are never read."""
-    idm = population_idm_config()
-    table: dict[str, Any] = {}
-    total = sum(len(eps) for eps in files.values())
-    report = (
-        BenchProgress("episode", total * (1 + len(ridges) * len(strengths))) if progress else None
-    )
-    for name, eps in files.items():
-        cals = [ep.split(0.7)[0] for ep in eps]
-        pairs = [cal.split(0.8) for cal in cals]
-        grouped = GroupedPopulation(
-            cals,
-            fraction=0.8,
-            seed=seed,
-            ridge=ridges[0],
-            strength=strengths[0],
-            idm=idm,
-            progress=report,
-        )
-        # the prior-free calibration on the 80 % is the samples' own last features
-        solo = [
-            _held_out(np.exp(s.features[-len(NAMES) :]), rest, idm)
-            for s, (_, rest) in zip(grouped.samples, pairs, strict=True)
-        ]
-        rows = []
-        for ridge, strength in itertools.product(ridges, strengths):
-            grouped.refit(ridge, strength)
-            scores = []
-            for i, (first, rest) in enumerate(pairs):
-                sample = grouped.samples[i]
-                prior = grouped.model_for(i).prior(sample.features, sample.seconds)
-                ((par, _, _),) = calibrate_by_delay([first], idm, [0.0], prior=prior)
-                scores.append(_held_out(parameter_rows([par])[0], rest, idm))
-                if report is not None:
-                    report.step(f"{name} ridge {ridge:g} strength {strength:g}")
-            rows.append(
-                {
-                    "ridge": ridge,
-                    "strength": strength,
-                    "median_holdout_spacing_rmspe": float(np.median(scores)),
-                    "ratio_to_solo": float(np.median(scores) / np.median(solo)),
-                }
-            )
-        table[name] = {"episodes": len(eps), "solo_median": float(np.median(solo)), "rows": rows}
+    from prefixes of its first 80 % and their targets from all of it; the intent is calibrated
+    on the first ``seconds`` of that 80 % under the textbook prior plus the prior of the model
+    that never saw the driver, and scored on the last 20 %, against the textbook prior alone.
+    The benchmark's test parts (the last 30 %) are never read. ``workers`` > 1: one process
+    per file."""
+    grid = settings(ridges, strengths)
+    jobs = [(name, list(eps), grid, list(seconds), seed, progress) for name, eps in files.items()]
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            tables = list(pool.map(_file_table, *zip(*jobs, strict=True)))
+    else:
+        tables = [_file_table(*job) for job in jobs]
+    table = dict(zip(files, tables, strict=True))
     return {
         "protocol": PROTOCOL,
         "folds": FOLDS,
         "seed": seed,
+        "seconds": list(seconds),
+        "baseline": "the intent's calibration under the textbook prior alone (GBIRL solo's)",
         "files": table,
         "best": _best(table),
+    }
+
+
+def _file_table(
+    name: str,
+    eps: Sequence[Episode],
+    grid: Sequence[tuple[float, float]],
+    seconds: Sequence[float | str],
+    seed: int,
+    progress: bool,
+) -> dict[str, Any]:
+    """One file's rows of the choice's table."""
+    solo_idm = intent_idm_config(GBIRLConfig())  # GBIRL solo's intent: the textbook prior
+    textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=solo_idm.prior_strength)
+    passes = 1 + sum(strength > 0 for _, strength in grid)  # strength 0 is the baseline's
+    report = BenchProgress(f"{name}: episode", len(eps) * passes) if progress else None
+    cals = [ep.split(0.7)[0] for ep in eps]
+    pairs = [cal.split(0.8) for cal in cals]
+    grouped = GroupedPopulation(cals, fraction=0.8, seed=seed, idm=population_idm_config())
+    parts = [[part_of(first, length) for length in seconds] for first, _ in pairs]
+
+    def scores(prior_of: Any, label: str) -> list[list[float]]:
+        out: list[list[float]] = [[] for _ in seconds]
+        for i, (_, rest) in enumerate(pairs):
+            for j, part in enumerate(parts[i]):
+                ((par, _, _),) = calibrate_by_delay(part, solo_idm, [0.0], prior=prior_of(i, part))
+                out[j].append(_held_out(parameter_rows([par])[0], rest, solo_idm))
+            if report is not None:
+                report.step(label)
+        return out
+
+    solo = [float(np.median(s)) for s in scores(lambda i, part: textbook, "textbook prior")]
+    rows = []
+    for ridge, strength in grid:
+        grouped.refit(ridge, strength)
+        medians = (
+            solo
+            if strength == 0
+            else [
+                float(np.median(s))
+                for s in scores(
+                    lambda i, part: textbook.combined(grouped.prior(i, part)),
+                    f"ridge {ridge:g} strength {strength:g}",
+                )
+            ]
+        )
+        rows.append(
+            {
+                "ridge": ridge,
+                "strength": strength,
+                "median_holdout_spacing_rmspe": medians,
+                "ratio_to_solo": [m / b for m, b in zip(medians, solo, strict=True)],
+            }
+        )
+    return {
+        "episodes": len(eps),
+        "samples": sum(len(g) for g in grouped.episode_samples),
+        "sample_seconds": grouped.sample_seconds,
+        "solo_median": solo,
+        "rows": rows,
     }
 
 
@@ -207,13 +283,17 @@ def _held_out(p: np.ndarray, rest: Episode, idm: IDMConfig) -> float:
 
 
 def _best(table: dict[str, Any]) -> dict[str, Any]:
-    """The (ridge, strength) with the lowest mean ratio to solo over the files, among those
-    that lose on no file (else the lowest worst ratio): a default must win everywhere."""
+    """The (ridge, strength) with the lowest mean ratio to the textbook prior alone over the
+    files and lengths, among those that lose on no file at no length (else the lowest worst
+    ratio): a default must win everywhere."""
     keys = [(r["ridge"], r["strength"]) for r in next(iter(table.values()))["rows"]]
     ratios = {
         key: [
-            next(r["ratio_to_solo"] for r in f["rows"] if (r["ridge"], r["strength"]) == key)
+            ratio
             for f in table.values()
+            for r in f["rows"]
+            if (r["ridge"], r["strength"]) == key
+            for ratio in r["ratio_to_solo"]
         ]
         for key in keys
     }
@@ -252,13 +332,14 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
     for name, episodes in files.items():
         for ep in episodes:
             # one driver id per file: the two files' drivers are different people
-            samples.append(driver_sample(f"{name}:{ep.driver}", [ep], idm))
+            samples.extend(driver_samples(f"{name}:{ep.driver}", [ep], idm))
             if report is not None:
                 report.step(f"{name}: {ep.name}")
     meta = {
         "name": "default",
         "sources": [SOURCES.get(name, name) for name in files],
         "samples": len(samples),
+        "demonstrations": len(eps),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "files": {
             name: {"episodes": len(episodes), "source": SOURCES.get(name, "")}

@@ -89,6 +89,7 @@ def bench_realdata(
 def bench_population(
     data: Annotated[list[Path], typer.Option(help="Multi-driver car-following CSV (repeat).")],
     seed: int = 0,
+    workers: Annotated[int, typer.Option(min=1, max=8, help="Processes: one file each.")] = 1,
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
     model_out: Annotated[
@@ -106,7 +107,7 @@ def bench_population(
         model = population.build(files, progress=True)
         model_out.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
         return
-    _bench_output(population.choose(files, seed=seed, progress=True), as_json, out)
+    _bench_output(population.choose(files, seed=seed, workers=workers, progress=True), as_json, out)
 
 
 @bench_app.command("coldstart")

@@ -313,8 +313,9 @@ def _result(row: Population) -> dict[str, Any]:
 
 
 def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], list[str]]:
-    """One sample per demonstration (two IDM calibrations each), progress after each."""
-    from service.irl.population import driver_sample, population_idm_config
+    """Samples per demonstration (one per prefix of its first part and one of all of it, an
+    IDM calibration each, plus one of the whole recording), progress after each."""
+    from service.irl.population import driver_samples, population_idm_config
 
     idm = population_idm_config()
     samples, used = [], []
@@ -322,7 +323,7 @@ def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], li
         ctx.progress("samples", i / len(demos), i, message=f"{i}/{len(demos)} demonstrations")
         (episode,) = demonstrations.episodes(ctx.blobs, [demo])
         try:
-            samples.append(driver_sample(demo.driver_id, [episode], idm))
+            samples.extend(driver_samples(demo.driver_id, [episode], idm))
         except (ValueError, FloatingPointError) as exc:
             # One unusable recording (too short, never moving) must not sink the population.
             ctx.log(f"demonstration {demo.id} skipped: {exc}", "warning")

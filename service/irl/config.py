@@ -80,9 +80,10 @@ IDM_PARAMETERS = ("v0", "T", "s0", "a", "b")
 
 
 class IntentPrior(_Group):
-    """A prior on the IDM intent other than the textbook one: typically a population model's
+    """A prior on the IDM intent besides the textbook one: typically a population model's
     prediction for this driver (``source`` names the model). The intent's calibration adds
-    ``strength * sum(((ln p - ln centre) / scale)^2)`` to its spacing RMSPE."""
+    ``strength * sum(((ln p - ln centre) / scale)^2)`` to its spacing RMSPE, on top of the
+    textbook prior (``combine="add"``) or instead of it (``"replace"``)."""
 
     centre: dict[str, float] = Field(
         description="IDM parameters at the prior's centre (v0, T, s0, a, b; SI units)."
@@ -96,6 +97,13 @@ class IntentPrior(_Group):
         max_length=100,
         pattern=r"^[A-Za-z0-9_.:-]*$",
         description="Where the prior comes from, e.g. the population model's id.",
+    )
+    # "replace" is the default because that is what a config without the field meant.
+    combine: Literal["replace", "add"] = Field(
+        default="replace",
+        description="'add': this prior's precision adds to the textbook prior at "
+        "intent_prior_strength (strength 0 leaves the fit exactly as without it); "
+        "'replace': this prior alone.",
     )
 
     @model_validator(mode="after")
@@ -132,8 +140,8 @@ class GBIRLReward(_Group):
     )
     intent_prior: IntentPrior | None = Field(
         default=None,
-        description="With intent='idm': a prior that replaces the textbook one (and "
-        "intent_prior_strength), e.g. from a population model.",
+        description="With intent='idm': a further prior on the intent, e.g. from a population "
+        "model, added to the textbook one or replacing it (IntentPrior.combine).",
     )
     gap_form: Literal["linear", "ratio"] = Field(
         default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."

@@ -67,6 +67,23 @@ class IDMPrior:
         """The squared standard scores of each candidate row of ``p``, summed (no strength)."""
         return np.asarray((((np.log(p) - self.centre) / self.scale) ** 2).sum(-1))
 
+    def combined(self, other: IDMPrior) -> IDMPrior:
+        """This prior and ``other`` at once: their precisions (strength / scale^2) add, so the
+        penalty is the sum of the two up to a constant. A zero-strength side changes nothing:
+        the other prior is returned as it is, so the calibration is bit-identical to it alone."""
+        if not other.strength:
+            return self
+        if not self.strength:
+            return other
+        mine = self.strength / self.scale**2
+        theirs = other.strength / other.scale**2
+        precision = mine + theirs
+        return IDMPrior(
+            centre=(mine * self.centre + theirs * other.centre) / precision,
+            scale=1.0 / np.sqrt(precision),
+            strength=1.0,
+        )
+
     def centre_parameters(self) -> dict[str, float]:
         """The prior's centre as IDM parameters."""
         return dict(zip(NAMES, map(float, np.exp(self.centre)), strict=True))

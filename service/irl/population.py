@@ -7,12 +7,17 @@ dozen summary statistics of a demonstration (and the IDM calibrated on it alone)
 that the driver's *whole* data pin down, learned on other drivers. Its prediction is the centre
 of a Gaussian prior on the new driver's intent and its residual spread the prior's width
 (empirical Bayes: the population's own scatter around the prediction); the prior's weight
-falls as the driver's own data grow, so a driver with a long recording is hardly pulled.
+falls as the driver's own data grow, so a driver with a long recording is hardly pulled. The
+prior is *added* to GBIRL's textbook prior (precisions add), so at weight 0 GBIRL is exactly
+GBIRL without a population.
 
-Why the target is the fit on all of a training driver's data, and the features come from its
-first part only: that is exactly the gap a new driver's fit has to bridge (a short
-calibration part must say what later data would show), so the regression learns how a
-driver's behaviour in a little data relates to their behaviour in more.
+Why the target is the fit on all of a training driver's data, and the features come from
+prefixes of its first part (10 s, 30 s, 60 s and all of it): that is exactly the gap a new
+driver's fit has to bridge (a little data must say what more data would show), at every
+length a new driver may bring, so a 10-second demonstration is compared with 10-second
+samples rather than extrapolated from whole parts. How much data a sample saw is a feature
+too. Outside the span of the training features the prior's weight falls to zero (the guard),
+so a driver unlike every training sample is fitted under the textbook prior alone.
 
 Everything here is numpy and JSON: a population model is a small artifact that a service
 stores per account, ships as a default, and applies in milliseconds.
@@ -33,7 +38,9 @@ from .episode import Episode
 from .gbirl.problem import intent_idm_config
 from .idm import HI, LO, NAMES, IDMPrior
 
-VERSION = 1
+# Version 2: samples at several lengths, the data's length a feature, the training span kept
+# for the guard. Version 1 artifacts are refused (their features differ).
+VERSION = 2
 STATISTICS = (
     "speed_mean",
     "speed_std",
@@ -49,7 +56,12 @@ STATISTICS = (
     "accel_p05",
     "accel_p95",
 )
-FEATURES = STATISTICS + tuple(f"log_calibrated_{k}" for k in NAMES)
+FEATURES = STATISTICS + ("log_seconds",) + tuple(f"log_calibrated_{k}" for k in NAMES)
+# The prefixes of a demonstration's first part that give training samples (besides all of it).
+PREFIX_SECONDS = (10.0, 30.0, 60.0)
+# The guard: the prior's weight is full inside the training features' span and falls linearly
+# to zero this many (training) standard deviations outside it, in the worst feature.
+GUARD_SD = 1.0
 # The prior's weight is `strength * REFERENCE_SECONDS / seconds of the driver's data`: the
 # spacing RMSPE it is added to is a mean, so without this a long recording would be pulled as
 # hard as a short one.
@@ -104,6 +116,23 @@ def summary_statistics(episodes: Sequence[Episode]) -> np.ndarray:
     )
 
 
+def first_seconds(episodes: Sequence[Episode], seconds: float) -> list[Episode]:
+    """The first ``seconds`` of the episodes taken in order (at least 3 samples of the first;
+    all of them when they are shorter)."""
+    out, left = [], float(seconds)
+    for ep in episodes:
+        n = max(int(round(left / ep.dt)), 3)
+        if n >= len(ep):
+            out.append(ep)
+            left -= len(ep) * ep.dt
+        else:
+            out.append(ep.slice(0, n, tag=f"first{seconds:g}s"))
+            break
+        if left <= 0:
+            break
+    return out
+
+
 def _log_calibrated(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
     """ln of the prior-free IDM calibrated on ``episodes`` (the config's loop and limits)."""
     ((par, _, _),) = calibrate_by_delay(
@@ -113,8 +142,15 @@ def _log_calibrated(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
 
 
 def driver_features(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
-    """The regression's input for one driver's data: statistics and own calibrated IDM."""
-    return np.concatenate([summary_statistics(episodes), _log_calibrated(episodes, idm)])
+    """The regression's input for one driver's data: statistics, how much data, and its own
+    calibrated IDM."""
+    return np.concatenate(
+        [
+            summary_statistics(episodes),
+            [math.log(max(data_seconds(episodes), 1.0))],
+            _log_calibrated(episodes, idm),
+        ]
+    )
 
 
 def data_seconds(episodes: Sequence[Episode]) -> float:
@@ -130,13 +166,14 @@ def as_intent_prior(prior: IDMPrior, source: str = "") -> IntentPrior:
         scale=dict(zip(NAMES, map(float, np.clip(prior.scale, 0.01, 5.0)), strict=True)),
         strength=min(prior.strength, 10.0),
         source=source,
+        combine="add",
     )
 
 
 @dataclass(frozen=True)
 class DriverSample:
-    """What one demonstration (or one driver's pooled data) contributes: features of the first
-    part of the data, and the (log) IDM calibrated on all of it."""
+    """What one prefix of a demonstration (or of one driver's pooled data) contributes: its
+    features, and the (log) IDM calibrated on all of the data."""
 
     driver: str
     features: np.ndarray
@@ -144,17 +181,29 @@ class DriverSample:
     seconds: float
 
 
-def driver_sample(
-    driver: str, episodes: Sequence[Episode], idm: IDMConfig, first_fraction: float = 0.7
-) -> DriverSample:
-    """A training sample from one driver's episodes (two IDM calibrations)."""
+def driver_samples(
+    driver: str,
+    episodes: Sequence[Episode],
+    idm: IDMConfig,
+    first_fraction: float = 0.7,
+    prefix_seconds: Sequence[float] = PREFIX_SECONDS,
+) -> list[DriverSample]:
+    """Training samples from one driver's episodes: one per prefix of their first part that is
+    shorter than it, and one of all of it (last), every one with the same target, calibrated
+    once on all of the data. Costs one IDM calibration per sample plus the target's."""
     firsts = [ep.split(first_fraction)[0] for ep in episodes]
-    return DriverSample(
-        driver=driver,
-        features=driver_features(firsts, idm),
-        target=_log_calibrated(episodes, idm),
-        seconds=data_seconds(firsts),
-    )
+    whole = data_seconds(firsts)
+    target = _log_calibrated(episodes, idm)
+    parts = [first_seconds(firsts, s) for s in prefix_seconds if s < whole] + [firsts]
+    return [
+        DriverSample(
+            driver=driver,
+            features=driver_features(part, idm),
+            target=target,
+            seconds=data_seconds(part),
+        )
+        for part in parts
+    ]
 
 
 @dataclass(frozen=True)
@@ -163,6 +212,8 @@ class PopulationModel:
 
     feature_mean: np.ndarray
     feature_scale: np.ndarray
+    feature_lo: np.ndarray  # the training features' span, for the guard
+    feature_hi: np.ndarray
     intercept: np.ndarray  # the population mean of the (log) targets
     coef: np.ndarray  # (features, 5) on standardised features
     residual_scale: np.ndarray  # per parameter, log units: the prior's width
@@ -178,10 +229,20 @@ class PopulationModel:
         z = (np.asarray(features, float) - self.feature_mean) / self.feature_scale
         return self.intercept + z @ self.coef, self.residual_scale
 
+    def coverage(self, features: np.ndarray) -> float:
+        """1 inside the span of the training features, falling linearly to 0 at
+        :data:`GUARD_SD` standard deviations outside it in the worst feature: how far the
+        regression may be trusted for a driver with ``features``."""
+        x = np.asarray(features, float)
+        outside = np.maximum(self.feature_lo - x, 0.0) + np.maximum(x - self.feature_hi, 0.0)
+        excess = float((outside / self.feature_scale).max())
+        return max(0.0, 1.0 - excess / GUARD_SD)
+
     def prior(self, features: np.ndarray, seconds: float) -> IDMPrior:
-        """The prior on a driver's intent from their features and how much data they have."""
+        """The prior on a driver's intent from their features and how much data they have;
+        its weight is zero where the features lie beyond the training span (the guard)."""
         centre, scale = self.predict(features)
-        weight = self.strength * REFERENCE_SECONDS / max(seconds, 1.0)
+        weight = self.strength * REFERENCE_SECONDS / max(seconds, 1.0) * self.coverage(features)
         return IDMPrior(centre=centre, scale=scale, strength=float(weight))
 
     def prior_for(self, episodes: Sequence[Episode]) -> IDMPrior:
@@ -202,6 +263,8 @@ class PopulationModel:
             "targets": [f"log_{k}" for k in NAMES],
             "feature_mean": self.feature_mean.tolist(),
             "feature_scale": self.feature_scale.tolist(),
+            "feature_lo": self.feature_lo.tolist(),
+            "feature_hi": self.feature_hi.tolist(),
             "intercept": self.intercept.tolist(),
             "coef": self.coef.tolist(),
             "residual_scale": self.residual_scale.tolist(),
@@ -210,6 +273,7 @@ class PopulationModel:
             "ridge": self.ridge,
             "strength": self.strength,
             "reference_seconds": REFERENCE_SECONDS,
+            "guard_sd": GUARD_SD,
             "idm": self.idm,
             "meta": self.meta,
         }
@@ -217,14 +281,22 @@ class PopulationModel:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PopulationModel:
         """Read an artifact written by :meth:`to_dict`, checking every shape and value."""
-        if data.get("version") != VERSION or data.get("kind") != "idm_intent_ridge":
+        if data.get("kind") != "idm_intent_ridge":
             raise PopulationError("not a population model this version of Persona reads")
+        if data.get("version") != VERSION:
+            raise PopulationError(
+                f"population model version {data.get('version')} is not read by this version "
+                f"of Persona (it reads version {VERSION}: samples at several lengths); "
+                "train the population model again"
+            )
         if list(data.get("features", [])) != list(FEATURES):
             raise PopulationError("the population model's features differ from this version's")
         nf, nt = len(FEATURES), len(NAMES)
         shapes = {
             "feature_mean": (nf,),
             "feature_scale": (nf,),
+            "feature_lo": (nf,),
+            "feature_hi": (nf,),
             "intercept": (nt,),
             "coef": (nf, nt),
             "residual_scale": (nt,),
@@ -241,6 +313,8 @@ class PopulationModel:
             arrays[key] = arr
         if (arrays["feature_scale"] <= 0).any() or (arrays["residual_scale"] <= 0).any():
             raise PopulationError("population model: scales must be positive")
+        if (arrays["feature_lo"] > arrays["feature_hi"]).any():
+            raise PopulationError("population model: feature_lo must not exceed feature_hi")
         try:
             idm = IDMConfig.model_validate(data["idm"]).model_dump()
             strength, ridge = float(data["strength"]), float(data["ridge"])
@@ -267,8 +341,8 @@ def fit_population(
     strength: float = DEFAULT_STRENGTH,
     meta: Mapping[str, Any] | None = None,
 ) -> PopulationModel:
-    """The population model of these samples (one per demonstration: a driver with several
-    runs gives several, each a view of how their style shows in a little data)."""
+    """The population model of these samples (several per demonstration, one per prefix: a
+    driver with several runs gives several views of how their style shows in a little data)."""
     drivers = {s.driver for s in samples}
     if len(drivers) < MIN_DRIVERS:
         raise PopulationError(
@@ -296,6 +370,8 @@ def fit_population(
     return PopulationModel(
         feature_mean=mean,
         feature_scale=scale,
+        feature_lo=X.min(0),
+        feature_hi=X.max(0),
         intercept=intercept,
         coef=coef,
         residual_scale=residual_scale,

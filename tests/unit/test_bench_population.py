@@ -51,7 +51,10 @@ def test_no_episode_gets_a_prior_from_its_own_driver() -> None:
         same_fold = {d for d, k in grouped.fold_of.items() if k == grouped.fold_of[ep.driver]}
         assert model.drivers == len(HEADWAYS) - len(same_fold)
         prior = grouped.intent_prior(i)
-        assert prior.source == f"fold{grouped.fold_of[ep.driver]}" and prior.strength > 0
+        assert prior.source == f"fold{grouped.fold_of[ep.driver]}" and prior.combine == "add"
+        # one sample per prefix shorter than the first part (14 s: 10 s), and the whole part
+        assert [round(s.seconds) for s in grouped.episode_samples[i]] == [10, 14]
+    assert grouped.describe()["samples"] == 2 * len(eps)
 
 
 @pytest.mark.slow
@@ -80,11 +83,34 @@ def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch
         return split(self, fraction)
 
     monkeypatch.setattr(Episode, "split", recording_split)
-    out = population.choose({"five": eps}, ridges=(1.0,), strengths=(0.01, 0.1))
+    out = population.choose({"five": eps}, ridges=(1.0,), strengths=(0.0, 0.01, 0.1))
     full = {len(ep) for ep in eps}
     # the whole episodes are split once each (into calibration and test parts), never scored
     assert seen.count(len(eps[0])) == len(eps) and full == {len(eps[0])}
-    assert out["best"]["strength"] in (0.01, 0.1) and len(out["files"]["five"]["rows"]) == 2
+    table = out["files"]["five"]
+    assert out["best"]["strength"] in (0.0, 0.01, 0.1) and len(table["rows"]) == 3
+    # every row is scored at every length, against the textbook prior alone
+    assert out["seconds"] == [10.0, 30.0, "all"] and len(table["solo_median"]) == 3
+    zero = table["rows"][0]
+    assert zero["strength"] == 0.0 and zero["ratio_to_solo"] == [1.0, 1.0, 1.0]
+    assert all(len(r["median_holdout_spacing_rmspe"]) == 3 for r in table["rows"])
+
+
+def test_the_rule_keeps_the_textbook_prior_when_the_population_loses_somewhere() -> None:
+    def rows(*ratios: list[float]) -> list[dict]:
+        return [
+            {"ridge": 1.0, "strength": s, "ratio_to_solo": r}
+            for s, r in zip((0.0, 0.01, 0.1), ratios, strict=True)
+        ]
+
+    table = {
+        "a": {"rows": rows([1.0, 1.0], [0.9, 1.01], [0.99, 0.98])},
+        "b": {"rows": rows([1.0, 1.0], [0.8, 0.8], [0.99, 1.0])},
+    }
+    best = population._best(table)
+    assert best["strength"] == 0.1 and best["loses_nowhere"]
+    table["b"]["rows"][2]["ratio_to_solo"] = [0.99, 1.02]
+    assert population._best(table)["strength"] == 0.0
 
 
 @pytest.mark.slow

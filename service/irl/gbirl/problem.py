@@ -3,6 +3,7 @@ basis, the inner loop's value iteration on its patterns, the outer loss and the 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -16,7 +17,7 @@ from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
 from ..episode import Episode, delay_steps, expert_arrays
-from ..idm import NAMES, IDMPrior
+from ..idm import NAMES, TEXTBOOK_PRIOR, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
 from .data import (
@@ -72,15 +73,20 @@ def intent_idm_config(cfg: GBIRLConfig) -> IDMConfig:
 
 def intent_prior(cfg: GBIRLConfig) -> IDMPrior | None:
     """The config's own prior on the intent as the calibration applies it (None: the
-    textbook prior at ``intent_prior_strength``)."""
+    textbook prior at ``intent_prior_strength``). A prior given with ``combine="add"`` is
+    added to the textbook prior; at strength 0 that is the textbook prior itself."""
     given = cfg.reward.intent_prior
     if given is None:
         return None
-    return IDMPrior(
+    own = IDMPrior(
         centre=np.log([given.centre[k] for k in NAMES]),
         scale=np.array([given.scale[k] for k in NAMES]),
         strength=given.strength,
     )
+    if given.combine == "replace":
+        return own
+    textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=cfg.reward.intent_prior_strength)
+    return textbook.combined(own)
 
 
 @dataclass

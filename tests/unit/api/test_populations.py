@@ -18,7 +18,7 @@ from service.domain import populations
 from service.errors import InvalidInput
 from service.irl.population import (
     PopulationModel,
-    driver_sample,
+    driver_samples,
     fit_population,
     population_idm_config,
 )
@@ -40,7 +40,7 @@ def artifact() -> dict[str, Any]:
     for i, (T, a) in enumerate(STYLES[:3]):
         frame = idm_follower(300, T=T, a=a, seed=i)
         episode = Episode.from_columns({c: frame[c].to_numpy() for c in frame}, name=f"d{i}")
-        samples.append(driver_sample(f"d{i}", [episode], idm))
+        samples.extend(driver_samples(f"d{i}", [episode], idm))
     meta = {"sources": ["synthetic IDM drivers (test)"], "created": "2027-01-01T00:00:00+00:00"}
     return fit_population(samples, idm, meta=meta).to_dict()
 

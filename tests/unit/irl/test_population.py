@@ -1,5 +1,7 @@
-"""The population model: fitted across drivers, read back exactly, refused when malformed,
-and its prior pulls a short demonstration's intent towards what the population predicts."""
+"""The population model: fitted across drivers from samples at several lengths, read back
+exactly, refused when malformed or old, guarded outside its training span, and its prior,
+added to the textbook one, pulls a short demonstration's intent towards what the population
+predicts (and at strength 0 changes nothing)."""
 
 from __future__ import annotations
 
@@ -12,13 +14,20 @@ from service.bench.synthetic import idm_record, stop_and_go
 from service.irl import Episode
 from service.irl.baselines.idm import calibrate_by_delay
 from service.irl.config import GBIRLConfig, IntentPrior
-from service.irl.idm import NAMES
+from service.irl.gbirl.problem import fit_intent, fit_intents, intent_prior
+from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior
 from service.irl.population import (
     FEATURES,
+    GUARD_SD,
     MIN_DRIVERS,
+    STATISTICS,
     PopulationError,
     PopulationModel,
-    driver_sample,
+    as_intent_prior,
+    data_seconds,
+    driver_features,
+    driver_samples,
+    first_seconds,
     fit_population,
     population_idm_config,
     summary_statistics,
@@ -37,13 +46,57 @@ def _driver(T: float, seed: int, seconds: float = 60.0) -> Episode:
 
 @pytest.fixture(scope="module")
 def model() -> PopulationModel:
-    samples = [driver_sample(f"T{T}", [_driver(T, seed)], IDM) for T in HEADWAYS for seed in (1, 2)]
+    samples = [
+        s
+        for T in HEADWAYS
+        for seed in (1, 2)
+        for s in driver_samples(f"T{T}", [_driver(T, seed)], IDM)
+    ]
     return fit_population(samples, IDM, ridge=1.0, strength=0.01, meta={"sources": ["synthetic"]})
 
 
 def test_statistics_are_finite_and_named() -> None:
     stats = summary_statistics([_driver(1.5, 3, 30.0)])
-    assert stats.shape == (len(FEATURES) - len(NAMES),) and np.isfinite(stats).all()
+    assert stats.shape == (len(STATISTICS),) and np.isfinite(stats).all()
+    assert len(FEATURES) == len(STATISTICS) + 1 + len(NAMES)
+
+
+def test_samples_come_from_prefixes_with_one_target() -> None:
+    episode = _driver(1.5, 4, 60.0)  # a first part of 42 s: prefixes of 10 s and 30 s
+    samples = driver_samples("T1.5", [episode], IDM)
+    assert [round(s.seconds) for s in samples] == [10, 30, 42]
+    # the target is calibrated once, on all of the data, and shared
+    for s in samples[1:]:
+        np.testing.assert_array_equal(s.target, samples[0].target)
+    # the features are the prefix's own, its length among them
+    prefix = first_seconds([episode.split(0.7)[0]], 10.0)
+    assert data_seconds(prefix) == pytest.approx(10.0)
+    np.testing.assert_array_equal(samples[0].features, driver_features(prefix, IDM))
+    log_seconds = [s.features[FEATURES.index("log_seconds")] for s in samples]
+    assert log_seconds == sorted(log_seconds) and log_seconds[0] == pytest.approx(np.log(10.0))
+    # a prefix as long as the data is not a sample of its own
+    short = driver_samples("T1.5", [_driver(1.5, 4, 12.0)], IDM)
+    assert [round(s.seconds, 1) for s in short] == [8.4]
+
+
+def test_the_guard_drops_the_weight_outside_the_training_span(model: PopulationModel) -> None:
+    inside = model.feature_mean
+    assert model.coverage(inside) == 1.0
+    assert model.prior(inside, 60.0).strength == pytest.approx(model.strength)
+    far = inside.copy()
+    k = FEATURES.index("speed_std")
+    far[k] = model.feature_hi[k] + 2 * GUARD_SD * model.feature_scale[k]
+    assert model.coverage(far) == 0.0 and model.prior(far, 60.0).strength == 0.0
+    halfway = inside.copy()
+    halfway[k] = model.feature_lo[k] - 0.5 * GUARD_SD * model.feature_scale[k]
+    assert model.coverage(halfway) == pytest.approx(0.5)
+    # outside the span the fit is exactly the textbook prior's: nothing of the population left
+    cfg = GBIRLConfig.model_validate(
+        {"reward": {"intent_prior": as_intent_prior(model.prior(far, 60.0)).model_dump()}}
+    )
+    combined = intent_prior(cfg)
+    assert combined is not None and combined.strength == 0.3
+    np.testing.assert_array_equal(combined.centre, TEXTBOOK_PRIOR.centre)
 
 
 def test_the_population_predicts_a_new_drivers_time_gap(model: PopulationModel) -> None:
@@ -64,13 +117,27 @@ def test_the_artifact_round_trips_through_json(model: PopulationModel) -> None:
     features = np.linspace(0.1, 2.0, len(FEATURES))
     for a, b in zip(model.predict(features), again.predict(features), strict=True):
         np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(again.feature_lo, model.feature_lo)
+    np.testing.assert_array_equal(again.feature_hi, model.feature_hi)
+    assert again.coverage(features) == model.coverage(features)
     assert again.meta == {"sources": ["synthetic"]} and again.idm == model.idm
+
+
+def test_a_version_1_artifact_is_refused_clearly(model: PopulationModel) -> None:
+    old = model.to_dict()
+    for key in ("feature_lo", "feature_hi", "guard_sd"):
+        old.pop(key)
+    old.update(version=1, features=[f for f in FEATURES if f != "log_seconds"])
+    with pytest.raises(PopulationError, match="version 1 .* train the population model again"):
+        PopulationModel.from_dict(old)
 
 
 @pytest.mark.parametrize(
     "change",
     [
         {"version": 99},
+        {"feature_lo": [1.0] * len(FEATURES), "feature_hi": [0.0] * len(FEATURES)},
+        {"feature_hi": [0.0]},
         {"coef": [[1.0]]},
         {"residual_scale": [0.0] * len(NAMES)},
         {"intercept": [float("nan")] * len(NAMES)},
@@ -85,7 +152,11 @@ def test_malformed_artifacts_are_refused(model: PopulationModel, change: dict) -
 
 
 def test_too_few_drivers_are_refused() -> None:
-    samples = [driver_sample("one", [_driver(1.5, s, 20.0)], IDM) for s in range(MIN_DRIVERS + 1)]
+    samples = [
+        s
+        for seed in range(MIN_DRIVERS + 1)
+        for s in driver_samples("one", [_driver(1.5, seed, 20.0)], IDM)
+    ]
     with pytest.raises(PopulationError, match=f"at least {MIN_DRIVERS} drivers"):
         fit_population(samples, IDM)
 
@@ -94,10 +165,9 @@ def test_the_prior_pulls_a_short_calibration_towards_its_centre(model: Populatio
     short = [_driver(2.0, 11, seconds=15.0)]
     prior = model.intent_prior(short, source="pop_test")
     assert isinstance(prior, IntentPrior) and prior.source == "pop_test"
+    assert prior.combine == "add"
     strong = prior.model_copy(update={"strength": 10.0})
     cfg = GBIRLConfig.model_validate({"reward": {"intent_prior": strong.model_dump()}})
-    from service.irl.gbirl.problem import fit_intent
-
     pulled = fit_intent(short, cfg)
     ((free, _, _),) = calibrate_by_delay(short, IDM, [0.0])
     centre = np.log([strong.centre[k] for k in NAMES])
@@ -116,3 +186,36 @@ def test_intent_prior_config_is_checked() -> None:
         IntentPrior(centre=good, scale={**good, "T": 50.0}, strength=0.1)
     with pytest.raises(ValueError):
         IntentPrior(centre=good, scale=good, strength=0.1, source="../etc")
+
+
+def test_at_strength_0_the_population_changes_nothing(model: PopulationModel) -> None:
+    episode = [_driver(1.8, 12, seconds=20.0)]
+    zero = model.intent_prior(episode).model_copy(update={"strength": 0.0})
+    with_zero = GBIRLConfig.model_validate({"reward": {"intent_prior": zero.model_dump()}})
+    assert fit_intents(episode, with_zero, [0.0, 0.3]) == fit_intents(
+        episode, GBIRLConfig(), [0.0, 0.3]
+    )
+
+
+def test_precisions_add() -> None:
+    population = IDMPrior(
+        centre=np.log([20.0, 1.0, 2.5, 1.5, 2.0]), scale=np.full(5, 0.2), strength=0.05
+    )
+    textbook = IDMPrior(TEXTBOOK_PRIOR.centre, TEXTBOOK_PRIOR.scale, 0.3)
+    both = textbook.combined(population)
+    p = np.exp(np.random.default_rng(0).normal(np.log(10.0), 0.8, (50, 5)))
+    separate = 0.3 * textbook.penalty(p) + 0.05 * population.penalty(p)
+    joint = both.strength * both.penalty(p)
+    # equal up to a constant, so the calibration's argmin is the same
+    np.testing.assert_allclose(joint - joint[0], separate - separate[0], atol=1e-9)
+    assert textbook.combined(IDMPrior(population.centre, population.scale, 0.0)) is textbook
+
+
+def test_old_configs_keep_their_meaning(model: PopulationModel) -> None:
+    """A config written before ``combine`` existed: its prior replaces the textbook one."""
+    given = model.intent_prior([_driver(1.8, 12, seconds=20.0)]).model_dump()
+    given.pop("combine")
+    cfg = GBIRLConfig.model_validate({"reward": {"intent_prior": given}})
+    assert cfg.reward.intent_prior is not None and cfg.reward.intent_prior.combine == "replace"
+    own = intent_prior(cfg)
+    assert own is not None and own.strength == given["strength"]
