@@ -45,7 +45,7 @@ from service.irl.population import (
 
 FOLDS = 5
 PROTOCOL = "grouped-kfold-driver"
-RIDGES = (1.0, 10.0)
+RIDGES = (1.0, 10.0, 100.0)
 # 0 is the textbook prior alone: always among the settings, so "the population adds nothing"
 # is a possible answer.
 STRENGTHS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)

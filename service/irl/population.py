@@ -224,16 +224,24 @@ class PopulationModel:
     idm: dict[str, Any]  # the IDMConfig the samples were calibrated with
     meta: dict[str, Any] = field(default_factory=dict)
 
+    def _capped(self, features: np.ndarray) -> np.ndarray:
+        """``features`` with more data than the longest sample counted as the longest: more
+        data is no reason to distrust the regression (the prior's weight falls with it)."""
+        x = np.array(features, dtype=float)
+        k = FEATURES.index("log_seconds")
+        x[k] = min(x[k], self.feature_hi[k])
+        return x
+
     def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The predicted log IDM parameters of a driver with ``features``, and their width."""
-        z = (np.asarray(features, float) - self.feature_mean) / self.feature_scale
+        z = (self._capped(features) - self.feature_mean) / self.feature_scale
         return self.intercept + z @ self.coef, self.residual_scale
 
     def coverage(self, features: np.ndarray) -> float:
         """1 inside the span of the training features, falling linearly to 0 at
         :data:`GUARD_SD` standard deviations outside it in the worst feature: how far the
         regression may be trusted for a driver with ``features``."""
-        x = np.asarray(features, float)
+        x = self._capped(features)
         outside = np.maximum(self.feature_lo - x, 0.0) + np.maximum(x - self.feature_hi, 0.0)
         excess = float((outside / self.feature_scale).max())
         return max(0.0, 1.0 - excess / GUARD_SD)

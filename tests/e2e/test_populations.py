@@ -62,7 +62,8 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         assert lineage["population"]["name"] == "five synthetic drivers"
         assert lineage["population"]["created_at"]
         prior = lineage["config"]["reward"]["intent_prior"]
-        assert prior["source"] == population_id
+        assert prior["source"] == population_id and prior["combine"] == "add"
+        assert lineage["config"]["reward"]["intent_prior_strength"] == 0.3  # kept, added to
         assert set(prior["centre"]) == {"v0", "T", "s0", "a", "b"} and prior["strength"] > 0
 
         # The controller drives the driver's recorded leader in SUMO.

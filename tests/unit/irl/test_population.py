@@ -90,6 +90,10 @@ def test_the_guard_drops_the_weight_outside_the_training_span(model: PopulationM
     halfway = inside.copy()
     halfway[k] = model.feature_lo[k] - 0.5 * GUARD_SD * model.feature_scale[k]
     assert model.coverage(halfway) == pytest.approx(0.5)
+    # more data than the longest sample is not outside: it counts as the longest
+    longer = inside.copy()
+    longer[FEATURES.index("log_seconds")] = model.feature_hi[FEATURES.index("log_seconds")] + 5
+    assert model.coverage(longer) == 1.0
     # outside the span the fit is exactly the textbook prior's: nothing of the population left
     cfg = GBIRLConfig.model_validate(
         {"reward": {"intent_prior": as_intent_prior(model.prior(far, 60.0)).model_dump()}}
