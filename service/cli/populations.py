@@ -59,7 +59,7 @@ def population_train(
     if not as_json:
         console.print(
             f"population {result['population_id']} "
-            f"({result['drivers']} drivers, {result['samples']} demonstrations)",
+            f"({result['drivers']} drivers, {result['samples']} samples)",
             markup=False,
             highlight=False,
         )
@@ -84,7 +84,7 @@ def population_show(population: str, as_json: JsonOpt = False) -> None:
         emit(shown, True)
         return
     console.print(
-        f"{shown.id}  {shown.name}\n{shown.drivers} drivers, {shown.samples} demonstrations, "
+        f"{shown.id}  {shown.name}\n{shown.drivers} drivers, {shown.samples} samples, "
         f"created {str(shown.created_at)[:19]}"
         + ("\nsources: " + "; ".join(shown.sources) if shown.sources else ""),
         markup=False,

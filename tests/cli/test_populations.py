@@ -50,7 +50,7 @@ def test_train_list_show_use_and_delete(cli: Cli, tmp_path: Path) -> None:
     names = _drivers_with_demonstrations(cli, tmp_path, 5)
     trained = cli("population", "train", "--name", "five styles", "--wait")
     assert trained.exit_code == 0, trained.stderr
-    assert "(5 drivers, 5 demonstrations)" in trained.stdout
+    assert "(5 drivers, 10 samples)" in trained.stdout  # a prefix and the whole, each
     population_id = trained.stdout.split()[1]
     assert population_id.startswith("pop_")
 

@@ -103,8 +103,9 @@ def calibrate_by_delay(
     so that one closed loop scores every search's candidates. Per delay: the parameters, their
     calibration error and the best error of each iteration.
 
-    ``prior`` (with its own strength) replaces the config's textbook prior, e.g. a population
-    model's prediction for this driver."""
+    ``prior`` (with its own strength) replaces the config's textbook prior: GBIRL's intent
+    passes the textbook prior combined with a population model's prediction for this driver
+    (:meth:`~service.irl.idm.IDMPrior.combined`)."""
     if prior is None and cfg.prior_strength:
         prior = dataclasses.replace(TEXTBOOK_PRIOR, strength=cfg.prior_strength)
     rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]

@@ -199,10 +199,12 @@ def test_another_accounts_drivers_and_models_are_not_found(
     result, attempt = _run_population_job(app_client, job.json())
     population_id = result["population_id"]
     assert population_id.startswith("pop_") and result["drivers"] == 5
-    assert [p for p, _ in attempt.phases].count("samples") == 5  # progress per sample
+    assert [p for p, _ in attempt.phases].count("samples") == 5  # progress per demonstration
+    assert result["samples"] > 5  # several per demonstration: one per prefix and the whole
 
     shown = app_client.get(f"/v1/populations/{population_id}", headers=alice).json()
-    assert shown["name"] == "Alice's fleet" and shown["samples"] == 5 and not shown["read_only"]
+    assert shown["name"] == "Alice's fleet" and not shown["read_only"]
+    assert shown["samples"] == result["samples"]
     assert set(shown["prior"]) == {"v0", "T", "s0", "a", "b"}
     assert all(p["width"] > 0 for p in shown["prior"].values())
     assert sorted(shown["meta"]["driver_ids"]) == sorted(alices)
