@@ -38,10 +38,11 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         finished = client.wait_job(job.id, timeout=600)
         assert finished["status"] == "succeeded", finished.get("error")
         population_id = finished["result"]["population_id"]
-        assert finished["result"]["drivers"] == 5 and finished["result"]["samples"] == 5
+        # several samples per demonstration: one per prefix of its first part, and the whole
+        assert finished["result"]["drivers"] == 5 and finished["result"]["samples"] > 5
         assert finished["links"]["population"] == f"/v1/populations/{population_id}"
         events = client._http.get(f"/v1/jobs/{job.id}/events", params={"follow": False})
-        assert "samples" in events.text  # progress per sample, like train
+        assert "samples" in events.text  # progress per demonstration, like train
 
         listed = client.populations()
         assert population_id in [p.id for p in listed.data]
