@@ -70,9 +70,11 @@ REFERENCE_SECONDS = 60.0
 MIN_SCALE = 0.05
 MIN_DRIVERS = 3
 # Chosen by grouped (driver-held-out) cross-validation inside the shared real files'
-# calibration parts (`persona bench population`; docs/irl.md has the table).
+# calibration parts (`persona bench population`; docs/irl.md has the table): every strength
+# above 0 loses on OpenACC at some length, so the population's prior is shipped at 0 (GBIRL
+# with a population is GBIRL solo) until a model wins on both files.
 DEFAULT_RIDGE = 1.0
-DEFAULT_STRENGTH = 0.003
+DEFAULT_STRENGTH = 0.0
 
 
 def population_idm_config(cfg: GBIRLConfig | None = None) -> IDMConfig:
