@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import service.irl
-from service.irl.population import FEATURES, PopulationModel
+from service.irl.population import DEFAULT_RIDGE, DEFAULT_STRENGTH, FEATURES, PopulationModel
 
 SHIPPED = Path(service.irl.__file__).parent / "data" / "population_default.json"
 
@@ -22,3 +22,8 @@ def test_the_shipped_default_reads_and_names_its_sources() -> None:
     params = np.exp(centre)
     assert len(FEATURES) == len(model.feature_mean)
     assert 0.3 < params[1] < 3.5 and (width > 0).all()  # a plausible time headway T [s]
+    # built with the choice the grouped CV made, samples at several lengths per demonstration
+    assert (model.strength, model.ridge) == (DEFAULT_STRENGTH, DEFAULT_RIDGE)
+    assert model.meta["samples"] > model.meta["demonstrations"]
+    assert (model.feature_lo <= model.feature_mean).all()
+    assert (model.feature_mean <= model.feature_hi).all()
