@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.irl.population import PopulationModel
+from service.irl.population import DEFAULT_STRENGTH, PopulationModel
 from tests.conftest import idm_follower, start_service
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
@@ -65,7 +65,9 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         prior = lineage["config"]["reward"]["intent_prior"]
         assert prior["source"] == population_id and prior["combine"] == "add"
         assert lineage["config"]["reward"]["intent_prior_strength"] == 0.3  # kept, added to
-        assert set(prior["centre"]) == {"v0", "T", "s0", "a", "b"} and prior["strength"] > 0
+        assert set(prior["centre"]) == {"v0", "T", "s0", "a", "b"}
+        # a population job trains at the strength the grouped CV chose (0: it adds nothing)
+        assert (prior["strength"] > 0) == (DEFAULT_STRENGTH > 0)
 
         # The controller drives the driver's recorded leader in SUMO.
         evaluation = client.create_evaluation([controller.id], [demo_id], plots=False)
