@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.irl.population import PopulationModel
+from service.irl.population import DEFAULT_STRENGTH, PopulationModel
 from tests.conftest import idm_follower, start_service
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
@@ -38,10 +38,11 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         finished = client.wait_job(job.id, timeout=600)
         assert finished["status"] == "succeeded", finished.get("error")
         population_id = finished["result"]["population_id"]
-        assert finished["result"]["drivers"] == 5 and finished["result"]["samples"] == 5
+        # several samples per demonstration: one per prefix of its first part, and the whole
+        assert finished["result"]["drivers"] == 5 and finished["result"]["samples"] > 5
         assert finished["links"]["population"] == f"/v1/populations/{population_id}"
         events = client._http.get(f"/v1/jobs/{job.id}/events", params={"follow": False})
-        assert "samples" in events.text  # progress per sample, like train
+        assert "samples" in events.text  # progress per demonstration, like train
 
         listed = client.populations()
         assert population_id in [p.id for p in listed.data]
@@ -62,8 +63,11 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         assert lineage["population"]["name"] == "five synthetic drivers"
         assert lineage["population"]["created_at"]
         prior = lineage["config"]["reward"]["intent_prior"]
-        assert prior["source"] == population_id
-        assert set(prior["centre"]) == {"v0", "T", "s0", "a", "b"} and prior["strength"] > 0
+        assert prior["source"] == population_id and prior["combine"] == "add"
+        assert lineage["config"]["reward"]["intent_prior_strength"] == 0.3  # kept, added to
+        assert set(prior["centre"]) == {"v0", "T", "s0", "a", "b"}
+        # a population job trains at the strength the grouped CV chose (0: it adds nothing)
+        assert (prior["strength"] > 0) == (DEFAULT_STRENGTH > 0)
 
         # The controller drives the driver's recorded leader in SUMO.
         evaluation = client.create_evaluation([controller.id], [demo_id], plots=False)
