@@ -21,6 +21,7 @@ import logging
 import os
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
@@ -42,6 +43,11 @@ def connect(address: str | None) -> Any:
     import ray
 
     if not ray.is_initialized():
+        # ray.init replaces the main thread's SIGTERM handler with sys.exit, which cut the
+        # service's graceful stop short: its running jobs were not given back and the next
+        # start counted their attempts. The handler that was there (uvicorn's) is put back.
+        on_main_thread = threading.current_thread() is threading.main_thread()
+        sigterm = signal.getsignal(signal.SIGTERM) if on_main_thread else None
         ray.init(
             address=address or "auto",
             namespace=NAMESPACE,
@@ -50,6 +56,8 @@ def connect(address: str | None) -> Any:
             log_to_driver=False,
             include_dashboard=False,
         )
+        if on_main_thread and sigterm is not None:
+            signal.signal(signal.SIGTERM, sigterm)
     return ray
 
 

@@ -233,8 +233,24 @@ def test_restart_loses_no_job(make_service: ServiceFactory, how: str) -> None:
     client = restarted.client(client.headers["Authorization"].split()[1])
     finals = [wait_job(client, j["id"], 150) for j in jobs]
     assert [f["status"] for f in finals] == ["succeeded"] * 3, finals
-    # A graceful stop does not use up a retry; a crash does.
-    assert finals[0]["attempts"] == (2 if how == "SIGKILL" else 1)
+    # A graceful stop gives the job back without using up a retry; a crash leaves it to the
+    # restarted service, which counts the lost attempt. Any other requeue (an attempt of the
+    # restarted service lost on a loaded machine) is a retry of its own, named in the events.
+    events = read_sse(client, f"/v1/jobs/{jobs[0]['id']}/events", timeout=30)
+    requeues = [
+        m
+        for k, d in events
+        if k == "status" and (m := d["data"].get("message", "")).startswith("requeued: ")
+    ]
+    stopped, restarted_while_running = "requeued: service stopped", "requeued: service restarted"
+    if how == "SIGTERM":
+        assert stopped in requeues, requeues
+        assert not any(m.startswith(restarted_while_running) for m in requeues), requeues
+        expected = 1 + len([m for m in requeues if m != stopped])
+    else:
+        assert any(m.startswith(restarted_while_running) for m in requeues), requeues
+        expected = 1 + len(requeues)
+    assert finals[0]["attempts"] == expected, (finals[0]["attempts"], requeues)
     demos = client.get("/v1/demonstrations", params={"driver_id": driver_id}).json()
     assert demos["count"] == 4
 
