@@ -34,7 +34,7 @@ def covers(tables: BasisTables, std: Standardizer) -> bool:
     )
 
 
-def _min_grads(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _min_grads(x: np.ndarray, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """Shares of the gradient of ``minimum(x, y)`` for x and y (torch: halves at a tie)."""
     gx = (x < y) + 0.5 * (x == y)
     return gx, 1.0 - gx
@@ -191,9 +191,8 @@ class RolloutSpacing:
             else:
                 ucb = usb
             # v* = clip(-g0 / max(a0, floor)) where the parabola is convex, else a bound
-            lo_share = (r > self.lo) + 0.5 * (r == self.lo)
-            m = np.maximum(r, self.lo)
-            hi_share = (m < self.hi) + 0.5 * (m == self.hi)
+            lo_share = _min_grads(r, self.lo)[1]  # maximum(r, lo): the other side of a minimum
+            hi_share = _min_grads(np.maximum(r, self.lo), self.hi)[0]
             rb = ucb * u_scale * convex * lo_share * hi_share
             g0b = -rb / a
             a0b = rb * g0 / a**2 * (a0 >= CURVATURE_FLOOR)
