@@ -141,36 +141,59 @@ def run(
     *,
     kind: str | None = None,
     ray_address: str | None = None,
+    rounds: int = 1,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Throughput of ``n`` identical jobs on 1 and on 2 workers; ``ratio`` = 2-worker / 1
-    (with ``progress``, each stage on stderr)."""
+    (with ``progress``, each stage on stderr).
+
+    With ``rounds`` > 1 the pair is measured that many times one after the other, each with
+    its own machine ratio, and the figures are the medians over rounds: on a shared machine
+    what two processes get swings between minutes, and a ratio is only meaningful against
+    what the machine allowed in the same round."""
     kind = kind or _default_kind()
     if executor == "ray":
         ray_address = ray_address or os.environ.get("PERSONA_RAY_ADDRESS")
         if not ray_address:
             raise ValueError("the Ray bench needs --ray-address or PERSONA_RAY_ADDRESS")
-    report = BenchProgress("stage", 3) if progress else None
-    machine = machine_parallel_ratio()
-    if report is not None:
-        report.step(f"the machine runs 2 processes {machine:.2f}x as fast as 1")
-    one = _one(n, 1, executor, kind, ray_address, warmup=True)
-    if report is not None:
-        report.step(f"1 worker: {one['jobs_per_s']:.2f} jobs/s")
-    two = _one(n, 2, executor, kind, ray_address, warmup=True)
-    if report is not None:
-        report.step(f"2 workers: {two['jobs_per_s']:.2f} jobs/s")
-    return {
-        "machine_parallel_ratio": machine,
+    if not 1 <= rounds <= 20:
+        raise ValueError("rounds must be between 1 and 20")
+    report = BenchProgress("stage", 3 * rounds) if progress else None
+    measured = []
+    for _ in range(rounds):
+        machine = machine_parallel_ratio()
+        if report is not None:
+            report.step(f"the machine runs 2 processes {machine:.2f}x as fast as 1")
+        one = _one(n, 1, executor, kind, ray_address, warmup=True)
+        if report is not None:
+            report.step(f"1 worker: {one['jobs_per_s']:.2f} jobs/s")
+        two = _one(n, 2, executor, kind, ray_address, warmup=True)
+        if report is not None:
+            report.step(f"2 workers: {two['jobs_per_s']:.2f} jobs/s")
+        measured.append(
+            {
+                "machine_parallel_ratio": machine,
+                "one_worker": one,
+                "two_workers": two,
+                "ratio": round(two["jobs_per_s"] / one["jobs_per_s"], 3),
+            }
+        )
+    # the round whose ratio is the median stands for the run (the lower middle one when even)
+    middle = sorted(measured, key=lambda r: r["ratio"])[(rounds - 1) // 2]
+    result: dict[str, Any] = {
+        "machine_parallel_ratio": middle["machine_parallel_ratio"],
         "loadavg_1m": round(os.getloadavg()[0], 2),
         "bench": "jobs",
         "executor": executor,
         "kind": kind,
         "n": n,
         "cpus": os.cpu_count(),
-        "one_worker": one,
-        "two_workers": two,
-        "jobs_per_s_1": one["jobs_per_s"],
-        "jobs_per_s_2": two["jobs_per_s"],
-        "ratio": round(two["jobs_per_s"] / one["jobs_per_s"], 3),
+        "one_worker": middle["one_worker"],
+        "two_workers": middle["two_workers"],
+        "jobs_per_s_1": middle["one_worker"]["jobs_per_s"],
+        "jobs_per_s_2": middle["two_workers"]["jobs_per_s"],
+        "ratio": middle["ratio"],
     }
+    if rounds > 1:
+        result["rounds"] = measured
+    return result

@@ -300,4 +300,9 @@ def _jobs(r: dict[str, Any]) -> list[str]:
         f"allowed two CPU-bound processes at that moment: "
         f"{_fmt(r.get('machine_parallel_ratio'))}; load {r.get('loadavg_1m')}.",
     ]
+    if r.get("rounds"):
+        each = ", ".join(
+            f"{_fmt(x['ratio'])} (machine {_fmt(x['machine_parallel_ratio'])})" for x in r["rounds"]
+        )
+        lines += ["", f"The median of {len(r['rounds'])} rounds; each round's ratio: {each}."]
     return lines

@@ -206,13 +206,18 @@ def bench_jobs(
     kind: Annotated[
         str | None, typer.Option(help="train | record (default: what the executor can run).")
     ] = None,
+    rounds: Annotated[
+        int,
+        typer.Option(
+            min=1, max=20, help="Measure 1 vs 2 workers this many times; report the median."
+        ),
+    ] = 1,
 ) -> None:
     """Throughput of N identical short jobs on 1 vs 2 workers."""
     from service.bench import jobs
 
-    _bench_output(
-        jobs.run(n, executor, kind=kind, ray_address=ray_address, progress=True), as_json, out
-    )
+    report = jobs.run(n, executor, kind=kind, ray_address=ray_address, rounds=rounds, progress=True)
+    _bench_output(report, as_json, out)
 
 
 @bench_app.command("api")

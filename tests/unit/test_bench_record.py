@@ -77,6 +77,21 @@ def test_markdown_renders_each_benchmark() -> None:
                     "loadavg_1m": 0.3,
                 },
             },
+            "jobs:ray": {
+                "command": "c",
+                "seconds": 1.0,
+                "result": {
+                    "jobs_per_s_1": 1.0,
+                    "jobs_per_s_2": 1.8,
+                    "ratio": 1.8,
+                    "machine_parallel_ratio": 1.7,
+                    "loadavg_1m": 1.1,
+                    "rounds": [
+                        {"ratio": 1.5, "machine_parallel_ratio": 1.2},
+                        {"ratio": 1.8, "machine_parallel_ratio": 1.7},
+                    ],
+                },
+            },
             "personas": {"command": "c", "seconds": 1.0, "error": "Traceback: boom"},
         },
     }
@@ -92,4 +107,5 @@ def test_markdown_renders_each_benchmark() -> None:
         assert heading in text
     assert "| gbirl | 0.2 |" in text and "boom" in text and "114" in text
     assert "calibrated IDM 0.222" in text and "at least as good: yes" in text
+    assert "each round's ratio: 1.5 (machine 1.2), 1.8 (machine 1.7)" in text
     assert "Cross-episode protocol (3 folds" in text and "| idm_calibrated | 0.25 |" in text
