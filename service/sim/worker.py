@@ -5,20 +5,21 @@ process of its own, started with the multiprocessing *spawn* context (a fresh in
 inherited locks, threads or sockets from the API process) and driven over one ``Pipe``. This
 module never imports libsumo; only the child does, inside :func:`_child_main`.
 
-Protocol: the parent sends ``(method, kwargs, reply)``; the child answers one frame: a tag
-byte, then either the pickle of ``("ok", result)`` / ``("err", error_class_name, message)``
-(tag ``P``) or, when ``reply`` asks for JSON, the result's JSON text (tag ``J``, see
-:func:`encode_json`). The JSON reply is what the API forwards to a client as it is: the
-observation is encoded once, in the session's own process, and the API process (which serves
-every session) neither unpickles nor re-encodes it. ``steps`` (a list of step commands, one
-observation each) is served by the child itself: several steps for one round trip.
+Protocol (:mod:`service.sim.pipe`): the parent sends one tagged request frame, JSON for the
+calls answered as JSON (a step command is a few numbers: no pickle either way) and a pickle for
+the rest; the child answers one frame: a tag byte, then either the pickle of ``("ok", result)``
+/ ``("err", error_class_name, message)`` (tag ``P``) or, for a JSON request, the result's JSON
+text (tag ``J``, see :func:`encode_json`). The JSON reply is what the API forwards to a client
+as it is: the observation is encoded once, in the session's own process, and the API process
+(which serves every session) neither unpickles nor re-encodes it. ``steps`` (a list of step
+commands, one observation each) is served by the child itself: several steps for one round
+trip. The child reads its requests straight from the descriptor, one ``read`` a request.
 
 :meth:`SessionProcess.acall` is the same round trip for an asyncio event loop: the request is
 written (a few hundred bytes, the socket never fills in a strict request/reply exchange) and
 the reply read by a reader callback on the pipe's file descriptor (non-blocking from then on,
 watched for as long as the handle lives), so the loop serves other clients while SUMO steps
-and no thread is held. Replies are framed as ``multiprocessing.Connection`` frames them; a
-large one (a recording) is unpickled in a thread.
+and no thread is held. A large reply (a recording) is unpickled in a thread.
 
 No SUMO is ever left behind:
 
@@ -37,11 +38,9 @@ import contextlib
 import multiprocessing as mp
 import os
 import pickle
-import struct
 import threading
 import time
 import weakref
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -49,13 +48,21 @@ import orjson
 
 from service.errors import InvalidInput, NotFound, PersonaError, SimulationError, SumoNotFound
 from service.sim.encoding import encode_json
+from service.sim.pipe import (
+    JSON,
+    PICKLED,
+    AsyncFrames,
+    BlockingFrames,
+    decode_request,
+    encode_request,
+    write_frame,
+)
 from service.sim.scenarios import get_scenario
 
 __all__ = ["SessionProcess"]
 
 # Methods whose result is an observation or a list of them, so it can be sent as JSON.
 _OBSERVATION_METHODS = frozenset({"step", "observe", "steps"})
-_PICKLED, _JSON = b"P", b"J"
 
 
 _CTX = mp.get_context("spawn")
@@ -87,31 +94,37 @@ def _child_main(conn: Any, parent_pid: int, kwargs: dict[str, Any]) -> None:
         conn.close()
         return
     try:
-        while True:
-            try:
-                method, kw, reply = conn.recv()
-            except (EOFError, OSError):
-                break  # the parent is gone
-            if method == "close":
-                break
-            try:
-                result = _serve(sim, method, kw)
-                if reply is not None and method in _OBSERVATION_METHODS:
-                    frame = _JSON + encode_json(result, reply.get("fields"))
-                else:
-                    frame = _PICKLED + pickle.dumps(("ok", result), pickle.HIGHEST_PROTOCOL)
-                conn.send_bytes(frame)
-            except (EOFError, OSError, BrokenPipeError):
-                break
-            except BaseException as exc:  # noqa: BLE001 - errors go back over the pipe
-                try:
-                    conn.send_bytes(_PICKLED + pickle.dumps(("err", type(exc).__name__, f"{exc}")))
-                except (EOFError, OSError):
-                    break
+        _serve_forever(sim, conn.fileno())
     finally:
         sim.close()
         with contextlib.suppress(Exception):
             conn.close()
+
+
+def _serve_forever(sim: Any, fd: int) -> None:
+    """Answer requests on ``fd`` until the parent says ``close`` or goes away."""
+    requests = BlockingFrames(fd)
+    while True:
+        try:
+            method, kw, fields, as_json = decode_request(requests.next())
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if method == "close":
+            return
+        try:
+            result = _serve(sim, method, kw)
+            if as_json and method in _OBSERVATION_METHODS:
+                reply = JSON + encode_json(result, fields)
+            else:
+                reply = PICKLED + pickle.dumps(("ok", result), pickle.HIGHEST_PROTOCOL)
+            write_frame(fd, reply)
+        except (EOFError, OSError, BrokenPipeError):
+            return
+        except BaseException as exc:  # noqa: BLE001 - errors go back over the pipe
+            try:
+                write_frame(fd, PICKLED + pickle.dumps(("err", type(exc).__name__, f"{exc}")))
+            except OSError:
+                return
 
 
 def _serve(sim: Any, method: str, kw: dict[str, Any]) -> Any:
@@ -132,7 +145,7 @@ def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
     """Make sure ``proc`` is gone: polite close, then SIGTERM, then SIGKILL."""
     with contextlib.suppress(Exception):
         if proc.is_alive():
-            conn.send(("close", {}, None))
+            conn.send_bytes(encode_request("close", {}, None, as_json=False))
     with contextlib.suppress(Exception):
         proc.join(timeout)
     if proc.is_alive():
@@ -145,96 +158,8 @@ def _shutdown(proc: Any, conn: Any, timeout: float) -> None:
         conn.close()
 
 
-def _request(method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None) -> bytes:
-    # What ``Connection.send`` writes (the child's ``recv`` reads it as it is), without the
-    # ForkingPickler it builds per call: about 8 % of the API's CPU in a WebSocket step.
-    return pickle.dumps((method, kwargs, reply), pickle.HIGHEST_PROTOCOL)
-
-
 # Replies larger than this are unpickled in a thread rather than on the event loop.
 _BIG_REPLY = 256 * 1024
-_CHUNK = 64 * 1024  # below malloc's mmap threshold: a read allocates this much
-
-
-class _AsyncReader:
-    """The worker's replies, read on an event loop as they arrive.
-
-    ``multiprocessing.Connection`` frames a message as a 4-byte big-endian length (or -1 and an
-    8-byte length) and the pickle; blocking ``recv`` cannot be used once the loop watches the
-    descriptor (uvloop makes it non-blocking), so the frames are cut here. The reader stays
-    registered for the handle's life on this loop: no registration cost per step.
-    """
-
-    def __init__(self, fd: int, loop: asyncio.AbstractEventLoop) -> None:
-        self.fd = fd
-        self.loop = loop
-        self.buf = bytearray()
-        self.frames: deque[bytes] = deque()
-        self.waiter: asyncio.Future[None] | None = None
-        self.eof = False
-        self.attached = True
-        os.set_blocking(fd, False)
-        loop.add_reader(fd, self._readable)
-
-    def _readable(self) -> None:
-        try:
-            while True:
-                chunk = os.read(self.fd, _CHUNK)
-                if not chunk:
-                    self._end()
-                    break
-                self.buf += chunk
-                if len(chunk) < _CHUNK:
-                    break
-        except BlockingIOError:
-            pass
-        except OSError:
-            self._end()
-        self._cut()
-        waiter = self.waiter
-        if waiter is not None and not waiter.done() and (self.frames or self.eof):
-            waiter.set_result(None)
-
-    def _end(self) -> None:
-        # EOF (the worker died): stop watching, or the loop would spin on a readable EOF.
-        self.eof = True
-        self.detach()
-
-    def _cut(self) -> None:
-        buf = self.buf
-        while len(buf) >= 4:
-            (size,) = struct.unpack_from("!i", buf)
-            head = 4
-            if size == -1:
-                if len(buf) < 12:
-                    return
-                (size,) = struct.unpack_from("!Q", buf, 4)
-                head = 12
-            if len(buf) < head + size:
-                return
-            self.frames.append(bytes(buf[head : head + size]))
-            del buf[: head + size]
-
-    async def next(self) -> bytes:
-        while not self.frames:
-            if self.eof:
-                raise EOFError("the SUMO worker closed its pipe")
-            self.waiter = self.loop.create_future()
-            try:
-                await self.waiter
-            finally:
-                self.waiter = None
-        return self.frames.popleft()
-
-    def detach(self) -> None:
-        """Stop watching (on the loop's thread) and give the descriptor back its blocking mode."""
-        if not self.attached:
-            return
-        self.attached = False
-        with contextlib.suppress(Exception):
-            self.loop.remove_reader(self.fd)
-        with contextlib.suppress(OSError):
-            os.set_blocking(self.fd, True)
 
 
 # Error classes re-raised as themselves in the parent; anything else becomes SimulationError.
@@ -260,7 +185,7 @@ class SessionProcess:
         # Replies still in the pipe for calls whose caller went away (an awaiting coroutine
         # cancelled): read and dropped before the next call, so replies never shift by one.
         self._owed = 0
-        self._reader: _AsyncReader | None = None
+        self._reader: AsyncFrames | None = None
         self._finalizer = weakref.finalize(self, _shutdown, proc, conn, 1.0)
 
     @classmethod
@@ -326,14 +251,14 @@ class SessionProcess:
     # ---------------------------------------------------------------- calls
     def call(self, method: str, **kwargs: Any) -> Any:
         """Call ``Simulation.<method>(**kwargs)`` in the worker and return its result."""
-        return self._decode(self._call(method, kwargs, None))
+        return self._decode(self._call(encode_request(method, kwargs, None, as_json=False)))
 
     def call_json(self, method: str, fields: tuple[str, ...] | None = None, **kwargs: Any) -> bytes:
         """:meth:`call` for ``step``/``observe``/``steps``: the result as JSON bytes, limited
         to ``fields`` (:mod:`service.sim.encoding`)."""
-        return self._json(self._call(method, kwargs, {"fields": fields}))
+        return self._json(self._call(encode_request(method, kwargs, fields, as_json=True)))
 
-    def _call(self, method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None) -> bytes:
+    def _call(self, request: bytes) -> bytes:
         if self._closed:
             raise SimulationError("the session process is closed")
         if self._reader is not None and self._reader.attached:
@@ -342,7 +267,7 @@ class SessionProcess:
             while self._owed:
                 self._conn.recv_bytes()
                 self._owed -= 1
-            self._conn.send_bytes(_request(method, kwargs, reply))
+            self._conn.send_bytes(request)
             return self._conn.recv_bytes()
         except (EOFError, OSError, BrokenPipeError) as exc:
             self.close(timeout=0.5)
@@ -357,7 +282,7 @@ class SessionProcess:
         Callers serialise calls per handle, as for :meth:`call`. Once used, the handle stays
         with this loop: :meth:`detach` on the loop before :meth:`close` from elsewhere.
         """
-        frame = await self._acall(method, kwargs, None)
+        frame = await self._acall(encode_request(method, kwargs, None, as_json=False))
         if len(frame) > _BIG_REPLY:
             return await asyncio.to_thread(self._decode, frame)
         return self._decode(frame)
@@ -366,22 +291,20 @@ class SessionProcess:
         self, method: str, fields: tuple[str, ...] | None = None, **kwargs: Any
     ) -> bytes:
         """:meth:`call_json` on the event loop, as :meth:`acall`: the bytes are not decoded."""
-        return self._json(await self._acall(method, kwargs, {"fields": fields}))
+        return self._json(await self._acall(encode_request(method, kwargs, fields, as_json=True)))
 
-    async def _acall(
-        self, method: str, kwargs: dict[str, Any], reply: dict[str, Any] | None
-    ) -> bytes:
+    async def _acall(self, request: bytes) -> bytes:
         if self._closed:
             raise SimulationError("the session process is closed")
         loop = asyncio.get_running_loop()
         reader = self._reader
         if reader is None or not reader.attached or reader.loop is not loop:
-            reader = self._reader = _AsyncReader(self._conn.fileno(), loop)
+            reader = self._reader = AsyncFrames(self._conn.fileno(), loop)
         try:
             while self._owed:
                 await reader.next()
                 self._owed -= 1
-            self._conn.send_bytes(_request(method, kwargs, reply))
+            reader.write(request)
             self._owed += 1
             frame = await reader.next()
             self._owed -= 1
@@ -400,7 +323,7 @@ class SessionProcess:
 
     @staticmethod
     def _decode(frame: bytes) -> Any:
-        if frame[:1] == _JSON:
+        if frame[:1] == JSON:
             return orjson.loads(frame[1:])
         reply = pickle.loads(frame[1:])
         if reply[0] == "ok":
@@ -409,7 +332,7 @@ class SessionProcess:
 
     @classmethod
     def _json(cls, frame: bytes) -> bytes:
-        if frame[:1] == _JSON:
+        if frame[:1] == JSON:
             return frame[1:]
         # An error (or a result that is not an observation): raised or returned as JSON.
         return orjson.dumps(cls._decode(frame))
