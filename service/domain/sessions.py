@@ -43,7 +43,8 @@ class LiveSession:
     handle: Any  # service.sim.worker.SessionProcess
     created_at: datetime = field(default_factory=lambda: datetime.now(UTC))
     last_used: float = field(default_factory=time.monotonic)
-    last_used_at: datetime = field(default_factory=lambda: datetime.now(UTC))
+    # Wall-clock seconds; a datetime only when someone asks (not one built every step).
+    last_used_epoch: float = field(default_factory=time.time)
     steps: int = 0
     controller_id: str | None = None
     # The last observation as the worker encoded it (JSON); decoded only when someone asks
@@ -56,7 +57,11 @@ class LiveSession:
 
     def touch(self) -> None:
         self.last_used = time.monotonic()
-        self.last_used_at = datetime.now(UTC)
+        self.last_used_epoch = time.time()
+
+    @property
+    def last_used_at(self) -> datetime:
+        return datetime.fromtimestamp(self.last_used_epoch, UTC)
 
     @property
     def observation(self) -> dict[str, Any] | None:
@@ -123,8 +128,11 @@ class TokenBucket:
         self.tokens = float(burst)
         self.stamp = time.monotonic()
 
-    def take(self, n: float) -> bool:
-        now = time.monotonic()
+    def take(self, n: float, now: float | None = None) -> bool:
+        """Take ``n`` tokens if there are that many (``now``: a ``time.monotonic()`` reading
+        the caller already has)."""
+        if now is None:
+            now = time.monotonic()
         self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
         self.stamp = now
         if n > self.tokens:
@@ -158,8 +166,8 @@ class SessionPool:
         self._reserved: dict[str, int] = {}
         self._streams: dict[str, int] = {}
         self._rates = (steps_per_s, steps_burst, messages_per_s, messages_burst)
-        self._step_buckets: dict[str, TokenBucket] = {}
-        self._message_buckets: dict[str, TokenBucket] = {}
+        # Per account: (step messages, simulation steps) buckets, made on first use.
+        self._buckets: dict[str, tuple[TokenBucket, TokenBucket]] = {}
         self._guard = threading.Lock()
         self._reaper: asyncio.Task[None] | None = None
 
@@ -323,24 +331,24 @@ class SessionPool:
         return result
 
     def _limit(self, account_id: str, steps: int) -> None:
-        steps_rate, steps_burst, messages_rate, messages_burst = self._rates
         with self._guard:
-            messages = self._message_buckets.get(account_id)
-            if messages is None:
-                messages = self._message_buckets[account_id] = TokenBucket(
-                    messages_rate, messages_burst
+            buckets = self._buckets.get(account_id)
+            if buckets is None:
+                steps_rate, steps_burst, messages_rate, messages_burst = self._rates
+                buckets = self._buckets[account_id] = (
+                    TokenBucket(messages_rate, messages_burst),
+                    TokenBucket(steps_rate, steps_burst),
                 )
-            budget = self._step_buckets.get(account_id)
-            if budget is None:
-                budget = self._step_buckets[account_id] = TokenBucket(steps_rate, steps_burst)
-            if not messages.take(1):
+            messages, budget = buckets
+            now = time.monotonic()
+            if not messages.take(1, now):
                 raise TooManyRequests(
-                    f"more than {messages_rate:g} step messages per second from this account; "
+                    f"more than {messages.rate:g} step messages per second from this account; "
                     "slow down (or send steps=n in one message)"
                 )
-            if not budget.take(steps):
+            if not budget.take(steps, now):
                 raise TooManyRequests(
-                    f"more than {steps_rate:g} simulation steps per second from this account; "
+                    f"more than {budget.rate:g} simulation steps per second from this account; "
                     "slow down"
                 )
 
