@@ -51,6 +51,10 @@ def serve(
         port=settings.port,
         log_level="info",
         ws_max_size=2**24,
+        # The cheapest of uvicorn's three WebSocket implementations per message in the
+        # session stream's lock-step (docs/benchmarks.md, session 14); "auto" has picked it
+        # since uvicorn 0.50.
+        ws="websockets-sansio",
     )
 
 
