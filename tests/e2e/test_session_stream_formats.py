@@ -69,3 +69,23 @@ def test_binary_frames_carry_observations_and_text_frames_errors(service) -> Non
             ws.recv()
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 4400
     client.delete_session(session.id)
+
+
+def test_the_stream_gives_the_observations_of_the_simulation_for_the_same_seed(service) -> None:  # type: ignore[no-untyped-def]
+    """The worker's JSON requests and the stream change no value: every observation over the
+    WebSocket and over REST is the one the same seed's Simulation returns as Python objects
+    (the worker's pickled reply), as JSON encodes it."""
+    from service.sim.worker import SessionProcess
+
+    with SessionProcess.start("highway_straight", seed=SEED) as direct:
+        expected = [orjson.loads(orjson.dumps(direct.step(**c))) for c in COMMANDS]
+    client = service.client()
+    session = client.create_session("highway_straight", seed=SEED)
+    with client.stream(session.id) as stream:
+        streamed = [stream.step(**command) for command in COMMANDS]
+    client.delete_session(session.id)
+    session = client.create_session("highway_straight", seed=SEED)
+    rest = [client.step(session.id, **command) for command in COMMANDS]
+    client.delete_session(session.id)
+    assert streamed == expected
+    assert rest == expected
