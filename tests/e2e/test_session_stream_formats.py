@@ -3,6 +3,8 @@ format, batches and field selection give the observations of the default JSON fo
 
 from __future__ import annotations
 
+from typing import Any
+
 import orjson
 import pytest
 from websockets.exceptions import ConnectionClosed
@@ -71,7 +73,9 @@ def test_binary_frames_carry_observations_and_text_frames_errors(service) -> Non
     client.delete_session(session.id)
 
 
-def test_the_stream_gives_the_observations_of_the_simulation_for_the_same_seed(service) -> None:  # type: ignore[no-untyped-def]
+def test_the_stream_gives_the_observations_of_the_simulation_for_the_same_seed(
+    service: Any,
+) -> None:
     """The worker's JSON requests and the stream change no value: every observation over the
     WebSocket and over REST is the one the same seed's Simulation returns as Python objects
     (the worker's pickled reply), as JSON encodes it."""

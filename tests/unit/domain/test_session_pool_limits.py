@@ -10,10 +10,6 @@ from service.domain.sessions import LiveSession, SessionPool, TokenBucket
 from service.errors import TooManyRequests
 
 
-def _pool(**rates: float) -> SessionPool:
-    return SessionPool(max_sessions=2, idle_timeout_s=60, startup_timeout_s=5, **rates)
-
-
 def test_a_bucket_refills_from_the_reading_it_is_given() -> None:
     bucket = TokenBucket(rate=10, burst=10)
     start = bucket.stamp
@@ -23,7 +19,15 @@ def test_a_bucket_refills_from_the_reading_it_is_given() -> None:
 
 
 def test_messages_and_steps_are_limited_per_account() -> None:
-    pool = _pool(messages_per_s=1e-6, messages_burst=3, steps_per_s=1e-6, steps_burst=1000)
+    pool = SessionPool(
+        max_sessions=2,
+        idle_timeout_s=60,
+        startup_timeout_s=5,
+        messages_per_s=1e-6,
+        messages_burst=3,
+        steps_per_s=1e-6,
+        steps_burst=1000,
+    )
     pool._limit("alice", 600)
     with pytest.raises(TooManyRequests, match="simulation steps per second"):
         pool._limit("alice", 600)  # the message is spent, the steps are not there
