@@ -1,4 +1,4 @@
-"""``python -m experiments margin|intent-prior --data A.csv [--data B.csv] ...``"""
+"""``python -m experiments margin|intent-prior|prior-form --data A.csv [--data B.csv] ...``"""
 
 from __future__ import annotations
 
@@ -67,6 +67,21 @@ def intent_prior(
 ) -> None:
     """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
     from experiments import intent_prior as experiment
+
+    _run(experiment.run, data, limit, seed, workers, as_json, out)
+
+
+@app.command("prior-form")
+def prior_form(
+    data: DataOpt,
+    limit: LimitOpt = None,
+    seed: int = 0,
+    workers: WorkersOpt = None,
+    as_json: JsonOpt = False,
+    out: OutOpt = None,
+) -> None:
+    """The form of the intent's prior (additive, relative, per seconds of data)."""
+    from experiments import prior_form as experiment
 
     _run(experiment.run, data, limit, seed, workers, as_json, out)
 

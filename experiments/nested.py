@@ -91,7 +91,7 @@ def compare(
 def run_nested(
     benchmark: str,
     protocol: str,
-    candidates: tuple[str, Sequence[float]],
+    candidates: tuple[str, Sequence[float] | Sequence[str]],
     fn: Callable[[Episode], Row],
     summarise: Callable[[dict[str, list[Row]]], dict[str, Any]],
     describe: Callable[[Row], str],

@@ -134,9 +134,20 @@ class GBIRLReward(_Group):
     intent_prior_strength: float = Field(
         default=0.3,
         ge=0,
-        le=10,
+        le=100,
         description="With intent='idm': the intent's IDM is a MAP estimate under a prior of this "
         "strength towards the textbook parameters (IDMConfig.prior_strength).",
+    )
+    intent_prior_form: Literal["additive", "relative"] = Field(
+        default="additive",
+        description="How that prior meets the intent's calibration error (IDMConfig.prior_form).",
+    )
+    intent_prior_per_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=3600,
+        description="The seconds of data intent_prior_strength is the weight for; more data "
+        "weigh it down in proportion (IDMConfig.prior_per_s; None: a fixed weight).",
     )
     intent_prior: IntentPrior | None = Field(
         default=None,
@@ -404,11 +415,30 @@ class IDMConfig(_Base):
     prior_strength: float = Field(
         default=0.0,
         ge=0,
-        le=10,
+        le=100,
         description=(
             "Weight of a prior towards the textbook parameters (IDM_DEFAULT) in the calibration "
             "objective: spacing RMSPE + prior_strength * sum(((ln p - ln p_default) / "
             "ln(hi/lo))^2), a MAP estimate (0: the classic calibration, the baseline)."
+        ),
+    )
+    prior_form: Literal["additive", "relative"] = Field(
+        default="additive",
+        description=(
+            "How the prior meets the error: 'additive' adds strength * penalty to the spacing "
+            "RMSPE; 'relative' multiplies the RMSPE by exp(strength * penalty), i.e. minimises "
+            "ln RMSPE + strength * penalty (the posterior when the error's scale is unknown), "
+            "so the prior weighs less where the data are fitted closely."
+        ),
+    )
+
+    prior_per_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=3600,
+        description=(
+            "When set, prior_strength is the prior's weight for this many seconds of data and "
+            "falls in proportion to the data's length beyond it (None: a fixed weight)."
         ),
     )
 

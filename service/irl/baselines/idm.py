@@ -46,6 +46,7 @@ __all__ = [
     "NAMES",
     "UNITS",
     "calibrate_by_delay",
+    "textbook_prior",
     "cross_entropy_search",
     "fit_idm",
     "fit_idm_default",
@@ -91,6 +92,15 @@ def fit_idm(
     )
 
 
+def textbook_prior(strength: float, per_s: float | None, episodes: Sequence[Episode]) -> IDMPrior:
+    """The textbook prior at ``strength``; with ``per_s``, that strength is for ``per_s``
+    seconds of data and falls in proportion to the episodes' length (the data's evidence grows
+    with their length, a prior's does not)."""
+    if per_s is not None:
+        strength *= per_s / sum(len(ep) * float(ep.dt) for ep in episodes)
+    return dataclasses.replace(TEXTBOOK_PRIOR, strength=strength)
+
+
 def calibrate_by_delay(
     episodes: Sequence[Episode],
     cfg: IDMConfig,
@@ -107,7 +117,7 @@ def calibrate_by_delay(
     passes the textbook prior combined with a population model's prediction for this driver
     (:meth:`~service.irl.idm.IDMPrior.combined`)."""
     if prior is None and cfg.prior_strength:
-        prior = dataclasses.replace(TEXTBOOK_PRIOR, strength=cfg.prior_strength)
+        prior = textbook_prior(cfg.prior_strength, cfg.prior_per_s, episodes)
     rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]
     best: list[tuple[dict[str, float], float]] = [({}, np.inf) for _ in delays_s]
     hist: list[list[float]] = [[] for _ in delays_s]
@@ -126,6 +136,10 @@ def calibrate_by_delay(
         )
         if prior is None or not prior.strength:
             return errs
+        if cfg.prior_form == "relative":
+            return [
+                e * np.exp(prior.strength * prior.penalty(p)) for e, p in zip(errs, ps, strict=True)
+            ]
         return [e + prior.strength * prior.penalty(p) for e, p in zip(errs, ps, strict=True)]
 
     for r in range(cfg.search_restarts):

@@ -3,7 +3,6 @@ basis, the inner loop's value iteration on its patterns, the outer loss and the 
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -12,12 +11,12 @@ import numpy as np
 import torch
 
 from ..adhdp import DTYPE, ValueIteration
-from ..baselines.idm import calibrate_by_delay
+from ..baselines.idm import calibrate_by_delay, textbook_prior
 from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
 from ..episode import Episode, delay_steps, expert_arrays
-from ..idm import NAMES, TEXTBOOK_PRIOR, IDMPrior
+from ..idm import NAMES, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
 from .adjoint import RolloutSpacing, SpacingLoss, covers
@@ -53,7 +52,7 @@ def fit_intents(
 ) -> list[dict[str, float]]:
     """:func:`fit_intent` for each reaction time, the searches run together."""
     found = calibrate_by_delay(
-        episodes, intent_idm_config(cfg), delays_s, progress, intent_prior(cfg)
+        episodes, intent_idm_config(cfg), delays_s, progress, intent_prior(cfg, episodes)
     )
     return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
 
@@ -67,15 +66,18 @@ def intent_idm_config(cfg: GBIRLConfig) -> IDMConfig:
         max_accel=cfg.max_accel,
         max_decel=cfg.max_decel,
         prior_strength=cfg.reward.intent_prior_strength,
+        prior_form=cfg.reward.intent_prior_form,
+        prior_per_s=cfg.reward.intent_prior_per_s,
         restarts=2,
         leader_motion="ballistic",
     )
 
 
-def intent_prior(cfg: GBIRLConfig) -> IDMPrior | None:
+def intent_prior(cfg: GBIRLConfig, episodes: Sequence[Episode]) -> IDMPrior | None:
     """The config's own prior on the intent as the calibration applies it (None: the
     textbook prior at ``intent_prior_strength``). A prior given with ``combine="add"`` is
-    added to the textbook prior; at strength 0 that is the textbook prior itself."""
+    added to the textbook prior (weighed by ``episodes``' length with
+    ``intent_prior_per_s``); at strength 0 that is the textbook prior itself."""
     given = cfg.reward.intent_prior
     if given is None:
         return None
@@ -86,7 +88,8 @@ def intent_prior(cfg: GBIRLConfig) -> IDMPrior | None:
     )
     if given.combine == "replace":
         return own
-    textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=cfg.reward.intent_prior_strength)
+    reward = cfg.reward
+    textbook = textbook_prior(reward.intent_prior_strength, reward.intent_prior_per_s, episodes)
     return textbook.combined(own)
 
 

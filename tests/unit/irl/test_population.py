@@ -98,7 +98,7 @@ def test_the_guard_drops_the_weight_outside_the_training_span(model: PopulationM
     cfg = GBIRLConfig.model_validate(
         {"reward": {"intent_prior": as_intent_prior(model.prior(far, 60.0)).model_dump()}}
     )
-    combined = intent_prior(cfg)
+    combined = intent_prior(cfg, [])
     assert combined is not None and combined.strength == 0.3
     np.testing.assert_array_equal(combined.centre, TEXTBOOK_PRIOR.centre)
 
@@ -221,5 +221,5 @@ def test_old_configs_keep_their_meaning(model: PopulationModel) -> None:
     given.pop("combine")
     cfg = GBIRLConfig.model_validate({"reward": {"intent_prior": given}})
     assert cfg.reward.intent_prior is not None and cfg.reward.intent_prior.combine == "replace"
-    own = intent_prior(cfg)
+    own = intent_prior(cfg, [])
     assert own is not None and own.strength == given["strength"]
