@@ -215,25 +215,106 @@ def simulate(
     v = np.atleast_1d(np.asarray(v0, float)).copy()
     s = np.broadcast_to(np.atleast_1d(np.asarray(s0, float)), v.shape).copy()
     ap = np.broadcast_to(np.atleast_1d(np.asarray(a0, float)), v.shape).copy()
-    n = len(vl)
-    out_s = np.empty((len(v), n))
-    out_v = np.empty((len(v), n))
-    out_a = np.empty((len(v), n))
+    lanes = (len(vl), len(v))
+    out = _lanes_loop(
+        policy,
+        np.broadcast_to(vl[:, None], lanes),
+        np.broadcast_to(leader_step_speeds(vl, leader_motion)[:, None], lanes),
+        (s, v, ap),
+        dt,
+        max_accel,
+        max_decel,
+        delay,
+    )
+    return {
+        k: np.ascontiguousarray(x.T) for k, x in zip(("gap", "speed", "accel"), out, strict=True)
+    }
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """A closed-loop run behind a recorded leader from an observed state (gap, speed and the
+    acceleration just before)."""
+
+    leader_speed: np.ndarray
+    gap: float
+    speed: float
+    prev_accel: float
+
+
+def simulate_runs(
+    policy: PolicyFn,
+    runs: Sequence[RunStart],
+    population: int,
+    *,
+    dt: float,
+    max_accel: float = MAX_ACCEL,
+    max_decel: float = MAX_DECEL,
+    delay: int = 0,
+) -> list[np.ndarray]:
+    """:func:`simulate` of every run with ``population`` lanes each, all in one loop: the gaps
+    (population, len(run)) of each run.
+
+    The loop's cost is per step, not per lane, so the runs are lanes of one loop (run-major:
+    run r is lanes r * population ... (r + 1) * population - 1, so ``policy`` sees the
+    population repeated once per run), padded to the longest; a lane's arithmetic is
+    :func:`simulate`'s, and what a run computes after its end is never read.
+    """
+    longest = max(len(r.leader_speed) for r in runs)
+
+    def per_lane(rows: Sequence[np.ndarray]) -> np.ndarray:
+        padded = [np.concatenate([x, np.full(longest - len(x), x[-1])]) for x in rows]
+        return np.repeat(np.stack(padded, axis=1), population, axis=1)
+
+    def start(key: str) -> np.ndarray:
+        return np.repeat(np.array([getattr(r, key) for r in runs], float), population)
+
+    vl = [np.asarray(r.leader_speed, float) for r in runs]
+    gaps, _, _ = _lanes_loop(
+        policy,
+        per_lane(vl),
+        per_lane([leader_step_speeds(x) for x in vl]),
+        (start("gap"), start("speed"), start("prev_accel")),
+        dt,
+        max_accel,
+        max_decel,
+        delay,
+    )
+    return [
+        np.ascontiguousarray(gaps[: len(x), i * population : (i + 1) * population].T)
+        for i, x in enumerate(vl)
+    ]
+
+
+def _lanes_loop(
+    policy: PolicyFn,
+    leader: np.ndarray,
+    leader_step: np.ndarray,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray],
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+    delay: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closed loop's steps; ``leader`` and ``leader_step`` (n, lanes): the leader's speed
+    and its mean speed over each step, per lane. Returns gap, speed, accel (n, lanes)."""
+    s, v, ap = (x.copy() for x in state)
+    out_s, out_v, out_a = (np.empty(leader.shape) for _ in range(3))
     perceived = ObservationDelay(delay)
-    leader_step = leader_step_speeds(vl, leader_motion)
-    for k in range(n):
-        out_s[:, k] = s
-        out_v[:, k] = v
-        obs = perceived.delayed((s, v, np.full_like(v, vl[k]), ap))
-        acc = np.clip(policy(*obs), -max_decel, max_accel)
+    for k in range(len(leader)):
+        out_s[k] = s
+        out_v[k] = v
+        obs = perceived.delayed((s, v, np.array(leader[k]), ap))
+        # min(max()) is np.clip's arithmetic without its per-call overhead
+        acc = np.minimum(np.maximum(policy(*obs), -max_decel), max_accel)
         acc = np.where(np.isfinite(acc), acc, -max_decel)
         vn = np.maximum(0.0, v + acc * dt)
         acc = (vn - v) / dt
-        out_a[:, k] = acc
+        out_a[k] = acc
         s = s + (leader_step[k] - 0.5 * (v + vn)) * dt
         v = vn
         ap = acc
-    return {"gap": out_s, "speed": out_v, "accel": out_a}
+    return out_s, out_v, out_a
 
 
 def closed_loop(

@@ -93,9 +93,14 @@ def refine(
         fraction = 0.3 + 0.7 * step_no / total_steps
         notify(ProgressEvent("refine", fraction, step_no, loss, "Adam on theta"))
 
-    for ci in order:
-        iterates = _descend(problem, candidates[ci], history, on_step)
-        sc = problem.score(iterates)
+    # The Adam paths do not depend on the scores: every iterate of every path is scored in
+    # one call (one closed loop), then compared path by path as if scored after each.
+    paths = [_descend(problem, candidates[ci], history, on_step) for ci in order]
+    scores_all = problem.score([it for path in paths for it in path])
+    first = 0
+    for iterates in paths:
+        sc = scores_all[first : first + len(iterates)]
+        first += len(iterates)
         j = int(np.argmin(sc))
         if sc[j] < best[0]:
             best = (float(sc[j]), iterates[j][0], iterates[j][1])

@@ -3,14 +3,14 @@ restarted from observed states), and the blend of a controller with its IDM inte
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from ..artifact import Controller
 from ..basis import BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig
-from ..episode import Episode, PolicyFn, restart_points, safety_cap, simulate
+from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
 
 
@@ -34,6 +34,10 @@ def qpolicy_batch(
     return pol
 
 
+# A batched policy for ``copies`` stacked copies of a population (one per closed-loop run).
+RepeatedPolicy = Callable[[int], PolicyFn]
+
+
 def calibration_score(
     tables: BasisTables,
     std: Standardizer,
@@ -51,12 +55,16 @@ def calibration_score(
     long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
     """
     Ws = np.atleast_2d(Ws)
-    pol = qpolicy_batch(tables, std, Ws, cfg.max_accel, cfg.max_decel, safety)
-    return policy_score(pol, len(Ws), episodes, cfg, delay=delay)
+
+    def policy(copies: int) -> PolicyFn:
+        lanes = np.tile(Ws, (copies, 1))
+        return qpolicy_batch(tables, std, lanes, cfg.max_accel, cfg.max_decel, safety)
+
+    return policy_score(policy, len(Ws), episodes, cfg, delay=delay)
 
 
 def policy_score(
-    pol: PolicyFn,
+    policy: RepeatedPolicy,
     population: int,
     episodes: Sequence[Episode],
     cfg: GBIRLConfig,
@@ -66,36 +74,53 @@ def policy_score(
     delay: int = 0,
 ) -> np.ndarray:
     """:func:`calibration_score` for any batched policy of ``population`` candidates
-    (``delay``: its reaction time in steps)."""
+    (``policy(copies)``: the policy of the population repeated ``copies`` times; ``delay``: its
+    reaction time in steps).
+
+    Every run of every episode is a group of lanes of one closed loop. A population of one
+    keeps one loop per run: BLAS computes a one-row product (the policy's Q coefficients) by
+    its dot kernel and a product of several rows by its matrix-vector kernel, whose sums are
+    ordered differently, so batching a lone lane would change its last digit (of several rows,
+    each row's sum is the same whatever the row count or position).
+    """
     sel = cfg.selection
     tail = sel.tail_fraction if tail_fraction is None else tail_fraction
     extra = sel.selection_restarts if selection_restarts is None else selection_restarts
-    tot = np.zeros(population)
-    runs = 0
+    runs: list[tuple[float, RunStart, np.ndarray]] = []
+    for ep in episodes:
+        starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
+        m = int((1 - tail) * len(ep))
+        if tail > 0 and len(ep) - m > 10:
+            starts.add(m)
+        pa = ep.prev_accel()
+        for q in sorted(starts):
+            start = RunStart(ep.leader_speed[q:], ep.gap[q], ep.speed[q], pa[q])
+            runs.append((ep.dt, start, ep.gap[q:]))
+    # runs of one step length share a loop
+    groups = [
+        [i for i, r in enumerate(runs) if r[0] == dt] for dt in dict.fromkeys(r[0] for r in runs)
+    ]
+    if population == 1:
+        groups = [[i] for i in range(len(runs))]
+    errors: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
-        for ep in episodes:
-            starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
-            m = int((1 - tail) * len(ep))
-            if tail > 0 and len(ep) - m > 10:
-                starts.add(m)
-            pa = ep.prev_accel()
-            for q in sorted(starts):
-                sim = simulate(
-                    pol,
-                    ep.leader_speed[q:],
-                    v0=np.full(population, ep.speed[q]),
-                    s0=ep.gap[q],
-                    dt=ep.dt,
-                    a0=pa[q],
-                    max_accel=cfg.max_accel,
-                    max_decel=cfg.max_decel,
-                    delay=delay,
-                )["gap"]
-                obs = ep.gap[q:]
-                err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
-                tot += np.where(np.isfinite(err), err, 1e3)
-                runs += 1
-    return tot / max(runs, 1)
+        for group in groups:
+            sims = simulate_runs(
+                policy(len(group)),
+                [runs[i][1] for i in group],
+                population,
+                dt=runs[group[0]][0],
+                max_accel=cfg.max_accel,
+                max_decel=cfg.max_decel,
+                delay=delay,
+            )
+            for i, sim in zip(group, sims, strict=True):
+                obs = runs[i][2]
+                errors[i] = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+    tot = np.zeros(population)
+    for i in range(len(runs)):  # summed in the order of the runs, as one loop each would
+        tot += np.where(np.isfinite(errors[i]), errors[i], 1e3)
+    return tot / max(len(runs), 1)
 
 
 def blended(controller: Controller, policy_weight: float) -> Controller:
@@ -118,15 +143,20 @@ def blended(controller: Controller, policy_weight: float) -> Controller:
     )
 
 
-def blend_policy(controller: Controller, weights: np.ndarray) -> PolicyFn:
+def blend_policy(controller: Controller, weights: np.ndarray) -> RepeatedPolicy:
     """Batched policy: candidate i blends the (unblended) ``controller``'s output with its
     intent at weight ``weights[i]``. The artifact (:func:`blended`) blends before its collision
     filter, this after it: the two differ only where the filter acts."""
     intent = controller.meta["reward"]["intent"]
     max_decel = controller.limits["max_decel"]
 
-    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
-        u = controller.act_batch(s, v, vl, ap)
-        return weights * u + (1.0 - weights) * idm_accel(s, v, vl, intent, max_decel)
+    def policy(copies: int) -> PolicyFn:
+        lanes = np.tile(weights, copies)
 
-    return pol
+        def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+            u = controller.act_batch(s, v, vl, ap)
+            return lanes * u + (1.0 - lanes) * idm_accel(s, v, vl, intent, max_decel)
+
+        return pol
+
+    return policy
