@@ -61,6 +61,14 @@ class ValueIteration:
         self.Zn = std.z(xn)
         # The next states never change within a run: their monomials are computed once.
         self.Mn = state_monomials(tables, self.Zn)
+        # One control's monomials are 1, v and v^2: picked from those three columns, each the
+        # product _gather_monomial forms (1 * 1, v * 1, v * v), so exactly its values without
+        # its (N, p, D) gather and product on every iteration.
+        self._u_power = (
+            torch.as_tensor(tables.ex_u[:, 0])
+            if tables.ex_u.shape[1] == 1 and int(tables.ex_u.max(initial=0)) <= 2
+            else None
+        )
         self.v_lo = np.asarray(u_lo, float) / std.u_scale
         self.v_hi = np.asarray(u_hi, float) / std.u_scale
         p = self.Phi.shape[1]
@@ -82,10 +90,17 @@ class ValueIteration:
     def policy_next(self, W: torch.Tensor) -> torch.Tensor:
         return argmin_u(self.tables, W, self.Zn, self.v_lo, self.v_hi, box=self.box, m=self.Mn)
 
+    def control_monomials(self, v: torch.Tensor) -> torch.Tensor:
+        """:func:`~.basis.control_monomials` of the controls ``v`` (N, n_u)."""
+        if self._u_power is None:
+            return control_monomials(self.tables, v)
+        v0 = v[:, 0]
+        return torch.stack([torch.ones_like(v0), v0, v0 * v0], dim=1)[:, self._u_power]
+
     def G(self, W: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """One value-iteration step (Eq. 16 + 18) for pattern costs c."""
         vn = self.policy_next(W)
-        q_next = (self.Mn * control_monomials(self.tables, vn)) @ W
+        q_next = (self.Mn * self.control_monomials(vn)) @ W
         return self._lsq(c + self.gamma * q_next)
 
     def solve(
@@ -145,7 +160,7 @@ class ValueIteration:
         """
         if int(self.tables.ex_u.shape[1]) == 1:
             with torch.no_grad():
-                phi_next = self.Mn * control_monomials(self.tables, self.policy_next(W))
+                phi_next = self.Mn * self.control_monomials(self.policy_next(W))
                 return self.gamma * torch.linalg.solve_triangular(
                     self._R, self._Qt @ phi_next, upper=True
                 )

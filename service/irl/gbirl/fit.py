@@ -15,6 +15,7 @@ from ..config import GBIRLConfig
 from ..episode import Episode
 from ..rewards import Reward
 from ..types import FitResult, ProgressEvent, ProgressFn, Throttle, scaled
+from .adam import Adam
 from .data import PURE_INTENT, draw_raw
 from .problem import Problem, prepare
 from .rollout import implicit_grad
@@ -116,9 +117,9 @@ def _descend(
     """Adam steps on theta from ``start``, each followed by a warm-started inner solve; stops
     early at a non-finite loss, gradient or W. Returns the start and every iterate."""
     cfg, vi, reward = problem.cfg, problem.vi, problem.reward
-    raw = start[0].clone().requires_grad_(True)
+    raw = start[0].clone()
     W = start[1]
-    opt = torch.optim.Adam([raw], lr=cfg.outer.lr)
+    opt = Adam(raw, lr=cfg.outer.lr)
     iterates = [(raw.detach().clone(), W.clone())]
     for _ in range(cfg.outer.outer_steps):
         loss, g = implicit_grad(vi, problem.cost, raw.detach(), W, problem.loss)
@@ -127,9 +128,7 @@ def _descend(
         history["loss"].append(loss)
         history["theta"].append({k: v["value"] for k, v in reward.named(raw).items()})
         history["W"].append(W.numpy().tolist())
-        opt.zero_grad()
-        raw.grad = g
-        opt.step()
+        opt.step(g)
         with torch.no_grad():
             raw.clamp_(-12.0, 12.0)
         res = vi.solve(

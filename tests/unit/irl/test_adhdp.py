@@ -129,3 +129,35 @@ def test_implicit_vjp_equals_the_autograd_formula():
     np.testing.assert_allclose(
         vi.implicit_vjp(W, c, grad_W).numpy(), expected.numpy(), atol=1e-12, rtol=1e-9
     )
+
+
+@pytest.mark.parametrize("u_quadratic_degree,u_linear_degree", [(0, 1), (1, 2), (0, 0)])
+def test_one_controls_monomials_equal_the_basis_gather_bit_for_bit(
+    u_quadratic_degree: int, u_linear_degree: int
+) -> None:
+    from service.irl.basis import control_monomials
+
+    spec = BasisSpec(
+        n_x=3, n_u=1, u_linear_degree=u_linear_degree, u_quadratic_degree=u_quadratic_degree
+    )
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(40, 3))
+    u = rng.normal(size=(40, 1))
+    vi = ValueIteration(
+        spec.tables(),
+        Standardizer.identity(3, 1),
+        x,
+        u,
+        x,
+        u_lo=np.array([-2.0]),
+        u_hi=np.array([2.0]),
+    )
+    assert vi._u_power is not None
+    v = torch.as_tensor(
+        np.concatenate([rng.normal(size=30) * 10.0 ** rng.integers(-8, 8, 30), [0.0, -0.0]]),
+        dtype=DTYPE,
+    )[:, None]
+    ours, theirs = vi.control_monomials(v), control_monomials(vi.tables, v)
+    assert ours.shape == theirs.shape
+    assert torch.equal(ours, theirs)
+    assert torch.equal(torch.signbit(ours), torch.signbit(theirs))
