@@ -15,7 +15,8 @@ Covered: one control and the three state transforms; anything else takes the tor
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,6 +54,8 @@ class RolloutSpacing:
     safety: dict[str, float] | None
     delay: int
     obs_sq: float
+    # results of :meth:`precompute`, by W's bytes, until asked for
+    _ready: dict[bytes, tuple[float, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self.idx = np.asarray(self.tables.idx_x)
@@ -106,22 +109,47 @@ class RolloutSpacing:
         return sb, vb + fb[:, 1] - fb[:, 2], fb[:, 3]
 
     # ---------------------------------------------------------------- forward and reverse
+    def precompute(self, Ws: Sequence[np.ndarray]) -> None:
+        """Loss and gradient at each of ``Ws`` in one loop (the loop's cost is per step, not
+        per lane), kept for the next :meth:`loss_and_grad` call at each of them: the outer
+        loop's paths step together, each then asks for its own W."""
+        results = self.loss_and_grad_many(Ws) if len(Ws) else []
+        self._ready = dict(zip((W.tobytes() for W in Ws), results, strict=True))
+
     def loss_and_grad(self, W: np.ndarray) -> tuple[float, np.ndarray]:
+        ready = self._ready.pop(np.asarray(W).tobytes(), None)
+        return ready if ready is not None else self.loss_and_grad_many([W])[0]
+
+    def loss_and_grad_many(self, Ws: Sequence[np.ndarray]) -> list[tuple[float, np.ndarray]]:
+        """Loss and gradient at each W, the windows of every W lanes of one loop. A lane's
+        arithmetic is the same as alone; the products and sums that mix lanes (BLAS products
+        of several rows, the loss's sum, the gradient's sum over windows) are taken per W."""
         win, dt, delay = self.windows, self.dt, self.delay
+        K = len(Ws)
         B, L = win["vl"].shape
-        S, V, A = np.empty((L + 1, B)), np.empty((L + 1, B)), np.empty((L + 1, B))
-        S[0], V[0], A[0] = win["s0"], win["v0"], win["a0"]
+        lanes = K * B
+        blocks = [slice(i * B, (i + 1) * B) for i in range(K)]  # each W's lanes
+        W_lane = None
+        vl_lane = np.tile(win["vl"], (K, 1))
+        vl_step = np.tile(self.vl_step, (K, 1))
+        S, V, A = np.empty((L + 1, lanes)), np.empty((L + 1, lanes)), np.empty((L + 1, lanes))
+        S[0], V[0], A[0] = (np.tile(win[k], K) for k in ("s0", "v0", "a0"))
         mean, scale, u_scale = self.std.x_mean, self.std.x_scale, float(self.std.u_scale[0])
         tape: list[tuple[Any, ...]] = []
         for k in range(L):
             j = max(k - delay, 0)
-            xs, xv, xvl, xap = S[j], V[j], win["vl"][:, j], A[j]
+            xs, xv, xvl, xap = S[j], V[j], vl_lane[:, j], A[j]
             f, saved = self._features(xs, xv, xvl, xap)
             z = (f - mean) / scale
-            F = np.concatenate([np.ones((B, 1)), z], axis=1)[:, self.idx]  # (B, p, D)
+            F = np.concatenate([np.ones((lanes, 1)), z], axis=1)[:, self.idx]  # (lanes, p, D)
             M = F.prod(-1)
-            mw = M * W
-            g0, a0 = mw @ self.sel_g, mw @ self.sel_h
+            if W_lane is None:  # laid out as M, as W broadcast to M's shape would be
+                W_lane = np.empty_like(M)
+                W_lane[...] = np.repeat(np.stack(Ws), B, axis=0)
+            mw = M * W_lane
+            # BLAS's row sums depend on the rows around a row: one product per W's block
+            g0 = np.concatenate([mw[b] @ self.sel_g for b in blocks])
+            a0 = np.concatenate([mw[b] @ self.sel_h for b in blocks])
             a = np.maximum(a0, CURVATURE_FLOOR)
             r = -g0 / a
             clipped = np.minimum(np.maximum(r, self.lo), self.hi)
@@ -144,26 +172,34 @@ class RolloutSpacing:
             t = V[k] + u * dt
             vn = np.maximum(t, 0.0)
             A[k + 1] = (vn - V[k]) / dt
-            S[k + 1] = S[k] + (self.vl_step[:, k] - 0.5 * (V[k] + vn)) * dt
+            S[k + 1] = S[k] + (vl_step[:, k] - 0.5 * (V[k] + vn)) * dt
             V[k + 1] = vn
             tape.append((j, xs, xv, xvl, saved, F, M, g0, a0, a, r, convex, u_c, u_s, cap, t))
-        err = S[:L].T - win["obs"]
-        loss = float((err**2).sum() / self.obs_sq)
-        return loss, self._reverse(W, tape, err, u_scale, B, L)
+        out = []
+        errs = []
+        for i in range(K):
+            # each W's gaps as one contiguous (L + 1, B) block, so the loss sums as alone
+            err = np.ascontiguousarray(S[:, i * B : (i + 1) * B])[:L].T - win["obs"]
+            out.append(float((err**2).sum() / self.obs_sq))
+            errs.append(err)
+        assert W_lane is not None
+        grads = self._reverse(W_lane, tape, errs, u_scale, blocks, L)
+        return list(zip(out, grads, strict=True))
 
     def _reverse(
         self,
         W: np.ndarray,
         tape: list[tuple[Any, ...]],
-        err: np.ndarray,
+        errs: list[np.ndarray],
         u_scale: float,
-        B: int,
+        blocks: list[slice],
         L: int,
-    ) -> np.ndarray:
+    ) -> list[np.ndarray]:
         dt, scale = self.dt, self.std.x_scale
-        Sb, Vb, Ab = np.zeros((L + 1, B)), np.zeros((L + 1, B)), np.zeros((L + 1, B))
-        Sb[:L] = 2.0 * err.T / self.obs_sq
-        gW = np.zeros_like(W)
+        lanes = len(W)
+        Sb, Vb, Ab = np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes))
+        Sb[:L] = np.concatenate([2.0 * err.T / self.obs_sq for err in errs], axis=1)
+        gW = [np.zeros(W.shape[1]) for _ in blocks]
         D = self.idx.shape[1]
         for k in range(L - 1, -1, -1):
             j, xs, xv, xvl, saved, F, M, g0, a0, a, r, convex, u_c, u_s, cap, t = tape[k]
@@ -174,8 +210,8 @@ class RolloutSpacing:
             tb = vnb * (t >= 0.0)
             Vb[k] += -0.5 * dt * sb1 - ab1 / dt + tb
             usb = tb * dt * ((u_s >= -self.max_decel) & (u_s <= self.max_accel))
-            xsb = np.zeros(B)
-            xvb = np.zeros(B)
+            xsb = np.zeros(lanes)
+            xvb = np.zeros(lanes)
             if cap is not None:
                 closing, room, need, urgent, capped, inside = cap
                 to_capped, to_bound = _min_grads(capped, -closing / 0.5)
@@ -197,14 +233,16 @@ class RolloutSpacing:
             g0b = -rb / a
             a0b = rb * g0 / a**2 * (a0 >= CURVATURE_FLOOR)
             mwb = g0b[:, None] * self.sel_g + a0b[:, None] * self.sel_h
-            gW += (mwb * M).sum(0)
+            for i, b in enumerate(blocks):
+                gW[i] += (mwb[b] * M[b]).sum(0)
             Mb = mwb * W
             # M = prod over the D factors: each factor's share is the product of the others
             Fb = np.empty_like(F)
             for d in range(D):
                 others = np.prod(np.delete(F, d, axis=-1), axis=-1) if D > 1 else 1.0
                 Fb[..., d] = Mb * others
-            fb = (Fb.reshape(B, -1) @ self.scatter)[:, 1:] / scale
+            flat = Fb.reshape(lanes, -1)
+            fb = np.concatenate([flat[b] @ self.scatter for b in blocks])[:, 1:] / scale
             sb, vb, apb = self._features_back(fb, xs, xv, xvl, saved)
             Sb[j] += sb + xsb
             Vb[j] += vb + xvb

@@ -96,7 +96,7 @@ def refine(
 
     # The Adam paths do not depend on the scores: every iterate of every path is scored in
     # one call (one closed loop), then compared path by path as if scored after each.
-    paths = [_descend(problem, candidates[ci], history, on_step) for ci in order]
+    paths = _descend_together(problem, [candidates[ci] for ci in order], history, on_step)
     scores_all = problem.score([it for path in paths for it in path])
     first = 0
     for iterates in paths:
@@ -108,42 +108,70 @@ def refine(
     return best, step_no
 
 
-def _descend(
+def _descend_together(
     problem: Problem,
-    start: Candidate,
+    starts: list[Candidate],
     history: dict[str, list[Any]],
     on_step: Callable[[float], None],
-) -> list[Candidate]:
-    """Adam steps on theta from ``start``, each followed by a warm-started inner solve; stops
-    early at a non-finite loss, gradient or W. Returns the start and every iterate."""
-    cfg, vi, reward = problem.cfg, problem.vi, problem.reward
-    raw = start[0].clone()
-    W = start[1]
-    opt = Adam(raw, lr=cfg.outer.lr)
-    iterates = [(raw.detach().clone(), W.clone())]
-    for _ in range(cfg.outer.outer_steps):
-        loss, g = implicit_grad(vi, problem.cost, raw.detach(), W, problem.loss)
-        if not np.isfinite(loss) or not torch.isfinite(g).all():
+) -> list[list[Candidate]]:
+    """:class:`_Descent` from each start, the paths stepping together so that each step's
+    closed-loop losses of all paths are one loop (:meth:`RolloutSpacing.precompute`); each
+    path's numbers are those of its own descent. The history lists the paths one after the
+    other, as descending them one by one would."""
+    paths = [_Descent(problem, start) for start in starts]
+    for _ in range(problem.cfg.outer.outer_steps):
+        active = [path for path in paths if not path.stopped]
+        if not active:
             break
-        history["loss"].append(loss)
-        history["theta"].append({k: v["value"] for k, v in reward.named(raw).items()})
-        history["W"].append(W.numpy().tolist())
-        opt.step(g)
+        if problem.spacing is not None and len(active) > 1:
+            problem.spacing.precompute([path.W.numpy() for path in active])
+        for path in active:
+            path.step(problem, on_step)
+    if problem.spacing is not None:
+        problem.spacing.precompute([])  # nothing kept beyond the paths
+    for key in ("loss", "theta", "W"):
+        for path in paths:
+            history[key].extend(path.log[key])
+    return [path.iterates for path in paths]
+
+
+class _Descent:
+    """Adam steps on theta from a start, each followed by a warm-started inner solve; stops
+    at a non-finite loss, gradient or W. ``iterates``: the start and every iterate."""
+
+    def __init__(self, problem: Problem, start: Candidate) -> None:
+        self.raw = start[0].clone()
+        self.W = start[1]
+        self.opt = Adam(self.raw, lr=problem.cfg.outer.lr)
+        self.iterates = [(self.raw.detach().clone(), self.W.clone())]
+        self.log: dict[str, list[Any]] = {"loss": [], "theta": [], "W": []}
+        self.stopped = False
+
+    def step(self, problem: Problem, on_step: Callable[[float], None]) -> None:
+        cfg, vi, raw = problem.cfg, problem.vi, self.raw
+        loss, g = implicit_grad(vi, problem.cost, raw.detach(), self.W, problem.loss)
+        if not np.isfinite(loss) or not torch.isfinite(g).all():
+            self.stopped = True
+            return
+        self.log["loss"].append(loss)
+        self.log["theta"].append({k: v["value"] for k, v in problem.reward.named(raw).items()})
+        self.log["W"].append(self.W.numpy().tolist())
+        self.opt.step(g)
         with torch.no_grad():
             raw.clamp_(-12.0, 12.0)
         res = vi.solve(
             problem.cost(raw.detach()),
-            W,
+            self.W,
             iterations=WARM_ITERATIONS,
             tol=cfg.inner.inner_tol,
             relative_tol=True,
         )
         if not torch.isfinite(res.W).all():
-            break
-        W = res.W
-        iterates.append((raw.detach().clone(), W.clone()))
+            self.stopped = True
+            return
+        self.W = res.W
+        self.iterates.append((raw.detach().clone(), self.W.clone()))
         on_step(loss)
-    return iterates
 
 
 def finalise(
