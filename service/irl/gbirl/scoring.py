@@ -7,11 +7,15 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+# the one-control vertex and its clip: the client runtime's own, the one implementation
+from persona_client.runtime.basis import _argmin_one_control
+
 from ..artifact import Controller
-from ..basis import BasisTables, Standardizer, argmin_u
+from ..basis import BasisTables, Standardizer, argmin_u, state_monomials
 from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
+from .adjoint import CURVATURE_FLOOR
 
 
 def qpolicy_batch(
@@ -21,14 +25,37 @@ def qpolicy_batch(
     max_accel: float,
     max_decel: float,
     safety: dict[str, float] | None = None,
+    blocks: Sequence[int] | None = None,
 ) -> PolicyFn:
-    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane."""
+    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane.
+
+    ``blocks``: sizes of consecutive groups of lanes (summing to P) whose Q coefficients are
+    taken as one product each, as if each group were a population of its own. The product
+    is a BLAS matrix-vector product, whose sum for a row depends on where the row sits (rows in
+    a kernel's four-row blocks and the rows left over are summed in different orders; one
+    row alone is a dot product): per group, each lane's numbers are those of its own group.
+    """
     v_lo = np.array([-max_decel]) / std.u_scale
     v_hi = np.array([max_accel]) / std.u_scale
+    groups = np.split(np.arange(len(Ws)), np.cumsum(blocks)[:-1]) if blocks else None
+    nu = int(tables.ex_u.shape[1])
+    sel_g, sel_h = tables.sel_g, tables.sel_h.reshape(len(tables.sel_h), -1)
+
+    def argmin(z: np.ndarray) -> np.ndarray:
+        if groups is None:
+            return argmin_u(tables, Ws, z, v_lo, v_hi)
+        if nu > 1:
+            return np.concatenate([argmin_u(tables, Ws[g], z[g], v_lo, v_hi) for g in groups])
+        # q_coefficients, the products taken per group (the rows of mw are C-contiguous)
+        mw = state_monomials(tables, z) * Ws
+        parts = [mw[g[0] : g[-1] + 1] for g in groups]
+        g0 = np.concatenate([part @ sel_g for part in parts])
+        H = np.concatenate([part @ sel_h for part in parts]).reshape(-1, 1, 1)
+        return _argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
-        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+        u = std.u(argmin(z))[:, 0]
         return u if not safety else safety_cap(s, v, vl, u, **safety)
 
     return pol
@@ -46,6 +73,7 @@ def calibration_score(
     cfg: GBIRLConfig,
     safety: dict[str, float] | None = None,
     delay: int = 0,
+    groups: Sequence[int] | None = None,
 ) -> np.ndarray:
     """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
 
@@ -53,12 +81,17 @@ def calibration_score(
     1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
     it prefers candidates that recover from a fresh start over ones that only fit the single
     long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
+    ``groups``: sizes of consecutive groups of ``Ws`` scored together and each exactly as if
+    scored alone (:func:`qpolicy_batch`'s ``blocks``; default: one group).
     """
     Ws = np.atleast_2d(Ws)
+    sizes = list(groups) if groups else [len(Ws)]
 
     def policy(copies: int) -> PolicyFn:
         lanes = np.tile(Ws, (copies, 1))
-        return qpolicy_batch(tables, std, lanes, cfg.max_accel, cfg.max_decel, safety)
+        return qpolicy_batch(
+            tables, std, lanes, cfg.max_accel, cfg.max_decel, safety, sizes * copies
+        )
 
     return policy_score(policy, len(Ws), episodes, cfg, delay=delay)
 
@@ -77,11 +110,8 @@ def policy_score(
     (``policy(copies)``: the policy of the population repeated ``copies`` times; ``delay``: its
     reaction time in steps).
 
-    Every run of every episode is a group of lanes of one closed loop. A population of one
-    keeps one loop per run: BLAS computes a one-row product (the policy's Q coefficients) by
-    its dot kernel and a product of several rows by its matrix-vector kernel, whose sums are
-    ordered differently, so batching a lone lane would change its last digit (of several rows,
-    each row's sum is the same whatever the row count or position).
+    Every run of every episode (of one step length) is a group of lanes of one closed loop;
+    ``policy`` keeps each copy's numbers its own (:func:`qpolicy_batch`'s ``blocks``).
     """
     sel = cfg.selection
     tail = sel.tail_fraction if tail_fraction is None else tail_fraction
@@ -97,11 +127,8 @@ def policy_score(
             start = RunStart(ep.leader_speed[q:], ep.gap[q], ep.speed[q], pa[q])
             runs.append((ep.dt, start, ep.gap[q:]))
     # runs of one step length share a loop
-    groups = [
-        [i for i, r in enumerate(runs) if r[0] == dt] for dt in dict.fromkeys(r[0] for r in runs)
-    ]
-    if population == 1:
-        groups = [[i] for i in range(len(runs))]
+    dts = dict.fromkeys(r[0] for r in runs)
+    groups = [[i for i, r in enumerate(runs) if r[0] == dt] for dt in dts]
     errors: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
         for group in groups:
@@ -152,9 +179,11 @@ def blend_policy(controller: Controller, weights: np.ndarray) -> RepeatedPolicy:
 
     def policy(copies: int) -> PolicyFn:
         lanes = np.tile(weights, copies)
+        # one call per copy, each exactly as the population alone (qpolicy_batch's blocks)
+        parts = [slice(i * len(weights), (i + 1) * len(weights)) for i in range(copies)]
 
         def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
-            u = controller.act_batch(s, v, vl, ap)
+            u = np.concatenate([controller.act_batch(s[b], v[b], vl[b], ap[b]) for b in parts])
             return lanes * u + (1.0 - lanes) * idm_accel(s, v, vl, intent, max_decel)
 
         return pol
