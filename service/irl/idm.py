@@ -167,7 +167,7 @@ def _restarted_runs(
     ``starts`` to the end of ``ep``: the step of :func:`~service.irl.episode.simulate`, with
     every (run, row) a lane. A run's lanes are reset to the observed state at its start and,
     like :class:`~service.irl.episode.ObservationDelay`, perceive that state until their delay
-    has passed; what they compute before their start is never read."""
+    has passed."""
     P, n = len(p), len(ep)
     lanes = P * len(starts)
     par = {k: np.tile(p[:, i], len(starts)) for i, k in enumerate(NAMES)}
@@ -175,25 +175,31 @@ def _restarted_runs(
     late = np.tile(delay, len(starts))
     vl = np.asarray(ep.leader_speed, float)
     leader_step = leader_step_speeds(vl, leader_motion)
-    s = np.full(lanes, ep.gap[starts[0]])
-    v = np.full(lanes, ep.speed[starts[0]])
+    # Only the lanes of the runs begun so far are stepped (a prefix: the runs are lane-major
+    # in the order of their starts), each exactly as in a loop of its own.
+    s, v = np.empty(0), np.empty(0)
     out_s = np.empty((lanes, n))
     out_v = np.empty((lanes, n)) if late.any() else None
     flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
     row = np.arange(lanes) * n
-    begin = {q: slice(j * P, (j + 1) * P) for j, q in enumerate(starts)}
+    begins = dict(zip(starts, range(1, len(starts) + 1), strict=True))
+    active: dict[str, np.ndarray] = {}
     with np.errstate(all="ignore"):
         for k in range(starts[0], n):
-            if k in begin:
-                s[begin[k]], v[begin[k]] = ep.gap[k], ep.speed[k]
-            out_s[:, k] = s
+            if k in begins:
+                s = np.concatenate([s, np.full(P, ep.gap[k])])
+                v = np.concatenate([v, np.full(P, ep.speed[k])])
+                m = begins[k] * P
+                active = {key: x[:m] for key, x in par.items()}
+                late_m, first_m, row_m = late[:m], first[:m], row[:m]
+            out_s[:m, k] = s
             if out_v is None:
-                acc = idm_accel(s, v, vl[k], par, max_decel)
+                acc = idm_accel(s, v, vl[k], active, max_decel)
             else:
-                out_v[:, k] = v
-                seen = np.maximum(k - late, first)
-                at = row + seen
-                acc = idm_accel(flat_s.take(at), flat_v.take(at), vl.take(seen), par, max_decel)
+                out_v[:m, k] = v
+                seen = np.maximum(k - late_m, first_m)
+                at = row_m + seen
+                acc = idm_accel(flat_s.take(at), flat_v.take(at), vl.take(seen), active, max_decel)
             acc = np.minimum(np.maximum(acc, -max_decel), max_accel)
             acc = np.where(np.isfinite(acc), acc, -max_decel)
             vn = np.maximum(0.0, v + acc * ep.dt)
