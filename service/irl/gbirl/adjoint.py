@@ -238,9 +238,13 @@ class RolloutSpacing:
             Mb = mwb * W
             # M = prod over the D factors: each factor's share is the product of the others
             Fb = np.empty_like(F)
-            for d in range(D):
-                others = np.prod(np.delete(F, d, axis=-1), axis=-1) if D > 1 else 1.0
-                Fb[..., d] = Mb * others
+            if D == 2:  # the other factor itself (a product of one factor is that factor)
+                Fb[..., 0] = Mb * F[..., 1]
+                Fb[..., 1] = Mb * F[..., 0]
+            else:
+                for d in range(D):
+                    others = np.prod(np.delete(F, d, axis=-1), axis=-1) if D > 1 else 1.0
+                    Fb[..., d] = Mb * others
             flat = Fb.reshape(lanes, -1)
             fb = np.concatenate([flat[b] @ self.scatter for b in blocks])[:, 1:] / scale
             sb, vb, apb = self._features_back(fb, xs, xv, xvl, saved)
