@@ -3,15 +3,19 @@ restarted from observed states), and the blend of a controller with its IDM inte
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
+# the one-control vertex and its clip: the client runtime's own, the one implementation
+from persona_client.runtime.basis import _argmin_one_control
+
 from ..artifact import Controller
-from ..basis import BasisTables, Standardizer, argmin_u
+from ..basis import BasisTables, Standardizer, argmin_u, state_monomials
 from ..config import GBIRLConfig
-from ..episode import Episode, PolicyFn, restart_points, safety_cap, simulate
+from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
+from .adjoint import CURVATURE_FLOOR
 
 
 def qpolicy_batch(
@@ -21,17 +25,44 @@ def qpolicy_batch(
     max_accel: float,
     max_decel: float,
     safety: dict[str, float] | None = None,
+    blocks: Sequence[int] | None = None,
 ) -> PolicyFn:
-    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane."""
+    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane.
+
+    ``blocks``: sizes of consecutive groups of lanes (summing to P) whose Q coefficients are
+    taken as one product each, as if each group were a population of its own. The product
+    is a BLAS matrix-vector product, whose sum for a row depends on where the row sits (rows in
+    a kernel's four-row blocks and the rows left over are summed in different orders; one
+    row alone is a dot product): per group, each lane's numbers are those of its own group.
+    """
     v_lo = np.array([-max_decel]) / std.u_scale
     v_hi = np.array([max_accel]) / std.u_scale
+    groups = np.split(np.arange(len(Ws)), np.cumsum(blocks)[:-1]) if blocks else None
+    nu = int(tables.ex_u.shape[1])
+    sel_g, sel_h = tables.sel_g, tables.sel_h.reshape(len(tables.sel_h), -1)
+
+    def argmin(z: np.ndarray) -> np.ndarray:
+        if groups is None:
+            return argmin_u(tables, Ws, z, v_lo, v_hi)
+        if nu > 1:
+            return np.concatenate([argmin_u(tables, Ws[g], z[g], v_lo, v_hi) for g in groups])
+        # q_coefficients, the products taken per group (the rows of mw are C-contiguous)
+        mw = state_monomials(tables, z) * Ws
+        parts = [mw[g[0] : g[-1] + 1] for g in groups]
+        g0 = np.concatenate([part @ sel_g for part in parts])
+        H = np.concatenate([part @ sel_h for part in parts]).reshape(-1, 1, 1)
+        return _argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
-        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
+        u = std.u(argmin(z))[:, 0]
         return u if not safety else safety_cap(s, v, vl, u, **safety)
 
     return pol
+
+
+# A batched policy for ``copies`` stacked copies of a population (one per closed-loop run).
+RepeatedPolicy = Callable[[int], PolicyFn]
 
 
 def calibration_score(
@@ -42,6 +73,7 @@ def calibration_score(
     cfg: GBIRLConfig,
     safety: dict[str, float] | None = None,
     delay: int = 0,
+    groups: Sequence[int] | None = None,
 ) -> np.ndarray:
     """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
 
@@ -49,14 +81,23 @@ def calibration_score(
     1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
     it prefers candidates that recover from a fresh start over ones that only fit the single
     long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
+    ``groups``: sizes of consecutive groups of ``Ws`` scored together and each exactly as if
+    scored alone (:func:`qpolicy_batch`'s ``blocks``; default: one group).
     """
     Ws = np.atleast_2d(Ws)
-    pol = qpolicy_batch(tables, std, Ws, cfg.max_accel, cfg.max_decel, safety)
-    return policy_score(pol, len(Ws), episodes, cfg, delay=delay)
+    sizes = list(groups) if groups else [len(Ws)]
+
+    def policy(copies: int) -> PolicyFn:
+        lanes = np.tile(Ws, (copies, 1))
+        return qpolicy_batch(
+            tables, std, lanes, cfg.max_accel, cfg.max_decel, safety, sizes * copies
+        )
+
+    return policy_score(policy, len(Ws), episodes, cfg, delay=delay)
 
 
 def policy_score(
-    pol: PolicyFn,
+    policy: RepeatedPolicy,
     population: int,
     episodes: Sequence[Episode],
     cfg: GBIRLConfig,
@@ -66,36 +107,47 @@ def policy_score(
     delay: int = 0,
 ) -> np.ndarray:
     """:func:`calibration_score` for any batched policy of ``population`` candidates
-    (``delay``: its reaction time in steps)."""
+    (``policy(copies)``: the policy of the population repeated ``copies`` times; ``delay``: its
+    reaction time in steps).
+
+    Every run of every episode (of one step length) is a group of lanes of one closed loop;
+    ``policy`` keeps each copy's numbers its own (:func:`qpolicy_batch`'s ``blocks``).
+    """
     sel = cfg.selection
     tail = sel.tail_fraction if tail_fraction is None else tail_fraction
     extra = sel.selection_restarts if selection_restarts is None else selection_restarts
-    tot = np.zeros(population)
-    runs = 0
+    runs: list[tuple[float, RunStart, np.ndarray]] = []
+    for ep in episodes:
+        starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
+        m = int((1 - tail) * len(ep))
+        if tail > 0 and len(ep) - m > 10:
+            starts.add(m)
+        pa = ep.prev_accel()
+        for q in sorted(starts):
+            start = RunStart(ep.leader_speed[q:], ep.gap[q], ep.speed[q], pa[q])
+            runs.append((ep.dt, start, ep.gap[q:]))
+    # runs of one step length share a loop
+    dts = dict.fromkeys(r[0] for r in runs)
+    groups = [[i for i, r in enumerate(runs) if r[0] == dt] for dt in dts]
+    errors: dict[int, np.ndarray] = {}
     with np.errstate(all="ignore"):
-        for ep in episodes:
-            starts = set(restart_points(len(ep), ep.dt, extra, 60.0))
-            m = int((1 - tail) * len(ep))
-            if tail > 0 and len(ep) - m > 10:
-                starts.add(m)
-            pa = ep.prev_accel()
-            for q in sorted(starts):
-                sim = simulate(
-                    pol,
-                    ep.leader_speed[q:],
-                    v0=np.full(population, ep.speed[q]),
-                    s0=ep.gap[q],
-                    dt=ep.dt,
-                    a0=pa[q],
-                    max_accel=cfg.max_accel,
-                    max_decel=cfg.max_decel,
-                    delay=delay,
-                )["gap"]
-                obs = ep.gap[q:]
-                err = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
-                tot += np.where(np.isfinite(err), err, 1e3)
-                runs += 1
-    return tot / max(runs, 1)
+        for group in groups:
+            sims = simulate_runs(
+                policy(len(group)),
+                [runs[i][1] for i in group],
+                population,
+                dt=runs[group[0]][0],
+                max_accel=cfg.max_accel,
+                max_decel=cfg.max_decel,
+                delay=delay,
+            )
+            for i, sim in zip(group, sims, strict=True):
+                obs = runs[i][2]
+                errors[i] = np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum())
+    tot = np.zeros(population)
+    for i in range(len(runs)):  # summed in the order of the runs, as one loop each would
+        tot += np.where(np.isfinite(errors[i]), errors[i], 1e3)
+    return tot / max(len(runs), 1)
 
 
 def blended(controller: Controller, policy_weight: float) -> Controller:
@@ -118,15 +170,22 @@ def blended(controller: Controller, policy_weight: float) -> Controller:
     )
 
 
-def blend_policy(controller: Controller, weights: np.ndarray) -> PolicyFn:
+def blend_policy(controller: Controller, weights: np.ndarray) -> RepeatedPolicy:
     """Batched policy: candidate i blends the (unblended) ``controller``'s output with its
     intent at weight ``weights[i]``. The artifact (:func:`blended`) blends before its collision
     filter, this after it: the two differ only where the filter acts."""
     intent = controller.meta["reward"]["intent"]
     max_decel = controller.limits["max_decel"]
 
-    def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
-        u = controller.act_batch(s, v, vl, ap)
-        return weights * u + (1.0 - weights) * idm_accel(s, v, vl, intent, max_decel)
+    def policy(copies: int) -> PolicyFn:
+        lanes = np.tile(weights, copies)
+        # one call per copy, each exactly as the population alone (qpolicy_batch's blocks)
+        parts = [slice(i * len(weights), (i + 1) * len(weights)) for i in range(copies)]
 
-    return pol
+        def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
+            u = np.concatenate([controller.act_batch(s[b], v[b], vl[b], ap[b]) for b in parts])
+            return lanes * u + (1.0 - lanes) * idm_accel(s, v, vl, intent, max_decel)
+
+        return pol
+
+    return policy
