@@ -32,6 +32,7 @@ __all__ = [
     "BasisSpec",
     "BasisTables",
     "Standardizer",
+    "argmin_one_control",
     "argmin_u",
     "control_monomials",
     "features",
@@ -340,7 +341,7 @@ def argmin_u(
     else:
         lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
     if g.shape[-1] == 1:
-        return _argmin_one_control(g, H, lo_a, hi_a, curvature_floor)
+        return argmin_one_control(g, H, lo_a, hi_a, curvature_floor)
     Hs, v = _convexified_solve(g, H, curvature_floor)
     if box == "clip":
         if _is_torch(g):
@@ -349,7 +350,7 @@ def argmin_u(
     return _argmin_active_sets(g, Hs, lo_a, hi_a)
 
 
-def _argmin_one_control(g: Any, H: Any, lo: Any, hi: Any, curvature_floor: float) -> Any:
+def argmin_one_control(g: Any, H: Any, lo: Any, hi: Any, curvature_floor: float) -> Any:
     """One control: the parabola's vertex clipped to the box. A concave or flat parabola
     (possible while W is far from converged) has its minimum on the box boundary: take
     whichever bound has the lower Q."""

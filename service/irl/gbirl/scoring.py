@@ -7,11 +7,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-# the one-control vertex and its clip: the client runtime's own, the one implementation
-from persona_client.runtime.basis import _argmin_one_control
-
 from ..artifact import Controller
-from ..basis import BasisTables, Standardizer, argmin_u, state_monomials
+from ..basis import BasisTables, Standardizer, argmin_one_control, argmin_u, state_monomials
 from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
@@ -51,7 +48,7 @@ def qpolicy_batch(
         parts = [mw[g[0] : g[-1] + 1] for g in groups]
         g0 = np.concatenate([part @ sel_g for part in parts])
         H = np.concatenate([part @ sel_h for part in parts]).reshape(-1, 1, 1)
-        return _argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
+        return argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
