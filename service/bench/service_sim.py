@@ -115,12 +115,15 @@ def run(
     samples: dict[str, list[float]] = {k: [] for k in (*names, "websocket_batch", "rest")}
     cpu: dict[str, list[dict[str, float]]] = {"binary": [], "json": []}
     with tempfile.TemporaryDirectory() as tmp, LocalService(Path(tmp)) as service:
-        for _ in range(rounds):
+        formats = [("websocket", "binary"), ("websocket_json", "json")]
+        for i in range(rounds):
             samples["libsumo"].append(sim.bench_libsumo(scenario, steps))
             samples["session"].append(sim.bench_session(scenario, steps))
             samples["session_process"].append(sim.bench_session_process(scenario, steps))
             samples["traci"].append(sim.bench_traci(scenario, steps))
-            for name, fmt in (("websocket", "binary"), ("websocket_json", "json")):
+            # each format goes first every other round: the first stream after TraCI's SUMO
+            # runs on colder caches, which cost the format that always went first ~5 %
+            for name, fmt in formats if i % 2 == 0 else formats[::-1]:
                 rate, used = bench_websocket(service, scenario, steps, fmt)
                 samples[name].append(rate)
                 cpu[fmt].append(used)
