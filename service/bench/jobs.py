@@ -20,8 +20,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sqlalchemy import select
+
 from service.bench.progress import BenchProgress
 from service.bench.synthetic import demo_csv
+
+FINISHED = ("succeeded", "failed", "cancelled")
 
 
 def _spin(_: int) -> float:
@@ -103,10 +107,11 @@ def _one(
         def wait(ids: list[str], timeout: float = 1800) -> list[str]:
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                # read-only: a poller must not take SQLite's write lock from the workers
+                # read-only: a poller must not take SQLite's write lock from the workers; one
+                # query for all jobs, so the poller's own CPU stays small beside two workers
                 with services.read() as db:
-                    statuses = [db.get(Job, i).status for i in ids]  # type: ignore[union-attr]
-                if all(s in ("succeeded", "failed", "cancelled") for s in statuses):
+                    statuses = list(db.scalars(select(Job.status).where(Job.id.in_(ids))))
+                if len(statuses) == len(ids) and all(s in FINISHED for s in statuses):
                     return statuses
                 time.sleep(0.05)
             raise TimeoutError("bench jobs did not finish")
