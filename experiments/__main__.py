@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from collections.abc import Callable
@@ -41,49 +42,30 @@ def _run(
         sys.stdout.write(text + "\n")
 
 
-@app.command("margin")
-def margin(
-    data: DataOpt,
-    limit: LimitOpt = None,
-    seed: int = 0,
-    workers: WorkersOpt = None,
-    as_json: JsonOpt = False,
-    out: OutOpt = None,
-) -> None:
-    """GBIRL's selection margin chosen on calibration data only (nested time split)."""
-    from experiments import margin as experiment
+def _command(name: str, module: str, doc: str) -> None:
+    """``python -m experiments NAME``: ``experiments.MODULE.run`` over the files given."""
 
-    _run(experiment.run, data, limit, seed, workers, as_json, out)
+    def command(
+        data: DataOpt,
+        limit: LimitOpt = None,
+        seed: int = 0,
+        workers: WorkersOpt = None,
+        as_json: JsonOpt = False,
+        out: OutOpt = None,
+    ) -> None:
+        experiment = importlib.import_module(f"experiments.{module}")
+        _run(experiment.run, data, limit, seed, workers, as_json, out)
 
-
-@app.command("intent-prior")
-def intent_prior(
-    data: DataOpt,
-    limit: LimitOpt = None,
-    seed: int = 0,
-    workers: WorkersOpt = None,
-    as_json: JsonOpt = False,
-    out: OutOpt = None,
-) -> None:
-    """The prior strength of GBIRL's IDM intent, chosen on calibration data only."""
-    from experiments import intent_prior as experiment
-
-    _run(experiment.run, data, limit, seed, workers, as_json, out)
+    command.__doc__ = doc
+    app.command(name)(command)
 
 
-@app.command("prior-form")
-def prior_form(
-    data: DataOpt,
-    limit: LimitOpt = None,
-    seed: int = 0,
-    workers: WorkersOpt = None,
-    as_json: JsonOpt = False,
-    out: OutOpt = None,
-) -> None:
-    """The form of the intent's prior (additive, relative, per seconds of data)."""
-    from experiments import prior_form as experiment
-
-    _run(experiment.run, data, limit, seed, workers, as_json, out)
+for _name, _module, _doc in (
+    ("margin", "margin", "GBIRL's selection margin chosen on calibration data only."),
+    ("intent-prior", "intent_prior", "The prior strength of GBIRL's IDM intent."),
+    ("prior-form", "prior_form", "The form of the intent's prior (additive, relative, per s)."),
+):
+    _command(_name, _module, _doc)
 
 
 if __name__ == "__main__":
