@@ -19,10 +19,10 @@ observed state. Recommended: the lowest mean over files of (median with the stre
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
-from experiments.nested import CALIBRATION_FRACTION, Row, compare, run_nested
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment
 from service.irl import Episode
 from service.irl.baselines.idm import fit_idm
 from service.irl.config import IDMConfig
@@ -72,24 +72,12 @@ def summarise(
     }
 
 
-def run(
-    data: Sequence[str],
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
-    return run_nested(
-        "intent-prior",
-        "calibration part (first 70 %) of every episode only: the IDM intent calibrated on "
-        "its first 70 % with each prior strength, driven on the rest",
-        ("strengths", STRENGTHS),
-        episode_scores,
-        summarise,
-        lambda row: ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["strengths"].items()),
-        data,
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=progress,
-    )
+run = experiment(
+    "intent-prior",
+    "calibration part (first 70 %) of every episode only: the IDM intent calibrated on "
+    "its first 70 % with each prior strength, driven on the rest",
+    ("strengths", STRENGTHS),
+    episode_scores,
+    summarise,
+    lambda row: ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["strengths"].items()),
+)

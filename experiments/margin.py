@@ -23,10 +23,10 @@ number of episodes.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
-from experiments.nested import CALIBRATION_FRACTION, Row, compare, run_nested
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment
 from service.irl import Episode, closed_loop, spacing_rmspe
 from service.irl.artifact import Controller
 from service.irl.config import GBIRLConfig
@@ -122,24 +122,12 @@ def _describe(row: Row) -> str:
     )
 
 
-def run(
-    data: Sequence[str],
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
-    return run_nested(
-        "margin",
-        "calibration part (first 70 %) of every episode only: GBIRL's choices made on its "
-        "first 70 % for each margin, the chosen controller driven on the rest",
-        ("margins", MARGINS),
-        episode_scores,
-        summarise,
-        _describe,
-        data,
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=progress,
-    )
+run = experiment(
+    "margin",
+    "calibration part (first 70 %) of every episode only: GBIRL's choices made on its "
+    "first 70 % for each margin, the chosen controller driven on the rest",
+    ("margins", MARGINS),
+    episode_scores,
+    summarise,
+    _describe,
+)

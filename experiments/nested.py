@@ -117,3 +117,38 @@ def run_nested(
         "seconds": round(time.perf_counter() - t0, 1),
         "per_episode": named,
     }
+
+
+def experiment(
+    benchmark: str,
+    protocol: str,
+    candidates: tuple[str, Sequence[float] | Sequence[str]],
+    fn: Callable[[Episode], Row],
+    summarise: Callable[[dict[str, list[Row]]], dict[str, Any]],
+    describe: Callable[[Row], str],
+) -> Callable[..., dict[str, Any]]:
+    """An experiment's ``run(data, limit=None, seed=0, workers=None, progress=None)``:
+    :func:`run_nested` with its own benchmark, candidates and scoring."""
+
+    def run(
+        data: Sequence[str],
+        limit: int | None = None,
+        seed: int = 0,
+        workers: int | None = None,
+        progress: Callable[[str], None] | None = None,
+    ) -> dict[str, Any]:
+        return run_nested(
+            benchmark,
+            protocol,
+            candidates,
+            fn,
+            summarise,
+            describe,
+            data,
+            limit=limit,
+            seed=seed,
+            workers=workers,
+            progress=progress,
+        )
+
+    return run

@@ -24,12 +24,12 @@ default. :func:`personas` scores the intent alone on SUMO's personas, as a repor
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from experiments.nested import CALIBRATION_FRACTION, Row, compare, run_nested
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment
 from service.irl import Episode
 from service.irl.baselines.idm import fit_idm
 from service.irl.config import IDMConfig
@@ -117,27 +117,15 @@ def summarise(
     }
 
 
-def run(
-    data: Sequence[str],
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
-    return run_nested(
-        "prior-form",
-        "calibration part (first 70 %) of every episode only: the IDM intent calibrated on "
-        "its first 70 % under each prior, driven on the rest",
-        ("priors", [key(c) for c in CANDIDATES]),
-        episode_scores,
-        summarise,
-        lambda row: ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["priors"].items()),
-        data,
-        limit=limit,
-        seed=seed,
-        workers=workers,
-        progress=progress,
-    )
+run = experiment(
+    "prior-form",
+    "calibration part (first 70 %) of every episode only: the IDM intent calibrated on "
+    "its first 70 % under each prior, driven on the rest",
+    ("priors", [key(c) for c in CANDIDATES]),
+    episode_scores,
+    summarise,
+    lambda row: ", ".join(f"{k} {v['spacing_rmspe']:.4f}" for k, v in row["priors"].items()),
+)
 
 
 def personas(
