@@ -94,20 +94,24 @@ class LoopbackService:
         )
         self.process = process
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if process.poll() is not None:
-                raise RuntimeError(f"service exited early; log:\n{self.log_text()}")
-            try:
-                if httpx.get(f"{self.url}/v1/health", timeout=2).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        process.kill()
-        process.wait(10)
-        raise RuntimeError(
-            f"service did not become healthy in {timeout} s; log:\n{self.log_text()}"
-        )
+        try:
+            while time.monotonic() < deadline:
+                if process.poll() is not None:
+                    raise RuntimeError(f"service exited early; log:\n{self.log_text()}")
+                try:
+                    if httpx.get(f"{self.url}/v1/health", timeout=2).status_code == 200:
+                        return self
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.2)
+            raise RuntimeError(
+                f"service did not become healthy in {timeout} s; log:\n{self.log_text()}"
+            )
+        except BaseException:
+            # a ``with`` block whose start fails (or is interrupted: Ctrl-C, SIGTERM as
+            # SystemExit) never reaches its exit, so the process is stopped here
+            self.stop(signal.SIGKILL)
+            raise
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 20) -> None:
         """Send ``sig`` (SIGKILL: no shutdown hook runs) and wait; kill after ``timeout`` s."""

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
 from typing import Annotated, Any
 
 import typer
@@ -16,6 +18,18 @@ from service.cli._common import (
 )
 
 # Benchmarks ------------------------------------------------------------------------------------
+
+
+def _exit_on_sigterm(signum: int, _frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
+@bench_app.callback()
+def _bench_signals() -> None:
+    # Several benchmarks run a loopback service (and its workers) in a child process, stopped
+    # when their ``with`` block ends. Python's default SIGTERM ends the process without
+    # unwinding, which left that service running; as SystemExit the blocks unwind and stop it.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
 
 
 def _bench_output(result: dict[str, Any], as_json: bool, out: Path | None) -> None:
