@@ -8,7 +8,14 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..artifact import Controller
-from ..basis import BasisTables, Standardizer, argmin_one_control, argmin_u, state_monomials
+from ..basis import (
+    BasisTables,
+    Standardizer,
+    argmin_one_control,
+    argmin_u,
+    q_coefficients,
+    state_monomials,
+)
 from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
@@ -34,20 +41,22 @@ def qpolicy_batch(
     """
     v_lo = np.array([-max_decel]) / std.u_scale
     v_hi = np.array([max_accel]) / std.u_scale
-    groups = np.split(np.arange(len(Ws)), np.cumsum(blocks)[:-1]) if blocks else None
+    groups = None
+    if blocks:
+        edges = np.cumsum([0, *blocks])
+        groups = [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     nu = int(tables.ex_u.shape[1])
-    sel_g, sel_h = tables.sel_g, tables.sel_h.reshape(len(tables.sel_h), -1)
 
     def argmin(z: np.ndarray) -> np.ndarray:
         if groups is None:
             return argmin_u(tables, Ws, z, v_lo, v_hi)
         if nu > 1:
             return np.concatenate([argmin_u(tables, Ws[g], z[g], v_lo, v_hi) for g in groups])
-        # q_coefficients, the products taken per group (the rows of mw are C-contiguous)
-        mw = state_monomials(tables, z) * Ws
-        parts = [mw[g[0] : g[-1] + 1] for g in groups]
-        g0 = np.concatenate([part @ sel_g for part in parts])
-        H = np.concatenate([part @ sel_h for part in parts]).reshape(-1, 1, 1)
+        # one control: the Q coefficients per group, the vertex and its clip for all lanes
+        m = state_monomials(tables, z)
+        coefficients = [q_coefficients(tables, Ws[g], None, m[g]) for g in groups]
+        g0 = np.concatenate([g for g, _ in coefficients])
+        H = np.concatenate([h for _, h in coefficients])
         return argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
