@@ -20,12 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
-
 from service.bench.progress import BenchProgress
 from service.bench.synthetic import demo_csv
-
-FINISHED = ("succeeded", "failed", "cancelled")
 
 
 def _spin(_: int) -> float:
@@ -65,10 +61,13 @@ def _default_kind() -> str:
 def _one(
     n: int, workers: int, executor: str, kind: str, ray_address: str | None, warmup: bool
 ) -> dict[str, Any]:
+    from sqlalchemy import select
+
     from service.config import Settings
     from service.domain import accounts, demonstrations, drivers
     from service.domain import jobs as jobs_domain
     from service.jobs.executors import start_executor
+    from service.jobs.queue import TERMINAL
     from service.state import Services
     from service.storage.models import Job
 
@@ -111,7 +110,7 @@ def _one(
                 # query for all jobs, so the poller's own CPU stays small beside two workers
                 with services.read() as db:
                     statuses = list(db.scalars(select(Job.status).where(Job.id.in_(ids))))
-                if len(statuses) == len(ids) and all(s in FINISHED for s in statuses):
+                if len(statuses) == len(ids) and all(s in TERMINAL for s in statuses):
                     return statuses
                 time.sleep(0.05)
             raise TimeoutError("bench jobs did not finish")
