@@ -30,7 +30,9 @@ from service.irl.idm import TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parame
 from service.irl.population import (
     DEFAULT_RIDGE,
     DEFAULT_STRENGTH,
+    DEFAULT_WIDTH,
     MIN_DRIVERS,
+    WIDTHS,
     DriverSample,
     PopulationError,
     PopulationModel,
@@ -50,6 +52,27 @@ RIDGES = (1.0, 10.0, 100.0)
 # is a possible answer.
 STRENGTHS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
 CV_SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
+
+
+def parse_numbers(text: str, *, hi: float) -> tuple[float, ...]:
+    """A comma-separated grid of numbers in [0, hi] (a bench option), in the given order."""
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as e:
+        raise ValueError(f"{text!r}: give comma-separated numbers") from e
+    if not values or len(values) > 20:
+        raise ValueError(f"{text!r}: give 1 to 20 values")
+    if not all(0.0 <= v <= hi for v in values):
+        raise ValueError(f"{text!r}: every value must lie in [0, {hi:g}]")
+    return values
+
+
+def parse_widths(text: str) -> tuple[str, ...]:
+    """A comma-separated choice among :data:`WIDTHS`."""
+    values = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    if not values or any(v not in WIDTHS for v in values):
+        raise ValueError(f"{text!r}: choose among {', '.join(WIDTHS)}")
+    return values
 
 
 def driver_folds(drivers: Sequence[str], folds: int = FOLDS, seed: int = 0) -> dict[str, int]:
@@ -89,6 +112,7 @@ class GroupedPopulation:
         seed: int = 0,
         ridge: float = DEFAULT_RIDGE,
         strength: float = DEFAULT_STRENGTH,
+        width: str = DEFAULT_WIDTH,
         idm: IDMConfig | None = None,
         progress: BenchProgress | None = None,
     ) -> None:
@@ -105,11 +129,12 @@ class GroupedPopulation:
                 progress.step(f"population samples of {ep.name}")
         self.sample_seconds = time.perf_counter() - started
         self.models: list[PopulationModel] = []
-        self.refit(ridge, strength)
+        self.refit(ridge, strength, width)
 
-    def refit(self, ridge: float, strength: float) -> None:
-        """The folds' models again with another ridge and strength (the samples are kept)."""
-        self.ridge, self.strength = ridge, strength
+    def refit(self, ridge: float, strength: float, width: str = DEFAULT_WIDTH) -> None:
+        """The folds' models again with another ridge, strength and width (the samples are
+        kept)."""
+        self.ridge, self.strength, self.width = ridge, strength, width
         self.models = [
             fit_population(
                 [
@@ -121,6 +146,7 @@ class GroupedPopulation:
                 self.idm,
                 ridge=ridge,
                 strength=strength,
+                width=width,
             )
             for k in range(self.folds)
         ]
@@ -163,14 +189,27 @@ class GroupedPopulation:
             "samples": sum(len(group) for group in self.episode_samples),
             "ridge": self.ridge,
             "strength": self.strength,
+            "width": self.width,
             "sample_seconds": self.sample_seconds,
         }
 
 
-def settings(ridges: Sequence[float], strengths: Sequence[float]) -> list[tuple[float, float]]:
-    """The grid: (ridge, strength) pairs, strength 0 once (the ridge does not matter there)."""
-    grid = [(ridge, strength) for ridge in ridges for strength in strengths if strength > 0]
-    return ([(ridges[0], 0.0)] if 0.0 in strengths else []) + grid
+Setting = tuple[float, float, str]  # (ridge, strength, width)
+
+
+def settings(
+    ridges: Sequence[float], strengths: Sequence[float], widths: Sequence[str] = (DEFAULT_WIDTH,)
+) -> list[Setting]:
+    """The grid: (ridge, strength, width), strength 0 once (neither ridge nor width matters
+    there)."""
+    grid = [
+        (ridge, strength, width)
+        for width in widths
+        for ridge in ridges
+        for strength in strengths
+        if strength > 0
+    ]
+    return ([(ridges[0], 0.0, widths[0])] if 0.0 in strengths else []) + grid
 
 
 def choose(
@@ -178,12 +217,13 @@ def choose(
     *,
     ridges: Sequence[float] = RIDGES,
     strengths: Sequence[float] = STRENGTHS,
+    widths: Sequence[str] = WIDTHS,
     seconds: Sequence[float | str] = CV_SECONDS,
     seed: int = 0,
     workers: int = 1,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """The grouped cross-validation of (ridge, strength) inside the calibration parts.
+    """The grouped cross-validation of (ridge, strength, width) inside the calibration parts.
 
     Per file, each episode's first 70 % plays the whole episode: its samples' features come
     from prefixes of its first 80 % and their targets from all of it; the intent is calibrated
@@ -191,7 +231,7 @@ def choose(
     that never saw the driver, and scored on the last 20 %, against the textbook prior alone.
     The benchmark's test parts (the last 30 %) are never read. ``workers`` > 1: one process
     per file."""
-    grid = settings(ridges, strengths)
+    grid = settings(ridges, strengths, widths)
     jobs = [(name, list(eps), grid, list(seconds), seed, progress) for name, eps in files.items()]
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
@@ -213,7 +253,7 @@ def choose(
 def _file_table(
     name: str,
     eps: Sequence[Episode],
-    grid: Sequence[tuple[float, float]],
+    grid: Sequence[Setting],
     seconds: Sequence[float | str],
     seed: int,
     progress: bool,
@@ -221,7 +261,7 @@ def _file_table(
     """One file's rows of the choice's table."""
     solo_idm = intent_idm_config(GBIRLConfig())  # GBIRL solo's intent: the textbook prior
     textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=solo_idm.prior_strength)
-    passes = 1 + sum(strength > 0 for _, strength in grid)  # strength 0 is the baseline's
+    passes = 1 + sum(strength > 0 for _, strength, _ in grid)  # strength 0: the baseline
     report = BenchProgress(f"{name}: episode", len(eps) * passes) if progress else None
     cals = [ep.split(0.7)[0] for ep in eps]
     pairs = [cal.split(0.8) for cal in cals]
@@ -240,8 +280,8 @@ def _file_table(
 
     solo = [float(np.median(s)) for s in scores(lambda i, part: textbook, "textbook prior")]
     rows = []
-    for ridge, strength in grid:
-        grouped.refit(ridge, strength)
+    for ridge, strength, width in grid:
+        grouped.refit(ridge, strength, width)
         medians = (
             solo
             if strength == 0
@@ -249,7 +289,7 @@ def _file_table(
                 float(np.median(s))
                 for s in scores(
                     lambda i, part: textbook.combined(grouped.prior(i, part)),
-                    f"ridge {ridge:g} strength {strength:g}",
+                    f"ridge {ridge:g} strength {strength:g} width {width}",
                 )
             ]
         )
@@ -257,6 +297,12 @@ def _file_table(
             {
                 "ridge": ridge,
                 "strength": strength,
+                "width": width,
+                # the first fold's prior widths (log units) at 10 s, 30 s and 60 s of data
+                "prior_width": {
+                    f"{s:g}s": grouped.models[0].scale_at(np.log(s)).tolist()
+                    for s in (10.0, 30.0, 60.0)
+                },
                 "median_holdout_spacing_rmspe": medians,
                 "ratio_to_solo": [m / b for m, b in zip(medians, solo, strict=True)],
             }
@@ -283,16 +329,20 @@ def _held_out(p: np.ndarray, rest: Episode, idm: IDMConfig) -> float:
 
 
 def _best(table: dict[str, Any]) -> dict[str, Any]:
-    """The (ridge, strength) with the lowest mean ratio to the textbook prior alone over the
-    files and lengths, among those that lose on no file at no length (else the lowest worst
-    ratio): a default must win everywhere."""
-    keys = [(r["ridge"], r["strength"]) for r in next(iter(table.values()))["rows"]]
+    """The (ridge, strength, width) with the lowest mean ratio to the textbook prior alone over
+    the files and lengths, among those that lose on no file at no length (else the lowest
+    worst ratio): a default must win everywhere."""
+
+    def key_of(row: Mapping[str, Any]) -> Setting:
+        return (row["ridge"], row["strength"], row.get("width", DEFAULT_WIDTH))
+
+    keys = [key_of(r) for r in next(iter(table.values()))["rows"]]
     ratios = {
         key: [
             ratio
             for f in table.values()
             for r in f["rows"]
-            if (r["ridge"], r["strength"]) == key
+            if key_of(r) == key
             for ratio in r["ratio_to_solo"]
         ]
         for key in keys
@@ -306,6 +356,7 @@ def _best(table: dict[str, Any]) -> dict[str, Any]:
     return {
         "ridge": key[0],
         "strength": key[1],
+        "width": key[2],
         "ratios_to_solo": ratios[key],
         "loses_nowhere": bool(safe),
     }

@@ -104,6 +104,15 @@ def bench_population(
     data: Annotated[list[Path], typer.Option(help="Multi-driver car-following CSV (repeat).")],
     seed: int = 0,
     workers: Annotated[int, typer.Option(min=1, max=8, help="Processes: one file each.")] = 1,
+    ridges: Annotated[str, typer.Option(help="Ridge penalties tried, comma-separated.")] = (
+        "1,10,100"
+    ),
+    strengths: Annotated[
+        str, typer.Option(help="Prior strengths tried, comma-separated (0: the baseline).")
+    ] = "0,0.003,0.01,0.03,0.1,0.3",
+    widths: Annotated[
+        str, typer.Option(help="Prior widths tried: global, length (comma-separated).")
+    ] = "global,length",
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
     model_out: Annotated[
@@ -116,12 +125,27 @@ def bench_population(
     from service.bench import population
     from service.bench.realdata import load_episodes
 
+    try:  # checked before the files are read and minutes are spent
+        ridge_grid = population.parse_numbers(ridges, hi=1e6)
+        strength_grid = population.parse_numbers(strengths, hi=100.0)
+        width_grid = population.parse_widths(widths)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from e
     files = {p.name: load_episodes(str(p)) for p in data}
     if model_out:
         model = population.build(files, progress=True)
         model_out.write_text(json.dumps(model.to_dict(), indent=1) + "\n")
         return
-    _bench_output(population.choose(files, seed=seed, workers=workers, progress=True), as_json, out)
+    result = population.choose(
+        files,
+        ridges=ridge_grid,
+        strengths=strength_grid,
+        widths=width_grid,
+        seed=seed,
+        workers=workers,
+        progress=True,
+    )
+    _bench_output(result, as_json, out)
 
 
 @bench_app.command("coldstart")

@@ -69,12 +69,24 @@ REFERENCE_SECONDS = 60.0
 # Below this residual spread (log units) a prior would pin a parameter the data cannot.
 MIN_SCALE = 0.05
 MIN_DRIVERS = 3
+# How the prior's width is read off the regression's residuals: "global", one spread over all
+# samples; "length", the spread of the samples of about the same length (10 s, 30 s, 60 s,
+# longer), interpolated in log seconds. One global spread is dominated by the long samples,
+# whose target the features nearly contain (their own calibration on most of the same data),
+# so it makes a 10-second demonstration's prior as confident as a whole part's.
+WIDTHS = ("global", "length")
+# The length bins' edges (s): geometric midpoints between the prefixes, and 1.5 x the longest.
+WIDTH_EDGES = (math.sqrt(10.0 * 30.0), math.sqrt(30.0 * 60.0), 90.0)
+# A length bin with fewer samples than this has no spread of its own (its samples still count
+# in the neighbours' interpolation through the global correction).
+MIN_BIN_SAMPLES = 5
 # Chosen by grouped (driver-held-out) cross-validation inside the shared real files'
 # calibration parts (`persona bench population`; docs/irl.md has the table): every strength
 # above 0 loses on OpenACC at some length, so the population's prior is shipped at 0 (GBIRL
 # with a population is GBIRL solo) until a model wins on both files.
 DEFAULT_RIDGE = 1.0
 DEFAULT_STRENGTH = 0.0
+DEFAULT_WIDTH = "global"
 
 
 def population_idm_config(cfg: GBIRLConfig | None = None) -> IDMConfig:
@@ -225,6 +237,27 @@ class PopulationModel:
     strength: float
     idm: dict[str, Any]  # the IDMConfig the samples were calibrated with
     meta: dict[str, Any] = field(default_factory=dict)
+    # width "length": the bins' median log seconds and each bin's residual spread (bins x 5);
+    # empty: the global residual_scale at every length
+    width_log_seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    width_by_length: np.ndarray = field(default_factory=lambda: np.zeros((0, len(NAMES))))
+
+    @property
+    def width(self) -> str:
+        """How the prior's width depends on the data's length (see :data:`WIDTHS`)."""
+        return "length" if len(self.width_log_seconds) else "global"
+
+    def scale_at(self, log_seconds: float) -> np.ndarray:
+        """The prior's width (log units, per parameter) for a demonstration of
+        ``exp(log_seconds)`` seconds."""
+        if not len(self.width_log_seconds):
+            return self.residual_scale
+        return np.array(
+            [
+                np.interp(log_seconds, self.width_log_seconds, self.width_by_length[:, j])
+                for j in range(len(NAMES))
+            ]
+        )
 
     def _capped(self, features: np.ndarray) -> np.ndarray:
         """``features`` with more data than the longest sample counted as the longest: more
@@ -236,8 +269,9 @@ class PopulationModel:
 
     def predict(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The predicted log IDM parameters of a driver with ``features``, and their width."""
-        z = (self._capped(features) - self.feature_mean) / self.feature_scale
-        return self.intercept + z @ self.coef, self.residual_scale
+        x = self._capped(features)
+        z = (x - self.feature_mean) / self.feature_scale
+        return self.intercept + z @ self.coef, self.scale_at(x[FEATURES.index("log_seconds")])
 
     def coverage(self, features: np.ndarray) -> float:
         """1 inside the span of the training features, falling linearly to 0 at
@@ -284,6 +318,9 @@ class PopulationModel:
             "strength": self.strength,
             "reference_seconds": REFERENCE_SECONDS,
             "guard_sd": GUARD_SD,
+            "width": self.width,
+            "width_log_seconds": self.width_log_seconds.tolist(),
+            "width_by_length": self.width_by_length.tolist(),
             "idm": self.idm,
             "meta": self.meta,
         }
@@ -321,6 +358,20 @@ class PopulationModel:
             if arr.shape != shape or not np.isfinite(arr).all():
                 raise PopulationError(f"population model: {key} must be finite, shape {shape}")
             arrays[key] = arr
+        # optional (absent before the width by length): empty means the global width
+        try:
+            knots = np.asarray(data.get("width_log_seconds") or [], dtype=float).reshape(-1)
+            by_length = np.asarray(data.get("width_by_length") or [], dtype=float)
+            by_length = by_length.reshape(len(knots), nt)
+        except (TypeError, ValueError) as e:
+            raise PopulationError("population model: the width by length is malformed") from e
+        if not (np.isfinite(knots).all() and np.isfinite(by_length).all()):
+            raise PopulationError("population model: the width by length must be finite")
+        if (np.diff(knots) <= 0).any() or (by_length <= 0).any():
+            raise PopulationError(
+                "population model: the width's lengths must increase and its spreads be positive"
+            )
+        arrays["width_log_seconds"], arrays["width_by_length"] = knots, by_length
         if (arrays["feature_scale"] <= 0).any() or (arrays["residual_scale"] <= 0).any():
             raise PopulationError("population model: scales must be positive")
         if (arrays["feature_lo"] > arrays["feature_hi"]).any():
@@ -349,10 +400,13 @@ def fit_population(
     *,
     ridge: float = DEFAULT_RIDGE,
     strength: float = DEFAULT_STRENGTH,
+    width: str = DEFAULT_WIDTH,
     meta: Mapping[str, Any] | None = None,
 ) -> PopulationModel:
     """The population model of these samples (several per demonstration, one per prefix: a
     driver with several runs gives several views of how their style shows in a little data)."""
+    if width not in WIDTHS:
+        raise PopulationError(f"width must be one of {WIDTHS}; got {width!r}")
     drivers = {s.driver for s in samples}
     if len(drivers) < MIN_DRIVERS:
         raise PopulationError(
@@ -376,6 +430,11 @@ def fit_population(
     hat = Z @ projector
     dof = max(len(samples) - float(np.trace(hat)), 1.0)
     residual_scale = np.maximum(np.sqrt((residual**2).sum(0) / dof), MIN_SCALE)
+    knots, by_length = (
+        _width_by_length(residual, np.array([s.seconds for s in samples]), len(samples) / dof)
+        if width == "length"
+        else (np.zeros(0), np.zeros((0, len(NAMES))))
+    )
     cov = np.cov(Y.T) if len(samples) > 1 else np.eye(len(NAMES))
     return PopulationModel(
         feature_mean=mean,
@@ -391,4 +450,26 @@ def fit_population(
         strength=float(strength),
         idm=idm.model_dump(),
         meta=dict(meta or {}),
+        width_log_seconds=knots,
+        width_by_length=by_length,
     )
+
+
+def _width_by_length(
+    residual: np.ndarray, seconds: np.ndarray, dof_factor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per length bin (:data:`WIDTH_EDGES`) with enough samples: its median log seconds and
+    the residual spread of its samples (the fit's degrees of freedom corrected as for the
+    global spread, floored likewise). No such bin: the global width (empty arrays)."""
+    bins = np.searchsorted(np.asarray(WIDTH_EDGES), seconds)
+    knots, spreads = [], []
+    for b in np.unique(bins):
+        mask = bins == b
+        if mask.sum() < MIN_BIN_SAMPLES:
+            continue
+        knots.append(float(np.median(np.log(np.maximum(seconds[mask], 1.0)))))
+        rms = np.sqrt((residual[mask] ** 2).mean(0) * dof_factor)
+        spreads.append(np.maximum(rms, MIN_SCALE))
+    if not knots:
+        return np.zeros(0), np.zeros((0, residual.shape[1]))
+    return np.array(knots), np.array(spreads)

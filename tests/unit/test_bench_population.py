@@ -11,6 +11,7 @@ import pytest
 from service.bench import population, realdata
 from service.bench.synthetic import idm_record, stop_and_go
 from service.irl import Episode
+from service.irl.population import WIDTHS
 
 HEADWAYS = {"d1": 0.9, "d2": 1.2, "d3": 1.5, "d4": 1.8, "d5": 2.1}
 SMALL_GBIRL = {
@@ -88,7 +89,15 @@ def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch
     # the whole episodes are split once each (into calibration and test parts), never scored
     assert seen.count(len(eps[0])) == len(eps) and full == {len(eps[0])}
     table = out["files"]["five"]
-    assert out["best"]["strength"] in (0.0, 0.01, 0.1) and len(table["rows"]) == 3
+    assert out["best"]["strength"] in (0.0, 0.01, 0.1) and out["best"]["width"] in WIDTHS
+    # strength 0 once, then each strength at each width
+    assert [(r["strength"], r["width"]) for r in table["rows"]] == [
+        (0.0, "global"),
+        (0.01, "global"),
+        (0.1, "global"),
+        (0.01, "length"),
+        (0.1, "length"),
+    ]
     # every row is scored at every length, against the textbook prior alone
     assert out["seconds"] == [10.0, 30.0, "all"] and len(table["solo_median"]) == 3
     zero = table["rows"][0]

@@ -21,6 +21,7 @@ from service.irl.population import (
     GUARD_SD,
     MIN_DRIVERS,
     STATISTICS,
+    DriverSample,
     PopulationError,
     PopulationModel,
     as_intent_prior,
@@ -223,3 +224,57 @@ def test_old_configs_keep_their_meaning(model: PopulationModel) -> None:
     assert cfg.reward.intent_prior is not None and cfg.reward.intent_prior.combine == "replace"
     own = intent_prior(cfg, [])
     assert own is not None and own.strength == given["strength"]
+
+
+def test_the_width_by_length_is_each_lengths_own_spread() -> None:
+    # synthetic samples whose own calibration (a feature) is noisy at 10 s and exact with
+    # whole parts: the regression explains the long samples' targets far better
+    rng = np.random.default_rng(0)
+    samples = []
+    for d in range(40):
+        target = rng.normal(0.0, 0.3, len(NAMES))
+        for seconds, noise in ((10.0, 0.6), (30.0, 0.15), (120.0, 0.0)):
+            features = np.zeros(len(FEATURES))
+            features[FEATURES.index("log_seconds")] = np.log(seconds)
+            features[-len(NAMES) :] = target + rng.normal(0.0, noise, len(NAMES))
+            samples.append(
+                DriverSample(driver=f"d{d}", features=features, target=target, seconds=seconds)
+            )
+    flat = fit_population(samples, IDM, ridge=1.0, strength=0.01)
+    by_length = fit_population(samples, IDM, ridge=1.0, strength=0.01, width="length")
+    assert flat.width == "global" and by_length.width == "length"
+    np.testing.assert_allclose(by_length.width_log_seconds, np.log([10.0, 30.0, 120.0]))
+    short, middle, long = (by_length.scale_at(np.log(s)) for s in (10.0, 30.0, 120.0))
+    assert (short > middle).all() and (short > long).all()
+    # the global spread lies between: too confident for 10 s, too shy for whole parts
+    assert (short > flat.residual_scale).all() and (long < flat.residual_scale).all()
+    # beyond the knots the nearest bin's spread; between them, interpolated in log seconds
+    np.testing.assert_array_equal(by_length.scale_at(np.log(3.0)), short)
+    between = by_length.scale_at(np.log(np.sqrt(10.0 * 30.0)))
+    np.testing.assert_allclose(between, (short + middle) / 2)
+    features = samples[0].features
+    assert by_length.prior(features, 10.0).scale.tolist() == short.tolist()
+    # the artifact keeps it; a global model's artifact has none and reads back as global
+    again = PopulationModel.from_dict(json.loads(json.dumps(by_length.to_dict())))
+    assert again.width == "length"
+    np.testing.assert_array_equal(again.scale_at(np.log(17.0)), by_length.scale_at(np.log(17.0)))
+    old = flat.to_dict()
+    for key in ("width", "width_log_seconds", "width_by_length"):
+        old.pop(key)
+    assert PopulationModel.from_dict(old).width == "global"
+    with pytest.raises(PopulationError, match="width must be one of"):
+        fit_population(samples, IDM, width="wide")
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"width_log_seconds": [2.0, 1.0], "width_by_length": [[0.1] * 5, [0.1] * 5]},
+        {"width_log_seconds": [2.0], "width_by_length": [[0.0] * 5]},
+        {"width_log_seconds": [2.0], "width_by_length": [[0.1] * 4]},
+        {"width_log_seconds": [float("inf")], "width_by_length": [[0.1] * 5]},
+    ],
+)
+def test_a_malformed_width_by_length_is_refused(model: PopulationModel, change: dict) -> None:
+    with pytest.raises(PopulationError, match="width"):
+        PopulationModel.from_dict({**model.to_dict(), **change})
