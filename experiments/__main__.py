@@ -1,4 +1,5 @@
-"""``python -m experiments margin|intent-prior|prior-form --data A.csv [--data B.csv] ...``"""
+"""``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
+prior-form, intent-choice)"""
 
 from __future__ import annotations
 
@@ -64,6 +65,7 @@ for _name, _module, _doc in (
     ("margin", "margin", "GBIRL's selection margin chosen on calibration data only."),
     ("intent-prior", "intent_prior", "The prior strength of GBIRL's IDM intent."),
     ("prior-form", "prior_form", "The form of the intent's prior (additive, relative, per s)."),
+    ("intent-choice", "intent_choice", "The intent's prior chosen per driver on held-out data."),
 ):
     _command(_name, _module, _doc)
 

@@ -42,12 +42,14 @@ class CachedSelection(HoldoutSelection):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._held: dict[float, Any] = {}
+        self._held: dict[tuple[float, float | None], Any] = {}
 
-    def weight_scores(self, delay_s: float, progress: Any = None) -> Any:
-        if delay_s not in self._held:
-            self._held[delay_s] = super().weight_scores(delay_s, progress)
-        return self._held[delay_s]
+    def weight_scores(
+        self, delay_s: float, progress: Any = None, strength: float | None = None
+    ) -> Any:
+        if (delay_s, strength) not in self._held:
+            self._held[(delay_s, strength)] = super().weight_scores(delay_s, progress, strength)
+        return self._held[(delay_s, strength)]
 
     def choose(self, margin: float) -> tuple[float, float]:
         """(reaction time [s], policy weight) GBIRL chooses with ``margin``."""

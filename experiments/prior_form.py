@@ -128,20 +128,14 @@ run = experiment(
 )
 
 
-def personas(
-    models: Sequence[str] = ("IDM", "Krauss", "EIDM", "ACC", "W99"),
-    candidates: Sequence[Candidate] = CANDIDATES,
-    seed: int = 0,
-) -> dict[str, Any]:
-    """The intent alone under each prior on SUMO's personas (5 min behind the bench's
-    stop-and-go leader, scored behind a held-out one): a report, never a criterion."""
+def persona_episodes(models: Sequence[str], seed: int = 0) -> list[tuple[str, Episode, Episode]]:
+    """SUMO's personas of ``models``, each recorded for 5 min behind the bench's stop-and-go
+    leader (to fit on) and behind a held-out one (to score on)."""
     from service.bench import personas as bench
-    from service.irl.config import GBIRLConfig
-    from service.irl.gbirl.problem import fit_intents
 
     dt, duration = 0.1, 300.0
     leaders = bench.stop_and_go(duration, dt, seed), bench.stop_and_go(duration, dt, seed + 1000)
-    per: dict[str, dict[str, float]] = {}
+    out = []
     for name, (model, params) in bench.persona_table(models).items():
         train, test = (
             Episode.from_columns(
@@ -151,6 +145,22 @@ def personas(
             )
             for i, leader in enumerate(leaders)
         )
+        out.append((name, train, test))
+    return out
+
+
+def personas(
+    models: Sequence[str] = ("IDM", "Krauss", "EIDM", "ACC", "W99"),
+    candidates: Sequence[Candidate] = CANDIDATES,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The intent alone under each prior on SUMO's personas (5 min behind the bench's
+    stop-and-go leader, scored behind a held-out one): a report, never a criterion."""
+    from service.irl.config import GBIRLConfig
+    from service.irl.gbirl.problem import fit_intents
+
+    per: dict[str, dict[str, float]] = {}
+    for name, train, test in persona_episodes(models, seed):
         per[name] = {}
         for form, strength, per_s in candidates:
             reward = {

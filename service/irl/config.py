@@ -248,6 +248,17 @@ class GBIRLSelection(_Group):
             "held-out part (each in [0, 2]; see selection_margin)."
         ),
     )
+    intent_prior_strengths: tuple[float, ...] = Field(
+        default=(),
+        max_length=4,
+        description=(
+            "With holdout shrinkage: further strengths of the intent's textbook prior tried "
+            "(without a delay) besides reward.intent_prior_strength, each in [0, 100]; one is "
+            "kept only if its intent beats the configured one's on the held-out part by "
+            "selection_margin (a driver who is not an IDM may need the prior off). Each costs "
+            "one more IDM search."
+        ),
+    )
     selection_margin: float = Field(
         default=0.1,
         ge=0,
@@ -265,6 +276,8 @@ class GBIRLSelection(_Group):
             raise ValueError("shrinkage_weights must lie in [0, 1]")
         if any(not 0.0 <= d <= 2.0 for d in self.reaction_delays_s):
             raise ValueError("reaction_delays_s must lie in [0, 2] s")
+        if any(not 0.0 <= s <= 100.0 for s in self.intent_prior_strengths):
+            raise ValueError("intent_prior_strengths must lie in [0, 100]")
         return self
 
 

@@ -27,29 +27,56 @@ def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
     return best if scores[best] < scores[0] * (1.0 - margin) else 0
 
 
+def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig:
+    """``cfg`` with the intent's textbook prior at ``strength``."""
+    if strength == cfg.reward.intent_prior_strength:
+        return cfg
+    reward = cfg.reward.model_copy(update={"intent_prior_strength": float(strength)})
+    return cfg.model_copy(update={"reward": reward})
+
+
+IntentKey = tuple[float, float]  # (reaction time [s], the intent's textbook prior strength)
+
+
 def delay_table(
     firsts: Sequence[Episode],
     rests: Sequence[Episode],
     cfg: GBIRLConfig,
     progress: ProgressFn | None = None,
-) -> tuple[list[dict[str, float]], dict[float, dict[str, float]]]:
-    """For each candidate reaction time (no delay first): the IDM intent calibrated with it
-    on the first parts, and its held-out spacing RMSPE on the rests."""
+) -> tuple[list[dict[str, float]], dict[IntentKey, dict[str, float]]]:
+    """For each candidate intent: the IDM calibrated on the first parts with each candidate
+    reaction time (no delay first) under the configured prior, then without a delay under
+    each further prior strength (``selection.intent_prior_strengths``), and its held-out
+    spacing RMSPE on the rests. The first row is the simplest candidate."""
     dt = float(firsts[0].dt)
     # whole steps of the data, in seconds rounded so that JSON shows 0.6, not 0.5999999999999659
     delays = cfg.selection.reaction_delays_s
     candidates = sorted({round(delay_steps(d, dt) * dt, 6) for d in delays} | {0.0})
-    intents = dict(zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True))
+    base = cfg.reward.intent_prior_strength
+    intents: dict[IntentKey, dict[str, float]] = {
+        (d, base): par
+        for d, par in zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True)
+    }
+    for strength in cfg.selection.intent_prior_strengths:
+        if (0.0, strength) not in intents:
+            (intents[(0.0, strength)],) = fit_intents(
+                firsts, with_intent_prior_strength(cfg, strength), [0.0]
+            )
+    keys = list(intents)
     held = idm_spacing_errors_by_delay(
-        [parameter_rows([intents[d]]) for d in candidates],
-        candidates,
+        [parameter_rows([intents[k]]) for k in keys],
+        [d for d, _ in keys],
         rests,
         cfg.max_accel,
         cfg.max_decel,
     )
     table = [
-        {"reaction_delay_s": d, "holdout_spacing_rmspe": float(err[0])}
-        for d, err in zip(candidates, held, strict=True)
+        {
+            "reaction_delay_s": d,
+            "intent_prior_strength": strength,
+            "holdout_spacing_rmspe": float(err[0]),
+        }
+        for (d, strength), err in zip(keys, held, strict=True)
     ]
     return table, intents
 
@@ -86,16 +113,36 @@ class HoldoutSelection:
             return None
         return cls([a for a, _ in pairs], [b for _, b in pairs], cfg, progress)
 
-    def delay_for(self, margin: float) -> float:
-        """The reaction time [s]: a delay is kept only if it beats none by ``margin``, so a
-        driver whose data do not clearly show one keeps the classic, memoryless intent."""
+    def intent_for(self, margin: float) -> IntentKey:
+        """The reaction time [s] and the intent's prior strength: either is left at its
+        simplest (no delay, the configured prior) unless another beats it by ``margin``, so a
+        driver whose data do not clearly show a delay keeps the classic, memoryless intent,
+        and one whose data do not clearly ask for another prior keeps the configured one."""
         scores = [r["holdout_spacing_rmspe"] for r in self.delay_table]
-        return self.delay_table[prefer_simplest(scores, margin)]["reaction_delay_s"]
+        row = self.delay_table[prefer_simplest(scores, margin)]
+        return row["reaction_delay_s"], row["intent_prior_strength"]
 
-    def weight_scores(self, delay_s: float, progress: ProgressFn | None = None) -> np.ndarray:
-        """Held-out spacing RMSPE of each policy weight, for GBIRL fitted with ``delay_s``."""
+    def delay_for(self, margin: float) -> float:
+        """The reaction time [s] of :meth:`intent_for`."""
+        return self.intent_for(margin)[0]
+
+    def weight_scores(
+        self,
+        delay_s: float,
+        progress: ProgressFn | None = None,
+        strength: float | None = None,
+    ) -> np.ndarray:
+        """Held-out spacing RMSPE of each policy weight, for GBIRL fitted with ``delay_s``
+        and the intent's prior at ``strength`` (None: the configured one)."""
+        if strength is None:
+            strength = self.cfg.reward.intent_prior_strength
         inner = fit_once(
-            self.firsts, self.cfg, progress, None, delay_s=delay_s, intent=self.intents[delay_s]
+            self.firsts,
+            with_intent_prior_strength(self.cfg, strength),
+            progress,
+            None,
+            delay_s=delay_s,
+            intent=self.intents[(delay_s, strength)],
         )
         return policy_score(
             blend_policy(inner.controller, self.weights),
@@ -127,9 +174,10 @@ def fit_shrunk(
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
     margin = cfg.selection.selection_margin
-    delay_s = selection.delay_for(margin)
-    held = selection.weight_scores(delay_s, scaled(progress, 0.25, 0.55))
+    delay_s, strength = selection.intent_for(margin)
+    held = selection.weight_scores(delay_s, scaled(progress, 0.25, 0.55), strength)
     best = prefer_simplest(held, margin)  # w = 0 is the first: the intent
+    cfg = with_intent_prior_strength(cfg, strength)
     full = fit_once(episodes, cfg, scaled(progress, 0.55, 1.0), None, delay_s=delay_s)
     weights = selection.weights
     w = float(weights[best])
@@ -145,6 +193,7 @@ def fit_shrunk(
     full.metrics.update(
         {
             "reaction_delay_s": delay_s,
+            "intent_prior_strength": strength,
             "policy_weight": w,
             "holdout_spacing_rmspe": float(held[best]),
             "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],

@@ -86,3 +86,50 @@ def test_gbirl_calibrates_its_intent_with_the_prior(episode):
 
     np.testing.assert_allclose(intent(none), _params(idm))  # the baseline's own search
     assert prior_penalty(intent(strong)[None])[0] < prior_penalty(intent(none)[None])[0]
+
+
+def test_further_intent_prior_strengths_are_held_out_candidates(episode):
+    cal, _ = episode.split()
+    cfg = make_config(
+        "gbirl", {**SMALL, "reaction_delays_s": (0.0,), "intent_prior_strengths": (0.0, 1.0)}
+    )
+    selection = HoldoutSelection.of([cal], cfg)
+    assert selection is not None
+    # the configured prior first (the simplest candidate), then each further strength
+    assert [(r["reaction_delay_s"], r["intent_prior_strength"]) for r in selection.delay_table] == [
+        (0.0, 0.3),
+        (0.0, 0.0),
+        (0.0, 1.0),
+    ]
+    scores = [r["holdout_spacing_rmspe"] for r in selection.delay_table]
+    chosen = selection.intent_for(0.0)
+    assert chosen == (0.0, selection.delay_table[int(np.argmin(scores))]["intent_prior_strength"])
+    # a margin nothing clears keeps the configured prior
+    assert selection.intent_for(0.999) == (0.0, 0.3)
+    # a weaker prior lets the intent sit closer to its own data: further from the textbook
+    pen = {
+        r["intent_prior_strength"]: prior_penalty(
+            np.array([[selection.intents[(0.0, r["intent_prior_strength"])][k] for k in NAMES]])
+        )[0]
+        for r in selection.delay_table
+    }
+    assert pen[1.0] <= pen[0.3] <= pen[0.0]
+
+
+@pytest.mark.slow
+def test_the_fit_uses_and_reports_the_chosen_intent_prior(episode):
+    cal, _ = episode.split()
+    raw = {**SMALL, "intent_prior_strengths": (0.0,), "selection_margin": 0.0}
+    res = fit("gbirl", [cal], raw)
+    selection = HoldoutSelection.of([cal], make_config("gbirl", raw))
+    assert selection is not None
+    delay_s, strength = selection.intent_for(0.0)
+    assert res.metrics["reaction_delay_s"] == delay_s
+    assert res.metrics["intent_prior_strength"] == strength
+    assert res.history["reaction_delay"] == selection.delay_table
+
+
+@pytest.mark.parametrize("bad", [(-0.1,), (101.0,), (0.0, 0.1, 0.2, 0.3, 0.4)])
+def test_intent_prior_strengths_are_bounded(bad):
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"intent_prior_strengths": bad})
