@@ -399,3 +399,56 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
         "seconds_to_fit": round(time.perf_counter() - started, 1),
     }
     return fit_population(samples, idm, meta=meta)
+
+
+def one_minute_drivers(
+    files: Mapping[str, Sequence[Episode]], drivers: int = 60, seconds: float = 60.0
+) -> list[Episode]:
+    """``drivers`` demonstrations of ``seconds`` each, each its own driver: the first such
+    stretch of every episode of ``files`` in turn, then the second, and so on (the population
+    timing's data: many short recordings, as a service would hold)."""
+    episodes = [ep for eps in files.values() for ep in eps]
+    out: list[Episode] = []
+    index = 0
+    while len(out) < drivers:
+        made = False
+        for ep in episodes:
+            n = int(round(seconds / ep.dt))
+            a, b = index * n, (index + 1) * n
+            if b <= len(ep):
+                part = ep.slice(a, b, tag=f"minute{index + 1}")
+                out.append(dataclasses.replace(part, driver=f"{ep.driver}:{index + 1}"))
+                made = True
+                if len(out) == drivers:
+                    break
+        if not made:
+            raise PopulationError(f"the files hold fewer than {drivers} stretches of {seconds:g} s")
+        index += 1
+    return out
+
+
+def training_time(
+    files: Mapping[str, Sequence[Episode]], drivers: int = 60, seconds: float = 60.0
+) -> dict[str, Any]:
+    """How long a population model of ``drivers`` one-minute demonstrations takes to train,
+    exactly as a ``population`` job trains it (its samples, then the regression), in this
+    process. The issue's target: 60 drivers within 120 s."""
+    demos = one_minute_drivers(files, drivers, seconds)
+    idm = population_idm_config()
+    started = time.perf_counter()
+    samples = [s for ep in demos for s in driver_samples(ep.driver, [ep], idm)]
+    sampled = time.perf_counter()
+    model = fit_population(samples, idm)
+    done = time.perf_counter()
+    return {
+        "benchmark": "population-training-time",
+        "drivers": model.drivers,
+        "demonstrations": len(demos),
+        "seconds_per_demonstration": seconds,
+        "samples": len(samples),
+        "samples_seconds": round(sampled - started, 3),
+        "fit_seconds": round(done - sampled, 4),
+        "total_seconds": round(done - started, 3),
+        "target_seconds": 120.0,
+        "target_met": bool(done - started <= 120.0) if drivers >= 60 else None,
+    }

@@ -119,6 +119,14 @@ def bench_population(
         Path | None,
         typer.Option(help="Instead: fit one model on every episode (the default's recipe)."),
     ] = None,
+    time_drivers: Annotated[
+        int | None,
+        typer.Option(
+            min=3,
+            max=500,
+            help="Instead: time training on this many one-minute drivers cut from the files.",
+        ),
+    ] = None,
 ) -> None:
     """Choose the population model's ridge and strength by grouped cross-validation inside
     the calibration parts of every file (the benchmark's test parts are never read)."""
@@ -132,6 +140,9 @@ def bench_population(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
     files = {p.name: load_episodes(str(p)) for p in data}
+    if time_drivers:
+        _bench_output(population.training_time(files, time_drivers), as_json, out)
+        return
     if model_out:
         model = population.build(files, progress=True)
         model_out.write_text(json.dumps(model.to_dict(), indent=1) + "\n")

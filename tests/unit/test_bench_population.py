@@ -162,3 +162,17 @@ def test_too_few_drivers_are_refused_before_any_sample() -> None:
     eps = [_episode(d, T, s, 20.0) for s in (1, 2) for d, T in list(HEADWAYS.items())[:3]]
     with pytest.raises(PopulationError, match="outside every fold; these episodes have 3"):
         population.GroupedPopulation(eps, seed=0)
+
+
+def test_training_time_cuts_distinct_one_minute_drivers() -> None:
+    files = {"five": [_episode(d, T, k, 50.0) for k, (d, T) in enumerate(HEADWAYS.items())]}
+    demos = population.one_minute_drivers(files, drivers=8, seconds=20.0)
+    # the first 20 s of each of the five episodes, then the second 20 s of three of them
+    assert len(demos) == 8 and len({d.driver for d in demos}) == 8
+    assert all(len(d) == 200 for d in demos)
+    np.testing.assert_array_equal(demos[5].speed, files["five"][0].speed[200:400])
+    with pytest.raises(population.PopulationError, match="fewer than 20 stretches"):
+        population.one_minute_drivers(files, drivers=20, seconds=20.0)
+    out = population.training_time(files, drivers=5, seconds=20.0)
+    assert out["drivers"] == 5 and out["samples"] == 10  # a 10 s prefix and all of each 14 s
+    assert 0 < out["fit_seconds"] < out["total_seconds"] and out["target_met"] is None
