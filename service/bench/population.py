@@ -28,20 +28,23 @@ from service.irl.config import GBIRLConfig, IDMConfig, IntentPrior
 from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parameter_rows
 from service.irl.population import (
+    CENTRES,
+    DEFAULT_CENTRE,
     DEFAULT_RIDGE,
     DEFAULT_STRENGTH,
     DEFAULT_WIDTH,
     MIN_DRIVERS,
     WIDTHS,
     DriverSample,
+    PooledCentre,
     PopulationError,
     PopulationModel,
-    as_intent_prior,
     data_seconds,
     driver_features,
     driver_samples,
     first_seconds,
     fit_population,
+    pooled_centre,
     population_idm_config,
 )
 
@@ -67,11 +70,11 @@ def parse_numbers(text: str, *, hi: float) -> tuple[float, ...]:
     return values
 
 
-def parse_widths(text: str) -> tuple[str, ...]:
-    """A comma-separated choice among :data:`WIDTHS`."""
+def parse_choices(text: str, choices: Sequence[str]) -> tuple[str, ...]:
+    """A comma-separated choice among ``choices`` (a bench option), duplicates dropped."""
     values = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
-    if not values or any(v not in WIDTHS for v in values):
-        raise ValueError(f"{text!r}: choose among {', '.join(WIDTHS)}")
+    if not values or any(v not in choices for v in values):
+        raise ValueError(f"{text!r}: choose among {', '.join(choices)}")
     return values
 
 
@@ -113,11 +116,16 @@ class GroupedPopulation:
         ridge: float = DEFAULT_RIDGE,
         strength: float = DEFAULT_STRENGTH,
         width: str = DEFAULT_WIDTH,
+        centre: str = DEFAULT_CENTRE,
         idm: IDMConfig | None = None,
         progress: BenchProgress | None = None,
     ) -> None:
         self.idm = idm or population_idm_config()
-        self.folds, self.seed = folds, seed
+        self.folds, self.seed, self.fraction = folds, seed, fraction
+        self.episodes = list(episodes)
+        # per fold, the pooled centre of its training drivers (computed once, when asked for)
+        self._pooled: dict[int, PooledCentre] = {}
+        self.pooled_seconds = 0.0
         # checked before the samples' minutes of work
         self.fold_of = checked_folds([ep.driver for ep in episodes], folds, seed)
         started = time.perf_counter()
@@ -129,12 +137,27 @@ class GroupedPopulation:
                 progress.step(f"population samples of {ep.name}")
         self.sample_seconds = time.perf_counter() - started
         self.models: list[PopulationModel] = []
-        self.refit(ridge, strength, width)
+        self.refit(ridge, strength, width, centre)
 
-    def refit(self, ridge: float, strength: float, width: str = DEFAULT_WIDTH) -> None:
-        """The folds' models again with another ridge, strength and width (the samples are
-        kept)."""
-        self.ridge, self.strength, self.width = ridge, strength, width
+    def pooled(self, fold: int) -> PooledCentre:
+        """The pooled centre of the drivers outside ``fold``, checked on their own rests."""
+        if fold not in self._pooled:
+            started = time.perf_counter()
+            train = [ep for ep in self.episodes if self.fold_of[ep.driver] != fold]
+            self._pooled[fold] = pooled_centre(train, first_fraction=self.fraction)
+            self.pooled_seconds += time.perf_counter() - started
+        return self._pooled[fold]
+
+    def refit(
+        self,
+        ridge: float,
+        strength: float,
+        width: str = DEFAULT_WIDTH,
+        centre: str = DEFAULT_CENTRE,
+    ) -> None:
+        """The folds' models again with another ridge, strength, width and centre (the
+        samples and the pooled centres are kept)."""
+        self.ridge, self.strength, self.width, self.centre = ridge, strength, width, centre
         self.models = [
             fit_population(
                 [
@@ -147,6 +170,7 @@ class GroupedPopulation:
                 ridge=ridge,
                 strength=strength,
                 width=width,
+                pooled=self.pooled(k) if centre == "pooled" else None,
             )
             for k in range(self.folds)
         ]
@@ -159,9 +183,11 @@ class GroupedPopulation:
         """The population model that never saw episode ``index``'s driver."""
         return self.models[self.fold(index)]
 
-    def prior(self, index: int, part: Sequence[Episode] | None = None) -> IDMPrior:
-        """Episode ``index``'s prior from ``part`` of its data (default: the whole first
-        part); a prefix that is one of its samples' reuses that sample's features."""
+    def features(
+        self, index: int, part: Sequence[Episode] | None = None
+    ) -> tuple[np.ndarray, float]:
+        """Episode ``index``'s features and seconds from ``part`` of its data (default: the
+        whole first part); a prefix that is one of its samples' reuses that sample's."""
         seconds = data_seconds(part) if part is not None else None
         known = [
             s
@@ -173,11 +199,22 @@ class GroupedPopulation:
         else:
             assert part is not None and seconds is not None
             features = driver_features(part, self.idm)
-        return self.model_for(index).prior(features, seconds)
+        return features, seconds
+
+    def prior(self, index: int, part: Sequence[Episode] | None = None) -> IDMPrior:
+        """Episode ``index``'s ridge prior from ``part`` of its data (see :meth:`features`)."""
+        return self.model_for(index).prior(*self.features(index, part))
+
+    def intent_idm_prior(
+        self, index: int, part: Sequence[Episode] | None, textbook: IDMPrior
+    ) -> IDMPrior:
+        """Episode ``index``'s whole prior on its intent (PopulationModel.intent_idm_prior)."""
+        return self.model_for(index).intent_idm_prior(*self.features(index, part), textbook)
 
     def intent_prior(self, index: int, part: Sequence[Episode] | None = None) -> IntentPrior:
-        """:meth:`prior` as GBIRL's config takes it (added to the textbook prior)."""
-        return as_intent_prior(self.prior(index, part), f"fold{self.fold(index)}")
+        """The prior as GBIRL's config takes it (PopulationModel.intent_prior_from)."""
+        model = self.model_for(index)
+        return model.intent_prior_from(*self.features(index, part), f"fold{self.fold(index)}")
 
     def describe(self) -> dict[str, Any]:
         """The ``population`` object of the benchmark's JSON."""
@@ -190,26 +227,36 @@ class GroupedPopulation:
             "ridge": self.ridge,
             "strength": self.strength,
             "width": self.width,
+            "centre": self.centre,
+            "pooled": {str(k): self._pooled[k].to_dict() for k in sorted(self._pooled)},
             "sample_seconds": self.sample_seconds,
+            "pooled_seconds": self.pooled_seconds,
         }
 
 
-Setting = tuple[float, float, str]  # (ridge, strength, width)
+Setting = tuple[float, float, str, str]  # (ridge, strength, width, centre)
 
 
 def settings(
-    ridges: Sequence[float], strengths: Sequence[float], widths: Sequence[str] = (DEFAULT_WIDTH,)
+    ridges: Sequence[float],
+    strengths: Sequence[float],
+    widths: Sequence[str] = (DEFAULT_WIDTH,),
+    centres: Sequence[str] = (DEFAULT_CENTRE,),
 ) -> list[Setting]:
-    """The grid: (ridge, strength, width), strength 0 once (neither ridge nor width matters
-    there)."""
-    grid = [
-        (ridge, strength, width)
-        for width in widths
-        for ridge in ridges
-        for strength in strengths
-        if strength > 0
-    ]
-    return ([(ridges[0], 0.0, widths[0])] if 0.0 in strengths else []) + grid
+    """The grid: (ridge, strength, width, centre), strength 0 once per centre (neither ridge
+    nor width matters there: with the textbook centre it is the textbook prior alone)."""
+    grid: list[Setting] = []
+    for centre in centres:
+        if 0.0 in strengths:
+            grid.append((ridges[0], 0.0, widths[0], centre))
+        grid += [
+            (ridge, strength, width, centre)
+            for width in widths
+            for ridge in ridges
+            for strength in strengths
+            if strength > 0
+        ]
+    return grid
 
 
 def choose(
@@ -218,12 +265,14 @@ def choose(
     ridges: Sequence[float] = RIDGES,
     strengths: Sequence[float] = STRENGTHS,
     widths: Sequence[str] = WIDTHS,
+    centres: Sequence[str] = CENTRES,
     seconds: Sequence[float | str] = CV_SECONDS,
     seed: int = 0,
     workers: int = 1,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """The grouped cross-validation of (ridge, strength, width) inside the calibration parts.
+    """The grouped cross-validation of (ridge, strength, width, centre) inside the
+    calibration parts.
 
     Per file, each episode's first 70 % plays the whole episode: its samples' features come
     from prefixes of its first 80 % and their targets from all of it; the intent is calibrated
@@ -231,7 +280,7 @@ def choose(
     that never saw the driver, and scored on the last 20 %, against the textbook prior alone.
     The benchmark's test parts (the last 30 %) are never read. ``workers`` > 1: one process
     per file."""
-    grid = settings(ridges, strengths, widths)
+    grid = settings(ridges, strengths, widths, centres)
     jobs = [(name, list(eps), grid, list(seconds), seed, progress) for name, eps in files.items()]
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
@@ -261,7 +310,8 @@ def _file_table(
     """One file's rows of the choice's table."""
     solo_idm = intent_idm_config(GBIRLConfig())  # GBIRL solo's intent: the textbook prior
     textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=solo_idm.prior_strength)
-    passes = 1 + sum(strength > 0 for _, strength, _ in grid)  # strength 0: the baseline
+    # the textbook centre at strength 0 is the baseline's own pass
+    passes = 1 + sum(strength > 0 or centre != "textbook" for _, strength, _, centre in grid)
     report = BenchProgress(f"{name}: episode", len(eps) * passes) if progress else None
     cals = [ep.split(0.7)[0] for ep in eps]
     pairs = [cal.split(0.8) for cal in cals]
@@ -280,16 +330,16 @@ def _file_table(
 
     solo = [float(np.median(s)) for s in scores(lambda i, part: textbook, "textbook prior")]
     rows = []
-    for ridge, strength, width in grid:
-        grouped.refit(ridge, strength, width)
+    for ridge, strength, width, centre in grid:
+        grouped.refit(ridge, strength, width, centre)
         medians = (
             solo
-            if strength == 0
+            if strength == 0 and centre == "textbook"
             else [
                 float(np.median(s))
                 for s in scores(
-                    lambda i, part: textbook.combined(grouped.prior(i, part)),
-                    f"ridge {ridge:g} strength {strength:g} width {width}",
+                    lambda i, part: grouped.intent_idm_prior(i, part, textbook),
+                    f"ridge {ridge:g} strength {strength:g} width {width} centre {centre}",
                 )
             ]
         )
@@ -298,6 +348,7 @@ def _file_table(
                 "ridge": ridge,
                 "strength": strength,
                 "width": width,
+                "centre": centre,
                 # the first fold's prior widths (log units) at 10 s, 30 s and 60 s of data
                 "prior_width": {
                     f"{s:g}s": grouped.models[0].scale_at(np.log(s)).tolist()
@@ -311,6 +362,8 @@ def _file_table(
         "episodes": len(eps),
         "samples": sum(len(g) for g in grouped.episode_samples),
         "sample_seconds": grouped.sample_seconds,
+        "pooled": grouped.describe()["pooled"],
+        "pooled_seconds": grouped.pooled_seconds,
         "solo_median": solo,
         "rows": rows,
     }
@@ -334,7 +387,12 @@ def _best(table: dict[str, Any]) -> dict[str, Any]:
     worst ratio): a default must win everywhere."""
 
     def key_of(row: Mapping[str, Any]) -> Setting:
-        return (row["ridge"], row["strength"], row.get("width", DEFAULT_WIDTH))
+        return (
+            row["ridge"],
+            row["strength"],
+            row.get("width", DEFAULT_WIDTH),
+            row.get("centre", DEFAULT_CENTRE),
+        )
 
     keys = [key_of(r) for r in next(iter(table.values()))["rows"]]
     ratios = {
@@ -357,6 +415,7 @@ def _best(table: dict[str, Any]) -> dict[str, Any]:
         "ridge": key[0],
         "strength": key[1],
         "width": key[2],
+        "centre": key[3],
         "ratios_to_solo": ratios[key],
         "loses_nowhere": bool(safe),
     }

@@ -113,6 +113,9 @@ def bench_population(
     widths: Annotated[
         str, typer.Option(help="Prior widths tried: global, length (comma-separated).")
     ] = "global,length",
+    centres: Annotated[
+        str, typer.Option(help="Prior centres tried: textbook, pooled (comma-separated).")
+    ] = "textbook,pooled",
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
     model_out: Annotated[
@@ -136,7 +139,8 @@ def bench_population(
     try:  # checked before the files are read and minutes are spent
         ridge_grid = population.parse_numbers(ridges, hi=1e6)
         strength_grid = population.parse_numbers(strengths, hi=100.0)
-        width_grid = population.parse_widths(widths)
+        width_grid = population.parse_choices(widths, population.WIDTHS)
+        centre_grid = population.parse_choices(centres, population.CENTRES)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from e
     files = {p.name: load_episodes(str(p)) for p in data}
@@ -152,6 +156,7 @@ def bench_population(
         ridges=ridge_grid,
         strengths=strength_grid,
         widths=width_grid,
+        centres=centre_grid,
         seed=seed,
         workers=workers,
         progress=True,

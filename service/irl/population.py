@@ -36,7 +36,7 @@ from .baselines.idm import calibrate_by_delay
 from .config import GBIRLConfig, IDMConfig, IntentPrior
 from .episode import Episode
 from .gbirl.problem import intent_idm_config
-from .idm import HI, LO, NAMES, IDMPrior
+from .idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parameter_rows
 
 # Version 2: samples at several lengths, the data's length a feature, the training span kept
 # for the guard. Version 1 artifacts are refused (their features differ).
@@ -87,6 +87,15 @@ MIN_BIN_SAMPLES = 5
 DEFAULT_RIDGE = 1.0
 DEFAULT_STRENGTH = 0.0
 DEFAULT_WIDTH = "global"
+# Where the intent's prior is centred: "textbook" (the ridge's prior added to the textbook
+# one), or "pooled" (the population's own IDM in the textbook centre's place, where its check
+# on the training drivers chooses it; see PooledCentre).
+CENTRES = ("textbook", "pooled")
+DEFAULT_CENTRE = "textbook"
+# The population's own centre replaces the textbook centre only where, on the training drivers'
+# own later data, intents calibrated under it beat intents calibrated under the textbook prior
+# by this much at the median (relative). Chosen by the same grouped CV (docs/irl.md).
+POOLED_MARGIN = 0.0
 
 
 def population_idm_config(cfg: GBIRLConfig | None = None) -> IDMConfig:
@@ -172,7 +181,7 @@ def data_seconds(episodes: Sequence[Episode]) -> float:
     return float(sum(len(ep) * ep.dt for ep in episodes))
 
 
-def as_intent_prior(prior: IDMPrior, source: str = "") -> IntentPrior:
+def as_intent_prior(prior: IDMPrior, source: str = "", combine: str = "add") -> IntentPrior:
     """An :class:`IDMPrior` as GBIRL's config takes it (centre inside the search box)."""
     centre = np.clip(np.exp(prior.centre), LO, HI)
     return IntentPrior(
@@ -180,7 +189,106 @@ def as_intent_prior(prior: IDMPrior, source: str = "") -> IntentPrior:
         scale=dict(zip(NAMES, map(float, np.clip(prior.scale, 0.01, 5.0)), strict=True)),
         strength=min(prior.strength, 10.0),
         source=source,
-        combine="add",
+        combine=combine,
+    )
+
+
+@dataclass(frozen=True)
+class PooledCentre:
+    """The population's own IDM (calibrated on every training driver's first part at once)
+    as the centre of the intent's prior, and the check that decides whether it replaces the
+    textbook centre: the median held-out spacing RMSPE, over the training drivers, of their
+    intents calibrated on their first parts under each centre (same strength and widths)."""
+
+    centre: np.ndarray  # ln of (v0, T, s0, a, b)
+    strength: float  # the textbook prior's: the pooled prior takes its place, not its weight
+    textbook_score: float
+    pooled_score: float
+    margin: float = POOLED_MARGIN
+
+    @property
+    def chosen(self) -> bool:
+        """Whether the pooled centre drives the training drivers better than the textbook."""
+        return self.pooled_score < self.textbook_score * (1.0 - self.margin)
+
+    def prior(self) -> IDMPrior:
+        """The intent's prior with the pooled centre: the textbook's widths and strength."""
+        return IDMPrior(centre=self.centre, scale=TEXTBOOK_PRIOR.scale, strength=self.strength)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "centre": dict(zip(NAMES, map(float, np.exp(self.centre)), strict=True)),
+            "strength": self.strength,
+            "textbook_score": self.textbook_score,
+            "pooled_score": self.pooled_score,
+            "margin": self.margin,
+            "chosen": self.chosen,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PooledCentre:
+        try:
+            centre = np.log([float(data["centre"][k]) for k in NAMES])
+            out = cls(
+                centre=centre,
+                strength=float(data["strength"]),
+                textbook_score=float(data["textbook_score"]),
+                pooled_score=float(data["pooled_score"]),
+                margin=float(data.get("margin", POOLED_MARGIN)),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise PopulationError(f"population model: pooled centre: {e}") from e
+        values = [*out.centre, out.strength, out.textbook_score, out.pooled_score, out.margin]
+        if not np.isfinite(values).all():
+            raise PopulationError("population model: the pooled centre must be finite")
+        if not (0 <= out.strength <= 10 and 0 <= out.margin < 1):
+            raise PopulationError("population model: pooled strength or margin out of range")
+        lo, hi = np.log(LO), np.log(HI)
+        if ((out.centre < lo - 1e-9) | (out.centre > hi + 1e-9)).any():
+            raise PopulationError("population model: the pooled centre lies outside IDM's box")
+        return out
+
+
+def pooled_centre(
+    episodes: Sequence[Episode],
+    cfg: GBIRLConfig | None = None,
+    first_fraction: float = 0.7,
+    margin: float = POOLED_MARGIN,
+) -> PooledCentre:
+    """The population's own centre from the training drivers' ``episodes`` (one or more per
+    driver), and its check on their later data: each episode's first ``first_fraction`` is
+    calibrated (GBIRL's own intent search) under the textbook prior and under the pooled one,
+    and driven on its rest. Costs one calibration on all the first parts together and two per
+    episode."""
+    cfg = cfg or GBIRLConfig()
+    intent = intent_idm_config(cfg)
+    pairs = [ep.split(first_fraction) for ep in episodes]
+    firsts = [a for a, _ in pairs]
+    ((par, _, _),) = calibrate_by_delay(
+        firsts, intent.model_copy(update={"prior_strength": 0.0}), [0.0]
+    )
+    strength = float(cfg.reward.intent_prior_strength)
+    centre = np.log([par[k] for k in NAMES])
+    pooled = IDMPrior(centre=centre, scale=TEXTBOOK_PRIOR.scale, strength=strength)
+    textbook = IDMPrior(TEXTBOOK_PRIOR.centre, TEXTBOOK_PRIOR.scale, strength)
+    scores: dict[str, list[float]] = {"textbook": [], "pooled": []}
+    for first, rest in pairs:
+        for name, prior in (("textbook", textbook), ("pooled", pooled)):
+            ((fitted, _, _),) = calibrate_by_delay([first], intent, [0.0], prior=prior)
+            err = idm_spacing_errors(
+                parameter_rows([fitted]),
+                [rest],
+                intent.max_accel,
+                intent.max_decel,
+                leader_motion=intent.leader_motion,
+            )[0]
+            scores[name].append(float(err))
+    return PooledCentre(
+        centre=centre,
+        strength=strength,
+        textbook_score=float(np.median(scores["textbook"])),
+        pooled_score=float(np.median(scores["pooled"])),
+        margin=margin,
     )
 
 
@@ -241,6 +349,8 @@ class PopulationModel:
     # empty: the global residual_scale at every length
     width_log_seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))
     width_by_length: np.ndarray = field(default_factory=lambda: np.zeros((0, len(NAMES))))
+    # the population's own centre and its check (None: the textbook centre, as before it)
+    pooled: PooledCentre | None = None
 
     @property
     def width(self) -> str:
@@ -294,9 +404,40 @@ class PopulationModel:
         idm = IDMConfig.model_validate(self.idm)
         return self.prior(driver_features(episodes, idm), data_seconds(episodes))
 
+    @property
+    def replaces_textbook(self) -> bool:
+        """Whether the intent's prior is centred on the population's own IDM instead of the
+        textbook's (its check on the training drivers chose it)."""
+        return self.pooled is not None and self.pooled.chosen
+
+    def intent_idm_prior(
+        self, features: np.ndarray, seconds: float, textbook: IDMPrior
+    ) -> IDMPrior:
+        """The whole prior on a driver's intent, as the calibration applies it: the pooled
+        centre's in place of ``textbook`` where it was chosen, else ``textbook`` plus
+        :meth:`prior`."""
+        if self.replaces_textbook:
+            assert self.pooled is not None
+            return self.pooled.prior()
+        return textbook.combined(self.prior(features, seconds))
+
+    def intent_prior_from(
+        self, features: np.ndarray, seconds: float, source: str = ""
+    ) -> IntentPrior:
+        """The prior on the intent of a driver with ``features`` as GBIRL's config takes it:
+        the pooled centre replacing the textbook one where it was chosen, else :meth:`prior`
+        added to the textbook one."""
+        if self.replaces_textbook:
+            assert self.pooled is not None
+            return as_intent_prior(self.pooled.prior(), source, combine="replace")
+        return as_intent_prior(self.prior(features, seconds), source)
+
     def intent_prior(self, episodes: Sequence[Episode], source: str = "") -> IntentPrior:
-        """:meth:`prior_for` these episodes as GBIRL's config takes it."""
-        return as_intent_prior(self.prior_for(episodes), source)
+        """:meth:`intent_prior_from` these episodes (one prior-free IDM calibration on them
+        for the features)."""
+        idm = IDMConfig.model_validate(self.idm)
+        features = driver_features(episodes, idm)
+        return self.intent_prior_from(features, data_seconds(episodes), source)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON artifact."""
@@ -321,6 +462,7 @@ class PopulationModel:
             "width": self.width,
             "width_log_seconds": self.width_log_seconds.tolist(),
             "width_by_length": self.width_by_length.tolist(),
+            "pooled": self.pooled.to_dict() if self.pooled is not None else None,
             "idm": self.idm,
             "meta": self.meta,
         }
@@ -384,8 +526,10 @@ class PopulationModel:
             raise PopulationError(f"population model: {e}") from e
         if not (0 <= strength <= 100 and ridge >= 0 and drivers >= MIN_DRIVERS):
             raise PopulationError("population model: strength, ridge or drivers out of range")
+        pooled = data.get("pooled")
         return cls(
             **arrays,
+            pooled=PooledCentre.from_dict(pooled) if pooled else None,
             drivers=drivers,
             ridge=ridge,
             strength=strength,
@@ -401,6 +545,7 @@ def fit_population(
     ridge: float = DEFAULT_RIDGE,
     strength: float = DEFAULT_STRENGTH,
     width: str = DEFAULT_WIDTH,
+    pooled: PooledCentre | None = None,
     meta: Mapping[str, Any] | None = None,
 ) -> PopulationModel:
     """The population model of these samples (several per demonstration, one per prefix: a
@@ -452,6 +597,7 @@ def fit_population(
         meta=dict(meta or {}),
         width_log_seconds=knots,
         width_by_length=by_length,
+        pooled=pooled,
     )
 
 
