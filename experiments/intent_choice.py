@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment, recommend
 from service.irl import Episode
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import HoldoutSelection
@@ -123,15 +123,7 @@ def summarise(rows_by_file: dict[str, list[Row]]) -> dict[str, Any]:
             k: int(sum(r["candidates"][k]["strength"] != CURRENT for r in rows)) for k in keys
         }
 
-    def beats_current_everywhere(k: str) -> bool:
-        return all(
-            f["candidates"][k]["median_spacing_rmspe"]
-            < f["candidates"][reference]["median_spacing_rmspe"]
-            for f in files.values()
-        )
-
-    eligible = [k for k in keys if k == reference or beats_current_everywhere(k)]
-    best = min(eligible, key=lambda k: (round(criterion[k], 9), keys.index(k)))
+    eligible, best = recommend(files, criterion, keys, reference)
     return {
         "criterion": "mean over files of median / median under the prior 0.3 (lower is "
         "better); only candidates below it on every file are eligible",

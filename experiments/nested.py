@@ -88,6 +88,28 @@ def compare(
     return files, criterion
 
 
+def recommend(
+    files: dict[str, Any],
+    criterion: dict[str, float],
+    keys: Sequence[str],
+    current: str,
+    group: str = "candidates",
+) -> tuple[list[str], str]:
+    """The candidates eligible as a default (``current`` and those whose median is below its
+    on every file: one that wins on one file and loses on another is not a default), and the
+    eligible one with the lowest criterion (ties: the earlier key)."""
+
+    def beats_current_everywhere(k: str) -> bool:
+        return all(
+            f[group][k]["median_spacing_rmspe"] < f[group][current]["median_spacing_rmspe"]
+            for f in files.values()
+        )
+
+    eligible = [k for k in keys if k == current or beats_current_everywhere(k)]
+    best = min(eligible, key=lambda k: (round(criterion[k], 9), list(keys).index(k)))
+    return eligible, best
+
+
 def run_nested(
     benchmark: str,
     protocol: str,

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment
+from experiments.nested import CALIBRATION_FRACTION, Row, compare, experiment, recommend
 from service.irl import Episode
 from service.irl.baselines.idm import fit_idm
 from service.irl.config import IDMConfig
@@ -98,15 +98,7 @@ def summarise(
         label="no_prior",
     )
 
-    def beats_current_everywhere(k: str) -> bool:
-        return all(
-            f["candidates"][k]["median_spacing_rmspe"]
-            < f["candidates"][CURRENT]["median_spacing_rmspe"]
-            for f in files.values()
-        )
-
-    eligible = [k for k in keys if k == CURRENT or beats_current_everywhere(k)]
-    best = min(eligible, key=lambda k: (round(criterion[k], 9), keys.index(k)))
+    eligible, best = recommend(files, criterion, keys, CURRENT)
     return {
         "criterion": "mean over files of median / median without a prior (lower is better); "
         f"only priors below {CURRENT} on every file are eligible",

@@ -445,6 +445,7 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
             samples.extend(driver_samples(f"{name}:{ep.driver}", [ep], idm))
             if report is not None:
                 report.step(f"{name}: {ep.name}")
+    pooled = pooled_centre(eps) if DEFAULT_CENTRE == "pooled" else None
     meta = {
         "name": "default",
         "sources": [SOURCES.get(name, name) for name in files],
@@ -457,7 +458,7 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
         },
         "seconds_to_fit": round(time.perf_counter() - started, 1),
     }
-    return fit_population(samples, idm, meta=meta)
+    return fit_population(samples, idm, pooled=pooled, meta=meta)
 
 
 def one_minute_drivers(

@@ -183,7 +183,11 @@ def default_public() -> PopulationPublic | None:
         samples=int(meta.get("samples") or len(meta.get("demonstration_ids") or []) or 0),
         prior={k: PopulationPrior(**v) for k, v in prior_summary(model).items()},
         sources=[str(s) for s in meta.get("sources") or []],
-        meta={**meta, "strength": model.strength},
+        meta={
+            **meta,
+            "strength": model.strength,
+            "pooled": model.pooled.to_dict() if model.pooled is not None else None,
+        },
         created_at=_created(meta),
     )
 
@@ -312,13 +316,14 @@ def _result(row: Population) -> dict[str, Any]:
     }
 
 
-def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], list[str]]:
+def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], list[str], list[Any]]:
     """Samples per demonstration (one per prefix of its first part and one of all of it, an
-    IDM calibration each, plus one of the whole recording), progress after each."""
+    IDM calibration each, plus one of the whole recording), progress after each; the ids and
+    episodes of the demonstrations used."""
     from service.irl.population import driver_samples, population_idm_config
 
     idm = population_idm_config()
-    samples, used = [], []
+    samples, used, episodes = [], [], []
     for i, demo in enumerate(demos):
         ctx.progress("samples", i / len(demos), i, message=f"{i}/{len(demos)} demonstrations")
         (episode,) = demonstrations.episodes(ctx.blobs, [demo])
@@ -329,7 +334,8 @@ def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], li
             ctx.log(f"demonstration {demo.id} skipped: {exc}", "warning")
             continue
         used.append(demo.id)
-    return samples, used
+        episodes.append(episode)
+    return samples, used, episodes
 
 
 def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
@@ -352,9 +358,15 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     if not demos:
         raise InvalidInput("the population's drivers have no demonstrations any more")
 
-    from service.irl.population import PopulationError, fit_population, population_idm_config
+    from service.irl.population import (
+        DEFAULT_CENTRE,
+        PopulationError,
+        fit_population,
+        pooled_centre,
+        population_idm_config,
+    )
 
-    samples, used = _samples(ctx, demos)
+    samples, used, episodes = _samples(ctx, demos)
     driver_ids = sorted({s.driver for s in samples})
     name = request.get("name") or f"population of {len(driver_ids)} drivers"
     meta = {
@@ -366,13 +378,22 @@ def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:
         "samples": len(samples),
         "sources": [f"{len(used)} demonstrations of {len(driver_ids)} drivers of this account"],
     }
-    ctx.progress("fit", 1.0, len(samples), message="fitting the population model")
     try:
-        model = fit_population(samples, population_idm_config(), meta=meta)
+        pooled = None
+        if DEFAULT_CENTRE == "pooled" and episodes:
+            ctx.progress("pooled", 1.0, len(samples), message="the population's own centre")
+            pooled = pooled_centre(episodes)
+        ctx.progress("fit", 1.0, len(samples), message="fitting the population model")
+        model = fit_population(samples, population_idm_config(), pooled=pooled, meta=meta)
     except PopulationError as exc:
         raise InvalidInput(str(exc)) from exc
     blob = json.dumps(jsonable(model.to_dict())).encode()
-    row_meta = {**meta, "prior": prior_summary(model), "strength": model.strength}
+    row_meta = {
+        **meta,
+        "prior": prior_summary(model),
+        "strength": model.strength,
+        "pooled": model.pooled.to_dict() if model.pooled is not None else None,
+    }
 
     def commit(db: Session) -> dict[str, Any]:
         # The blob is written inside the transaction that references it (see training).

@@ -84,7 +84,9 @@ def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch
         return split(self, fraction)
 
     monkeypatch.setattr(Episode, "split", recording_split)
-    out = population.choose({"five": eps}, ridges=(1.0,), strengths=(0.0, 0.01, 0.1))
+    out = population.choose(
+        {"five": eps}, ridges=(1.0,), strengths=(0.0, 0.01, 0.1), centres=("textbook",)
+    )
     full = {len(ep) for ep in eps}
     # the whole episodes are split once each (into calibration and test parts), never scored
     assert seen.count(len(eps[0])) == len(eps) and full == {len(eps[0])}

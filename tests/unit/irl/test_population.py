@@ -5,6 +5,7 @@ predicts (and at strength 0 changes nothing)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -15,7 +16,7 @@ from service.irl import Episode
 from service.irl.baselines.idm import calibrate_by_delay
 from service.irl.config import GBIRLConfig, IntentPrior
 from service.irl.gbirl.problem import fit_intent, fit_intents, intent_prior
-from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior
+from service.irl.idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior
 from service.irl.population import (
     FEATURES,
     GUARD_SD,
@@ -30,6 +31,7 @@ from service.irl.population import (
     driver_samples,
     first_seconds,
     fit_population,
+    pooled_centre,
     population_idm_config,
     summary_statistics,
 )
@@ -278,3 +280,47 @@ def test_the_width_by_length_is_each_lengths_own_spread() -> None:
 def test_a_malformed_width_by_length_is_refused(model: PopulationModel, change: dict) -> None:
     with pytest.raises(PopulationError, match="width"):
         PopulationModel.from_dict({**model.to_dict(), **change})
+
+
+def test_the_pooled_centre_replaces_the_textbook_only_where_its_check_chose_it(
+    model: PopulationModel,
+) -> None:
+    drivers = [_driver(T, 20 + i, 40.0) for i, T in enumerate(HEADWAYS)]
+    pooled = pooled_centre(drivers)
+    # the population's own IDM, inside the search box, checked on the drivers' later data
+    assert np.isfinite([pooled.textbook_score, pooled.pooled_score]).all()
+    assert pooled.strength == GBIRLConfig().reward.intent_prior_strength
+    assert ((np.exp(pooled.centre) >= LO - 1e-9) & (np.exp(pooled.centre) <= HI + 1e-9)).all()
+    assert pooled.chosen == (pooled.pooled_score < pooled.textbook_score)
+    chosen = dataclasses.replace(pooled, textbook_score=1.0, pooled_score=0.5)
+    refused = dataclasses.replace(pooled, textbook_score=1.0, pooled_score=1.0)
+    assert chosen.chosen and not refused.chosen
+    features, episodes = model.feature_mean, [_driver(1.5, 30, 20.0)]
+    with_pooled = dataclasses.replace(model, pooled=chosen)
+    prior = with_pooled.intent_prior(episodes, source="pop_x")
+    # in the textbook prior's place: its widths and strength, the pooled centre
+    assert prior.combine == "replace" and prior.source == "pop_x"
+    assert prior.strength == pytest.approx(chosen.strength)
+    np.testing.assert_allclose(np.log([prior.centre[k] for k in NAMES]), chosen.centre)
+    np.testing.assert_allclose([prior.scale[k] for k in NAMES], TEXTBOOK_PRIOR.scale)
+    textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=0.3)
+    assert with_pooled.intent_idm_prior(features, 20.0, textbook) == chosen.prior()
+    # a check that did not choose it leaves the model exactly as without it
+    without = dataclasses.replace(model, pooled=refused)
+    assert without.intent_prior(episodes) == model.intent_prior(episodes)
+    np.testing.assert_array_equal(
+        without.intent_idm_prior(features, 20.0, textbook).centre,
+        textbook.combined(model.prior(features, 20.0)).centre,
+    )
+    # the artifact keeps it, and refuses a malformed one
+    again = PopulationModel.from_dict(json.loads(json.dumps(with_pooled.to_dict())))
+    assert again.replaces_textbook and again.pooled is not None
+    np.testing.assert_allclose(again.pooled.centre, chosen.centre)
+    assert PopulationModel.from_dict(model.to_dict()).pooled is None
+    bad = with_pooled.to_dict()
+    bad["pooled"] = {**bad["pooled"], "centre": {**bad["pooled"]["centre"], "T": 1e6}}
+    with pytest.raises(PopulationError, match="outside IDM's box"):
+        PopulationModel.from_dict(bad)
+    bad["pooled"] = {**bad["pooled"], "strength": float("nan")}
+    with pytest.raises(PopulationError):
+        PopulationModel.from_dict(bad)
