@@ -89,9 +89,12 @@ DEFAULT_STRENGTH = 0.0
 DEFAULT_WIDTH = "global"
 # Where the intent's prior is centred: "textbook" (the ridge's prior added to the textbook
 # one), or "pooled" (the population's own IDM in the textbook centre's place, where its check
-# on the training drivers chooses it; see PooledCentre).
+# on the training drivers chooses it; see PooledCentre). "pooled" was chosen by the grouped CV
+# inside the shared files' calibration parts (docs/irl.md): on the ring every fold's check
+# chose it (-33 %, -7 %, -15 % with 10 s, 30 s, all of the data), on OpenACC none did (no
+# change at any length).
 CENTRES = ("textbook", "pooled")
-DEFAULT_CENTRE = "textbook"
+DEFAULT_CENTRE = "pooled"
 # The population's own centre replaces the textbook centre only where, on the training drivers'
 # own later data, intents calibrated under it beat intents calibrated under the textbook prior
 # by this much at the median (relative). Chosen by the same grouped CV (docs/irl.md).
