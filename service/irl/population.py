@@ -19,6 +19,12 @@ samples rather than extrapolated from whole parts. How much data a sample saw is
 too. Outside the span of the training features the prior's weight falls to zero (the guard),
 so a driver unlike every training sample is fitted under the textbook prior alone.
 
+The population's own centre (:class:`PooledCentre`, the default): the IDM calibrated on every
+training driver's first part at once, which takes the textbook centre's place (same widths,
+same strength) where a check on the training drivers' own later data says intents calibrated
+under it drive better. On the ring's drivers it does (their stop-and-go is far from the
+textbook's highway IDM); on OpenACC's it does not, and the model stays textbook-centred.
+
 Everything here is numpy and JSON: a population model is a small artifact that a service
 stores per account, ships as a default, and applies in milliseconds.
 """
