@@ -139,16 +139,19 @@ def artifact(db: Session, blobs: BlobStore, account: Account, population_id: str
 
 
 def prior_summary(model: Any) -> dict[str, dict[str, float]]:
-    """Per IDM parameter: the population's centre (exp of its mean log) and the prior's
-    width (the regression's residual spread, log units)."""
+    """Per IDM parameter: the centre of the prior a new driver's intent gets and its width
+    (log units): the population's own IDM and the textbook's widths where its check chose it,
+    else the population's mean (exp of its mean log) and the regression's residual spread."""
     import numpy as np
 
-    from service.irl.idm import NAMES
+    from service.irl.idm import NAMES, TEXTBOOK_PRIOR
 
-    centre = np.exp(model.intercept)
+    if model.replaces_textbook:
+        centre, width = np.exp(model.pooled.centre), TEXTBOOK_PRIOR.scale
+    else:
+        centre, width = np.exp(model.intercept), model.residual_scale
     return {
-        name: {"centre": float(centre[i]), "width": float(model.residual_scale[i])}
-        for i, name in enumerate(NAMES)
+        name: {"centre": float(centre[i]), "width": float(width[i])} for i, name in enumerate(NAMES)
     }
 
 

@@ -378,3 +378,23 @@ def test_pages_count_the_default_once(app_client: Any, shipped: Path) -> None:
     assert seen == ["pop_default", *(f"pop_{i:016x}" for i in range(3))]
     two = app_client.get("/v1/populations", params={"limit": 2}, headers=alice).json()
     assert [p["id"] for p in two["data"]] == seen[:2]
+
+
+def test_the_prior_summary_is_the_prior_a_new_driver_gets(artifact: dict[str, Any]) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from service.irl.idm import NAMES, TEXTBOOK_PRIOR
+    from service.irl.population import PooledCentre
+
+    model = PopulationModel.from_dict(artifact)
+    flat = populations.prior_summary(model)
+    assert [flat[k]["centre"] for k in NAMES] == pytest.approx(np.exp(model.intercept).tolist())
+    centre = np.log([8.0, 1.1, 3.0, 0.7, 0.5])
+    chosen = PooledCentre(centre=centre, strength=0.3, textbook_score=0.2, pooled_score=0.16)
+    summary = populations.prior_summary(dataclasses.replace(model, pooled=chosen))
+    assert [summary[k]["centre"] for k in NAMES] == pytest.approx([8.0, 1.1, 3.0, 0.7, 0.5])
+    assert [summary[k]["width"] for k in NAMES] == pytest.approx(TEXTBOOK_PRIOR.scale.tolist())
+    declined = dataclasses.replace(chosen, pooled_score=0.25)
+    assert populations.prior_summary(dataclasses.replace(model, pooled=declined)) == flat
