@@ -491,14 +491,16 @@ def training_time(
     files: Mapping[str, Sequence[Episode]], drivers: int = 60, seconds: float = 60.0
 ) -> dict[str, Any]:
     """How long a population model of ``drivers`` one-minute demonstrations takes to train,
-    exactly as a ``population`` job trains it (its samples, then the regression), in this
-    process. The issue's target: 60 drivers within 120 s."""
+    exactly as a ``population`` job trains it (its samples, its pooled centre and check, then
+    the regression), in this process. The issue's target: 60 drivers within 120 s."""
     demos = one_minute_drivers(files, drivers, seconds)
     idm = population_idm_config()
     started = time.perf_counter()
     samples = [s for ep in demos for s in driver_samples(ep.driver, [ep], idm)]
     sampled = time.perf_counter()
-    model = fit_population(samples, idm)
+    pooled = pooled_centre(demos) if DEFAULT_CENTRE == "pooled" else None
+    centred = time.perf_counter()
+    model = fit_population(samples, idm, pooled=pooled)
     done = time.perf_counter()
     return {
         "benchmark": "population-training-time",
@@ -507,7 +509,9 @@ def training_time(
         "seconds_per_demonstration": seconds,
         "samples": len(samples),
         "samples_seconds": round(sampled - started, 3),
-        "fit_seconds": round(done - sampled, 4),
+        "pooled_seconds": round(centred - sampled, 3),
+        "pooled_chosen": model.replaces_textbook,
+        "fit_seconds": round(done - centred, 4),
         "total_seconds": round(done - started, 3),
         "target_seconds": 120.0,
         "target_met": bool(done - started <= 120.0) if drivers >= 60 else None,
