@@ -72,10 +72,13 @@ def bench_realdata(
     as_json: JsonOpt = False,
     out: Annotated[Path | None, typer.Option(help="Also write the JSON here.")] = None,
     algorithms: Annotated[
-        str | None, typer.Option(help="In one process: comma-separated algorithms to compare.")
+        str | None, typer.Option(help="Comma-separated algorithms to compare.")
     ] = None,
 ) -> None:
     """Fit on 70 %, score closed-loop on 30 % of every episode: GBIRL vs baselines."""
+    from service.bench import realdata
+
+    chosen = _algorithms(algorithms, realdata.DEFAULT_ALGORITHMS)
     if via_service:
         from service.bench import realdata_service
 
@@ -83,6 +86,7 @@ def bench_realdata(
             str(data),
             limit=limit,
             seed=seed,
+            algorithms=chosen,
             executor=executor,
             workers=workers,
             ray_address=ray_address,
@@ -90,13 +94,27 @@ def bench_realdata(
             progress=True,
         )
     else:
-        from service.bench import realdata
-
-        chosen = tuple(algorithms.split(",")) if algorithms else realdata.DEFAULT_ALGORITHMS
         result = realdata.run(
             data=str(data), limit=limit, seed=seed, algorithms=chosen, progress=True
         )
     _bench_output(result, as_json, out)
+
+
+def _algorithms(given: str | None, known: tuple[str, ...]) -> tuple[str, ...]:
+    """``--algorithms``, checked before any episode is read or any service starts."""
+    if not given:
+        return known
+    chosen = tuple(given.split(","))
+    problem = None
+    if "" in chosen:
+        problem = "empty algorithm name"
+    elif len(set(chosen)) < len(chosen):
+        problem = "an algorithm is listed twice"
+    elif unknown := sorted(set(chosen) - set(known)):
+        problem = f"unknown {', '.join(unknown)}; choose from {', '.join(known)}"
+    if problem:
+        raise typer.BadParameter(problem, param_hint="--algorithms")
+    return chosen
 
 
 @bench_app.command("population")
