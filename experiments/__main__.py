@@ -1,5 +1,5 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
-prior-form, intent-choice)"""
+prior-form, intent-choice, network)"""
 
 from __future__ import annotations
 
@@ -66,6 +66,7 @@ for _name, _module, _doc in (
     ("intent-prior", "intent_prior", "The prior strength of GBIRL's IDM intent."),
     ("prior-form", "prior_form", "The form of the intent's prior (additive, relative, per s)."),
     ("intent-choice", "intent_choice", "The intent's prior chosen per driver on held-out data."),
+    ("network", "network", "A neural parameter network's prediction against the ridge's."),
 ):
     _command(_name, _module, _doc)
 
