@@ -53,7 +53,7 @@ HIDDEN = 16
 ENSEMBLE = 5
 STEPS = 1500
 LENGTH_BINS = (("10 s", 0.0, 20.0), ("30 s", 20.0, 45.0), ("60 s", 45.0, 90.0), ("all", 90.0, 1e9))
-_OWN = [FEATURES.index(f"log_calibrated_{k}") for k in NAMES]
+OWN_CALIBRATION = [FEATURES.index(f"log_calibrated_{k}") for k in NAMES]
 
 
 def _mlp_predict(
@@ -103,7 +103,7 @@ def predictions(
         X_new = np.array([s.features for s in test])
         model = fit_population(train, idm, ridge=DEFAULT_RIDGE)
         rows = {
-            "own calibration": X_new[:, _OWN],
+            "own calibration": X_new[:, OWN_CALIBRATION],
             "population mean": np.repeat(Y.mean(0, keepdims=True), len(test), 0),
             "ridge": np.array([model.predict(x)[0] for x in X_new]),
         }

@@ -3,11 +3,15 @@
 import numpy as np
 import pytest
 
-from experiments.network import LENGTH_BINS, WEIGHT_DECAYS, predictions, table
+from experiments.network import (
+    LENGTH_BINS,
+    OWN_CALIBRATION,
+    WEIGHT_DECAYS,
+    predictions,
+    table,
+)
 from service.irl.idm import NAMES
 from service.irl.population import FEATURES, DriverSample
-
-_OWN = [FEATURES.index(f"log_calibrated_{k}") for k in NAMES]
 
 
 def _samples(drivers: int, seed: int, nonlinear: bool) -> list[DriverSample]:
@@ -21,7 +25,7 @@ def _samples(drivers: int, seed: int, nonlinear: bool) -> list[DriverSample]:
         target = signal
         for seconds, noise in ((10.0, 1.0), (120.0, 0.1)):
             features = x.copy()
-            features[_OWN] = target + noise * rng.normal(size=len(NAMES))
+            features[OWN_CALIBRATION] = target + noise * rng.normal(size=len(NAMES))
             features[FEATURES.index("log_seconds")] = np.log(seconds)
             out.append(DriverSample(f"d{d}", features, target, seconds))
     return out

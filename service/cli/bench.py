@@ -111,7 +111,11 @@ def _algorithms(given: str | None, known: tuple[str, ...]) -> tuple[str, ...]:
     elif len(set(chosen)) < len(chosen):
         problem = "an algorithm is listed twice"
     elif unknown := sorted(set(chosen) - set(known)):
-        problem = f"unknown {', '.join(unknown)}; choose from {', '.join(known)}"
+        # a few names are enough to see the typo; a pasted list of thousands is not echoed
+        named = ", ".join(unknown[:5]) + (
+            f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+        )
+        problem = f"unknown {named}; choose from {', '.join(known)}"
     if problem:
         raise typer.BadParameter(problem, param_hint="--algorithms")
     return chosen
