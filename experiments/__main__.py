@@ -1,5 +1,5 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
-prior-form, intent-choice, network)"""
+prior-form, intent-choice, network, crossrun)"""
 
 from __future__ import annotations
 
@@ -67,6 +67,7 @@ for _name, _module, _doc in (
     ("prior-form", "prior_form", "The form of the intent's prior (additive, relative, per s)."),
     ("intent-choice", "intent_choice", "The intent's prior chosen per driver on held-out data."),
     ("network", "network", "A neural parameter network's prediction against the ridge's."),
+    ("crossrun", "crossrun", "What a fit on several runs should hold out for its choices."),
 ):
     _command(_name, _module, _doc)
 

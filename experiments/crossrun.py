@@ -1,0 +1,266 @@
+"""What a fit on several of a driver's runs should hold out to make GBIRL's choices.
+
+    python -m experiments crossrun --data openacc.csv [--workers K] [--json]
+
+The cross-episode protocol (``persona bench realdata --cross-episode``) fits each controller on
+all of a driver's other runs and scores it on a whole held-out run. GBIRL's selection (reaction
+time, policy weight) holds out the last part of *each* calibration episode in time, and leaves
+the calibrated IDM intent only when a richer candidate beats it there by ``selection_margin``.
+Both were chosen for one episode. This experiment asks, on the same folds and without the
+service (the numpy closed loop from each test episode's start), whether a multi-run fit chooses
+better when it holds out a whole run of its own, and with which margin:
+
+* ``time@m``: today's selection (each episode's last ``holdout_fraction`` held out) at margin m;
+* ``run@m``: the training runs but one make the choices, scored on the whole remaining run
+  (the last by name); with a single training run it is ``time@m``;
+* ``time+s@m``, ``run+s@m``: the same, with the intent's textbook prior strength chosen too,
+  among the configured one and ``STRENGTHS`` (``selection.intent_prior_strengths``);
+* ``intent``: never leave the simplest candidate (no delay, the IDM intent alone);
+* ``intent@s0``: the intent without its textbook prior;
+* ``idm_calibrated``: the per-driver calibrated IDM, the reference of the ratios.
+
+Every candidate's controller is fitted on all of the fold's training runs, as a fit ships it.
+Runs are OpenACC's ("<run>-<vehicle>-<piece>": the part before the first dash).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Any, Literal
+
+import numpy as np
+
+from experiments.margin import CachedSelection, fit_with_delay, spacing_of
+from experiments.nested import Row, compare
+from service.bench.realdata import load_episodes
+from service.irl import Episode, fit
+from service.irl.config import GBIRLConfig
+from service.irl.gbirl import blended, prefer_simplest
+from service.irl.gbirl.selection import with_intent_prior_strength
+
+MARGINS = (0.1,)
+STRENGTHS = (0.1, 0.0)
+PER_S = (120.0, 300.0)
+REFERENCE = "idm_calibrated"
+INTENT = "intent"
+UNPRIORED = "intent@s0"
+
+
+@dataclass(frozen=True)
+class Kind:
+    """How a candidate makes GBIRL's choices: what it holds out (``none``: no choice, the
+    intent alone), the further prior strengths it tries, and its reward options."""
+
+    holdout: Literal["none", "time", "run"]
+    strengths: tuple[float, ...] = ()
+    reward: tuple[tuple[str, float], ...] = ()
+
+    def config(self, cfg: GBIRLConfig) -> GBIRLConfig:
+        selection = cfg.selection.model_copy(update={"intent_prior_strengths": self.strengths})
+        reward = cfg.reward.model_copy(update=dict(self.reward))
+        return cfg.model_copy(update={"selection": selection, "reward": reward})
+
+
+# the fixed candidates; the selecting ones (holdout not "none") are named "<kind>@<margin>"
+INTENTS: dict[str, Kind] = {
+    INTENT: Kind("none"),
+    UNPRIORED: Kind("none", reward=(("intent_prior_strength", 0.0),)),
+    **{f"intent/{n:g}s": Kind("none", reward=(("intent_prior_per_s", n),)) for n in PER_S},
+}
+KINDS: dict[str, Kind] = {
+    "time": Kind("time"),
+    "run": Kind("run"),
+    "time+s": Kind("time", STRENGTHS),
+    "run+s": Kind("run", STRENGTHS),
+    **{f"time/{n:g}s": Kind("time", reward=(("intent_prior_per_s", n),)) for n in PER_S},
+}
+
+
+def run_of(ep: Episode) -> str:
+    """The recording run an OpenACC episode comes from."""
+    return ep.name.split("-", 1)[0]
+
+
+def keys(margins: Sequence[float] = MARGINS) -> list[str]:
+    """The candidates' names, the reference first."""
+    return [REFERENCE, *INTENTS, *(f"{k}@{m:g}" for k in KINDS for m in margins)]
+
+
+def folds(episodes: Sequence[Episode]) -> list[tuple[str, str, list[Episode], list[Episode]]]:
+    """(driver, held-out run, training episodes, test episodes) for every run of every driver
+    with at least two runs, as the cross-episode protocol makes them."""
+    by_driver: dict[str, dict[str, list[Episode]]] = defaultdict(lambda: defaultdict(list))
+    for ep in episodes:
+        by_driver[ep.driver][run_of(ep)].append(ep)
+    out = []
+    for driver, runs in sorted(by_driver.items()):
+        if len(runs) < 2:
+            continue
+        for held in sorted(runs):
+            train = [ep for r in sorted(runs) if r != held for ep in runs[r]]
+            out.append((driver, held, train, list(runs[held])))
+    return out
+
+
+def run_split(train: Sequence[Episode]) -> tuple[list[Episode], list[Episode]] | None:
+    """The training episodes of every run but the last (by name), and the last run's; None
+    with a single training run."""
+    runs = sorted({run_of(ep) for ep in train})
+    if len(runs) < 2:
+        return None
+    return [ep for ep in train if run_of(ep) != runs[-1]], [
+        ep for ep in train if run_of(ep) == runs[-1]
+    ]
+
+
+def fold_scores(
+    fold: tuple[str, str, list[Episode], list[Episode]],
+    margins: Sequence[float] = MARGINS,
+    config: dict[str, Any] | None = None,
+    only: Sequence[str] | None = None,
+) -> Row:
+    """Every candidate's spacing RMSPE on each test episode of one fold (``only``: these
+    candidates, by name without the margin, besides the reference)."""
+    t0 = time.perf_counter()
+    driver, held, train, test = fold
+    cfg = GBIRLConfig.model_validate({"seed": 0, **(config or {})})
+    split = run_split(train)
+    wanted = set(only) if only is not None else set(INTENTS) | set(KINDS)
+    selections: dict[str, tuple[Kind, CachedSelection | None]] = {}
+    for name, kind in KINDS.items():
+        if name not in wanted:
+            continue
+        kind_cfg = kind.config(cfg)
+        if kind.holdout == "run" and split is not None:
+            selections[name] = kind, CachedSelection(split[0], split[1], kind_cfg)
+        else:
+            selections[name] = kind, CachedSelection.of(train, kind_cfg)
+    if any(sel is None for _, sel in selections.values()):
+        return {"episode": f"{driver}/{held}", "skipped": "training runs too short"}
+    idm = fit("idm", train, {"seed": 0}).controller
+    fitted: dict[tuple[Kind, float, float], Any] = {}
+    choices: dict[str, dict[str, Any]] = {}
+
+    def choose(key: str, kind: Kind, delay_s: float, strength: float, weight: float) -> None:
+        # the fit depends on the reward options alone, not on how the choice was made
+        fit_key = (Kind("none", reward=kind.reward), delay_s, strength)
+        if fit_key not in fitted:
+            kind_cfg = with_intent_prior_strength(kind.config(cfg), strength)
+            fitted[fit_key] = fit_with_delay(train, kind_cfg, delay_s)
+        ctrl = blended(fitted[fit_key], weight)
+        choices[key] = {
+            "reaction_delay_s": delay_s,
+            "intent_prior_strength": strength,
+            "policy_weight": weight,
+            "spacing_rmspe": [spacing_of(ctrl, ep) for ep in test],
+        }
+
+    for name, kind in INTENTS.items():
+        if name in wanted:
+            choose(name, kind, 0.0, kind.config(cfg).reward.intent_prior_strength, 0.0)
+    for name, (kind, sel) in selections.items():
+        assert sel is not None
+        for m in margins:
+            delay_s, strength = sel.intent_for(m)
+            scores = sel.weight_scores(delay_s, strength=strength)
+            weight = float(sel.weights[prefer_simplest(scores, m)])
+            choose(f"{name}@{m:g}", kind, delay_s, strength, weight)
+    choices[REFERENCE] = {"spacing_rmspe": [spacing_of(idm, ep) for ep in test]}
+    return {
+        "episode": f"{driver}/{held}",
+        "driver": driver,
+        "held_out_run": held,
+        "training_runs": len({run_of(ep) for ep in train}),
+        "test_episodes": [ep.name for ep in test],
+        "choices": choices,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def per_episode_rows(rows: Sequence[Row]) -> list[Row]:
+    """One row per test episode (the protocol's unit), each candidate's score under
+    ``choices``, so that :func:`experiments.nested.compare` takes them."""
+    out = []
+    for row in rows:
+        if "skipped" in row:
+            out.append(row)
+            continue
+        for i, name in enumerate(row["test_episodes"]):
+            out.append(
+                {
+                    "episode": name,
+                    "choices": {k: v["spacing_rmspe"][i] for k, v in row["choices"].items()},
+                }
+            )
+    return out
+
+
+def summarise(rows_by_file: dict[str, list[Row]], margins: Sequence[float] = MARGINS) -> Any:
+    """Per file, each candidate's median over the test episodes and its ratio to calibrated
+    IDM's (the candidates the rows hold: a run of a subset, or two merged)."""
+    present = {k for rows in rows_by_file.values() for r in rows for k in r.get("choices", {})}
+    names = [k for k in keys(margins) if k in present]
+    files, criterion = compare(
+        {f: per_episode_rows(r) for f, r in rows_by_file.items()},
+        names,
+        REFERENCE,
+        lambda row, k: float(row["choices"][k]),
+        label=REFERENCE,
+    )
+    return {
+        "criterion": "mean over files of median / calibrated IDM's median (lower is better)",
+        "criterion_by_candidate": criterion,
+        "files": files,
+    }
+
+
+def run(
+    data: Sequence[str],
+    limit: int | None = None,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+    only: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """The experiment's JSON (``limit``: folds per file, the first ones; ``seed`` unused:
+    every fold is taken; ``only``: as in :func:`fold_scores`)."""
+    t0 = time.perf_counter()
+    rows: dict[str, list[Row]] = {}
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        for path in data:
+            name = path.replace("\\", "/").rsplit("/", 1)[-1]
+            todo = folds(load_episodes(path))[:limit]
+            futures = [pool.submit(fold_scores, f, MARGINS, None, only) for f in todo]
+            rows[name] = []
+            for i, fut in enumerate(futures):
+                row = fut.result()
+                rows[name].append(row)
+                if progress:
+                    progress(f"[{i + 1}/{len(todo)}] {row['episode']}: {_describe(row)}")
+    return {
+        "benchmark": "crossrun",
+        "protocol": "fit on a driver's other runs, score every episode of the held-out run "
+        "from its start (numpy closed loop)",
+        "margins": list(MARGINS),
+        "strengths": list(STRENGTHS),
+        "per_s": list(PER_S),
+        **summarise(rows),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "per_fold": rows,
+    }
+
+
+def _describe(row: Row) -> str:
+    if "skipped" in row:
+        return str(row["skipped"])
+    return (
+        ", ".join(
+            f"{k} {float(np.median(v['spacing_rmspe'])):.4f}" for k, v in row["choices"].items()
+        )
+        + f" ({row['seconds']} s)"
+    )
