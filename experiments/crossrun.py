@@ -4,19 +4,24 @@
 
 The cross-episode protocol (``persona bench realdata --cross-episode``) fits each controller on
 all of a driver's other runs and scores it on a whole held-out run. GBIRL's selection (reaction
-time, policy weight) holds out the last part of *each* calibration episode in time, and leaves
-the calibrated IDM intent only when a richer candidate beats it there by ``selection_margin``.
-Both were chosen for one episode. This experiment asks, on the same folds and without the
-service (the numpy closed loop from each test episode's start), whether a multi-run fit chooses
-better when it holds out a whole run of its own, and with which margin:
+time, policy weight) held out the last part of *each* calibration episode in time, and leaves
+the calibrated IDM intent only when a richer candidate beats it there by ``selection_margin``;
+its intent is calibrated under a textbook prior of fixed strength. All three were chosen on
+single episodes. This experiment asks, on the same folds and without the service (the numpy
+closed loop from each test episode's start), what each costs across runs:
 
-* ``time@m``: today's selection (each episode's last ``holdout_fraction`` held out) at margin m;
+* ``time@m``: the selection before this experiment (the end of each episode held out);
 * ``run@m``: the training runs but one make the choices, scored on the whole remaining run
   (the last by name); with a single training run it is ``time@m``;
-* ``time+s@m``, ``run+s@m``: the same, with the intent's textbook prior strength chosen too,
-  among the configured one and ``STRENGTHS`` (``selection.intent_prior_strengths``);
+* ``last@m``: the training episodes but the last make the choices, scored on the last whole
+  (``selection.holdout_last_episode``: what a fit on a driver's demonstrations can do, as it
+  knows episodes, not runs; GBIRL's default since this experiment);
+* ``time+s@m``, ``run+s@m``: ``time@m`` and ``run@m`` with the intent's textbook prior
+  strength chosen too, among the configured one and ``STRENGTHS``
+  (``selection.intent_prior_strengths``);
 * ``intent``: never leave the simplest candidate (no delay, the IDM intent alone);
-* ``intent@s0``: the intent without its textbook prior;
+* ``intent@s0``: the intent without its textbook prior; ``intent/Ns`` with the prior's strength
+  for N seconds of data (``reward.intent_prior_per_s``), ``time/Ns@m`` the selection with it;
 * ``idm_calibrated``: the per-driver calibrated IDM, the reference of the ratios.
 
 Every candidate's controller is fitted on all of the fold's training runs, as a fit ships it.
@@ -56,12 +61,17 @@ class Kind:
     """How a candidate makes GBIRL's choices: what it holds out (``none``: no choice, the
     intent alone), the further prior strengths it tries, and its reward options."""
 
-    holdout: Literal["none", "time", "run"]
+    holdout: Literal["none", "time", "run", "last"]
     strengths: tuple[float, ...] = ()
     reward: tuple[tuple[str, float], ...] = ()
 
     def config(self, cfg: GBIRLConfig) -> GBIRLConfig:
-        selection = cfg.selection.model_copy(update={"intent_prior_strengths": self.strengths})
+        selection = cfg.selection.model_copy(
+            update={
+                "intent_prior_strengths": self.strengths,
+                "holdout_last_episode": self.holdout == "last",
+            }
+        )
         reward = cfg.reward.model_copy(update=dict(self.reward))
         return cfg.model_copy(update={"selection": selection, "reward": reward})
 
@@ -77,6 +87,7 @@ KINDS: dict[str, Kind] = {
     "run": Kind("run"),
     "time+s": Kind("time", STRENGTHS),
     "run+s": Kind("run", STRENGTHS),
+    "last": Kind("last"),
     **{f"time/{n:g}s": Kind("time", reward=(("intent_prior_per_s", n),)) for n in PER_S},
 }
 
@@ -212,10 +223,39 @@ def summarise(rows_by_file: dict[str, list[Row]], margins: Sequence[float] = MAR
         lambda row, k: float(row["choices"][k]),
         label=REFERENCE,
     )
+    for name, rows in rows_by_file.items():
+        scored = [r for r in rows if "skipped" not in r]
+        for k in names[1:]:
+            files[name]["candidates"][k].update(uncertainty(scored, k))
     return {
         "criterion": "mean over files of median / calibrated IDM's median (lower is better)",
         "criterion_by_candidate": criterion,
         "files": files,
+    }
+
+
+BOOTSTRAP = 2000
+
+
+def uncertainty(rows: Sequence[Row], key: str, seed: int = 0) -> dict[str, Any]:
+    """How far the median ratio to calibrated IDM can be trusted: its 90 % interval when the
+    folds are resampled (a fold's test episodes share a driver and a fit, so they are drawn
+    together), and the median of the per-episode log ratios, which one unusual episode near
+    the median does not swing."""
+    ours = [np.asarray(r["choices"][key]["spacing_rmspe"], float) for r in rows]
+    ref = [np.asarray(r["choices"][REFERENCE]["spacing_rmspe"], float) for r in rows]
+    rng = np.random.default_rng(seed)
+    ratios = []
+    for _ in range(BOOTSTRAP):
+        idx = rng.integers(0, len(rows), len(rows))
+        a = np.concatenate([ours[i] for i in idx])
+        b = np.concatenate([ref[i] for i in idx])
+        ratios.append(np.median(a) / np.median(b))
+    lo, hi = np.percentile(ratios, [5, 95])
+    paired = np.log(np.concatenate(ours) / np.concatenate(ref))
+    return {
+        "median_ratio_ci90": [round(float(lo), 4), round(float(hi), 4)],
+        "median_log_ratio_per_episode": float(np.median(paired)),
     }
 
 

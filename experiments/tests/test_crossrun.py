@@ -101,3 +101,21 @@ def test_a_run_of_some_candidates_summarises_those_alone():
     }
     out = summarise({"a.csv": [row]}, (0.1,))
     assert set(out["criterion_by_candidate"]) == {REFERENCE, "intent/300s"}
+
+
+def test_the_interval_is_narrow_when_every_fold_agrees_and_wide_when_they_split():
+    def fold(ours: list[float], ref: list[float]) -> dict:
+        return {
+            "episode": "x",
+            "test_episodes": [str(i) for i in range(len(ours))],
+            "choices": {REFERENCE: {"spacing_rmspe": ref}, INTENT: {"spacing_rmspe": ours}},
+        }
+
+    same = [fold([0.9 * v, 0.9 * v], [v, v]) for v in (0.1, 0.2, 0.3, 0.4)]
+    out = summarise({"a.csv": same}, (0.1,))["files"]["a.csv"]["candidates"][INTENT]
+    assert out["median_ratio_ci90"] == pytest.approx([0.9, 0.9])
+    assert out["median_log_ratio_per_episode"] == pytest.approx(np.log(0.9))
+    split = [fold([v * f], [v]) for v, f in ((0.1, 0.5), (0.2, 1.5), (0.3, 0.5), (0.4, 1.5))]
+    out = summarise({"a.csv": split}, (0.1,))["files"]["a.csv"]["candidates"][INTENT]
+    lo, hi = out["median_ratio_ci90"]
+    assert lo < 1.0 < hi

@@ -239,6 +239,15 @@ class GBIRLSelection(_Group):
         lt=1,
         description="Share at the end of each calibration episode held out to choose w.",
     )
+    holdout_last_episode: bool = Field(
+        default=True,
+        description=(
+            "With several calibration episodes: make the holdout choices on all but the last "
+            "and judge them on the last, whole, driven from its start, as a later run will be "
+            "judged. With one episode, or when the others are too short: the end of each "
+            "episode (holdout_fraction) is held out instead."
+        ),
+    )
     reaction_delays_s: tuple[float, ...] = Field(
         default=(0.0, 0.2, 0.4, 0.6),
         min_length=1,

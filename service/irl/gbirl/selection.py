@@ -84,9 +84,10 @@ def delay_table(
 class HoldoutSelection:
     """The held-out scores GBIRL's two choices are made from.
 
-    Each calibration episode is split in time (``holdout_fraction`` held out). The reaction
-    time is chosen first, from IDM intents calibrated with each candidate delay on the first
-    parts; the policy weight then from one GBIRL fit on the first parts with that delay.
+    The first parts are fitted on, the rests held out (:meth:`of`: the last of several
+    episodes whole, else the end of each episode). The reaction time is chosen first, from IDM
+    intents calibrated with each candidate delay on the first parts; the policy weight then
+    from one GBIRL fit on the first parts with that delay.
     """
 
     def __init__(
@@ -106,7 +107,15 @@ class HoldoutSelection:
     def of(
         cls, episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None = None
     ) -> Self | None:
-        """The selection on ``episodes`` split in time, or None when they are too short."""
+        """The selection on all of ``episodes`` but the last, judged on the last whole
+        (``selection.holdout_last_episode``, several episodes), else on ``episodes`` split in
+        time; None when they are too short. A whole later run asks what the evaluation across
+        runs asks, and gives the choice more held-out data than the end of each episode
+        (docs/irl.md, "Across runs")."""
+        if cfg.selection.holdout_last_episode and len(episodes) > 1:
+            firsts = [ep for ep in episodes[:-1] if len(ep) > 30]
+            if firsts and len(episodes[-1]) > 10:
+                return cls(firsts, [episodes[-1]], cfg, progress)
         pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
         pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
         if not pairs:

@@ -41,6 +41,44 @@ def test_the_fit_reports_the_selections_choice(episode):
     assert selection.delay_for(0.999) == 0.0
 
 
+def test_several_episodes_hold_out_the_last_one_whole():
+    first, second = make_episode(seconds=30.0, seed=1), make_episode(seconds=30.0, seed=2)
+    cfg = make_config("gbirl", SMALL)
+    selection = HoldoutSelection.of([first, second], cfg)
+    assert selection is not None
+    assert selection.firsts == [first] and selection.rests == [second]
+    # one episode, or the option off: the end of each episode is held out
+    split = HoldoutSelection.of(
+        [first, second], make_config("gbirl", {**SMALL, "holdout_last_episode": False})
+    )
+    assert split is not None
+    assert len(split.firsts) == len(split.rests) == 2
+    assert all(len(a) < len(ep) for a, ep in zip(split.firsts, (first, second), strict=True))
+    alone = HoldoutSelection.of([first], cfg)
+    assert alone is not None and len(alone.firsts[0]) < len(first)
+
+
+def test_a_last_episode_too_short_to_judge_falls_back_to_the_time_split():
+    first, tiny = make_episode(seconds=30.0, seed=1), make_episode(seconds=0.8, seed=2)
+    selection = HoldoutSelection.of([first, tiny], make_config("gbirl", SMALL))
+    assert selection is not None
+    assert len(selection.firsts) == 1 and len(selection.firsts[0]) < len(first)
+
+
+@pytest.mark.slow
+def test_a_fit_on_several_episodes_reports_the_last_episodes_choice():
+    eps = [make_episode(seconds=30.0, seed=s) for s in (1, 2)]
+    res = fit("gbirl", eps, SMALL)
+    cfg = make_config("gbirl", SMALL)
+    selection = HoldoutSelection.of(eps, cfg)
+    assert selection is not None and selection.rests == eps[-1:]
+    assert res.history["reaction_delay"] == selection.delay_table
+    margin = cfg.selection.selection_margin
+    delay_s = selection.delay_for(margin)
+    weight = float(selection.weights[prefer_simplest(selection.weight_scores(delay_s), margin)])
+    assert (res.metrics["reaction_delay_s"], res.metrics["policy_weight"]) == (delay_s, weight)
+
+
 def test_too_short_episodes_have_no_selection():
     short = make_episode(seconds=4.0)
     assert HoldoutSelection.of([short], make_config("gbirl", {})) is None
