@@ -145,3 +145,32 @@ def test_evaluation_metrics_plots_and_personalisation(trained) -> None:  # type:
     assert png.content.startswith(b"\x89PNG")
     listed = client._http.get(f"/v1/jobs/{job['id']}/artifacts").json()
     assert listed["count"] == len(names)
+
+
+def test_a_fit_on_two_demonstrations_judges_its_choices_on_the_last(trained) -> None:  # type: ignore[no-untyped-def]
+    """Several demonstrations: GBIRL's holdout choices are made on all but the last and judged
+    on the last, whole; the controller says so, and keeps both in its lineage."""
+    _, client, drivers, demos, _ = trained
+    driver_id = drivers["normal"]
+    later = client.record_persona(
+        driver_id, model="IDM", params=PERSONAS["normal"], duration_s=90, seed=2
+    ).id
+    small = {"n_patterns": 500, "restarts": 2, "refine": 1, "outer_steps": 2}
+    ids = [demos["normal"], later]
+    job = client.wait_job(
+        client.create_job(
+            {
+                "kind": "train",
+                "driver_id": driver_id,
+                "demonstration_ids": ids,
+                "algorithm": "gbirl",
+                "config": small,
+            }
+        )["id"],
+        timeout=900,
+    )
+    assert job["status"] == "succeeded", job.get("error")
+    controller = client.get_controller(job["result"]["controller_id"])
+    assert controller["metrics"]["holdout_last_episode"] == 1.0
+    assert controller["lineage"]["demonstration_ids"] == ids
+    assert controller["lineage"]["config"]["selection"]["holdout_last_episode"] is True

@@ -96,8 +96,10 @@ class HoldoutSelection:
         rests: Sequence[Episode],
         cfg: GBIRLConfig,
         progress: ProgressFn | None = None,
+        last_whole: bool = False,
     ) -> None:
         self.firsts, self.rests, self.cfg = list(firsts), list(rests), cfg
+        self.last_whole = last_whole  # the rests are one whole episode, not ends of each
         self.dt = float(firsts[0].dt)
         # the intent (w = 0) first
         self.weights = np.sort(np.asarray(cfg.selection.shrinkage_weights, float))
@@ -115,7 +117,7 @@ class HoldoutSelection:
         if cfg.selection.holdout_last_episode and len(episodes) > 1:
             firsts = [ep for ep in episodes[:-1] if len(ep) > 30]
             if firsts and len(episodes[-1]) > 10:
-                return cls(firsts, [episodes[-1]], cfg, progress)
+                return cls(firsts, [episodes[-1]], cfg, progress, last_whole=True)
         pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
         pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
         if not pairs:
@@ -205,6 +207,8 @@ def fit_shrunk(
             "intent_prior_strength": strength,
             "policy_weight": w,
             "holdout_spacing_rmspe": float(held[best]),
+            # 1: the last of several episodes was held out whole; 0: the end of each
+            "holdout_last_episode": float(selection.last_whole),
             "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
             "calibration_spacing_rmspe": score,
         }

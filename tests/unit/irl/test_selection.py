@@ -47,6 +47,7 @@ def test_several_episodes_hold_out_the_last_one_whole():
     selection = HoldoutSelection.of([first, second], cfg)
     assert selection is not None
     assert selection.firsts == [first] and selection.rests == [second]
+    assert selection.last_whole
     # one episode, or the option off: the end of each episode is held out
     split = HoldoutSelection.of(
         [first, second], make_config("gbirl", {**SMALL, "holdout_last_episode": False})
@@ -77,6 +78,8 @@ def test_a_fit_on_several_episodes_reports_the_last_episodes_choice():
     delay_s = selection.delay_for(margin)
     weight = float(selection.weights[prefer_simplest(selection.weight_scores(delay_s), margin)])
     assert (res.metrics["reaction_delay_s"], res.metrics["policy_weight"]) == (delay_s, weight)
+    assert res.metrics["holdout_last_episode"] == 1.0
+    assert fit("gbirl", eps[:1], SMALL).metrics["holdout_last_episode"] == 0.0
 
 
 def test_too_short_episodes_have_no_selection():
