@@ -7,6 +7,7 @@ import pytest
 
 from experiments.crossrun import (
     INTENT,
+    KINDS,
     REFERENCE,
     UNPRIORED,
     fold_scores,
@@ -17,6 +18,7 @@ from experiments.crossrun import (
     summarise,
 )
 from service.irl import Episode
+from service.irl.config import GBIRLConfig
 from tests.unit.irl.conftest import make_episode
 
 SMALL = {
@@ -119,3 +121,11 @@ def test_the_interval_is_narrow_when_every_fold_agrees_and_wide_when_they_split(
     out = summarise({"a.csv": split}, (0.1,))["files"]["a.csv"]["candidates"][INTENT]
     lo, hi = out["median_ratio_ci90"]
     assert lo < 1.0 < hi
+
+
+def test_only_the_last_kind_holds_out_the_last_episode_and_time_keeps_the_old_split():
+    cfg = GBIRLConfig()
+    assert cfg.selection.holdout_last_episode  # the default the experiment led to
+    assert KINDS["last"].config(cfg).selection.holdout_last_episode
+    assert not KINDS["time"].config(cfg).selection.holdout_last_episode
+    assert KINDS["run+s"].config(cfg).selection.intent_prior_strengths == (0.1, 0.0)
