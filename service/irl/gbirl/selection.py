@@ -35,7 +35,9 @@ def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig
     return cfg.model_copy(update={"reward": reward})
 
 
-IntentKey = tuple[float, float]  # (reaction time [s], the intent's textbook prior strength)
+IntentKey = tuple[float, float]
+# Shortest first part a choice is fitted on, and shortest part it is judged on [steps].
+MIN_FIT_STEPS, MIN_HELD_STEPS = 30, 10  # (reaction time [s], the intent's textbook prior strength)
 
 
 def delay_table(
@@ -115,11 +117,11 @@ class HoldoutSelection:
         runs asks, and gives the choice more held-out data than the end of each episode
         (docs/irl.md, "Across runs")."""
         if cfg.selection.holdout_last_episode and len(episodes) > 1:
-            firsts = [ep for ep in episodes[:-1] if len(ep) > 30]
-            if firsts and len(episodes[-1]) > 10:
+            firsts = [ep for ep in episodes[:-1] if len(ep) > MIN_FIT_STEPS]
+            if firsts and len(episodes[-1]) > MIN_HELD_STEPS:
                 return cls(firsts, [episodes[-1]], cfg, progress, last_whole=True)
         pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
-        pairs = [(a, b) for a, b in pairs if len(a) > 30 and len(b) > 10]
+        pairs = [(a, b) for a, b in pairs if len(a) > MIN_FIT_STEPS and len(b) > MIN_HELD_STEPS]
         if not pairs:
             return None
         return cls([a for a, _ in pairs], [b for _, b in pairs], cfg, progress)
