@@ -33,16 +33,14 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
 
 from experiments.margin import CachedSelection, fit_with_delay, spacing_of
-from experiments.nested import Row, compare
-from service.bench.realdata import load_episodes
+from experiments.nested import Row, compare, map_episodes
 from service.irl import Episode, fit
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import blended, prefer_simplest
@@ -154,12 +152,12 @@ def fold_scores(
     if any(sel is None for _, sel in selections.values()):
         return {"episode": f"{driver}/{held}", "skipped": "training runs too short"}
     idm = fit("idm", train, {"seed": 0}).controller
-    fitted: dict[tuple[Kind, float, float], Any] = {}
+    fitted: dict[tuple[tuple[tuple[str, float], ...], float, float], Any] = {}
     choices: dict[str, dict[str, Any]] = {}
 
     def choose(key: str, kind: Kind, delay_s: float, strength: float, weight: float) -> None:
         # the fit depends on the reward options alone, not on how the choice was made
-        fit_key = (Kind("none", reward=kind.reward), delay_s, strength)
+        fit_key = (kind.reward, delay_s, strength)
         if fit_key not in fitted:
             kind_cfg = with_intent_prior_strength(kind.config(cfg), strength)
             fitted[fit_key] = fit_with_delay(train, kind_cfg, delay_s)
@@ -270,18 +268,16 @@ def run(
     """The experiment's JSON (``limit``: folds per file, the first ones; ``seed`` unused:
     every fold is taken; ``only``: as in :func:`fold_scores`)."""
     t0 = time.perf_counter()
-    rows: dict[str, list[Row]] = {}
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        for path in data:
-            name = path.replace("\\", "/").rsplit("/", 1)[-1]
-            todo = folds(load_episodes(path))[:limit]
-            futures = [pool.submit(fold_scores, f, MARGINS, None, only) for f in todo]
-            rows[name] = []
-            for i, fut in enumerate(futures):
-                row = fut.result()
-                rows[name].append(row)
-                if progress:
-                    progress(f"[{i + 1}/{len(todo)}] {row['episode']}: {_describe(row)}")
+    rows = map_episodes(
+        data,
+        partial(fold_scores, margins=MARGINS, only=only),
+        limit=limit,
+        seed=seed,
+        workers=workers,
+        describe=_describe,
+        progress=progress,
+        units=lambda eps: folds(eps)[:limit],
+    )
     return {
         "benchmark": "crossrun",
         "protocol": "fit on a driver's other runs, score every episode of the held-out run "

@@ -28,20 +28,26 @@ Row = dict[str, Any]
 
 def map_episodes(
     data: Sequence[str],
-    fn: Callable[[Episode], Row],
+    fn: Callable[[Any], Row],
     *,
     limit: int | None,
     seed: int,
     workers: int | None,
     describe: Callable[[Row], str],
     progress: Callable[[str], None] | None = None,
+    units: Callable[[list[Episode]], Sequence[Any]] | None = None,
 ) -> dict[str, list[Row]]:
-    """``fn`` on every episode of every file in worker processes, rows by file name."""
-    jobs = [(path, ep) for path in data for ep in select(load_episodes(path), limit, seed)]
+    """``fn`` on every episode of every file in worker processes, rows by file name
+    (``units``: what ``fn`` takes instead, made from a file's episodes, e.g. folds)."""
+    jobs = [
+        (path, unit)
+        for path in data
+        for unit in (units or (lambda eps: select(eps, limit, seed)))(load_episodes(path))
+    ]
     rows: dict[str, list[Row]] = {path: [] for path in data}
     # spawn: the workers start clean of this process's torch threads
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        futures = [(path, pool.submit(fn, ep)) for path, ep in jobs]
+        futures = [(path, pool.submit(fn, unit)) for path, unit in jobs]
         for i, (path, fut) in enumerate(futures):
             row = fut.result()
             rows[path].append(row)

@@ -17,17 +17,10 @@ from experiments.crossrun import (
     run_split,
     summarise,
 )
+from experiments.tests.test_margin import SMALL
 from service.irl import Episode
 from service.irl.config import GBIRLConfig
 from tests.unit.irl.conftest import make_episode
-
-SMALL = {
-    "n_patterns": 500,
-    "restarts": 2,
-    "refine": 1,
-    "outer_steps": 2,
-    "reaction_delays_s": (0.0, 0.4),
-}
 
 
 def _ep(run: str, driver: str, seed: int, seconds: float = 40.0) -> Episode:
