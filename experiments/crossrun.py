@@ -264,13 +264,15 @@ def run(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     only: Sequence[str] | None = None,
+    margins: Sequence[float] = MARGINS,
 ) -> dict[str, Any]:
     """The experiment's JSON (``limit``: folds per file, the first ones; ``seed`` unused:
-    every fold is taken; ``only``: as in :func:`fold_scores`)."""
+    every fold is taken; ``only``: as in :func:`fold_scores`; ``margins``: the selection
+    margins each selecting kind is tried at)."""
     t0 = time.perf_counter()
     rows = map_episodes(
         data,
-        partial(fold_scores, margins=MARGINS, only=only),
+        partial(fold_scores, margins=margins, only=only),
         limit=limit,
         seed=seed,
         workers=workers,
@@ -282,10 +284,10 @@ def run(
         "benchmark": "crossrun",
         "protocol": "fit on a driver's other runs, score every episode of the held-out run "
         "from its start (numpy closed loop)",
-        "margins": list(MARGINS),
+        "margins": list(margins),
         "strengths": list(STRENGTHS),
         "per_s": list(PER_S),
-        **summarise(rows),
+        **summarise(rows, margins),
         "seconds": round(time.perf_counter() - t0, 1),
         "per_fold": rows,
     }

@@ -175,10 +175,42 @@ def run(
         g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
         d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
         out["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+    if "idm" in algorithms:
+        out[f"paired_with_{REFERENCE}"] = paired_with_reference(per, list(summary))
     if grouped is not None:
         out["population"] = grouped.describe()
     if "idm" in algorithms:
         add_reference(out, eps)
+    return out
+
+
+REFERENCE = "idm_calibrated"
+
+
+def paired_with_reference(
+    per: Sequence[dict[str, Any]], names: Sequence[str], reference: str = REFERENCE
+) -> dict[str, dict[str, Any]]:
+    """Each algorithm against ``reference`` episode by episode (rows holding both): how many
+    episodes it is better and worse on, the ratio of the two medians, and the median and mean
+    of the per-episode log ratios. The ratio of medians compares two different episodes' scores
+    when the median episode differs; the median log ratio compares each episode with itself,
+    which one unusual episode near the median does not swing."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in names:
+        rows = [r for r in per if name in r and reference in r]
+        if name == reference or not rows:
+            continue
+        ours = np.array([r[name]["spacing_rmspe"] for r in rows], float)
+        ref = np.array([r[reference]["spacing_rmspe"] for r in rows], float)
+        log_ratio = np.log(np.maximum(ours, 1e-12) / np.maximum(ref, 1e-12))
+        out[name] = {
+            "episodes": len(rows),
+            "better": int(np.sum(ours < ref)),
+            "worse": int(np.sum(ours > ref)),
+            "ratio_of_medians": float(np.median(ours) / np.median(ref)),
+            "median_log_ratio": float(np.median(log_ratio)),
+            "mean_log_ratio": float(np.mean(log_ratio)),
+        }
     return out
 
 

@@ -29,9 +29,11 @@ from service.bench.progress import BenchProgress
 from service.bench.realdata import (
     DEFAULT_ALGORITHMS,
     FITTED_AS,
+    REFERENCE,
     REPORT_NAME,
     add_reference,
     load_episodes,
+    paired_with_reference,
     select,
 )
 from service.irl.population import MIN_DRIVERS
@@ -250,6 +252,8 @@ def run(
             g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
             d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
             result["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
+        if "idm" in algorithms:
+            result[f"paired_with_{REFERENCE}"] = paired_with_reference(per, names)
         if described is not None:
             result["population"] = described
         if "idm" in algorithms:
@@ -319,12 +323,14 @@ def _cross_episode(
         )
         if job["status"] != "succeeded":
             raise RuntimeError(f"cross-episode evaluation failed: {job.get('error')}")
+        episode_of = {d.id: d.name for d in test_demos}
         for pair in job["result"]["pairs"]:
             name = names[ids.index(pair["controller_id"])]
             per.append(
                 {
                     "driver": driver,
                     "held_out_run": held_out,
+                    "episode": episode_of[pair["demonstration_id"]],
                     "algorithm": name,
                     **{k: pair[k] for k in ("spacing_rmspe", "speed_rmse", "collision")},
                 }
@@ -340,4 +346,12 @@ def _cross_episode(
                 "median_speed_rmse": float(np.median([p["speed_rmse"] for p in rows])),
                 "episodes": len(rows),
             }
-    return {"folds": len(folds), "algorithms": summary, "per_episode": per}
+    by_episode: dict[tuple[str, str], dict[str, Any]] = defaultdict(dict)
+    for p in per:
+        by_episode[(p["driver"], p["episode"])][p["algorithm"]] = p
+    return {
+        "folds": len(folds),
+        "algorithms": summary,
+        f"paired_with_{REFERENCE}": paired_with_reference(list(by_episode.values()), names),
+        "per_episode": per,
+    }

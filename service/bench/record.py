@@ -247,6 +247,7 @@ def _realdata(r: dict[str, Any]) -> list[str]:
     lines += _algorithms(
         r, ["median_spacing_rmspe", "mean_spacing_rmspe", "median_speed_rmse", "collisions"]
     )
+    lines += _paired(r)
     ref = r.get("reference_protocol")
     if ref:
         lines += [
@@ -268,7 +269,23 @@ def _realdata(r: dict[str, Any]) -> list[str]:
         ]
         keys = ["median_spacing_rmspe", "median_speed_rmse", "episodes"]
         lines += _algorithms(cross, keys)
+        lines += _paired(cross)
     return lines
+
+
+def _paired(result: dict[str, Any]) -> list[str]:
+    """Each algorithm against calibrated IDM episode by episode, if the run has it."""
+    paired = result.get("paired_with_idm_calibrated")
+    if not paired:
+        return []
+    keys = ["better", "worse", "ratio_of_medians", "median_log_ratio", "mean_log_ratio"]
+    rows = [[name, *[figures.get(k) for k in keys]] for name, figures in paired.items()]
+    return [
+        "",
+        "Against calibrated IDM, episode by episode:",
+        "",
+        *_table(["algorithm", *keys], rows),
+    ]
 
 
 def _api(r: dict[str, Any]) -> list[str]:

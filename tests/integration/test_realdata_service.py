@@ -51,6 +51,11 @@ def test_realdata_via_service_with_cross_episode(tmp_path) -> None:  # type: ign
     assert cross["folds"] == 4  # two drivers, each run held out once
     assert cross["algorithms"]["idm_calibrated"]["episodes"] == 4
     assert cross["algorithms"]["idm_calibrated"]["median_spacing_rmspe"] < 0.05
+    # Episode by episode against calibrated IDM, on both protocols: the default IDM is worse.
+    for paired in (result["paired_with_idm_calibrated"], cross["paired_with_idm_calibrated"]):
+        default_vs = paired["idm_default"]
+        assert default_vs["episodes"] == 4 and default_vs["better"] + default_vs["worse"] <= 4
+        assert default_vs["median_log_ratio"] > 0 and default_vs["ratio_of_medians"] > 1
 
 
 def test_grouped_protocol_gives_each_driver_a_population_that_never_saw_them(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -72,6 +72,9 @@ def test_realdata_reports_gbirl_with_and_without_a_population(tmp_path: Path) ->
     for row in result["per_episode"]:
         assert np.isfinite(row["gbirl"]["spacing_rmspe"])
         assert np.isfinite(row["gbirl_solo"]["spacing_rmspe"])
+    paired = result["paired_with_idm_calibrated"]
+    assert set(paired) == {"gbirl", "gbirl_solo"}
+    assert paired["gbirl"]["episodes"] == result["episodes"]
 
 
 def test_the_choice_reads_only_calibration_parts(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -48,6 +48,15 @@ def test_markdown_renders_each_benchmark() -> None:
                     "cross_episode": {
                         "folds": 3,
                         "algorithms": {"idm_calibrated": {"median_spacing_rmspe": 0.25}},
+                        "paired_with_idm_calibrated": {
+                            "gbirl": {
+                                "better": 21,
+                                "worse": 19,
+                                "ratio_of_medians": 1.016,
+                                "median_log_ratio": -0.018,
+                                "mean_log_ratio": 0.01,
+                            }
+                        },
                     },
                 },
             },
@@ -109,3 +118,4 @@ def test_markdown_renders_each_benchmark() -> None:
     assert "calibrated IDM 0.222" in text and "at least as good: yes" in text
     assert "each round's ratio: 1.5 (machine 1.2), 1.8 (machine 1.7)" in text
     assert "Cross-episode protocol (3 folds" in text and "| idm_calibrated | 0.25 |" in text
+    assert "episode by episode" in text and "| gbirl | 21 | 19 | 1.016 | -0.018 | 0.01 |" in text
