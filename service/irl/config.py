@@ -279,6 +279,19 @@ class GBIRLSelection(_Group):
         ),
     )
 
+    whole_episode_margin: float | None = Field(
+        default=0.0,
+        ge=0,
+        lt=1,
+        description=(
+            "The selection margin when the choices are judged on a whole held-out episode "
+            "(holdout_last_episode, several episodes): a whole later run is judged as the "
+            "controller will be, on more data than the end of an episode, so it needs no "
+            "guard against a lucky stretch (chosen by driver-held-out cross-validation across "
+            "runs, docs/irl.md). None: selection_margin."
+        ),
+    )
+
     @model_validator(mode="after")
     def _check(self) -> GBIRLSelection:
         if any(not 0.0 <= w <= 1.0 for w in self.shrinkage_weights):

@@ -172,5 +172,6 @@ def test_a_fit_on_two_demonstrations_judges_its_choices_on_the_last(trained) -> 
     assert job["status"] == "succeeded", job.get("error")
     controller = client.get_controller(job["result"]["controller_id"])
     assert controller["metrics"]["holdout_last_episode"] == 1.0
+    assert controller["metrics"]["selection_margin"] == 0.0  # judged on a whole episode
     assert controller["lineage"]["demonstration_ids"] == ids
     assert controller["lineage"]["config"]["selection"]["holdout_last_episode"] is True

@@ -126,6 +126,16 @@ class HoldoutSelection:
             return None
         return cls([a for a, _ in pairs], [b for _, b in pairs], cfg, progress)
 
+    @property
+    def margin(self) -> float:
+        """How much better a richer candidate must be on the held-out part:
+        ``selection.whole_episode_margin`` when that part is a whole episode, else
+        ``selection.selection_margin``."""
+        sel = self.cfg.selection
+        if self.last_whole and sel.whole_episode_margin is not None:
+            return sel.whole_episode_margin
+        return sel.selection_margin
+
     def intent_for(self, margin: float) -> IntentKey:
         """The reaction time [s] and the intent's prior strength: either is left at its
         simplest (no delay, the configured prior) unless another beats it by ``margin``, so a
@@ -186,7 +196,7 @@ def fit_shrunk(
         res = fit_once(episodes, cfg, progress, None)
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
-    margin = cfg.selection.selection_margin
+    margin = selection.margin
     delay_s, strength = selection.intent_for(margin)
     held = selection.weight_scores(delay_s, scaled(progress, 0.25, 0.55), strength)
     best = prefer_simplest(held, margin)  # w = 0 is the first: the intent
@@ -211,6 +221,7 @@ def fit_shrunk(
             "holdout_spacing_rmspe": float(held[best]),
             # 1: the last of several episodes was held out whole; 0: the end of each
             "holdout_last_episode": float(selection.last_whole),
+            "selection_margin": margin,
             "unshrunk_calibration_spacing_rmspe": full.metrics["calibration_spacing_rmspe"],
             "calibration_spacing_rmspe": score,
         }

@@ -48,6 +48,10 @@ def test_several_episodes_hold_out_the_last_one_whole():
     assert selection is not None
     assert selection.firsts == [first] and selection.rests == [second]
     assert selection.last_whole
+    # a whole held-out episode needs no margin (whole_episode_margin), unless told otherwise
+    assert selection.margin == cfg.selection.whole_episode_margin == 0.0
+    told = make_config("gbirl", {**SMALL, "whole_episode_margin": None})
+    assert HoldoutSelection.of([first, second], told).margin == told.selection.selection_margin
     # one episode, or the option off: the end of each episode is held out
     split = HoldoutSelection.of(
         [first, second], make_config("gbirl", {**SMALL, "holdout_last_episode": False})
@@ -55,8 +59,10 @@ def test_several_episodes_hold_out_the_last_one_whole():
     assert split is not None
     assert len(split.firsts) == len(split.rests) == 2
     assert all(len(a) < len(ep) for a, ep in zip(split.firsts, (first, second), strict=True))
+    assert split.margin == cfg.selection.selection_margin == 0.1
     alone = HoldoutSelection.of([first], cfg)
     assert alone is not None and len(alone.firsts[0]) < len(first)
+    assert alone.margin == cfg.selection.selection_margin
 
 
 def test_a_last_episode_too_short_to_judge_falls_back_to_the_time_split():
@@ -74,12 +80,16 @@ def test_a_fit_on_several_episodes_reports_the_last_episodes_choice():
     selection = HoldoutSelection.of(eps, cfg)
     assert selection is not None and selection.rests == eps[-1:]
     assert res.history["reaction_delay"] == selection.delay_table
-    margin = cfg.selection.selection_margin
+    margin = cfg.selection.whole_episode_margin
+    assert margin is not None and selection.margin == margin
     delay_s = selection.delay_for(margin)
     weight = float(selection.weights[prefer_simplest(selection.weight_scores(delay_s), margin)])
     assert (res.metrics["reaction_delay_s"], res.metrics["policy_weight"]) == (delay_s, weight)
     assert res.metrics["holdout_last_episode"] == 1.0
-    assert fit("gbirl", eps[:1], SMALL).metrics["holdout_last_episode"] == 0.0
+    assert res.metrics["selection_margin"] == margin
+    alone = fit("gbirl", eps[:1], SMALL).metrics
+    assert alone["holdout_last_episode"] == 0.0
+    assert alone["selection_margin"] == cfg.selection.selection_margin
 
 
 def test_too_short_episodes_have_no_selection():
