@@ -24,7 +24,10 @@ closed loop from each test episode's start), what each costs across runs:
   for N seconds of data (``reward.intent_prior_per_s``), ``time/Ns@m`` the selection with it;
 * ``idm_calibrated``: the per-driver calibrated IDM, the reference of the ratios.
 
-Every candidate's controller is fitted on all of the fold's training runs, as a fit ships it.
+Each selecting kind is tried at every margin of ``margins`` (``run(..., margins=...)``;
+session 19 chose ``selection.whole_episode_margin`` 0 from ``last@0``, ``last@0.03`` and
+``last@0.1``). Every candidate's controller is fitted on all of the fold's training runs, as a
+fit ships it.
 Runs are OpenACC's ("<run>-<vehicle>-<piece>": the part before the first dash).
 """
 
