@@ -18,7 +18,8 @@ closed loop from each test episode's start), what each costs across runs:
   knows episodes, not runs; GBIRL's default since this experiment);
 * ``time+s@m``, ``run+s@m``: ``time@m`` and ``run@m`` with the intent's textbook prior
   strength chosen too, among the configured one and ``STRENGTHS``
-  (``selection.intent_prior_strengths``);
+  (``selection.intent_prior_strengths``); ``last+0@m``: ``last@m`` choosing between the
+  configured prior and none;
 * ``intent``: never leave the simplest candidate (no delay, the IDM intent alone);
 * ``intent@s0``: the intent without its textbook prior; ``intent/Ns`` with the prior's strength
   for N seconds of data (``reward.intent_prior_per_s``), ``time/Ns@m`` the selection with it;
@@ -89,6 +90,7 @@ KINDS: dict[str, Kind] = {
     "time+s": Kind("time", STRENGTHS),
     "run+s": Kind("run", STRENGTHS),
     "last": Kind("last"),
+    "last+0": Kind("last", (0.0,)),
     **{f"time/{n:g}s": Kind("time", reward=(("intent_prior_per_s", n),)) for n in PER_S},
 }
 
@@ -268,14 +270,15 @@ def run(
     progress: Callable[[str], None] | None = None,
     only: Sequence[str] | None = None,
     margins: Sequence[float] = MARGINS,
+    config: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The experiment's JSON (``limit``: folds per file, the first ones; ``seed`` unused:
     every fold is taken; ``only``: as in :func:`fold_scores`; ``margins``: the selection
-    margins each selecting kind is tried at)."""
+    margins each selecting kind is tried at; ``config``: GBIRL's, as in :func:`fold_scores`)."""
     t0 = time.perf_counter()
     rows = map_episodes(
         data,
-        partial(fold_scores, margins=margins, only=only),
+        partial(fold_scores, margins=margins, config=config, only=only),
         limit=limit,
         seed=seed,
         workers=workers,

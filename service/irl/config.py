@@ -268,6 +268,16 @@ class GBIRLSelection(_Group):
             "one more IDM search."
         ),
     )
+    intent_prior_min_holdout_s: float = Field(
+        default=0.0,
+        ge=0,
+        le=3600,
+        description=(
+            "The further intent_prior_strengths are tried only when the held-out parts last "
+            "this long together [s]; shorter, they are not tried (a short held-out part "
+            "cannot tell which prior a driver needs)."
+        ),
+    )
     selection_margin: float = Field(
         default=0.1,
         ge=0,

@@ -35,9 +35,19 @@ def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig
     return cfg.model_copy(update={"reward": reward})
 
 
-IntentKey = tuple[float, float]
+IntentKey = tuple[float, float]  # (reaction time [s], the intent's textbook prior strength)
 # Shortest first part a choice is fitted on, and shortest part it is judged on [steps].
-MIN_FIT_STEPS, MIN_HELD_STEPS = 30, 10  # (reaction time [s], the intent's textbook prior strength)
+MIN_FIT_STEPS, MIN_HELD_STEPS = 30, 10
+
+
+def further_strengths(rests: Sequence[Episode], cfg: GBIRLConfig) -> tuple[float, ...]:
+    """The prior strengths tried besides the configured one: none when the held-out parts
+    are shorter than ``selection.intent_prior_min_holdout_s`` together, because on a short
+    held-out part a weaker prior wins by chance more often than it should (docs/irl.md)."""
+    held_s = sum(len(ep) for ep in rests) * float(rests[0].dt) if rests else 0.0
+    if held_s < cfg.selection.intent_prior_min_holdout_s:
+        return ()
+    return cfg.selection.intent_prior_strengths
 
 
 def delay_table(
@@ -59,7 +69,7 @@ def delay_table(
         (d, base): par
         for d, par in zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True)
     }
-    for strength in cfg.selection.intent_prior_strengths:
+    for strength in further_strengths(rests, cfg):
         if (0.0, strength) not in intents:
             (intents[(0.0, strength)],) = fit_intents(
                 firsts, with_intent_prior_strength(cfg, strength), [0.0]

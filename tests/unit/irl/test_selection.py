@@ -5,6 +5,7 @@ import pytest
 
 from service.irl import fit, make_config
 from service.irl.gbirl import HoldoutSelection, prefer_simplest
+from service.irl.gbirl.selection import further_strengths
 from service.irl.idm import IDM_DEFAULT, NAMES, prior_penalty
 
 from .conftest import make_episode
@@ -90,6 +91,23 @@ def test_a_fit_on_several_episodes_reports_the_last_episodes_choice():
     alone = fit("gbirl", eps[:1], SMALL).metrics
     assert alone["holdout_last_episode"] == 0.0
     assert alone["selection_margin"] == cfg.selection.selection_margin
+
+
+def test_other_prior_strengths_are_tried_only_on_a_long_enough_held_out_part():
+    rests = [make_episode(seconds=20.0, seed=1), make_episode(seconds=20.0, seed=2)]
+    strengths = {"intent_prior_strengths": (0.0, 0.1)}
+    assert further_strengths(rests, make_config("gbirl", strengths)) == (0.0, 0.1)
+    gate = {**strengths, "intent_prior_min_holdout_s": 30.0}  # 40 s held out together
+    assert further_strengths(rests, make_config("gbirl", gate)) == (0.0, 0.1)
+    assert further_strengths(rests[:1], make_config("gbirl", gate)) == ()
+    # the table of a gated selection has the configured prior's rows alone
+    first = make_episode(seconds=30.0, seed=3)
+    cfg = make_config("gbirl", {**SMALL, **gate, "reaction_delays_s": (0.0,)})
+    gated = HoldoutSelection.of([first, rests[0]], cfg)
+    assert gated is not None
+    assert {r["intent_prior_strength"] for r in gated.delay_table} == {0.3}
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"intent_prior_min_holdout_s": -1.0})
 
 
 def test_too_short_episodes_have_no_selection():
