@@ -27,6 +27,7 @@ from service.irl.config import IntentPrior
 T = TypeVar("T")
 DEFAULT_ALGORITHMS = ("gbirl", "gbirl_solo", "idm", "idm_default", "bc")
 REPORT_NAME = {"idm": "idm_calibrated"}
+REFERENCE = REPORT_NAME["idm"]  # what GBIRL is compared with, episode by episode
 # "gbirl" is GBIRL with a population model under the grouped protocol, "gbirl_solo" without.
 FITTED_AS = {"gbirl_solo": "gbirl"}
 
@@ -182,9 +183,6 @@ def run(
     if "idm" in algorithms:
         add_reference(out, eps)
     return out
-
-
-REFERENCE = "idm_calibrated"
 
 
 def paired_with_reference(

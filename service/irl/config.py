@@ -285,10 +285,10 @@ class GBIRLSelection(_Group):
         description=(
             "Holdout choices (reaction delay, policy weight) leave the simplest candidate (no "
             "delay, w = 0: the intent) only if the best one's held-out spacing RMSPE is this much "
-            "lower (relative)."
+            "lower (relative), when the end of each episode is held out (see "
+            "whole_episode_margin)."
         ),
     )
-
     whole_episode_margin: float | None = Field(
         default=0.0,
         ge=0,
