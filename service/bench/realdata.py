@@ -28,6 +28,7 @@ T = TypeVar("T")
 DEFAULT_ALGORITHMS = ("gbirl", "gbirl_solo", "idm", "idm_default", "bc")
 REPORT_NAME = {"idm": "idm_calibrated"}
 REFERENCE = REPORT_NAME["idm"]  # what GBIRL is compared with, episode by episode
+PAIRED = f"paired_with_{REFERENCE}"
 # "gbirl" is GBIRL with a population model under the grouped protocol, "gbirl_solo" without.
 FITTED_AS = {"gbirl_solo": "gbirl"}
 
@@ -172,12 +173,8 @@ def run(
         "algorithms": summary,
         "per_episode": per,
     }
-    if "gbirl" in algorithms and "idm" in algorithms:
-        g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
-        d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
-        out["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
     if "idm" in algorithms:
-        out[f"paired_with_{REFERENCE}"] = paired_with_reference(per, list(summary))
+        add_paired(out, per, list(summary))
     if grouped is not None:
         out["population"] = grouped.describe()
     if "idm" in algorithms:
@@ -210,6 +207,17 @@ def paired_with_reference(
             "mean_log_ratio": float(np.mean(log_ratio)),
         }
     return out
+
+
+def add_paired(result: dict[str, Any], per: Sequence[dict[str, Any]], names: Sequence[str]) -> None:
+    """``result``'s episode-by-episode comparison with the reference, and GBIRL's share of
+    episodes better than it (``gbirl_beats_idm_calibrated_fraction``), if GBIRL ran."""
+    paired = paired_with_reference(per, names)
+    if "gbirl" in paired:
+        result["gbirl_beats_idm_calibrated_fraction"] = (
+            paired["gbirl"]["better"] / paired["gbirl"]["episodes"]
+        )
+    result[PAIRED] = paired
 
 
 def with_intent_prior(cfg: dict[str, Any], prior: IntentPrior) -> dict[str, Any]:

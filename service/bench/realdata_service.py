@@ -29,8 +29,9 @@ from service.bench.progress import BenchProgress
 from service.bench.realdata import (
     DEFAULT_ALGORITHMS,
     FITTED_AS,
-    REFERENCE,
+    PAIRED,
     REPORT_NAME,
+    add_paired,
     add_reference,
     load_episodes,
     paired_with_reference,
@@ -248,12 +249,8 @@ def run(
             "algorithms": _summary(per, names),
             "per_episode": per,
         }
-        if "gbirl" in algorithms and "idm" in algorithms:
-            g = np.array([r["gbirl"]["spacing_rmspe"] for r in per])
-            d = np.array([r["idm_calibrated"]["spacing_rmspe"] for r in per])
-            result["gbirl_beats_idm_calibrated_fraction"] = float(np.mean(g < d))
         if "idm" in algorithms:
-            result[f"paired_with_{REFERENCE}"] = paired_with_reference(per, names)
+            add_paired(result, per, names)
         if described is not None:
             result["population"] = described
         if "idm" in algorithms:
@@ -352,6 +349,6 @@ def _cross_episode(
     return {
         "folds": len(folds),
         "algorithms": summary,
-        f"paired_with_{REFERENCE}": paired_with_reference(list(by_episode.values()), names),
+        PAIRED: paired_with_reference(list(by_episode.values()), names),
         "per_episode": per,
     }

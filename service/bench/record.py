@@ -275,7 +275,7 @@ def _realdata(r: dict[str, Any]) -> list[str]:
 
 def _paired(result: dict[str, Any]) -> list[str]:
     """Each algorithm against calibrated IDM episode by episode, if the run has it."""
-    paired = result.get("paired_with_idm_calibrated")
+    paired = result.get("paired_with_idm_calibrated")  # realdata.PAIRED
     if not paired:
         return []
     keys = ["better", "worse", "ratio_of_medians", "median_log_ratio", "mean_log_ratio"]
