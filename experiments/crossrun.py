@@ -71,6 +71,8 @@ class Kind:
         selection = cfg.selection.model_copy(
             update={
                 "intent_prior_strengths": self.strengths,
+                # a kind names the strengths it tries, on whatever it holds out
+                "intent_prior_on_whole_episode": True,
                 "holdout_last_episode": self.holdout == "last",
             }
         )

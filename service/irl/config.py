@@ -278,6 +278,14 @@ class GBIRLSelection(_Group):
             "cannot tell which prior a driver needs)."
         ),
     )
+    intent_prior_on_whole_episode: bool = Field(
+        default=False,
+        description=(
+            "Try the further intent_prior_strengths also when the choices are judged on a "
+            "whole held-out episode (holdout_last_episode); off, because across a driver's "
+            "runs that choice loses (docs/irl.md)."
+        ),
+    )
     selection_margin: float = Field(
         default=0.1,
         ge=0,

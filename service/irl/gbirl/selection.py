@@ -40,14 +40,21 @@ IntentKey = tuple[float, float]  # (reaction time [s], the intent's textbook pri
 MIN_FIT_STEPS, MIN_HELD_STEPS = 30, 10
 
 
-def further_strengths(rests: Sequence[Episode], cfg: GBIRLConfig) -> tuple[float, ...]:
-    """The prior strengths tried besides the configured one: none when the held-out parts
-    are shorter than ``selection.intent_prior_min_holdout_s`` together, because on a short
-    held-out part a weaker prior wins by chance more often than it should (docs/irl.md)."""
-    held_s = sum(len(ep) for ep in rests) * float(rests[0].dt) if rests else 0.0
-    if held_s < cfg.selection.intent_prior_min_holdout_s:
+def further_strengths(
+    rests: Sequence[Episode], cfg: GBIRLConfig, last_whole: bool = False
+) -> tuple[float, ...]:
+    """The prior strengths tried besides the configured one. None on a whole held-out episode
+    (``last_whole``) unless ``selection.intent_prior_on_whole_episode``: across a driver's runs
+    the choice loses (docs/irl.md, "Across runs"). None when the held-out parts are shorter
+    than ``selection.intent_prior_min_holdout_s`` together, because on a short held-out part a
+    weaker prior wins by chance more often than it should (docs/irl.md)."""
+    sel = cfg.selection
+    if last_whole and not sel.intent_prior_on_whole_episode:
         return ()
-    return cfg.selection.intent_prior_strengths
+    held_s = sum(len(ep) for ep in rests) * float(rests[0].dt) if rests else 0.0
+    if held_s < sel.intent_prior_min_holdout_s:
+        return ()
+    return sel.intent_prior_strengths
 
 
 def delay_table(
@@ -55,6 +62,7 @@ def delay_table(
     rests: Sequence[Episode],
     cfg: GBIRLConfig,
     progress: ProgressFn | None = None,
+    last_whole: bool = False,
 ) -> tuple[list[dict[str, float]], dict[IntentKey, dict[str, float]]]:
     """For each candidate intent: the IDM calibrated on the first parts with each candidate
     reaction time (no delay first) under the configured prior, then without a delay under
@@ -69,7 +77,7 @@ def delay_table(
         (d, base): par
         for d, par in zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True)
     }
-    for strength in further_strengths(rests, cfg):
+    for strength in further_strengths(rests, cfg, last_whole):
         if (0.0, strength) not in intents:
             (intents[(0.0, strength)],) = fit_intents(
                 firsts, with_intent_prior_strength(cfg, strength), [0.0]
@@ -115,7 +123,9 @@ class HoldoutSelection:
         self.dt = float(firsts[0].dt)
         # the intent (w = 0) first
         self.weights = np.sort(np.asarray(cfg.selection.shrinkage_weights, float))
-        self.delay_table, self.intents = delay_table(self.firsts, self.rests, cfg, progress)
+        self.delay_table, self.intents = delay_table(
+            self.firsts, self.rests, cfg, progress, last_whole
+        )
 
     @classmethod
     def of(

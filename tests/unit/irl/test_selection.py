@@ -100,12 +100,30 @@ def test_other_prior_strengths_are_tried_only_on_a_long_enough_held_out_part():
     gate = {**strengths, "intent_prior_min_holdout_s": 30.0}  # 40 s held out together
     assert further_strengths(rests, make_config("gbirl", gate)) == (0.0, 0.1)
     assert further_strengths(rests[:1], make_config("gbirl", gate)) == ()
+    # a whole held-out episode keeps the configured prior unless asked (it loses across runs)
+    assert further_strengths(rests, make_config("gbirl", gate), last_whole=True) == ()
+    whole = {**gate, "intent_prior_on_whole_episode": True}
+    assert further_strengths(rests, make_config("gbirl", whole), last_whole=True) == (0.0, 0.1)
     # the table of a gated selection has the configured prior's rows alone
     first = make_episode(seconds=30.0, seed=3)
     cfg = make_config("gbirl", {**SMALL, **gate, "reaction_delays_s": (0.0,)})
     gated = HoldoutSelection.of([first, rests[0]], cfg)
     assert gated is not None
     assert {r["intent_prior_strength"] for r in gated.delay_table} == {0.3}
+    # judged on a whole episode, the table has the further prior's row only when asked
+    for asked, kept in ((False, {0.3}), (True, {0.3, 0.0, 0.1})):
+        cfg = make_config(
+            "gbirl",
+            {
+                **SMALL,
+                **strengths,
+                "reaction_delays_s": (0.0,),
+                "intent_prior_on_whole_episode": asked,
+            },
+        )
+        whole_table = HoldoutSelection.of([first, rests[0]], cfg)
+        assert whole_table is not None and whole_table.last_whole
+        assert {r["intent_prior_strength"] for r in whole_table.delay_table} == kept
     with pytest.raises(ValueError):
         make_config("gbirl", {"intent_prior_min_holdout_s": -1.0})
 
