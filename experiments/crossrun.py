@@ -19,7 +19,8 @@ closed loop from each test episode's start), what each costs across runs:
 * ``time+s@m``, ``run+s@m``: ``time@m`` and ``run@m`` with the intent's textbook prior
   strength chosen too, among the configured one and ``STRENGTHS``
   (``selection.intent_prior_strengths``); ``last+0@m``: ``last@m`` choosing between the
-  configured prior and none;
+  configured prior and none (each kind gated by ``selection.intent_prior_min_holdout_s`` of
+  ``config``: session 18 ran ``time+s`` and ``run+s`` ungated, session 19 ``last+0`` at 60 s);
 * ``intent``: never leave the simplest candidate (no delay, the IDM intent alone);
 * ``intent@s0``: the intent without its textbook prior; ``intent/Ns`` with the prior's strength
   for N seconds of data (``reward.intent_prior_per_s``), ``time/Ns@m`` the selection with it;

@@ -45,8 +45,12 @@ CANDIDATES: dict[str, tuple[float, ...]] = {
     "choose 0.3|0": (0.0,),
     "choose 0.3|0.1|0": (0.1, 0.0),
     "choose 0.3|1|0": (1.0, 0.0),
+    "choose 0.3|0 @0": (0.0,),
+    "choose 0.3|0 @0.03": (0.0,),
 }
 FIXED = {"prior 0.3": CURRENT, "prior 0": 0.0}
+# the choices made at another margin than selection.selection_margin (session 20)
+MARGINS = {"choose 0.3|0 @0": 0.0, "choose 0.3|0 @0.03": 0.03}
 
 
 def _config(seed: int, strengths: Sequence[float] = ()) -> GBIRLConfig:
@@ -54,7 +58,12 @@ def _config(seed: int, strengths: Sequence[float] = ()) -> GBIRLConfig:
     return GBIRLConfig.model_validate(
         {
             "seed": seed,
-            "selection": {"reaction_delays_s": (0.0,), "intent_prior_strengths": strengths},
+            # ungated: a gate is applied afterwards, to the rows (each gives its part's length)
+            "selection": {
+                "reaction_delays_s": (0.0,),
+                "intent_prior_strengths": strengths,
+                "intent_prior_min_holdout_s": 0.0,
+            },
         }
     )
 
@@ -86,7 +95,7 @@ def intent_scores(
             rows = [r for r in selection.delay_table if r["intent_prior_strength"] in allowed]
             scores = np.array([r["holdout_spacing_rmspe"] for r in rows])
             best = int(np.argmin(scores))
-            margin = cfg.selection.selection_margin
+            margin = MARGINS.get(name, cfg.selection.selection_margin)
             strength = rows[best if scores[best] < scores[0] * (1 - margin) else 0][
                 "intent_prior_strength"
             ]

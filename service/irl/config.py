@@ -258,24 +258,25 @@ class GBIRLSelection(_Group):
         ),
     )
     intent_prior_strengths: tuple[float, ...] = Field(
-        default=(),
+        default=(0.0,),
         max_length=4,
         description=(
             "With holdout shrinkage: further strengths of the intent's textbook prior tried "
             "(without a delay) besides reward.intent_prior_strength, each in [0, 100]; one is "
             "kept only if its intent beats the configured one's on the held-out part by "
-            "selection_margin (a driver who is not an IDM may need the prior off). Each costs "
-            "one more IDM search."
+            "selection_margin (a driver who is not an IDM may need the prior off; see "
+            "intent_prior_min_holdout_s). Each costs one more IDM search."
         ),
     )
     intent_prior_min_holdout_s: float = Field(
-        default=0.0,
+        default=60.0,
         ge=0,
         le=3600,
         description=(
             "The further intent_prior_strengths are tried only when the held-out parts last "
             "this long together [s]; shorter, they are not tried (a short held-out part "
-            "cannot tell which prior a driver needs)."
+            "cannot tell which prior a driver needs: below a minute the choice lost on "
+            "OpenACC, docs/irl.md)."
         ),
     )
     intent_prior_on_whole_episode: bool = Field(

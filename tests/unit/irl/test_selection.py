@@ -95,7 +95,10 @@ def test_a_fit_on_several_episodes_reports_the_last_episodes_choice():
 
 def test_other_prior_strengths_are_tried_only_on_a_long_enough_held_out_part():
     rests = [make_episode(seconds=20.0, seed=1), make_episode(seconds=20.0, seed=2)]
-    strengths = {"intent_prior_strengths": (0.0, 0.1)}
+    defaults = make_config("gbirl", {}).selection  # the prior off is tried past a minute
+    assert (defaults.intent_prior_strengths, defaults.intent_prior_min_holdout_s) == ((0.0,), 60.0)
+    assert further_strengths(rests, make_config("gbirl", {})) == ()
+    strengths = {"intent_prior_strengths": (0.0, 0.1), "intent_prior_min_holdout_s": 0.0}
     assert further_strengths(rests, make_config("gbirl", strengths)) == (0.0, 0.1)
     gate = {**strengths, "intent_prior_min_holdout_s": 30.0}  # 40 s held out together
     assert further_strengths(rests, make_config("gbirl", gate)) == (0.0, 0.1)
@@ -178,7 +181,13 @@ def test_gbirl_calibrates_its_intent_with_the_prior(episode):
 def test_further_intent_prior_strengths_are_held_out_candidates(episode):
     cal, _ = episode.split()
     cfg = make_config(
-        "gbirl", {**SMALL, "reaction_delays_s": (0.0,), "intent_prior_strengths": (0.0, 1.0)}
+        "gbirl",
+        {
+            **SMALL,
+            "reaction_delays_s": (0.0,),
+            "intent_prior_strengths": (0.0, 1.0),
+            "intent_prior_min_holdout_s": 0.0,  # a short test episode
+        },
     )
     selection = HoldoutSelection.of([cal], cfg)
     assert selection is not None
@@ -206,7 +215,12 @@ def test_further_intent_prior_strengths_are_held_out_candidates(episode):
 @pytest.mark.slow
 def test_the_fit_uses_and_reports_the_chosen_intent_prior(episode):
     cal, _ = episode.split()
-    raw = {**SMALL, "intent_prior_strengths": (0.0,), "selection_margin": 0.0}
+    raw = {
+        **SMALL,
+        "intent_prior_strengths": (0.0,),
+        "intent_prior_min_holdout_s": 0.0,
+        "selection_margin": 0.0,
+    }
     res = fit("gbirl", [cal], raw)
     selection = HoldoutSelection.of([cal], make_config("gbirl", raw))
     assert selection is not None
