@@ -5,6 +5,8 @@ Through ``persona serve`` on loopback with the embedded job workers, real SUMO, 
 
 from __future__ import annotations
 
+import json
+
 import httpx
 import numpy as np
 import pytest
@@ -175,3 +177,32 @@ def test_a_fit_on_two_demonstrations_judges_its_choices_on_the_last(trained) -> 
     assert controller["metrics"]["selection_margin"] == 0.0  # judged on a whole episode
     assert controller["lineage"]["demonstration_ids"] == ids
     assert controller["lineage"]["config"]["selection"]["holdout_last_episode"] is True
+    # the later run is held out whole (90 s): the intent keeps its prior (across runs the
+    # choice loses), so no row without it was even calibrated
+    assert controller["metrics"]["intent_prior_strength"] == 0.3
+    (history,) = [a for a in client.list_artifacts(job["id"]).data if a.name == "history.json"]
+    table = json.loads(client.download_artifact(history.id))["reaction_delay"]
+    assert {row["intent_prior_strength"] for row in table} == {0.3}
+
+
+def test_a_long_demonstration_lets_its_driver_choose_the_intents_prior(trained) -> None:  # type: ignore[no-untyped-def]
+    """A 5-minute demonstration holds out 90 s, past the prior's gate: each GBIRL fit also
+    calibrated its intent without the textbook prior, chose between the two on the held-out
+    part, reports the choice and keeps the table it chose from in its history."""
+    _, client, _, _, jobs = trained
+    fits = [
+        j
+        for j in jobs
+        if client.get_controller(j["result"]["controller_id"])["algorithm"] == "gbirl"
+    ]
+    assert len(fits) == len(PERSONAS)
+    for job in fits:
+        controller = client.get_controller(job["result"]["controller_id"])
+        assert controller["metrics"]["intent_prior_strength"] in (0.0, 0.3)
+        assert controller["lineage"]["config"]["selection"]["intent_prior_strengths"] == [0.0]
+        (history,) = [a for a in client.list_artifacts(job["id"]).data if a.name == "history.json"]
+        table = json.loads(client.download_artifact(history.id))["reaction_delay"]
+        assert {row["intent_prior_strength"] for row in table} == {0.3, 0.0}
+        best = min(table, key=lambda row: row["holdout_spacing_rmspe"])
+        if controller["metrics"]["intent_prior_strength"] == 0.0:  # it beat the prior there
+            assert best["intent_prior_strength"] == 0.0
