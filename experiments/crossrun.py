@@ -19,8 +19,10 @@ closed loop from each test episode's start), what each costs across runs:
 * ``time+s@m``, ``run+s@m``: ``time@m`` and ``run@m`` with the intent's textbook prior
   strength chosen too, among the configured one and ``STRENGTHS``
   (``selection.intent_prior_strengths``); ``last+0@m``: ``last@m`` choosing between the
-  configured prior and none (each kind gated by ``selection.intent_prior_min_holdout_s`` of
-  ``config``: session 18 ran ``time+s`` and ``run+s`` ungated, session 19 ``last+0`` at 60 s);
+  configured prior and none, ``last+0/end@m`` only where the end of an episode is held out
+  (in a fold with a single training episode: GBIRL's default since session 20); each kind is
+  gated by ``selection.intent_prior_min_holdout_s`` of ``config`` (session 18 ran ``time+s``
+  and ``run+s`` ungated, session 19 ``last+0`` at 60 s, the default since session 20);
 * ``intent``: never leave the simplest candidate (no delay, the IDM intent alone);
 * ``intent@s0``: the intent without its textbook prior; ``intent/Ns`` with the prior's strength
   for N seconds of data (``reward.intent_prior_per_s``), ``time/Ns@m`` the selection with it;
@@ -67,13 +69,14 @@ class Kind:
     holdout: Literal["none", "time", "run", "last"]
     strengths: tuple[float, ...] = ()
     reward: tuple[tuple[str, float], ...] = ()
+    # the strengths are tried on a whole held-out episode too (False: GBIRL's default)
+    on_whole_episode: bool = True
 
     def config(self, cfg: GBIRLConfig) -> GBIRLConfig:
         selection = cfg.selection.model_copy(
             update={
                 "intent_prior_strengths": self.strengths,
-                # a kind names the strengths it tries, on whatever it holds out
-                "intent_prior_on_whole_episode": True,
+                "intent_prior_on_whole_episode": self.on_whole_episode,
                 "holdout_last_episode": self.holdout == "last",
             }
         )
@@ -94,6 +97,7 @@ KINDS: dict[str, Kind] = {
     "run+s": Kind("run", STRENGTHS),
     "last": Kind("last"),
     "last+0": Kind("last", (0.0,)),
+    "last+0/end": Kind("last", (0.0,), on_whole_episode=False),
     **{f"time/{n:g}s": Kind("time", reward=(("intent_prior_per_s", n),)) for n in PER_S},
 }
 

@@ -75,7 +75,8 @@ def episode_scores(
 ) -> dict[str, Any]:
     """Inner-validation spacing RMSPE of GBIRL's choice with each margin on one episode."""
     t0 = time.perf_counter()
-    cfg = GBIRLConfig.model_validate({"seed": 0, **(config or {})})
+    # the margin's choices under one prior: the prior's own choice is intent_choice.py's
+    cfg = GBIRLConfig.model_validate({"seed": 0, "intent_prior_strengths": (), **(config or {})})
     cal, _ = ep.split(CALIBRATION_FRACTION)  # the validation part is never touched
     first, rest = cal.split(1 - cfg.selection.holdout_fraction)
     row: dict[str, Any] = {"episode": ep.name, "driver": ep.driver, "n_calibration": len(cal)}

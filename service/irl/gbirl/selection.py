@@ -43,13 +43,18 @@ MIN_FIT_STEPS, MIN_HELD_STEPS = 30, 10
 def further_strengths(
     rests: Sequence[Episode], cfg: GBIRLConfig, last_whole: bool = False
 ) -> tuple[float, ...]:
-    """The prior strengths tried besides the configured one. None on a whole held-out episode
-    (``last_whole``) unless ``selection.intent_prior_on_whole_episode``: across a driver's runs
-    the choice loses (docs/irl.md, "Across runs"). None when the held-out parts are shorter
-    than ``selection.intent_prior_min_holdout_s`` together, because on a short held-out part a
+    """The textbook prior's strengths tried besides the configured one. None on a whole
+    held-out episode (``last_whole``) unless ``selection.intent_prior_on_whole_episode``:
+    across a driver's runs the choice loses (docs/irl.md, "Across runs"). None when a prior of
+    the config's own replaces the textbook one (a population's centre), since the textbook
+    strength does not reach it. None when the held-out parts are shorter than
+    ``selection.intent_prior_min_holdout_s`` together, because on a short held-out part a
     weaker prior wins by chance more often than it should (docs/irl.md)."""
     sel = cfg.selection
     if last_whole and not sel.intent_prior_on_whole_episode:
+        return ()
+    given = cfg.reward.intent_prior
+    if given is not None and given.combine == "replace":
         return ()
     held_s = sum(len(ep) for ep in rests) * float(rests[0].dt) if rests else 0.0
     if held_s < sel.intent_prior_min_holdout_s:

@@ -107,6 +107,11 @@ def test_other_prior_strengths_are_tried_only_on_a_long_enough_held_out_part():
     assert further_strengths(rests, make_config("gbirl", gate), last_whole=True) == ()
     whole = {**gate, "intent_prior_on_whole_episode": True}
     assert further_strengths(rests, make_config("gbirl", whole), last_whole=True) == (0.0, 0.1)
+    # a prior that replaces the textbook one is not moved by the textbook's strength: no rows
+    own = {"centre": dict(zip(NAMES, DEFAULT, strict=True)), "scale": dict.fromkeys(NAMES, 0.5)}
+    for combine, tried in (("replace", ()), ("add", (0.0, 0.1))):
+        given = {**strengths, "intent_prior": {**own, "strength": 0.3, "combine": combine}}
+        assert further_strengths(rests, make_config("gbirl", given)) == tried
     # the table of a gated selection has the configured prior's rows alone
     first = make_episode(seconds=30.0, seed=3)
     cfg = make_config("gbirl", {**SMALL, **gate, "reaction_delays_s": (0.0,)})
