@@ -122,3 +122,9 @@ def test_only_the_last_kind_holds_out_the_last_episode_and_time_keeps_the_old_sp
     assert KINDS["last"].config(cfg).selection.holdout_last_episode
     assert not KINDS["time"].config(cfg).selection.holdout_last_episode
     assert KINDS["run+s"].config(cfg).selection.intent_prior_strengths == (0.1, 0.0)
+    # last+0 chooses the prior on the whole held-out episode too; last+0/end, like GBIRL's
+    # default, only where the end of an episode is held out; last never
+    assert KINDS["last+0"].config(cfg).selection.intent_prior_on_whole_episode
+    end = KINDS["last+0/end"].config(cfg).selection
+    assert end.intent_prior_strengths == (0.0,) and not end.intent_prior_on_whole_episode
+    assert KINDS["last"].config(cfg).selection.intent_prior_strengths == ()

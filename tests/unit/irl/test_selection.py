@@ -98,6 +98,8 @@ def test_other_prior_strengths_are_tried_only_on_a_long_enough_held_out_part():
     defaults = make_config("gbirl", {}).selection  # the prior off is tried past a minute
     assert (defaults.intent_prior_strengths, defaults.intent_prior_min_holdout_s) == ((0.0,), 60.0)
     assert further_strengths(rests, make_config("gbirl", {})) == ()
+    minute = [make_episode(seconds=35.0, seed=4), make_episode(seconds=35.0, seed=5)]
+    assert further_strengths(minute, make_config("gbirl", {})) == (0.0,)  # 70 s held out
     strengths = {"intent_prior_strengths": (0.0, 0.1), "intent_prior_min_holdout_s": 0.0}
     assert further_strengths(rests, make_config("gbirl", strengths)) == (0.0, 0.1)
     gate = {**strengths, "intent_prior_min_holdout_s": 30.0}  # 40 s held out together
