@@ -58,7 +58,7 @@ def _config(seed: int, strengths: Sequence[float] = ()) -> GBIRLConfig:
     return GBIRLConfig.model_validate(
         {
             "seed": seed,
-            # ungated: a gate is applied afterwards, to the rows (each gives its part's length)
+            # ungated: session 19 applied its gate by hand to the rows' lengths (docs/irl.md)
             "selection": {
                 "reaction_delays_s": (0.0,),
                 "intent_prior_strengths": strengths,

@@ -190,14 +190,10 @@ def test_a_long_demonstration_lets_its_driver_choose_the_intents_prior(trained) 
     calibrated its intent without the textbook prior, chose between the two on the held-out
     part, reports the choice and keeps the table it chose from in its history."""
     _, client, _, _, jobs = trained
-    fits = [
-        j
-        for j in jobs
-        if client.get_controller(j["result"]["controller_id"])["algorithm"] == "gbirl"
-    ]
+    controllers = [(j, client.get_controller(j["result"]["controller_id"])) for j in jobs]
+    fits = [(j, c) for j, c in controllers if c["algorithm"] == "gbirl"]
     assert len(fits) == len(PERSONAS)
-    for job in fits:
-        controller = client.get_controller(job["result"]["controller_id"])
+    for job, controller in fits:
         assert controller["metrics"]["intent_prior_strength"] in (0.0, 0.3)
         assert controller["lineage"]["config"]["selection"]["intent_prior_strengths"] == [0.0]
         (history,) = [a for a in client.list_artifacts(job["id"]).data if a.name == "history.json"]
