@@ -79,6 +79,9 @@ class GBIRLInner(_Group):
 IDM_PARAMETERS = ("v0", "T", "s0", "a", "b")
 
 
+INTENT_PRIOR_MAX_STRENGTH = 100.0
+
+
 class IntentPrior(_Group):
     """A prior on the IDM intent besides the textbook one: typically a population model's
     prediction for this driver (``source`` names the model). The intent's calibration adds
@@ -91,7 +94,11 @@ class IntentPrior(_Group):
     scale: dict[str, float] = Field(
         description="Standard deviation of each parameter's logarithm (0.01 .. 5)."
     )
-    strength: float = Field(ge=0, le=10, description="Weight of the prior in the calibration.")
+    # up to 100: a population's check may all but pin a driver with a few seconds of data to
+    # the population's own IDM (service.irl.population.CHECK_STRENGTHS)
+    strength: float = Field(
+        ge=0, le=INTENT_PRIOR_MAX_STRENGTH, description="Weight of the prior in the calibration."
+    )
     source: str = Field(
         default="",
         max_length=100,

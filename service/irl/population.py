@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from .baselines.idm import calibrate_by_delay
-from .config import GBIRLConfig, IDMConfig, IntentPrior
+from .config import INTENT_PRIOR_MAX_STRENGTH, GBIRLConfig, IDMConfig, IntentPrior
 from .episode import Episode
 from .gbirl.problem import intent_idm_config
 from .idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parameter_rows
@@ -105,6 +105,18 @@ DEFAULT_CENTRE = "pooled"
 # own later data, intents calibrated under it beat intents calibrated under the textbook prior
 # by this much at the median (relative). Chosen by the same grouped CV (docs/irl.md).
 POOLED_MARGIN = 0.0
+# The check also asks, for a driver with only a little data, which prior drove the training
+# drivers best from that much data: the textbook's, or the population's own centre at the
+# textbook's strength or stronger (100 all but pins the intent to the population's IDM: with
+# 10 s of stop-and-go there is next to nothing to calibrate on). One row per (seconds, up to):
+# a driver with up to that many seconds takes the row's choice, with more the whole-data
+# choice above. Chosen by grouped CV inside the shared files' calibration parts
+# (`python -m experiments length-check`, docs/irl.md): a row at 10 s takes the ring's median at
+# 10 s from 0.716 to 0.246 and leaves OpenACC as it was (every fold keeps the textbook); a row
+# at 30 s, (30, sqrt(30 * 60)), loses on the ring by 11 % (its folds chose 0.3 to 100), so
+# it is not one of the defaults.
+CHECK_ROWS: tuple[tuple[float, float], ...] = ((10.0, math.sqrt(10.0 * 30.0)),)
+CHECK_STRENGTHS = (1.0, 10.0, 100.0)
 
 
 def population_idm_config(cfg: GBIRLConfig | None = None) -> IDMConfig:
@@ -196,10 +208,57 @@ def as_intent_prior(prior: IDMPrior, source: str = "", combine: str = "add") -> 
     return IntentPrior(
         centre=dict(zip(NAMES, map(float, centre), strict=True)),
         scale=dict(zip(NAMES, map(float, np.clip(prior.scale, 0.01, 5.0)), strict=True)),
-        strength=min(prior.strength, 10.0),
+        strength=min(prior.strength, INTENT_PRIOR_MAX_STRENGTH),
         source=source,
         combine=combine,
     )
+
+
+@dataclass(frozen=True)
+class LengthChoice:
+    """The check's answer for drivers with about ``seconds`` of data (up to ``up_to_s``): the
+    centre (``"textbook"`` or ``"pooled"``) and strength of the intent's prior whose intents,
+    calibrated on the first ``seconds`` of the training drivers' first parts, drove their rests
+    best; ``scores`` holds every candidate's median held-out spacing RMSPE."""
+
+    seconds: float
+    up_to_s: float
+    centre: str
+    strength: float
+    scores: dict[str, float]
+    episodes: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seconds": self.seconds,
+            "up_to_s": self.up_to_s,
+            "centre": self.centre,
+            "strength": self.strength,
+            "scores": self.scores,
+            "episodes": self.episodes,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> LengthChoice:
+        try:
+            out = cls(
+                seconds=float(data["seconds"]),
+                up_to_s=float(data["up_to_s"]),
+                centre=str(data["centre"]),
+                strength=float(data["strength"]),
+                scores={str(k): float(v) for k, v in dict(data["scores"]).items()},
+                episodes=int(data["episodes"]),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise PopulationError(f"population model: a length's choice: {e}") from e
+        values = [out.seconds, out.up_to_s, out.strength, *out.scores.values()]
+        if not np.isfinite(values).all() or len(out.scores) > 20:
+            raise PopulationError("population model: a length's choice must be finite")
+        if out.centre not in CENTRES or not 0 <= out.strength <= INTENT_PRIOR_MAX_STRENGTH:
+            raise PopulationError("population model: a length's centre or strength is invalid")
+        if not 0 < out.seconds <= out.up_to_s <= 3600 or out.episodes < 0:
+            raise PopulationError("population model: a length's seconds are out of range")
+        return out
 
 
 @dataclass(frozen=True)
@@ -214,15 +273,28 @@ class PooledCentre:
     textbook_score: float
     pooled_score: float
     margin: float = POOLED_MARGIN
+    # the check's answers for drivers with little data, shortest first (empty: the whole-data
+    # choice at every length, as artifacts before them)
+    by_length: tuple[LengthChoice, ...] = ()
 
     @property
     def chosen(self) -> bool:
         """Whether the pooled centre drives the training drivers better than the textbook."""
         return self.pooled_score < self.textbook_score * (1.0 - self.margin)
 
-    def prior(self) -> IDMPrior:
-        """The intent's prior with the pooled centre: the textbook's widths and strength."""
-        return IDMPrior(centre=self.centre, scale=TEXTBOOK_PRIOR.scale, strength=self.strength)
+    def choice_at(self, seconds: float) -> tuple[bool, float]:
+        """For a driver with ``seconds`` of data: whether the pooled centre replaces the
+        textbook's, and at which strength."""
+        for row in self.by_length:
+            if seconds <= row.up_to_s:
+                return row.centre == "pooled", row.strength
+        return self.chosen, self.strength
+
+    def prior(self, seconds: float = math.inf) -> IDMPrior:
+        """The intent's prior with the pooled centre: the textbook's widths, and the strength
+        the check chose for ``seconds`` of data (the textbook's with more than its rows)."""
+        strength = self.choice_at(seconds)[1]
+        return IDMPrior(centre=self.centre, scale=TEXTBOOK_PRIOR.scale, strength=strength)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -232,6 +304,7 @@ class PooledCentre:
             "pooled_score": self.pooled_score,
             "margin": self.margin,
             "chosen": self.chosen,
+            "by_length": [row.to_dict() for row in self.by_length],
         }
 
     @classmethod
@@ -244,9 +317,14 @@ class PooledCentre:
                 textbook_score=float(data["textbook_score"]),
                 pooled_score=float(data["pooled_score"]),
                 margin=float(data.get("margin", POOLED_MARGIN)),
+                by_length=tuple(
+                    LengthChoice.from_dict(row) for row in list(data.get("by_length") or [])[:10]
+                ),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise PopulationError(f"population model: pooled centre: {e}") from e
+        if [r.up_to_s for r in out.by_length] != sorted({r.up_to_s for r in out.by_length}):
+            raise PopulationError("population model: the lengths' choices must be in order")
         values = [*out.centre, out.strength, out.textbook_score, out.pooled_score, out.margin]
         if not np.isfinite(values).all():
             raise PopulationError("population model: the pooled centre must be finite")
@@ -263,12 +341,16 @@ def pooled_centre(
     cfg: GBIRLConfig | None = None,
     first_fraction: float = 0.7,
     margin: float = POOLED_MARGIN,
+    check_rows: Sequence[tuple[float, float]] = CHECK_ROWS,
+    check_strengths: Sequence[float] = CHECK_STRENGTHS,
 ) -> PooledCentre:
     """The population's own centre from the training drivers' ``episodes`` (one or more per
     driver), and its check on their later data: each episode's first ``first_fraction`` is
     calibrated (GBIRL's own intent search) under the textbook prior and under the pooled one,
-    and driven on its rest. Costs one calibration on all the first parts together and two per
-    episode."""
+    and driven on its rest; then, per row of ``check_rows`` (seconds, up to), the first that many
+    seconds of each longer first part under the textbook prior and under the pooled one at
+    the textbook's strength and each of ``check_strengths``. Costs one calibration on all the
+    first parts together, two per episode, and a few short ones per episode and length."""
     cfg = cfg or GBIRLConfig()
     intent = intent_idm_config(cfg)
     pairs = [ep.split(first_fraction) for ep in episodes]
@@ -278,26 +360,55 @@ def pooled_centre(
     )
     strength = float(cfg.reward.intent_prior_strength)
     centre = np.log([par[k] for k in NAMES])
-    pooled = IDMPrior(centre=centre, scale=TEXTBOOK_PRIOR.scale, strength=strength)
-    textbook = IDMPrior(TEXTBOOK_PRIOR.centre, TEXTBOOK_PRIOR.scale, strength)
-    scores: dict[str, list[float]] = {"textbook": [], "pooled": []}
-    for first, rest in pairs:
-        for name, prior in (("textbook", textbook), ("pooled", pooled)):
+
+    def median_held_out(
+        parts: Sequence[tuple[Episode, Episode]], centre_of: str, s: float
+    ) -> float:
+        """The median spacing RMSPE on each rest of intents calibrated on each first part."""
+        prior = IDMPrior(
+            centre=centre if centre_of == "pooled" else TEXTBOOK_PRIOR.centre,
+            scale=TEXTBOOK_PRIOR.scale,
+            strength=s,
+        )
+        errors = []
+        for first, rest in parts:
             ((fitted, _, _),) = calibrate_by_delay([first], intent, [0.0], prior=prior)
-            err = idm_spacing_errors(
-                parameter_rows([fitted]),
-                [rest],
-                intent.max_accel,
-                intent.max_decel,
-                leader_motion=intent.leader_motion,
-            )[0]
-            scores[name].append(float(err))
+            errors.append(
+                idm_spacing_errors(
+                    parameter_rows([fitted]),
+                    [rest],
+                    intent.max_accel,
+                    intent.max_decel,
+                    leader_motion=intent.leader_motion,
+                )[0]
+            )
+        return float(np.median(errors))
+
+    by_length = []
+    for seconds, up_to in check_rows:
+        short = [
+            (first_seconds([first], seconds)[0], rest)
+            for first, rest in pairs
+            if data_seconds([first]) > seconds
+        ]
+        if len(short) < MIN_DRIVERS:  # too few to judge: the whole-data choice serves
+            continue
+        candidates = [("textbook", strength)] + [
+            ("pooled", s) for s in dict.fromkeys((strength, *check_strengths))
+        ]
+        scores = {f"{c}@{s:g}": median_held_out(short, c, s) for c, s in candidates}
+        best = min(candidates[1:], key=lambda cs: scores[f"{cs[0]}@{cs[1]:g}"])
+        # the population's centre must beat the textbook's by the margin, as on whole data
+        won = scores[f"pooled@{best[1]:g}"] < scores[f"textbook@{strength:g}"] * (1.0 - margin)
+        centre_of, s = best if won else candidates[0]
+        by_length.append(LengthChoice(seconds, up_to, centre_of, s, scores, len(short)))
     return PooledCentre(
         centre=centre,
         strength=strength,
-        textbook_score=float(np.median(scores["textbook"])),
-        pooled_score=float(np.median(scores["pooled"])),
+        textbook_score=median_held_out(pairs, "textbook", strength),
+        pooled_score=median_held_out(pairs, "pooled", strength),
         margin=margin,
+        by_length=tuple(by_length),
     )
 
 
@@ -416,8 +527,14 @@ class PopulationModel:
     @property
     def replaces_textbook(self) -> bool:
         """Whether the intent's prior is centred on the population's own IDM instead of the
-        textbook's (its check on the training drivers chose it)."""
+        textbook's for a driver with a whole part of data (its check on the training drivers
+        chose it)."""
         return self.pooled is not None and self.pooled.chosen
+
+    def replaces_textbook_at(self, seconds: float) -> bool:
+        """:attr:`replaces_textbook` for a driver with ``seconds`` of data (the check's row
+        for that length where it has one)."""
+        return self.pooled is not None and self.pooled.choice_at(seconds)[0]
 
     def intent_idm_prior(
         self, features: np.ndarray, seconds: float, textbook: IDMPrior
@@ -425,9 +542,9 @@ class PopulationModel:
         """The whole prior on a driver's intent, as the calibration applies it: the pooled
         centre's in place of ``textbook`` where it was chosen, else ``textbook`` plus
         :meth:`prior`."""
-        if self.replaces_textbook:
+        if self.replaces_textbook_at(seconds):
             assert self.pooled is not None
-            return self.pooled.prior()
+            return self.pooled.prior(seconds)
         return textbook.combined(self.prior(features, seconds))
 
     def intent_prior_from(
@@ -436,9 +553,9 @@ class PopulationModel:
         """The prior on the intent of a driver with ``features`` as GBIRL's config takes it:
         the pooled centre replacing the textbook one where it was chosen, else :meth:`prior`
         added to the textbook one."""
-        if self.replaces_textbook:
+        if self.replaces_textbook_at(seconds):
             assert self.pooled is not None
-            return as_intent_prior(self.pooled.prior(), source, combine="replace")
+            return as_intent_prior(self.pooled.prior(seconds), source, combine="replace")
         return as_intent_prior(self.prior(features, seconds), source)
 
     def intent_prior(self, episodes: Sequence[Episode], source: str = "") -> IntentPrior:

@@ -18,11 +18,14 @@ from service.irl.config import GBIRLConfig, IntentPrior
 from service.irl.gbirl.problem import fit_intent, fit_intents, intent_prior
 from service.irl.idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior
 from service.irl.population import (
+    CHECK_ROWS,
+    CHECK_STRENGTHS,
     FEATURES,
     GUARD_SD,
     MIN_DRIVERS,
     STATISTICS,
     DriverSample,
+    LengthChoice,
     PopulationError,
     PopulationModel,
     as_intent_prior,
@@ -324,3 +327,108 @@ def test_the_pooled_centre_replaces_the_textbook_only_where_its_check_chose_it(
     bad["pooled"] = {**bad["pooled"], "strength": float("nan")}
     with pytest.raises(PopulationError):
         PopulationModel.from_dict(bad)
+
+
+def _row(seconds: float, up_to: float, centre: str, strength: float) -> LengthChoice:
+    return LengthChoice(seconds, up_to, centre, strength, {"textbook@0.3": 0.2}, 5)
+
+
+def test_the_check_chooses_the_prior_per_length_of_data(model: PopulationModel) -> None:
+    # the population's centre chosen on whole parts, but a row for 10 s that all but pins the
+    # intent to it and a row for 30 s that keeps the textbook's prior
+    pooled = dataclasses.replace(
+        pooled_centre([_driver(T, 20 + i, 40.0) for i, T in enumerate(HEADWAYS)]),
+        textbook_score=1.0,
+        pooled_score=0.5,
+        by_length=(_row(10.0, 17.0, "pooled", 100.0), _row(30.0, 42.0, "textbook", 0.3)),
+    )
+    with_rows = dataclasses.replace(model, pooled=pooled)
+    assert pooled.choice_at(8.0) == (True, 100.0) and pooled.choice_at(17.0) == (True, 100.0)
+    assert pooled.choice_at(20.0) == (False, 0.3) and pooled.choice_at(60.0) == (True, 0.3)
+    features, textbook = model.feature_mean, dataclasses.replace(TEXTBOOK_PRIOR, strength=0.3)
+    # 10 s: the pooled centre at the row's strength, as GBIRL's config takes it
+    short = with_rows.intent_prior_from(features, 10.0)
+    assert short.combine == "replace" and short.strength == 100.0
+    np.testing.assert_allclose(np.log([short.centre[k] for k in NAMES]), pooled.centre)
+    assert with_rows.intent_idm_prior(features, 10.0, textbook).strength == 100.0
+    # 30 s: the textbook's prior plus the ridge's, exactly as a model without the centre
+    without = dataclasses.replace(model, pooled=None)
+    assert with_rows.intent_prior_from(features, 30.0) == without.intent_prior_from(features, 30.0)
+    np.testing.assert_array_equal(
+        with_rows.intent_idm_prior(features, 30.0, textbook).centre,
+        without.intent_idm_prior(features, 30.0, textbook).centre,
+    )
+    # a whole part: the whole-data choice
+    assert with_rows.intent_prior_from(features, 60.0).strength == pytest.approx(0.3)
+    assert with_rows.replaces_textbook and not with_rows.replaces_textbook_at(30.0)
+    # the artifact keeps the rows; one without them chooses as on whole parts at every length
+    again = PopulationModel.from_dict(json.loads(json.dumps(with_rows.to_dict())))
+    assert again.pooled is not None and again.pooled.by_length == pooled.by_length
+    bare = with_rows.to_dict()
+    bare["pooled"] = {k: v for k, v in bare["pooled"].items() if k != "by_length"}
+    old = PopulationModel.from_dict(bare)
+    assert old.pooled is not None and old.pooled.choice_at(10.0) == (True, 0.3)
+
+
+@pytest.mark.parametrize(
+    "row",
+    [
+        {"centre": "mine"},
+        {"strength": 1000.0},
+        {"strength": -1.0},
+        {"seconds": float("nan")},
+        {"seconds": 50.0},  # beyond the lengths it serves
+        {"scores": {"textbook@0.3": float("inf")}},
+        {"scores": "fast"},
+        {"episodes": "many"},
+    ],
+)
+def test_a_malformed_lengths_choice_is_refused(model: PopulationModel, row: dict) -> None:
+    pooled = dataclasses.replace(
+        pooled_centre([_driver(T, 20 + i, 40.0) for i, T in enumerate(HEADWAYS)]),
+        by_length=(_row(10.0, 17.0, "pooled", 10.0),),
+    )
+    data = dataclasses.replace(model, pooled=pooled).to_dict()
+    data["pooled"]["by_length"] = [{**data["pooled"]["by_length"][0], **row}]
+    with pytest.raises(PopulationError, match="length"):
+        PopulationModel.from_dict(data)
+    # out of order
+    data["pooled"]["by_length"] = [
+        _row(30.0, 42.0, "pooled", 1.0).to_dict(),
+        _row(10.0, 17.0, "pooled", 1.0).to_dict(),
+    ]
+    with pytest.raises(PopulationError, match="in order"):
+        PopulationModel.from_dict(data)
+
+
+def test_the_check_scores_every_candidate_on_the_drivers_with_that_much_data() -> None:
+    # first parts of 28 s: enough for a 10-s row; too short for a 30-s one, which is left to
+    # the whole-data choice
+    drivers = [_driver(T, 20 + i, 40.0) for i, T in enumerate(HEADWAYS)]
+    pooled = pooled_centre(drivers, check_rows=((10.0, 17.0), (30.0, 42.0)))
+    assert [(row.seconds, row.up_to_s) for row in pooled.by_length] == [(10.0, 17.0)]
+    (row,) = pooled.by_length
+    assert row.episodes == len(drivers)
+    assert [(r.seconds, r.up_to_s) for r in pooled_centre(drivers).by_length] == list(CHECK_ROWS)
+    strength = GBIRLConfig().reward.intent_prior_strength
+    assert list(row.scores) == [f"textbook@{strength:g}"] + [
+        f"pooled@{s:g}" for s in (strength, *CHECK_STRENGTHS)
+    ]
+    assert np.isfinite(list(row.scores.values())).all()
+    # the row's choice is the best pooled strength where it beats the textbook, else textbook
+    best = min(list(row.scores)[1:], key=row.scores.__getitem__)
+    if row.scores[best] < row.scores[f"textbook@{strength:g}"]:
+        assert f"{row.centre}@{row.strength:g}" == best
+    else:
+        assert (row.centre, row.strength) == ("textbook", strength)
+    # no rows asked for: exactly the whole-data check of before
+    plain = pooled_centre(drivers, check_rows=())
+    assert plain.by_length == () and plain.pooled_score == pooled.pooled_score
+    assert plain.textbook_score == pooled.textbook_score
+
+
+def test_a_prior_strong_enough_to_pin_the_intent_is_accepted_and_bounded() -> None:
+    good = {k: 1.0 for k in NAMES}
+    assert IntentPrior(centre=good, scale=good, strength=100.0).strength == 100.0
+    with pytest.raises(ValueError):
+        IntentPrior(centre=good, scale=good, strength=100.5)
