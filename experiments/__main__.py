@@ -1,5 +1,6 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
-prior-form, intent-choice, network, crossrun)"""
+prior-form, intent-choice, network, crossrun,
+length-check)"""
 
 from __future__ import annotations
 
@@ -68,6 +69,7 @@ for _name, _module, _doc in (
     ("intent-choice", "intent_choice", "The intent's prior chosen per driver on held-out data."),
     ("network", "network", "A neural parameter network's prediction against the ridge's."),
     ("crossrun", "crossrun", "What a fit on several runs should hold out for its choices."),
+    ("length-check", "length_check", "The population's check choosing its prior per length."),
 ):
     _command(_name, _module, _doc)
 
