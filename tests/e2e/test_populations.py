@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.irl.population import DEFAULT_STRENGTH, PopulationModel
+from service.irl.population import CHECK_ROWS, DEFAULT_STRENGTH, PopulationModel
 from tests.conftest import idm_follower, start_service
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]
@@ -51,6 +51,13 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         assert sorted(shown.meta["driver_ids"]) == sorted(d for d, _ in demos.values())
         model = PopulationModel.from_dict(client.population_artifact(population_id))
         assert model.drivers == 5
+        # the check's choice per length of data: every 42-s first part is longer than its rows
+        assert model.pooled is not None and shown.meta["pooled"]["by_length"] == [
+            row.to_dict() for row in model.pooled.by_length
+        ]
+        assert [(row.seconds, row.up_to_s, row.episodes) for row in model.pooled.by_length] == [
+            (seconds, up_to, 5) for seconds, up_to in CHECK_ROWS
+        ]
 
         driver_id, demo_id = demos["calm"]
         train = client.train(driver_id, [demo_id], config=SMALL_GBIRL, population=population_id)
