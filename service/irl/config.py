@@ -255,6 +255,19 @@ class GBIRLSelection(_Group):
             "episode (holdout_fraction) is held out instead."
         ),
     )
+    min_holdout_s: float = Field(
+        default=5.0,
+        ge=0,
+        le=3600,
+        description=(
+            "With holdout shrinkage: the holdout choices (reaction time, policy weight, the "
+            "intent's prior) are made only when the held-out parts last this long together "
+            "[s]; shorter, the controller is its IDM intent (w = 0, no delay). Three seconds "
+            "of one drive cannot tell a delay or a learned term apart from chance: with 10 s "
+            "of data the intent alone was better on both shared files (docs/irl.md). 0: off "
+            "(data too short to hold anything out then get w = 1)."
+        ),
+    )
     reaction_delays_s: tuple[float, ...] = Field(
         default=(0.0, 0.2, 0.4, 0.6),
         min_length=1,

@@ -56,8 +56,7 @@ def further_strengths(
     given = cfg.reward.intent_prior
     if given is not None and given.combine == "replace":
         return ()
-    held_s = sum(len(ep) for ep in rests) * float(rests[0].dt) if rests else 0.0
-    if held_s < sel.intent_prior_min_holdout_s:
+    if seconds_of(rests) < sel.intent_prior_min_holdout_s:
         return ()
     return sel.intent_prior_strengths
 
@@ -106,6 +105,31 @@ def delay_table(
     return table, intents
 
 
+def holdout_split(
+    episodes: Sequence[Episode], cfg: GBIRLConfig
+) -> tuple[list[Episode], list[Episode], bool] | None:
+    """What the selection fits on and what it judges on, and whether that is a whole episode:
+    all of ``episodes`` but the last, judged on the last whole
+    (``selection.holdout_last_episode``, several episodes), else ``episodes`` split in time;
+    None when they are too short. A whole later run asks what the evaluation across runs asks,
+    and gives the choice more held-out data than the end of each episode (docs/irl.md,
+    "Across runs")."""
+    if cfg.selection.holdout_last_episode and len(episodes) > 1:
+        firsts = [ep for ep in episodes[:-1] if len(ep) > MIN_FIT_STEPS]
+        if firsts and len(episodes[-1]) > MIN_HELD_STEPS:
+            return firsts, [episodes[-1]], True
+    pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
+    pairs = [(a, b) for a, b in pairs if len(a) > MIN_FIT_STEPS and len(b) > MIN_HELD_STEPS]
+    if not pairs:
+        return None
+    return [a for a, _ in pairs], [b for _, b in pairs], False
+
+
+def seconds_of(episodes: Sequence[Episode]) -> float:
+    """How long ``episodes`` last together [s]."""
+    return sum(len(ep) for ep in episodes) * float(episodes[0].dt) if episodes else 0.0
+
+
 class HoldoutSelection:
     """The held-out scores GBIRL's two choices are made from.
 
@@ -136,20 +160,9 @@ class HoldoutSelection:
     def of(
         cls, episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None = None
     ) -> Self | None:
-        """The selection on all of ``episodes`` but the last, judged on the last whole
-        (``selection.holdout_last_episode``, several episodes), else on ``episodes`` split in
-        time; None when they are too short. A whole later run asks what the evaluation across
-        runs asks, and gives the choice more held-out data than the end of each episode
-        (docs/irl.md, "Across runs")."""
-        if cfg.selection.holdout_last_episode and len(episodes) > 1:
-            firsts = [ep for ep in episodes[:-1] if len(ep) > MIN_FIT_STEPS]
-            if firsts and len(episodes[-1]) > MIN_HELD_STEPS:
-                return cls(firsts, [episodes[-1]], cfg, progress, last_whole=True)
-        pairs = [ep.split(1 - cfg.selection.holdout_fraction) for ep in episodes]
-        pairs = [(a, b) for a, b in pairs if len(a) > MIN_FIT_STEPS and len(b) > MIN_HELD_STEPS]
-        if not pairs:
-            return None
-        return cls([a for a, _ in pairs], [b for _, b in pairs], cfg, progress)
+        """The selection on :func:`holdout_split`'s parts; None when they are too short."""
+        split = holdout_split(episodes, cfg)
+        return None if split is None else cls(*split[:2], cfg, progress, last_whole=split[2])
 
     @property
     def margin(self) -> float:
@@ -213,14 +226,19 @@ def fit_shrunk(
     weight w of u = w*u_GBIRL + (1-w)*u_intent are chosen on held-out data
     (:class:`HoldoutSelection`), and the controller is fitted on all of ``episodes``.
     """
-    if progress is not None:  # the selection starts with the IDM searches per delay
-        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
-    # Shares of the time: the intents per delay, the held-out fit, the full fit.
-    selection = HoldoutSelection.of(episodes, cfg, scaled(progress, 0.0, 0.25))
-    if selection is None:
+    split = holdout_split(episodes, cfg)
+    held_s = 0.0 if split is None else seconds_of(split[1])
+    if held_s < cfg.selection.min_holdout_s:
+        return fit_intent_alone(episodes, cfg, progress, held_s)
+    if split is None:  # only with the gate off: too short to hold anything out
         res = fit_once(episodes, cfg, progress, None)
         res.metrics.update({"policy_weight": 1.0, "reaction_delay_s": 0.0})
         return res
+    if progress is not None:  # the selection starts with the IDM searches per delay
+        progress(ProgressEvent("intent", 0.0, 0, None, "choosing the reaction time"))
+    # Shares of the time: the intents per delay, the held-out fit, the full fit.
+    firsts, rests, last_whole = split
+    selection = HoldoutSelection(firsts, rests, cfg, scaled(progress, 0.0, 0.25), last_whole)
     margin = selection.margin
     delay_s, strength = selection.intent_for(margin)
     held = selection.weight_scores(delay_s, scaled(progress, 0.25, 0.55), strength)
@@ -260,3 +278,29 @@ def fit_shrunk(
         progress(ProgressEvent("done", 1.0, 0, score, f"finished (policy weight {w:g})"))
     ctrl = blended(full.controller, w)
     return FitResult(controller=ctrl, metrics=full.metrics, history=full.history)
+
+
+def fit_intent_alone(
+    episodes: Sequence[Episode], cfg: GBIRLConfig, progress: ProgressFn | None, held_s: float
+) -> FitResult:
+    """GBIRL's controller at policy weight 0 and no reaction delay: its IDM intent. Where
+    less than ``selection.min_holdout_s`` could be held out, the holdout choices would be made
+    on a few seconds of one drive, and a wrong one can drive far off; with 10 s of data
+    (3 s held out) the intent alone was better on both shared files, with and without a
+    population (docs/irl.md, "The intent alone on very short data")."""
+    res = fit_once(episodes, cfg, progress, None)
+    score = float(policy_score(blend_policy(res.controller, np.zeros(1)), 1, episodes, cfg)[0])
+    res.metrics.update(
+        {
+            "policy_weight": 0.0,
+            "reaction_delay_s": 0.0,
+            "holdout_seconds": round(held_s, 6),
+            "unshrunk_calibration_spacing_rmspe": res.metrics["calibration_spacing_rmspe"],
+            "calibration_spacing_rmspe": score,
+        }
+    )
+    if progress is not None:
+        progress(ProgressEvent("done", 1.0, 0, score, "finished (the intent: too little held out)"))
+    return FitResult(
+        controller=blended(res.controller, 0.0), metrics=res.metrics, history=res.history
+    )

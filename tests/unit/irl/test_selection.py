@@ -143,6 +143,30 @@ def test_too_short_episodes_have_no_selection():
     assert HoldoutSelection.of([short], make_config("gbirl", {})) is None
 
 
+def test_too_little_held_out_gives_the_intent_alone():
+    # 10 s of data hold out 3 s, under selection.min_holdout_s (5): no choice is made on them
+    short = make_episode(seconds=10.0)
+    res = fit("gbirl", [short], SMALL)
+    assert res.metrics["policy_weight"] == 0.0 and res.metrics["reaction_delay_s"] == 0.0
+    assert res.metrics["holdout_seconds"] == pytest.approx(3.0, abs=0.15)
+    assert res.controller.meta["blend"]["policy_weight"] == 0.0
+    assert "shrinkage" not in res.history and "reaction_delay" not in res.history
+    # with the gate off the choices are made on those 3 s
+    assert "shrinkage" in fit("gbirl", [short], {**SMALL, "min_holdout_s": 0.0}).history
+    # too short to hold anything out: the intent with the gate on, GBIRL itself (w = 1) off
+    tiny = make_episode(seconds=4.0)
+    assert fit("gbirl", [tiny], SMALL).metrics["policy_weight"] == 0.0
+    assert fit("gbirl", [tiny], {**SMALL, "min_holdout_s": 0.0}).metrics["policy_weight"] == 1.0
+    # a minute holds out 18 s: the choices are made
+    assert "shrinkage" in fit("gbirl", [make_episode(seconds=60.0)], SMALL).history
+
+
+@pytest.mark.parametrize("bad", [-1.0, 3601.0])
+def test_the_minimum_held_out_time_is_bounded(bad):
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"min_holdout_s": bad})
+
+
 def test_the_penalty_is_zero_at_the_textbook_parameters_and_grows_away():
     p = np.stack([DEFAULT, DEFAULT * [1, 2, 1, 1, 1], DEFAULT * [1, 2, 1, 2, 1]])
     pen = prior_penalty(p)
