@@ -1,6 +1,6 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
-length-check)"""
+length-check, short-holdout)"""
 
 from __future__ import annotations
 
@@ -70,6 +70,7 @@ for _name, _module, _doc in (
     ("network", "network", "A neural parameter network's prediction against the ridge's."),
     ("crossrun", "crossrun", "What a fit on several runs should hold out for its choices."),
     ("length-check", "length_check", "The population's check choosing its prior per length."),
+    ("short-holdout", "short_holdout", "GBIRL against its intent alone on 10 s and 30 s of data."),
 ):
     _command(_name, _module, _doc)
 
