@@ -76,6 +76,23 @@ def test_population_job_then_a_train_job_that_uses_it(tmp_path) -> None:  # type
         # a population job trains at the strength the grouped CV chose (0: it adds nothing)
         assert (prior["strength"] > 0) == (DEFAULT_STRENGTH > 0)
 
+        # Ten seconds of a driver: the check's 10-s row says which prior, and with 3 s held
+        # out GBIRL makes no holdout choice (selection.min_holdout_s): the controller is its
+        # intent.
+        short_csv = idm_follower(100, T=1.8, a=0.9, seed=9).to_csv(index=False).encode()
+        short = client.upload_demonstration(driver_id, short_csv, format="csv")
+        quick = client.train(driver_id, [short.id], config=SMALL_GBIRL, population=population_id)
+        quick_done = client.wait_job(quick.id, timeout=600)
+        assert quick_done["status"] == "succeeded", quick_done.get("error")
+        brief = client.controller(quick_done["result"]["controller_id"])
+        assert brief.metrics["policy_weight"] == 0.0 and brief.metrics["reaction_delay_s"] == 0.0
+        assert 2.5 <= brief.metrics["holdout_seconds"] < 5.0
+        brief_prior = brief.lineage["config"]["reward"]["intent_prior"]
+        replaces, strength = model.pooled.choice_at(10.0)
+        assert brief_prior["combine"] == ("replace" if replaces else "add")
+        if replaces:
+            assert brief_prior["strength"] == strength
+
         # The controller drives the driver's recorded leader in SUMO.
         evaluation = client.create_evaluation([controller.id], [demo_id], plots=False)
         scored = client.wait_job(evaluation.id, timeout=600)
