@@ -90,10 +90,32 @@ def population_show(population: str, as_json: JsonOpt = False) -> None:
         markup=False,
         highlight=False,
     )
+    pooled = shown.meta.get("pooled")
+    if isinstance(pooled, dict):  # what the model's check chose, by how much data a driver has
+        for row in pooled.get("by_length") or []:
+            console.print(
+                f"with up to {float(row['up_to_s']):.0f} s of data: "
+                + _prior_named(row["centre"] == "pooled", float(row["strength"])),
+                markup=False,
+                highlight=False,
+            )
+        console.print(
+            ("with more: " if pooled.get("by_length") else "")
+            + _prior_named(bool(pooled.get("chosen")), float(pooled.get("strength", 0.0))),
+            markup=False,
+            highlight=False,
+        )
     table = Table("parameter", "centre", "width (log)")
     for parameter, prior in shown.prior.items():
         table.add_row(parameter, f"{prior.centre:.4g}", f"{prior.width:.3g}")
     console.print(table)
+
+
+def _prior_named(replaces: bool, strength: float) -> str:
+    """The intent's prior a driver gets, in words."""
+    if replaces:
+        return f"the population's own IDM as the intent's prior (strength {strength:g})"
+    return "the textbook IDM as the intent's prior"
 
 
 @population_app.command("delete")

@@ -60,6 +60,10 @@ def test_train_list_show_use_and_delete(cli: Cli, tmp_path: Path) -> None:
     assert shown["id"] == population_id and shown["drivers"] == 5
     table = cli("population", "show", population_id)
     assert "centre" in table.stdout and "five styles" in table.stdout
+    # the check's choices in words: per length of data where it has rows, then for the rest
+    rows = shown["meta"]["pooled"]["by_length"]
+    assert ("with up to 17 s of data: " in table.stdout) == bool(rows)
+    assert "as the intent's prior" in table.stdout
     for parameter in ("v0", "T", "s0", "a", "b"):
         assert f" {parameter} " in table.stdout
 
