@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .baselines.idm import calibrate_by_delay
+from .baselines.idm import calibrate_by_delay, calibrate_by_prior
 from .config import INTENT_PRIOR_MAX_STRENGTH, GBIRLConfig, IDMConfig, IntentPrior
 from .episode import Episode
 from .gbirl.problem import intent_idm_config
@@ -361,29 +361,36 @@ def pooled_centre(
     strength = float(cfg.reward.intent_prior_strength)
     centre = np.log([par[k] for k in NAMES])
 
-    def median_held_out(
-        parts: Sequence[tuple[Episode, Episode]], centre_of: str, s: float
-    ) -> float:
-        """The median spacing RMSPE on each rest of intents calibrated on each first part."""
-        prior = IDMPrior(
-            centre=centre if centre_of == "pooled" else TEXTBOOK_PRIOR.centre,
-            scale=TEXTBOOK_PRIOR.scale,
-            strength=s,
-        )
+    def medians_held_out(
+        parts: Sequence[tuple[Episode, Episode]], candidates: Sequence[tuple[str, float]]
+    ) -> dict[str, float]:
+        """Per candidate prior (centre, strength): the median spacing RMSPE on each rest of
+        the intents calibrated on each first part under it (every candidate's search in
+        lockstep, as alone)."""
+        priors = [
+            IDMPrior(
+                centre=centre if centre_of == "pooled" else TEXTBOOK_PRIOR.centre,
+                scale=TEXTBOOK_PRIOR.scale,
+                strength=s,
+            )
+            for centre_of, s in candidates
+        ]
         errors = []
         for first, rest in parts:
-            ((fitted, _, _),) = calibrate_by_delay([first], intent, [0.0], prior=prior)
+            fitted = [par for par, _, _ in calibrate_by_prior([first], intent, priors)]
             errors.append(
                 idm_spacing_errors(
-                    parameter_rows([fitted]),
+                    parameter_rows(fitted),
                     [rest],
                     intent.max_accel,
                     intent.max_decel,
                     leader_motion=intent.leader_motion,
-                )[0]
+                )
             )
-        return float(np.median(errors))
+        medians = np.median(np.asarray(errors), axis=0)
+        return {f"{c}@{s:g}": float(m) for (c, s), m in zip(candidates, medians, strict=True)}
 
+    whole = medians_held_out(pairs, [("textbook", strength), ("pooled", strength)])
     by_length = []
     for seconds, up_to in check_rows:
         short = [
@@ -396,7 +403,7 @@ def pooled_centre(
         candidates = [("textbook", strength)] + [
             ("pooled", s) for s in dict.fromkeys((strength, *check_strengths))
         ]
-        scores = {f"{c}@{s:g}": median_held_out(short, c, s) for c, s in candidates}
+        scores = medians_held_out(short, candidates)
         best = min(candidates[1:], key=lambda cs: scores[f"{cs[0]}@{cs[1]:g}"])
         # the population's centre must beat the textbook's by the margin, as on whole data
         won = scores[f"pooled@{best[1]:g}"] < scores[f"textbook@{strength:g}"] * (1.0 - margin)
@@ -405,8 +412,8 @@ def pooled_centre(
     return PooledCentre(
         centre=centre,
         strength=strength,
-        textbook_score=median_held_out(pairs, "textbook", strength),
-        pooled_score=median_held_out(pairs, "pooled", strength),
+        textbook_score=whole[f"textbook@{strength:g}"],
+        pooled_score=whole[f"pooled@{strength:g}"],
         margin=margin,
         by_length=tuple(by_length),
     )

@@ -118,10 +118,38 @@ def calibrate_by_delay(
     (:meth:`~service.irl.idm.IDMPrior.combined`)."""
     if prior is None and cfg.prior_strength:
         prior = textbook_prior(cfg.prior_strength, cfg.prior_per_s, episodes)
+    return _lockstep_searches(episodes, cfg, delays_s, [prior] * len(delays_s), progress)
+
+
+def calibrate_by_prior(
+    episodes: Sequence[Episode], cfg: IDMConfig, priors: Sequence[IDMPrior | None]
+) -> list[tuple[dict[str, float], float, list[float]]]:
+    """:func:`calibrate_by_delay` without a delay, once under each of ``priors`` (None: no
+    prior), in lockstep: each search exactly as alone, one closed loop for all (a population's
+    check compares several priors on the same short demonstration, where a search's fixed
+    cost outweighs its loop's)."""
+    return _lockstep_searches(episodes, cfg, [0.0] * len(priors), list(priors), None)
+
+
+def _lockstep_searches(
+    episodes: Sequence[Episode],
+    cfg: IDMConfig,
+    delays_s: Sequence[float],
+    priors: Sequence[IDMPrior | None],
+    progress: ProgressFn | None,
+) -> list[tuple[dict[str, float], float, list[float]]]:
+    """One cross-entropy search per (delay, prior), each from ``cfg.seed``, in lockstep."""
     rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]
     best: list[tuple[dict[str, float], float]] = [({}, np.inf) for _ in delays_s]
     hist: list[list[float]] = [[] for _ in delays_s]
     total = cfg.search_restarts * cfg.iterations
+
+    def penalised(e: np.ndarray, p: np.ndarray, prior: IDMPrior | None) -> np.ndarray:
+        if prior is None or not prior.strength:
+            return e
+        if cfg.prior_form == "relative":
+            return e * np.exp(prior.strength * prior.penalty(p))
+        return e + prior.strength * prior.penalty(p)
 
     def errors(ps: list[np.ndarray]) -> list[np.ndarray]:
         errs = idm_spacing_errors_by_delay(
@@ -134,13 +162,7 @@ def calibrate_by_delay(
             cfg.restart_min_s,
             cfg.leader_motion,
         )
-        if prior is None or not prior.strength:
-            return errs
-        if cfg.prior_form == "relative":
-            return [
-                e * np.exp(prior.strength * prior.penalty(p)) for e, p in zip(errs, ps, strict=True)
-            ]
-        return [e + prior.strength * prior.penalty(p) for e, p in zip(errs, ps, strict=True)]
+        return [penalised(e, p, pr) for e, p, pr in zip(errs, ps, priors, strict=True)]
 
     for r in range(cfg.search_restarts):
 

@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 
 from service.irl import ALGORITHMS, closed_loop, fit, spacing_rmspe
-from service.irl.idm import IDM_DEFAULT, idm_spacing_errors
+from service.irl.baselines.idm import calibrate_by_delay, calibrate_by_prior
+from service.irl.config import IDMConfig
+from service.irl.idm import IDM_DEFAULT, TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors
 
 
 @pytest.mark.parametrize(
@@ -39,3 +41,18 @@ def test_idm_calibration_recovers_persona():
     default_err = idm_spacing_errors(p, [episode], 3.0, 9.0)[0]
     assert res.metrics["calibration_spacing_rmspe"] < min(default_err / 3, 0.05)
     assert res.controller.parameters["T"]["value"] == pytest.approx(0.8, abs=0.3)
+
+
+def test_searches_under_several_priors_in_lockstep_are_each_as_alone(episode):
+    cal, _ = episode.split()
+    cfg = IDMConfig(iterations=4, population=32, elite=6, search_restarts=1)
+    off_centre = IDMPrior(TEXTBOOK_PRIOR.centre + 0.3, TEXTBOOK_PRIOR.scale, 10.0)
+    priors = [None, TEXTBOOK_PRIOR, off_centre]
+    together = calibrate_by_prior([cal], cfg.model_copy(update={"prior_strength": 0.0}), priors)
+    for prior, (par, err, hist) in zip(priors, together, strict=True):
+        ((alone, alone_err, alone_hist),) = calibrate_by_delay(
+            [cal], cfg.model_copy(update={"prior_strength": 0.0}), [0.0], prior=prior
+        )
+        assert (par, err, hist) == (alone, alone_err, alone_hist)
+    # the priors pull their searches apart
+    assert together[0][0] != together[2][0]
