@@ -59,6 +59,28 @@ def folds(episodes: list[Episode]) -> list[Unit]:
     return [(cals, fold_of, k) for k in sorted(set(fold_of.values()))]
 
 
+def map_folds(
+    data: Sequence[str],
+    fn: Callable[[Unit], dict[str, Any]],
+    *,
+    limit: int | None,
+    workers: int | None,
+    progress: Callable[[str], None] | None,
+) -> dict[str, list[dict[str, Any]]]:
+    """``fn`` on each file's folds (the first ``limit``) in worker processes: its rows (one
+    per fold, each holding its ``episodes``) by file name."""
+    return map_episodes(
+        data,
+        fn,
+        limit=limit,
+        seed=0,
+        workers=workers,
+        describe=lambda row: f"{len(row['episodes'])} episodes",
+        progress=progress,
+        units=lambda eps: folds(eps)[:limit],
+    )
+
+
 def prior_of(choice: str, pooled: PooledCentre, seconds: float, textbook: IDMPrior) -> IDMPrior:
     """The intent's prior under ``choice`` for a driver with ``seconds`` of data."""
     if choice == "whole":
@@ -111,16 +133,7 @@ def run(
 ) -> dict[str, Any]:
     """The table: per file and length, each choice's median and its ratio to ``whole``."""
     del seed  # the benchmark's folds (seed 0), as its population uses
-    by_file = map_episodes(
-        data,
-        fold_rows,
-        limit=limit,
-        seed=0,
-        workers=workers,
-        describe=lambda row: f"{len(row['episodes'])} episodes",
-        progress=progress,
-        units=lambda eps: folds(eps)[:limit],
-    )
+    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]

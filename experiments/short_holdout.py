@@ -30,8 +30,7 @@ from service.irl import closed_loop, fit, spacing_rmspe
 from service.irl.config import GBIRLConfig
 from service.irl.population import as_intent_prior, data_seconds, pooled_centre
 
-from .length_check import FIRST, Unit, folds
-from .nested import map_episodes
+from .length_check import FIRST, Unit, map_folds
 
 SECONDS = (10.0, 30.0)
 PRIORS = ("solo", "population")
@@ -80,16 +79,7 @@ def run(
 ) -> dict[str, Any]:
     """Per file, prior and length: GBIRL's and the intent's medians, and how often each wins."""
     del seed  # the benchmark's folds (seed 0)
-    by_file = map_episodes(
-        data,
-        fold_rows,
-        limit=limit,
-        seed=0,
-        workers=workers,
-        describe=lambda row: f"{len(row['episodes'])} episodes",
-        progress=progress,
-        units=lambda eps: folds(eps)[:limit],
-    )
+    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
