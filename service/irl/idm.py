@@ -139,75 +139,176 @@ def idm_spacing_errors_by_delay(
     """:func:`idm_spacing_errors` of several populations, population i driving with reaction
     time ``delays_s[i]``, all in one closed loop per episode (the loop's cost is per step, not
     per lane: one loop for every delay and restart is several times cheaper than one each)."""
-    sizes = [len(p) for p in populations]
-    rows = np.concatenate([np.asarray(p, float) for p in populations])
-    err = np.zeros(len(rows))
-    runs = 0
-    for ep in episodes:
-        steps = np.repeat([delay_steps(d, ep.dt) for d in delays_s], sizes)
-        starts = restart_points(len(ep), ep.dt, restarts, restart_min_s)
-        for run_err in _restarted_runs(
-            rows, steps, ep, starts, max_accel, max_decel, leader_motion
-        ):
-            err += run_err
-            runs += 1
-    return np.split(err / max(runs, 1), np.cumsum(sizes)[:-1])
+    plan = RunPlan([episodes] * len(populations), delays_s, restarts, restart_min_s)
+    return plan.errors(populations, max_accel, max_decel, leader_motion)
 
 
-def _restarted_runs(
+@dataclass(frozen=True)
+class _Run:
+    """One closed-loop run of a dataset: on ``source`` from sample ``start`` to ``end``."""
+
+    dataset: int
+    source: int
+    start: int
+    end: int
+    delay: int
+
+
+class RunPlan:
+    """Which closed-loop runs score population i on ``datasets[i]`` (acting ``delays_s[i]``
+    late), laid out so that runs on the same data share one loop.
+
+    Runs share a loop when their episodes are prefixes of one another (by content: the same
+    step and the same leading samples): a prefix's run is the first steps of the longer one's,
+    because the loop is causal. A population's samples (one calibration per prefix of a
+    demonstration, and one on all of it) and a population's check (several lengths of the same
+    first part) pay for one loop over the longest instead of one per prefix; every error is bit
+    for bit the one a loop of its own gives.
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[Sequence[Episode]],
+        delays_s: Sequence[float],
+        restarts: int = 0,
+        restart_min_s: float = 60.0,
+    ) -> None:
+        if len(datasets) != len(delays_s):
+            raise ValueError("one delay per dataset")
+        self.sources: list[Episode] = []
+        source_of: dict[int, int] = {}
+        for ep in sorted({id(e): e for d in datasets for e in d}.values(), key=len, reverse=True):
+            source_of[id(ep)] = next(
+                (j for j, src in enumerate(self.sources) if _is_prefix(ep, src)), len(self.sources)
+            )
+            if source_of[id(ep)] == len(self.sources):
+                self.sources.append(ep)
+        self.runs: list[list[_Run]] = [
+            [
+                _Run(i, source_of[id(ep)], q, len(ep), delay_steps(delay, ep.dt))
+                for ep in episodes
+                for q in restart_points(len(ep), ep.dt, restarts, restart_min_s)
+            ]
+            for i, (episodes, delay) in enumerate(zip(datasets, delays_s, strict=True))
+        ]
+        # per source, its runs in the order of their starts (so the runs begun are a prefix)
+        self.by_source = [
+            sorted(
+                (run for runs in self.runs for run in runs if run.source == j),
+                key=lambda run: (run.start, run.end),
+            )
+            for j in range(len(self.sources))
+        ]
+
+    def errors(
+        self,
+        populations: Sequence[np.ndarray],
+        max_accel: float,
+        max_decel: float,
+        leader_motion: LeaderMotion = "ballistic",
+    ) -> list[np.ndarray]:
+        """Per population, the mean spacing RMSPE of its rows over its dataset's runs."""
+        pops = [np.asarray(p, float) for p in populations]
+        if len(pops) != len(self.runs):
+            raise ValueError("one population per dataset")
+        run_errors: dict[int, np.ndarray] = {}
+        for source, mine in zip(self.sources, self.by_source, strict=True):
+            lanes = _closed_loop_lanes(
+                np.concatenate([pops[run.dataset] for run in mine]),
+                np.concatenate([np.full(len(pops[run.dataset]), run.delay) for run in mine]),
+                [(run.start, run.end, len(pops[run.dataset])) for run in mine],
+                source,
+                max_accel,
+                max_decel,
+                leader_motion,
+            )
+            for run, err in zip(mine, lanes, strict=True):
+                run_errors[id(run)] = err
+        out = []
+        for p, runs in zip(pops, self.runs, strict=True):
+            err = np.zeros(len(p))
+            for run in runs:  # summed in the runs' own order, as a loop of their own sums them
+                err += run_errors[id(run)]
+            out.append(err / max(len(runs), 1))
+        return out
+
+
+def _is_prefix(short: Episode, long: Episode) -> bool:
+    """Whether a closed loop on ``short`` is the first steps of one on ``long``."""
+    n = len(short)
+    return short is long or (
+        short.dt == long.dt
+        and n <= len(long)
+        and all(
+            np.array_equal(getattr(short, key), getattr(long, key)[:n])
+            for key in ("gap", "speed", "leader_speed")
+        )
+    )
+
+
+def _closed_loop_lanes(
     p: np.ndarray,
     delay: np.ndarray,
+    runs: Sequence[tuple[int, int, int]],
     ep: Episode,
-    starts: Sequence[int],
     max_accel: float,
     max_decel: float,
     leader_motion: LeaderMotion,
 ) -> list[np.ndarray]:
-    """Spacing RMSPE of every row of ``p`` (acting ``delay[i]`` steps late) on each run from
-    ``starts`` to the end of ``ep``: the step of :func:`~service.irl.episode.simulate`, with
-    every (run, row) a lane. A run's lanes are reset to the observed state at its start and,
-    like :class:`~service.irl.episode.ObservationDelay`, perceive that state until their delay
-    has passed."""
-    P, n = len(p), len(ep)
-    lanes = P * len(starts)
-    par = {k: np.tile(p[:, i], len(starts)) for i, k in enumerate(NAMES)}
-    first = np.repeat(np.asarray(starts, int), P)
-    late = np.tile(delay, len(starts))
-    vl = np.asarray(ep.leader_speed, float)
-    leader_step = leader_step_speeds(vl, leader_motion)
-    # Only the lanes of the runs begun so far are stepped (a prefix: the runs are lane-major
-    # in the order of their starts), each exactly as in a loop of its own.
+    """Spacing RMSPE of every lane (row i of ``p``, acting ``delay[i]`` steps late), block by
+    block: ``runs`` gives each consecutive block's (start, end, lanes), in order of (start,
+    end). A run covers samples start..end-1 of ``ep``: the step of
+    :func:`~service.irl.episode.simulate`, its lanes reset to the observed state at its start
+    and, like :class:`~service.irl.episode.ObservationDelay`, perceiving that state until their
+    delay has passed."""
+    lanes, n = len(p), max(end for _, end, _ in runs)
+    sizes = [size for _, _, size in runs]
+    edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    first = np.repeat([start for start, _, _ in runs], sizes)
+    par = {k: p[:, i] for i, k in enumerate(NAMES)}
+    vl = np.asarray(ep.leader_speed[:n], float)
+    leader_step = leader_step_speeds(np.asarray(ep.leader_speed, float), leader_motion)
+    # Only lanes lo..m-1 are stepped, each exactly as in a loop of its own: m grows as runs
+    # begin (in order of their starts), lo as the leading runs end (a lane behind a run that
+    # is still going keeps being stepped, unscored: the loop's cost is mostly per step).
+    events = {start for start, _, _ in runs} | {end for _, end, _ in runs}
+    begun = ended = lo = m = 0
     s, v = np.empty(0), np.empty(0)
     out_s = np.empty((lanes, n))
-    out_v = np.empty((lanes, n)) if late.any() else None
+    out_v = np.empty((lanes, n)) if delay.any() else None
     flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
     row = np.arange(lanes) * n
-    begins = dict(zip(starts, range(1, len(starts) + 1), strict=True))
     active: dict[str, np.ndarray] = {}
     with np.errstate(all="ignore"):
-        for k in range(starts[0], n):
-            if k in begins:
-                s = np.concatenate([s, np.full(P, ep.gap[k])])
-                v = np.concatenate([v, np.full(P, ep.speed[k])])
-                m = begins[k] * P
-                active = {key: x[:m] for key, x in par.items()}
-                late_m, first_m, row_m = late[:m], first[:m], row[:m]
-            out_s[:m, k] = s
+        for k in range(runs[0][0], n):
+            if k in events:
+                while begun < len(runs) and runs[begun][0] == k:
+                    begun += 1
+                while ended < begun and runs[ended][1] <= k:
+                    ended += 1
+                new_lo, m = int(edges[ended]), int(edges[begun])
+                s = np.concatenate([s[new_lo - lo :], np.full(m - lo - len(s), ep.gap[k])])
+                v = np.concatenate([v[new_lo - lo :], np.full(m - lo - len(v), ep.speed[k])])
+                lo = new_lo
+                active = {key: x[lo:m] for key, x in par.items()}
+                late_m, first_m, row_m = delay[lo:m], first[lo:m], row[lo:m]
+            out_s[lo:m, k] = s
             if out_v is None:
                 acc = idm_accel(s, v, vl[k], active, max_decel)
             else:
-                out_v[:m, k] = v
+                out_v[lo:m, k] = v
                 seen = np.maximum(k - late_m, first_m)
                 at = row_m + seen
                 acc = idm_accel(flat_s.take(at), flat_v.take(at), vl.take(seen), active, max_decel)
-            acc = np.minimum(np.maximum(acc, -max_decel), max_accel)
-            acc = np.where(np.isfinite(acc), acc, -max_decel)
+            # fmax maps a NaN (a candidate that broke down) to full braking, as the scoring
+            # loop does, without a pass of its own
+            acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
             vn = np.maximum(0.0, v + acc * ep.dt)
             s = s + (leader_step[k] - 0.5 * (v + vn)) * ep.dt
             v = vn
     out = []
-    for j, q in enumerate(starts):
-        sim, obs = out_s[j * P : (j + 1) * P, q:], ep.gap[q:]
+    for (start, end, _), a, b in zip(runs, edges[:-1], edges[1:], strict=True):
+        sim, obs = out_s[a:b, start:end], ep.gap[start:end]
         out.append(np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum()))
     return out
 

@@ -38,11 +38,19 @@ from typing import Any
 
 import numpy as np
 
-from .baselines.idm import calibrate_by_delay, calibrate_by_prior
+from .baselines.idm import calibrate_by_delay, calibrate_each
 from .config import INTENT_PRIOR_MAX_STRENGTH, GBIRLConfig, IDMConfig, IntentPrior
 from .episode import Episode
 from .gbirl.problem import intent_idm_config
-from .idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors, parameter_rows
+from .idm import (
+    HI,
+    LO,
+    NAMES,
+    TEXTBOOK_PRIOR,
+    IDMPrior,
+    idm_spacing_errors,
+    parameter_rows,
+)
 
 # Version 2: samples at several lengths, the data's length a feature, the training span kept
 # for the guard. Version 1 artifacts are refused (their features differ).
@@ -177,24 +185,28 @@ def first_seconds(episodes: Sequence[Episode], seconds: float) -> list[Episode]:
     return out
 
 
-def _log_calibrated(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
-    """ln of the prior-free IDM calibrated on ``episodes`` (the config's loop and limits)."""
-    ((par, _, _),) = calibrate_by_delay(
-        episodes, idm.model_copy(update={"prior_strength": 0.0}), [0.0]
-    )
-    return np.log([par[k] for k in NAMES])
+def _log_calibrated(datasets: Sequence[Sequence[Episode]], idm: IDMConfig) -> list[np.ndarray]:
+    """ln of the prior-free IDM calibrated on each of ``datasets`` (the config's loop and
+    limits; every search in lockstep, each as alone)."""
+    found = calibrate_each(datasets, idm.model_copy(update={"prior_strength": 0.0}), None)
+    return [np.log([par[k] for k in NAMES]) for par, _, _ in found]
 
 
-def driver_features(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
+def _features(episodes: Sequence[Episode], log_calibrated: np.ndarray) -> np.ndarray:
     """The regression's input for one driver's data: statistics, how much data, and its own
     calibrated IDM."""
     return np.concatenate(
         [
             summary_statistics(episodes),
             [math.log(max(data_seconds(episodes), 1.0))],
-            _log_calibrated(episodes, idm),
+            log_calibrated,
         ]
     )
+
+
+def driver_features(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
+    """:func:`_features` of one driver's data (one prior-free IDM calibration on them)."""
+    return _features(episodes, _log_calibrated([episodes], idm)[0])
 
 
 def data_seconds(episodes: Sequence[Episode]) -> float:
@@ -361,54 +373,66 @@ def pooled_centre(
     strength = float(cfg.reward.intent_prior_strength)
     centre = np.log([par[k] for k in NAMES])
 
-    def medians_held_out(
-        parts: Sequence[tuple[Episode, Episode]], candidates: Sequence[tuple[str, float]]
-    ) -> dict[str, float]:
-        """Per candidate prior (centre, strength): the median spacing RMSPE on each rest of
-        the intents calibrated on each first part under it (every candidate's search in
-        lockstep, as alone)."""
-        priors = [
-            IDMPrior(
-                centre=centre if centre_of == "pooled" else TEXTBOOK_PRIOR.centre,
-                scale=TEXTBOOK_PRIOR.scale,
-                strength=s,
-            )
-            for centre_of, s in candidates
-        ]
-        errors = []
-        for first, rest in parts:
-            fitted = [par for par, _, _ in calibrate_by_prior([first], intent, priors)]
-            errors.append(
-                idm_spacing_errors(
-                    parameter_rows(fitted),
-                    [rest],
-                    intent.max_accel,
-                    intent.max_decel,
-                    leader_motion=intent.leader_motion,
-                )
-            )
-        medians = np.median(np.asarray(errors), axis=0)
-        return {f"{c}@{s:g}": float(m) for (c, s), m in zip(candidates, medians, strict=True)}
+    def prior_of(centre_of: str, s: float) -> IDMPrior:
+        return IDMPrior(
+            centre=centre if centre_of == "pooled" else TEXTBOOK_PRIOR.centre,
+            scale=TEXTBOOK_PRIOR.scale,
+            strength=s,
+        )
 
-    whole = medians_held_out(pairs, [("textbook", strength), ("pooled", strength)])
+    # The candidates: under each centre at the textbook's strength on the whole first part, and
+    # per row the textbook's and the pooled centre at each strength on its first seconds.
+    whole_candidates = [("textbook", strength), ("pooled", strength)]
+    row_candidates = [("textbook", strength)] + [
+        ("pooled", s) for s in dict.fromkeys((strength, *check_strengths))
+    ]
+    # errors[(row, candidate)]: held-out spacing RMSPE per episode (row None: whole first part)
+    errors: dict[tuple[int | None, int], list[float]] = {}
+    for first, rest in pairs:
+        searches: list[tuple[int | None, int, Episode]] = [
+            (None, c, first) for c in range(len(whole_candidates))
+        ]
+        for row, (seconds, _) in enumerate(check_rows):
+            if data_seconds([first]) > seconds:
+                short = first_seconds([first], seconds)[0]
+                searches += [(row, c, short) for c in range(len(row_candidates))]
+        # one closed loop for every candidate and length of this first part (prefixes of it)
+        fitted = calibrate_each(
+            [[part] for _, _, part in searches],
+            intent,
+            [
+                prior_of(*(whole_candidates if r is None else row_candidates)[c])
+                for r, c, _ in searches
+            ],
+        )
+        held = idm_spacing_errors(
+            parameter_rows([par for par, _, _ in fitted]),
+            [rest],
+            intent.max_accel,
+            intent.max_decel,
+            leader_motion=intent.leader_motion,
+        )
+        for (of_row, c, _), e in zip(searches, held, strict=True):
+            errors.setdefault((of_row, c), []).append(float(e))
+
+    def medians(r: int | None, candidates: Sequence[tuple[str, float]]) -> dict[str, float]:
+        return {
+            f"{name}@{s:g}": float(np.median(errors[(r, c)]))
+            for c, (name, s) in enumerate(candidates)
+        }
+
+    whole = medians(None, whole_candidates)
     by_length = []
-    for seconds, up_to in check_rows:
-        short = [
-            (first_seconds([first], seconds)[0], rest)
-            for first, rest in pairs
-            if data_seconds([first]) > seconds
-        ]
-        if len(short) < MIN_DRIVERS:  # too few to judge: the whole-data choice serves
+    for row, (seconds, up_to) in enumerate(check_rows):
+        episodes_in_row = len(errors.get((row, 0), []))
+        if episodes_in_row < MIN_DRIVERS:  # too few to judge: the whole-data choice serves
             continue
-        candidates = [("textbook", strength)] + [
-            ("pooled", s) for s in dict.fromkeys((strength, *check_strengths))
-        ]
-        scores = medians_held_out(short, candidates)
-        best = min(candidates[1:], key=lambda cs: scores[f"{cs[0]}@{cs[1]:g}"])
+        scores = medians(row, row_candidates)
+        best = min(row_candidates[1:], key=lambda cs: scores[f"{cs[0]}@{cs[1]:g}"])
         # the population's centre must beat the textbook's by the margin, as on whole data
         won = scores[f"pooled@{best[1]:g}"] < scores[f"textbook@{strength:g}"] * (1.0 - margin)
-        centre_of, s = best if won else candidates[0]
-        by_length.append(LengthChoice(seconds, up_to, centre_of, s, scores, len(short)))
+        centre_of, s = best if won else row_candidates[0]
+        by_length.append(LengthChoice(seconds, up_to, centre_of, s, scores, episodes_in_row))
     return PooledCentre(
         centre=centre,
         strength=strength,
@@ -442,16 +466,18 @@ def driver_samples(
     once on all of the data. Costs one IDM calibration per sample plus the target's."""
     firsts = [ep.split(first_fraction)[0] for ep in episodes]
     whole = data_seconds(firsts)
-    target = _log_calibrated(episodes, idm)
     parts = [first_seconds(firsts, s) for s in prefix_seconds if s < whole] + [firsts]
+    # the prefixes' calibrations and the target's share one closed loop (they are prefixes of
+    # one another)
+    target, *own = _log_calibrated([episodes, *parts], idm)
     return [
         DriverSample(
             driver=driver,
-            features=driver_features(part, idm),
+            features=_features(part, log_calibrated),
             target=target,
             seconds=data_seconds(part),
         )
-        for part in parts
+        for part, log_calibrated in zip(parts, own, strict=True)
     ]
 
 

@@ -29,10 +29,10 @@ from ..idm import (
     TEXTBOOK_PRIOR,
     UNITS,
     IDMPrior,
+    RunPlan,
     cross_entropy_search,
     cross_entropy_searches,
     idm_spacing_errors,
-    idm_spacing_errors_by_delay,
     parameter_rows,
     prior_penalty,
 )
@@ -46,6 +46,8 @@ __all__ = [
     "NAMES",
     "UNITS",
     "calibrate_by_delay",
+    "calibrate_by_prior",
+    "calibrate_each",
     "textbook_prior",
     "cross_entropy_search",
     "fit_idm",
@@ -118,7 +120,9 @@ def calibrate_by_delay(
     (:meth:`~service.irl.idm.IDMPrior.combined`)."""
     if prior is None and cfg.prior_strength:
         prior = textbook_prior(cfg.prior_strength, cfg.prior_per_s, episodes)
-    return _lockstep_searches(episodes, cfg, delays_s, [prior] * len(delays_s), progress)
+    return _lockstep_searches(
+        [episodes] * len(delays_s), cfg, delays_s, [prior] * len(delays_s), progress
+    )
 
 
 def calibrate_by_prior(
@@ -128,17 +132,39 @@ def calibrate_by_prior(
     prior), in lockstep: each search exactly as alone, one closed loop for all (a population's
     check compares several priors on the same short demonstration, where a search's fixed
     cost outweighs its loop's)."""
-    return _lockstep_searches(episodes, cfg, [0.0] * len(priors), list(priors), None)
+    return _lockstep_searches([episodes] * len(priors), cfg, [0.0] * len(priors), priors, None)
+
+
+def calibrate_each(
+    datasets: Sequence[Sequence[Episode]],
+    cfg: IDMConfig,
+    priors: Sequence[IDMPrior | None] | None = None,
+) -> list[tuple[dict[str, float], float, list[float]]]:
+    """:func:`calibrate_by_delay` without a delay, once on each of ``datasets`` (under
+    ``priors[i]``; by default the config's own prior), in lockstep: each search exactly as
+    alone, one closed loop for the datasets that are prefixes of one another (a population's
+    samples calibrate every prefix of a demonstration and all of it; its check, the first part
+    and its first seconds)."""
+    if priors is None:
+        priors = [
+            textbook_prior(cfg.prior_strength, cfg.prior_per_s, d) if cfg.prior_strength else None
+            for d in datasets
+        ]
+    if len(priors) != len(datasets):
+        raise ValueError("one prior per dataset")
+    return _lockstep_searches(datasets, cfg, [0.0] * len(datasets), priors, None)
 
 
 def _lockstep_searches(
-    episodes: Sequence[Episode],
+    datasets: Sequence[Sequence[Episode]],
     cfg: IDMConfig,
     delays_s: Sequence[float],
     priors: Sequence[IDMPrior | None],
     progress: ProgressFn | None,
 ) -> list[tuple[dict[str, float], float, list[float]]]:
-    """One cross-entropy search per (delay, prior), each from ``cfg.seed``, in lockstep."""
+    """One cross-entropy search per (dataset, delay, prior), each from ``cfg.seed``, in
+    lockstep (one :class:`~service.irl.idm.RunPlan` for all)."""
+    plan = RunPlan(datasets, delays_s, cfg.restarts, cfg.restart_min_s)
     rngs = [np.random.default_rng(cfg.seed) for _ in delays_s]
     best: list[tuple[dict[str, float], float]] = [({}, np.inf) for _ in delays_s]
     hist: list[list[float]] = [[] for _ in delays_s]
@@ -152,16 +178,7 @@ def _lockstep_searches(
         return e + prior.strength * prior.penalty(p)
 
     def errors(ps: list[np.ndarray]) -> list[np.ndarray]:
-        errs = idm_spacing_errors_by_delay(
-            ps,
-            delays_s,
-            episodes,
-            cfg.max_accel,
-            cfg.max_decel,
-            cfg.restarts,
-            cfg.restart_min_s,
-            cfg.leader_motion,
-        )
+        errs = plan.errors(ps, cfg.max_accel, cfg.max_decel, cfg.leader_motion)
         return [penalised(e, p, pr) for e, p, pr in zip(errs, ps, priors, strict=True)]
 
     for r in range(cfg.search_restarts):

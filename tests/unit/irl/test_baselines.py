@@ -56,3 +56,21 @@ def test_searches_under_several_priors_in_lockstep_are_each_as_alone(episode):
         assert (par, err, hist) == (alone, alone_err, alone_hist)
     # the priors pull their searches apart
     assert together[0][0] != together[2][0]
+
+
+def test_searches_on_several_datasets_in_lockstep_are_each_as_alone(episode):
+    from service.irl.baselines.idm import calibrate_each
+
+    cal, _ = episode.split()
+    datasets = [[cal], [cal.slice(0, 120)], [episode]]
+    cfg = IDMConfig(iterations=4, population=32, elite=6, search_restarts=1, prior_strength=0.5)
+    off_centre = IDMPrior(TEXTBOOK_PRIOR.centre + 0.3, TEXTBOOK_PRIOR.scale, 10.0)
+    for priors in (None, [None, off_centre, TEXTBOOK_PRIOR]):
+        together = calibrate_each(datasets, cfg, priors)
+        for i, data in enumerate(datasets):
+            prior = None if priors is None else priors[i]
+            alone_cfg = cfg if priors is None else cfg.model_copy(update={"prior_strength": 0.0})
+            ((par, err, hist),) = calibrate_by_delay(data, alone_cfg, [0.0], prior=prior)
+            assert together[i] == (par, err, hist)
+    with pytest.raises(ValueError, match="one prior per dataset"):
+        calibrate_each(datasets, cfg, [None])
