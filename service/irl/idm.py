@@ -145,25 +145,26 @@ def idm_spacing_errors_by_delay(
 
 @dataclass(frozen=True)
 class _Run:
-    """One closed-loop run of a dataset: on ``source`` from sample ``start`` to ``end``."""
+    """One closed-loop run of a dataset: on ``episode`` from sample ``start`` to ``end``."""
 
-    dataset: int
-    source: int
+    episode: Episode
     start: int
     end: int
     delay: int
 
 
+# The most (lane, step) cells one loop keeps a trajectory for (per state: 64 MB of float64);
+# more runs than that are scored in several loops.
+MAX_LOOP_CELLS = 1 << 23
+
+
 class RunPlan:
     """Which closed-loop runs score population i on ``datasets[i]`` (acting ``delays_s[i]``
-    late), laid out so that runs on the same data share one loop.
-
-    Runs share a loop when their episodes are prefixes of one another (by content: the same
-    step and the same leading samples): a prefix's run is the first steps of the longer one's,
-    because the loop is causal. A population's samples (one calibration per prefix of a
-    demonstration, and one on all of it) and a population's check (several lengths of the same
-    first part) pay for one loop over the longest instead of one per prefix; every error is bit
-    for bit the one a loop of its own gives.
+    late): every episode from its start and from its restarts. All runs are stepped in one
+    loop, aligned at their starts (the loop's cost is mostly per step, not per lane), so a
+    search over many demonstrations, or many searches on prefixes of one demonstration (a
+    population's samples and check), pay for one loop over the longest run instead of one per
+    run; every error is bit for bit the one a loop of its own gives.
     """
 
     def __init__(
@@ -175,29 +176,13 @@ class RunPlan:
     ) -> None:
         if len(datasets) != len(delays_s):
             raise ValueError("one delay per dataset")
-        self.sources: list[Episode] = []
-        source_of: dict[int, int] = {}
-        for ep in sorted({id(e): e for d in datasets for e in d}.values(), key=len, reverse=True):
-            source_of[id(ep)] = next(
-                (j for j, src in enumerate(self.sources) if _is_prefix(ep, src)), len(self.sources)
-            )
-            if source_of[id(ep)] == len(self.sources):
-                self.sources.append(ep)
         self.runs: list[list[_Run]] = [
             [
-                _Run(i, source_of[id(ep)], q, len(ep), delay_steps(delay, ep.dt))
+                _Run(ep, q, len(ep), delay_steps(delay, ep.dt))
                 for ep in episodes
                 for q in restart_points(len(ep), ep.dt, restarts, restart_min_s)
             ]
-            for i, (episodes, delay) in enumerate(zip(datasets, delays_s, strict=True))
-        ]
-        # per source, its runs in the order of their starts (so the runs begun are a prefix)
-        self.by_source = [
-            sorted(
-                (run for runs in self.runs for run in runs if run.source == j),
-                key=lambda run: (run.start, run.end),
-            )
-            for j in range(len(self.sources))
+            for episodes, delay in zip(datasets, delays_s, strict=True)
         ]
 
     def errors(
@@ -211,104 +196,124 @@ class RunPlan:
         pops = [np.asarray(p, float) for p in populations]
         if len(pops) != len(self.runs):
             raise ValueError("one population per dataset")
-        run_errors: dict[int, np.ndarray] = {}
-        for source, mine in zip(self.sources, self.by_source, strict=True):
-            lanes = _closed_loop_lanes(
-                np.concatenate([pops[run.dataset] for run in mine]),
-                np.concatenate([np.full(len(pops[run.dataset]), run.delay) for run in mine]),
-                [(run.start, run.end, len(pops[run.dataset])) for run in mine],
-                source,
+        # the runs shortest first, so the lanes of the runs that have ended lead and drop out
+        blocks = sorted(
+            ((i, r) for i, runs in enumerate(self.runs) for r in range(len(runs))),
+            key=lambda ir: self.runs[ir[0]][ir[1]].end - self.runs[ir[0]][ir[1]].start,
+        )
+        run_errors: dict[tuple[int, int], np.ndarray] = {}
+        for chunk in _loops(blocks, [len(p) for p in pops], self.runs):
+            found = _aligned_runs(
+                np.concatenate([pops[i] for i, _ in chunk]),
+                [(self.runs[i][r], len(pops[i])) for i, r in chunk],
                 max_accel,
                 max_decel,
                 leader_motion,
             )
-            for run, err in zip(mine, lanes, strict=True):
-                run_errors[id(run)] = err
+            run_errors.update(zip(chunk, found, strict=True))
         out = []
-        for p, runs in zip(pops, self.runs, strict=True):
+        for i, (p, runs) in enumerate(zip(pops, self.runs, strict=True)):
             err = np.zeros(len(p))
-            for run in runs:  # summed in the runs' own order, as a loop of their own sums them
-                err += run_errors[id(run)]
+            for r in range(len(runs)):  # in the runs' own order, as a loop of their own sums
+                err += run_errors[(i, r)]
             out.append(err / max(len(runs), 1))
         return out
 
 
-def _is_prefix(short: Episode, long: Episode) -> bool:
-    """Whether a closed loop on ``short`` is the first steps of one on ``long``."""
-    n = len(short)
-    return short is long or (
-        short.dt == long.dt
-        and n <= len(long)
-        and all(
-            np.array_equal(getattr(short, key), getattr(long, key)[:n])
-            for key in ("gap", "speed", "leader_speed")
-        )
-    )
+def _loops(
+    blocks: list[tuple[int, int]], sizes: Sequence[int], runs: Sequence[Sequence[_Run]]
+) -> list[list[tuple[int, int]]]:
+    """``blocks`` (shortest run first) cut into consecutive loops of at most
+    :data:`MAX_LOOP_CELLS` cells (a single run larger than that has a loop of its own)."""
+    loops: list[list[tuple[int, int]]] = []
+    lanes = 0
+    for i, r in blocks:
+        run = runs[i][r]
+        if loops and (lanes + sizes[i]) * (run.end - run.start) <= MAX_LOOP_CELLS:
+            loops[-1].append((i, r))
+            lanes += sizes[i]
+        else:
+            loops.append([(i, r)])
+            lanes = sizes[i]
+    return loops
 
 
-def _closed_loop_lanes(
+def _aligned_runs(
     p: np.ndarray,
-    delay: np.ndarray,
-    runs: Sequence[tuple[int, int, int]],
-    ep: Episode,
+    blocks: Sequence[tuple[_Run, int]],
     max_accel: float,
     max_decel: float,
     leader_motion: LeaderMotion,
 ) -> list[np.ndarray]:
-    """Spacing RMSPE of every lane (row i of ``p``, acting ``delay[i]`` steps late), block by
-    block: ``runs`` gives each consecutive block's (start, end, lanes), in order of (start,
-    end). A run covers samples start..end-1 of ``ep``: the step of
+    """Spacing RMSPE of every lane (row i of ``p``), block by block: ``blocks`` gives each
+    consecutive block's run and its number of lanes, shortest run first. Every run is stepped
+    from its own start at step 0 of the loop: the step of
     :func:`~service.irl.episode.simulate`, its lanes reset to the observed state at its start
     and, like :class:`~service.irl.episode.ObservationDelay`, perceiving that state until their
     delay has passed."""
-    lanes, n = len(p), max(end for _, end, _ in runs)
-    sizes = [size for _, _, size in runs]
+    runs = [run for run, _ in blocks]
+    sizes = [size for _, size in blocks]
+    lengths = [run.end - run.start for run in runs]
     edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-    first = np.repeat([start for start, _, _ in runs], sizes)
+    lanes, steps = int(edges[-1]), max(lengths)
+    # per run, the leader over its steps (held after its end, where no output is scored)
+    vl = np.empty((steps, len(runs)))
+    vl_step = np.empty((steps, len(runs)))
+    for j, (run, n) in enumerate(zip(runs, lengths, strict=True)):
+        full = np.asarray(run.episode.leader_speed, float)
+        vl[:n, j], vl[n:, j] = full[run.start : run.end], full[run.end - 1]
+        ahead = leader_step_speeds(full, leader_motion)[run.start : run.end]
+        vl_step[:n, j], vl_step[n:, j] = ahead, ahead[-1]
+    dts = {run.episode.dt for run in runs}
+    dt: float | np.ndarray = (
+        dts.pop() if len(dts) == 1 else np.repeat([run.episode.dt for run in runs], sizes)
+    )
+    block = np.repeat(np.arange(len(runs)), sizes)
+    late = np.repeat([run.delay for run in runs], sizes)
     par = {k: p[:, i] for i, k in enumerate(NAMES)}
-    vl = np.asarray(ep.leader_speed[:n], float)
-    leader_step = leader_step_speeds(np.asarray(ep.leader_speed, float), leader_motion)
-    # Only lanes lo..m-1 are stepped, each exactly as in a loop of its own: m grows as runs
-    # begin (in order of their starts), lo as the leading runs end (a lane behind a run that
-    # is still going keeps being stepped, unscored: the loop's cost is mostly per step).
-    events = {start for start, _, _ in runs} | {end for _, end, _ in runs}
-    begun = ended = lo = m = 0
-    s, v = np.empty(0), np.empty(0)
-    out_s = np.empty((lanes, n))
-    out_v = np.empty((lanes, n)) if delay.any() else None
+    s = np.repeat([run.episode.gap[run.start] for run in runs], sizes).astype(float)
+    v = np.repeat([run.episode.speed[run.start] for run in runs], sizes).astype(float)
+    out_s = np.empty((lanes, steps))
+    out_v = np.empty((lanes, steps)) if late.any() else None
     flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
-    row = np.arange(lanes) * n
-    active: dict[str, np.ndarray] = {}
+    row = np.arange(lanes) * steps
+    one_run = len(runs) == 1
+    # Only lanes lo.. are stepped: lo grows as the leading (shortest) runs end.
+    ends = set(lengths)
+    ended = lo = 0
+    active, lane_dt = par, dt
+    late_a, row_a, block_a = late, row, block
     with np.errstate(all="ignore"):
-        for k in range(runs[0][0], n):
-            if k in events:
-                while begun < len(runs) and runs[begun][0] == k:
-                    begun += 1
-                while ended < begun and runs[ended][1] <= k:
+        for k in range(steps):
+            if k in ends:
+                while lengths[ended] <= k:
                     ended += 1
-                new_lo, m = int(edges[ended]), int(edges[begun])
-                s = np.concatenate([s[new_lo - lo :], np.full(m - lo - len(s), ep.gap[k])])
-                v = np.concatenate([v[new_lo - lo :], np.full(m - lo - len(v), ep.speed[k])])
+                new_lo = int(edges[ended])
+                s, v = s[new_lo - lo :], v[new_lo - lo :]
                 lo = new_lo
-                active = {key: x[lo:m] for key, x in par.items()}
-                late_m, first_m, row_m = delay[lo:m], first[lo:m], row[lo:m]
-            out_s[lo:m, k] = s
+                active = {key: x[lo:] for key, x in par.items()}
+                late_a, row_a, block_a = late[lo:], row[lo:], block[lo:]
+                lane_dt = dt if isinstance(dt, float) else dt[lo:]
+            lead = vl_step[k, 0] if one_run else vl_step[k].take(block_a)
+            out_s[lo:, k] = s
             if out_v is None:
-                acc = idm_accel(s, v, vl[k], active, max_decel)
+                seen_vl = vl[k, 0] if one_run else vl[k].take(block_a)
+                acc = idm_accel(s, v, seen_vl, active, max_decel)
             else:
-                out_v[lo:m, k] = v
-                seen = np.maximum(k - late_m, first_m)
-                at = row_m + seen
-                acc = idm_accel(flat_s.take(at), flat_v.take(at), vl.take(seen), active, max_decel)
+                out_v[lo:, k] = v
+                seen = np.maximum(k - late_a, 0)
+                at = row_a + seen
+                seen_vl = vl.reshape(-1).take(seen * len(runs) + block_a)
+                acc = idm_accel(flat_s.take(at), flat_v.take(at), seen_vl, active, max_decel)
             # fmax maps a NaN (a candidate that broke down) to full braking, as the scoring
             # loop does, without a pass of its own
             acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
-            vn = np.maximum(0.0, v + acc * ep.dt)
-            s = s + (leader_step[k] - 0.5 * (v + vn)) * ep.dt
+            vn = np.maximum(0.0, v + acc * lane_dt)
+            s = s + (lead - 0.5 * (v + vn)) * lane_dt
             v = vn
     out = []
-    for (start, end, _), a, b in zip(runs, edges[:-1], edges[1:], strict=True):
-        sim, obs = out_s[a:b, start:end], ep.gap[start:end]
+    for run, n, a, b in zip(runs, lengths, edges[:-1], edges[1:], strict=True):
+        sim, obs = out_s[a:b, :n], run.episode.gap[run.start : run.end]
         out.append(np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum()))
     return out
 

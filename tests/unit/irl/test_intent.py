@@ -195,22 +195,25 @@ def test_searches_in_lockstep_find_what_each_finds_alone(episode):
         assert hist == alone.history["loss"]
 
 
-def test_runs_on_prefixes_of_one_episode_share_a_loop_and_score_as_each_alone(episode):
-    """A RunPlan scores population i on dataset i; datasets whose episodes are prefixes of one
-    another (a population's samples and check) share one loop, bit for bit as each alone."""
+@pytest.mark.parametrize("cells", [1 << 23, 2000])  # one loop for all; a loop per few runs
+def test_runs_of_many_datasets_share_a_loop_and_score_as_each_alone(episode, cells, monkeypatch):
+    """A RunPlan scores population i on dataset i, every run of every dataset in one loop
+    (prefixes of one episode, other episodes, restarts, delays), bit for bit as each alone."""
+    import service.irl.idm
     from service.irl.idm import RunPlan, idm_spacing_errors_by_delay
 
     from .conftest import make_episode
 
+    monkeypatch.setattr(service.irl.idm, "MAX_LOOP_CELLS", cells)
+
     other = make_episode("aggressive", 40.0, seed=5)
     half, short = episode.slice(0, len(episode) // 2), episode.slice(0, 150)
-    unrelated = make_episode("normal", 80.0, seed=9)  # same length as ``episode``, other data
+    unrelated = make_episode("normal", 80.0, seed=9)
     datasets = [[episode], [half], [short, other], [other.slice(0, 200)], [unrelated]]
     delays = [0.0, 0.4, 0.0, 0.2, 0.0]
     rng = np.random.default_rng(4)
     pops = [np.array([[14.0, 1.2, 2.5, 1.2, 1.8]]) * rng.uniform(0.7, 1.3, (5, 5)) for _ in delays]
     plan = RunPlan(datasets, delays, 2, 20.0)
-    assert len(plan.sources) == 3  # episode (and its prefixes), other (and its), unrelated
     together = plan.errors(pops, 3.0, 9.0)
     for p, d, data, got in zip(pops, delays, datasets, together, strict=True):
         (alone,) = idm_spacing_errors_by_delay([p], [d], data, 3.0, 9.0, 2, 20.0)
