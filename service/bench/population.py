@@ -39,6 +39,7 @@ from service.irl.population import (
     PooledCentre,
     PopulationError,
     PopulationModel,
+    batched_samples,
     data_seconds,
     driver_features,
     driver_samples,
@@ -496,7 +497,11 @@ def training_time(
     demos = one_minute_drivers(files, drivers, seconds)
     idm = population_idm_config()
     started = time.perf_counter()
-    samples = [s for ep in demos for s in driver_samples(ep.driver, [ep], idm)]
+    samples = []
+    for got in batched_samples([(ep.driver, [ep]) for ep in demos], idm):
+        if isinstance(got, Exception):
+            raise got
+        samples.extend(got)
     sampled = time.perf_counter()
     pooled = pooled_centre(demos) if DEFAULT_CENTRE == "pooled" else None
     centred = time.perf_counter()

@@ -321,24 +321,31 @@ def _result(row: Population) -> dict[str, Any]:
 
 def _samples(ctx: JobContext, demos: list[Demonstration]) -> tuple[list[Any], list[str], list[Any]]:
     """Samples per demonstration (one per prefix of its first part and one of all of it, an
-    IDM calibration each, plus one of the whole recording), progress after each; the ids and
-    episodes of the demonstrations used."""
-    from service.irl.population import driver_samples, population_idm_config
+    IDM calibration each, plus one of the whole recording; a batch of demonstrations at a
+    time, progress after each); the ids and episodes of the demonstrations used."""
+    from service.irl.population import batched_samples, population_idm_config
 
-    idm = population_idm_config()
-    samples, used, episodes = [], [], []
-    for i, demo in enumerate(demos):
-        ctx.progress("samples", i / len(demos), i, message=f"{i}/{len(demos)} demonstrations")
-        (episode,) = demonstrations.episodes(ctx.blobs, [demo])
-        try:
-            samples.extend(driver_samples(demo.driver_id, [episode], idm))
-        except (ValueError, FloatingPointError) as exc:
+    episodes = demonstrations.episodes(ctx.blobs, demos)
+
+    def progress(done: int) -> None:
+        message = f"{done}/{len(demos)} demonstrations"
+        ctx.progress("samples", done / len(demos), done, message=message)
+
+    found = batched_samples(
+        [(demo.driver_id, [ep]) for demo, ep in zip(demos, episodes, strict=True)],
+        population_idm_config(),
+        progress=progress,
+    )
+    samples, used, kept = [], [], []
+    for demo, episode, got in zip(demos, episodes, found, strict=True):
+        if isinstance(got, Exception):
             # One unusable recording (too short, never moving) must not sink the population.
-            ctx.log(f"demonstration {demo.id} skipped: {exc}", "warning")
+            ctx.log(f"demonstration {demo.id} skipped: {got}", "warning")
             continue
+        samples.extend(got)
         used.append(demo.id)
-        episodes.append(episode)
-    return samples, used, episodes
+        kept.append(episode)
+    return samples, used, kept
 
 
 def _run(ctx: JobContext, request: dict[str, Any]) -> Commit:

@@ -32,7 +32,7 @@ stores per account, ships as a default, and applies in milliseconds.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,15 +42,7 @@ from .baselines.idm import calibrate_by_delay, calibrate_each
 from .config import INTENT_PRIOR_MAX_STRENGTH, GBIRLConfig, IDMConfig, IntentPrior
 from .episode import Episode
 from .gbirl.problem import intent_idm_config
-from .idm import (
-    HI,
-    LO,
-    NAMES,
-    TEXTBOOK_PRIOR,
-    IDMPrior,
-    idm_spacing_errors,
-    parameter_rows,
-)
+from .idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior, RunPlan, parameter_rows
 
 # Version 2: samples at several lengths, the data's length a feature, the training span kept
 # for the guard. Version 1 artifacts are refused (their features differ).
@@ -386,34 +378,34 @@ def pooled_centre(
     row_candidates = [("textbook", strength)] + [
         ("pooled", s) for s in dict.fromkeys((strength, *check_strengths))
     ]
-    # errors[(row, candidate)]: held-out spacing RMSPE per episode (row None: whole first part)
-    errors: dict[tuple[int | None, int], list[float]] = {}
-    for first, rest in pairs:
-        searches: list[tuple[int | None, int, Episode]] = [
-            (None, c, first) for c in range(len(whole_candidates))
-        ]
+    # Every episode's searches: under each whole-data candidate on its first part, and per row
+    # (for first parts longer than its seconds) under each row candidate on its first seconds.
+    searches: list[tuple[int, int | None, int, Episode]] = []
+    for e, (first, _) in enumerate(pairs):
+        searches += [(e, None, c, first) for c in range(len(whole_candidates))]
         for row, (seconds, _) in enumerate(check_rows):
             if data_seconds([first]) > seconds:
                 short = first_seconds([first], seconds)[0]
-                searches += [(row, c, short) for c in range(len(row_candidates))]
-        # one closed loop for every candidate and length of this first part (prefixes of it)
-        fitted = calibrate_each(
-            [[part] for _, _, part in searches],
-            intent,
-            [
-                prior_of(*(whole_candidates if r is None else row_candidates)[c])
-                for r, c, _ in searches
-            ],
-        )
-        held = idm_spacing_errors(
-            parameter_rows([par for par, _, _ in fitted]),
-            [rest],
-            intent.max_accel,
-            intent.max_decel,
-            leader_motion=intent.leader_motion,
-        )
-        for (of_row, c, _), e in zip(searches, held, strict=True):
-            errors.setdefault((of_row, c), []).append(float(e))
+                searches += [(e, row, c, short) for c in range(len(row_candidates))]
+    # all of them in lockstep, one closed loop for all; then every intent on its episode's rest
+    fitted = calibrate_each(
+        [[part] for *_, part in searches],
+        intent,
+        [
+            prior_of(*(whole_candidates if r is None else row_candidates)[c])
+            for _, r, c, _ in searches
+        ],
+    )
+    held = RunPlan([[pairs[e][1]] for e, *_ in searches], [0.0] * len(searches)).errors(
+        [parameter_rows([par]) for par, _, _ in fitted],
+        intent.max_accel,
+        intent.max_decel,
+        intent.leader_motion,
+    )
+    # errors[(row, candidate)]: held-out spacing RMSPE per episode (row None: whole first part)
+    errors: dict[tuple[int | None, int], list[float]] = {}
+    for (_, of_row, c, _), err in zip(searches, held, strict=True):
+        errors.setdefault((of_row, c), []).append(float(err[0]))
 
     def medians(r: int | None, candidates: Sequence[tuple[str, float]]) -> dict[str, float]:
         return {
@@ -464,21 +456,79 @@ def driver_samples(
     """Training samples from one driver's episodes: one per prefix of their first part that is
     shorter than it, and one of all of it (last), every one with the same target, calibrated
     once on all of the data. Costs one IDM calibration per sample plus the target's."""
-    firsts = [ep.split(first_fraction)[0] for ep in episodes]
-    whole = data_seconds(firsts)
-    parts = [first_seconds(firsts, s) for s in prefix_seconds if s < whole] + [firsts]
-    # the prefixes' calibrations and the target's share one closed loop (they are prefixes of
-    # one another)
-    target, *own = _log_calibrated([episodes, *parts], idm)
-    return [
-        DriverSample(
-            driver=driver,
-            features=_features(part, log_calibrated),
-            target=target,
-            seconds=data_seconds(part),
-        )
-        for part, log_calibrated in zip(parts, own, strict=True)
+    (samples,) = many_driver_samples([(driver, episodes)], idm, first_fraction, prefix_seconds)
+    return samples
+
+
+def many_driver_samples(
+    drivers: Sequence[tuple[str, Sequence[Episode]]],
+    idm: IDMConfig,
+    first_fraction: float = 0.7,
+    prefix_seconds: Sequence[float] = PREFIX_SECONDS,
+) -> list[list[DriverSample]]:
+    """:func:`driver_samples` of each (driver, episodes), every calibration of all of them in
+    lockstep: each search as alone, one closed loop for all (the loop's cost is mostly per
+    step, so many drivers' searches cost little more than one driver's)."""
+    plans = []
+    for _, episodes in drivers:
+        firsts = [ep.split(first_fraction)[0] for ep in episodes]
+        whole = data_seconds(firsts)
+        plans.append([first_seconds(firsts, s) for s in prefix_seconds if s < whole] + [firsts])
+    # per driver its target's dataset (all of its data), then its parts'
+    datasets = [
+        d for (_, episodes), parts in zip(drivers, plans, strict=True) for d in (episodes, *parts)
     ]
+    calibrated = iter(_log_calibrated(datasets, idm))
+    out = []
+    for (driver, _), parts in zip(drivers, plans, strict=True):
+        target = next(calibrated)
+        out.append(
+            [
+                DriverSample(
+                    driver=driver,
+                    features=_features(part, next(calibrated)),
+                    target=target,
+                    seconds=data_seconds(part),
+                )
+                for part in parts
+            ]
+        )
+    return out
+
+
+# Demonstrations whose samples are calibrated together (a population job reports its progress
+# after each batch; a batch of 16 one-minute demonstrations is one closed loop).
+SAMPLE_BATCH = 16
+
+
+def batched_samples(
+    drivers: Sequence[tuple[str, Sequence[Episode]]],
+    idm: IDMConfig,
+    *,
+    batch: int = SAMPLE_BATCH,
+    progress: Callable[[int], None] | None = None,
+) -> list[list[DriverSample] | Exception]:
+    """:func:`many_driver_samples` in batches of ``batch`` drivers (``progress(done)`` before
+    each and after the last), as a population job computes them: per driver its samples or,
+    for data that cannot give any (too short, never moving), the error it raised; the other
+    drivers of its batch are sampled one by one then, so one unusable recording costs only
+    itself."""
+    out: list[list[DriverSample] | Exception] = []
+    for lo in range(0, len(drivers), batch):
+        if progress is not None:
+            progress(lo)
+        chunk = drivers[lo : lo + batch]
+        try:
+            out.extend(many_driver_samples(chunk, idm))
+        except (ValueError, FloatingPointError):
+            for driver, episodes in chunk:
+                try:
+                    out.append(driver_samples(driver, episodes, idm))
+                except (ValueError, FloatingPointError) as exc:
+                    out.append(exc)
+    if progress is not None:
+        progress(len(drivers))
+    return out
 
 
 @dataclass(frozen=True)

@@ -199,7 +199,8 @@ def test_another_accounts_drivers_and_models_are_not_found(
     result, attempt = _run_population_job(app_client, job.json())
     population_id = result["population_id"]
     assert population_id.startswith("pop_") and result["drivers"] == 5
-    assert [p for p, _ in attempt.phases].count("samples") == 5  # progress per demonstration
+    # progress per batch of demonstrations (five are one batch), the last at all of them
+    assert [f for p, f in attempt.phases if p == "samples"] == [0.0, 1.0]
     assert result["samples"] > 5  # several per demonstration: one per prefix and the whole
 
     shown = app_client.get(f"/v1/populations/{population_id}", headers=alice).json()

@@ -29,6 +29,7 @@ from service.irl.population import (
     PopulationError,
     PopulationModel,
     as_intent_prior,
+    batched_samples,
     data_seconds,
     driver_features,
     driver_samples,
@@ -83,6 +84,26 @@ def test_samples_come_from_prefixes_with_one_target() -> None:
     # a prefix as long as the data is not a sample of its own
     short = driver_samples("T1.5", [_driver(1.5, 4, 12.0)], IDM)
     assert [round(s.seconds, 1) for s in short] == [8.4]
+
+
+def test_samples_in_batches_are_each_drivers_own_and_an_unusable_one_costs_only_itself() -> None:
+    drivers = [(f"T{T}", [_driver(T, 30 + i, 30.0)]) for i, T in enumerate(HEADWAYS[:4])]
+    # four samples short enough that its first part has no 3 samples: unusable
+    unusable = _driver(1.5, 40, 30.0).slice(0, 4)
+    given = [*drivers[:2], ("bad", [unusable]), *drivers[2:]]
+    done: list[int] = []
+    found = batched_samples(given, IDM, batch=2, progress=done.append)
+    assert done == [0, 2, 4, 5]
+    assert isinstance(found[2], ValueError)
+    for (driver, episodes), got in zip(given, found, strict=True):
+        if driver == "bad":
+            continue
+        alone = driver_samples(driver, episodes, IDM)  # each search as it is alone
+        assert not isinstance(got, Exception) and len(got) == len(alone)
+        for a, b in zip(got, alone, strict=True):
+            assert (a.driver, a.seconds) == (b.driver, b.seconds)
+            np.testing.assert_array_equal(a.features, b.features)
+            np.testing.assert_array_equal(a.target, b.target)
 
 
 def test_the_guard_drops_the_weight_outside_the_training_span(model: PopulationModel) -> None:
