@@ -42,7 +42,6 @@ from service.irl.population import (
     batched_samples,
     data_seconds,
     driver_features,
-    driver_samples,
     first_seconds,
     fit_population,
     pooled_centre,
@@ -131,11 +130,9 @@ class GroupedPopulation:
         self.fold_of = checked_folds([ep.driver for ep in episodes], folds, seed)
         started = time.perf_counter()
         # per episode, its prefixes' samples, the whole first part's last
-        self.episode_samples: list[list[DriverSample]] = []
-        for ep in episodes:
-            self.episode_samples.append(driver_samples(ep.driver, [ep], self.idm, fraction))
-            if progress is not None:
-                progress.step(f"population samples of {ep.name}")
+        self.episode_samples = _samples_of(
+            [(ep.driver, [ep]) for ep in self.episodes], self.idm, fraction, progress
+        )
         self.sample_seconds = time.perf_counter() - started
         self.models: list[PopulationModel] = []
         self.refit(ridge, strength, width, centre)
@@ -439,13 +436,9 @@ def build(files: Mapping[str, Sequence[Episode]], progress: bool = False) -> Pop
     eps = [ep for episodes in files.values() for ep in episodes]
     report = BenchProgress("population sample", len(eps)) if progress else None
     started = time.perf_counter()
-    samples = []
-    for name, episodes in files.items():
-        for ep in episodes:
-            # one driver id per file: the two files' drivers are different people
-            samples.extend(driver_samples(f"{name}:{ep.driver}", [ep], idm))
-            if report is not None:
-                report.step(f"{name}: {ep.name}")
+    # one driver id per file: the two files' drivers are different people
+    drivers = [(f"{name}:{ep.driver}", [ep]) for name, episodes in files.items() for ep in episodes]
+    samples = [s for got in _samples_of(drivers, idm, 0.7, report) for s in got]
     pooled = pooled_centre(eps) if DEFAULT_CENTRE == "pooled" else None
     meta = {
         "name": "default",
@@ -497,11 +490,7 @@ def training_time(
     demos = one_minute_drivers(files, drivers, seconds)
     idm = population_idm_config()
     started = time.perf_counter()
-    samples = []
-    for got in batched_samples([(ep.driver, [ep]) for ep in demos], idm):
-        if isinstance(got, Exception):
-            raise got
-        samples.extend(got)
+    samples = [s for got in _samples_of([(ep.driver, [ep]) for ep in demos], idm) for s in got]
     sampled = time.perf_counter()
     pooled = pooled_centre(demos) if DEFAULT_CENTRE == "pooled" else None
     centred = time.perf_counter()
@@ -521,3 +510,27 @@ def training_time(
         "target_seconds": 120.0,
         "target_met": bool(done - started <= 120.0) if drivers >= 60 else None,
     }
+
+
+def _samples_of(
+    drivers: Sequence[tuple[str, Sequence[Episode]]],
+    idm: IDMConfig,
+    fraction: float = 0.7,
+    progress: BenchProgress | None = None,
+) -> list[list[DriverSample]]:
+    """Every driver's samples as a population job computes them (in batches, in lockstep); a
+    benchmark's data must all be usable, so an unusable recording stops it."""
+    done = [0]
+
+    def step(upto: int) -> None:
+        if progress is not None:
+            for driver, _ in drivers[done[0] : upto]:
+                progress.step(f"population samples of {driver}")
+        done[0] = upto
+
+    out = []
+    for got in batched_samples(drivers, idm, fraction, progress=step):
+        if isinstance(got, Exception):
+            raise got
+        out.append(got)
+    return out

@@ -504,6 +504,7 @@ SAMPLE_BATCH = 16
 def batched_samples(
     drivers: Sequence[tuple[str, Sequence[Episode]]],
     idm: IDMConfig,
+    first_fraction: float = 0.7,
     *,
     batch: int = SAMPLE_BATCH,
     progress: Callable[[int], None] | None = None,
@@ -519,11 +520,11 @@ def batched_samples(
             progress(lo)
         chunk = drivers[lo : lo + batch]
         try:
-            out.extend(many_driver_samples(chunk, idm))
+            out.extend(many_driver_samples(chunk, idm, first_fraction))
         except (ValueError, FloatingPointError):
             for driver, episodes in chunk:
                 try:
-                    out.append(driver_samples(driver, episodes, idm))
+                    out.append(driver_samples(driver, episodes, idm, first_fraction))
                 except (ValueError, FloatingPointError) as exc:
                     out.append(exc)
     if progress is not None:
