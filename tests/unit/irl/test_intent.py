@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from service.irl import Controller, closed_loop, fit, spacing_rmspe
+from service.irl import Controller, Episode, closed_loop, fit, spacing_rmspe
 from service.irl.basis import Standardizer, state_transform
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import prefer_simplest
@@ -209,8 +209,12 @@ def test_runs_of_many_datasets_share_a_loop_and_score_as_each_alone(episode, cel
     other = make_episode("aggressive", 40.0, seed=5)
     half, short = episode.slice(0, len(episode) // 2), episode.slice(0, 150)
     unrelated = make_episode("normal", 80.0, seed=9)
-    datasets = [[episode], [half], [short, other], [other.slice(0, 200)], [unrelated]]
-    delays = [0.0, 0.4, 0.0, 0.2, 0.0]
+    coarse = Episode.from_columns(  # every other sample: a step of 0.2 s in the same loop
+        {k: getattr(unrelated, k)[::2] for k in ("t", "speed", "gap", "leader_speed")}
+    )
+    assert coarse.dt == pytest.approx(0.2)
+    datasets = [[episode], [half], [short, other], [other.slice(0, 200)], [unrelated], [coarse]]
+    delays = [0.0, 0.4, 0.0, 0.2, 0.0, 0.4]
     rng = np.random.default_rng(4)
     pops = [np.array([[14.0, 1.2, 2.5, 1.2, 1.8]]) * rng.uniform(0.7, 1.3, (5, 5)) for _ in delays]
     plan = RunPlan(datasets, delays, 2, 20.0)
