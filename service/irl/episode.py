@@ -305,9 +305,9 @@ def _lanes_loop(
         out_s[k] = s
         out_v[k] = v
         obs = perceived.delayed((s, v, np.array(leader[k]), ap))
-        # min(max()) is np.clip's arithmetic without its per-call overhead
-        acc = np.minimum(np.maximum(policy(*obs), -max_decel), max_accel)
-        acc = np.where(np.isfinite(acc), acc, -max_decel)
+        # min(fmax()) is np.clip's arithmetic without its per-call overhead, and maps a NaN (a
+        # policy that broke down) to full braking without a pass of its own
+        acc = np.minimum(np.fmax(policy(*obs), -max_decel), max_accel)
         vn = np.maximum(0.0, v + acc * dt)
         acc = (vn - v) / dt
         out_a[k] = acc

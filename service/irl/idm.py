@@ -305,8 +305,8 @@ def _aligned_runs(
                 at = row_a + seen
                 seen_vl = vl.reshape(-1).take(seen * len(runs) + block_a)
                 acc = idm_accel(flat_s.take(at), flat_v.take(at), seen_vl, active, max_decel)
-            # fmax maps a NaN (a candidate that broke down) to full braking, as the scoring
-            # loop does, without a pass of its own
+            # fmax maps a NaN (a candidate that broke down) to full braking without a pass of
+            # its own, as the scoring loop does
             acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
             vn = np.maximum(0.0, v + acc * lane_dt)
             s = s + (lead - 0.5 * (v + vn)) * lane_dt
