@@ -95,6 +95,7 @@ TEXTBOOK_PRIOR = IDMPrior(centre=_LOG_DEFAULT, scale=_LOG_RANGE)
 def population_policy(p: np.ndarray, max_decel: float) -> PolicyFn:
     """A batched policy whose lane i drives IDM with the parameters of row i of ``p``."""
     par = {k: p[:, i] for i, k in enumerate(NAMES)}
+    par["two_sqrt_ab"] = 2 * np.sqrt(par["a"] * par["b"])  # per lane, not per step
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         return idm_accel(s, v, vl, par, max_decel)
@@ -271,18 +272,20 @@ def _aligned_runs(
     block = np.repeat(np.arange(len(runs)), sizes)
     late = np.repeat([run.delay for run in runs], sizes)
     par = {k: p[:, i] for i, k in enumerate(NAMES)}
+    par["two_sqrt_ab"] = 2 * np.sqrt(par["a"] * par["b"])  # per lane, not per step
     s = np.repeat([run.episode.gap[run.start] for run in runs], sizes).astype(float)
     v = np.repeat([run.episode.speed[run.start] for run in runs], sizes).astype(float)
-    out_s = np.empty((lanes, steps))
-    out_v = np.empty((lanes, steps)) if late.any() else None
+    # step-major, so that a step's states are written in one contiguous row
+    out_s = np.empty((steps, lanes))
+    out_v = np.empty((steps, lanes)) if late.any() else None
     flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
-    row = np.arange(lanes) * steps
+    lane = np.arange(lanes)
     one_run = len(runs) == 1
     # Only lanes lo.. are stepped: lo grows as the leading (shortest) runs end.
     ends = set(lengths)
     ended = lo = 0
     active, lane_dt = par, dt
-    late_a, row_a, block_a = late, row, block
+    late_a, lane_a, block_a = late, lane, block
     with np.errstate(all="ignore"):
         for k in range(steps):
             if k in ends:
@@ -292,17 +295,17 @@ def _aligned_runs(
                 s, v = s[new_lo - lo :], v[new_lo - lo :]
                 lo = new_lo
                 active = {key: x[lo:] for key, x in par.items()}
-                late_a, row_a, block_a = late[lo:], row[lo:], block[lo:]
+                late_a, lane_a, block_a = late[lo:], lane[lo:], block[lo:]
                 lane_dt = dt if isinstance(dt, float) else dt[lo:]
             lead = vl_step[k, 0] if one_run else vl_step[k].take(block_a)
-            out_s[lo:, k] = s
+            out_s[k, lo:] = s
             if out_v is None:
                 seen_vl = vl[k, 0] if one_run else vl[k].take(block_a)
                 acc = idm_accel(s, v, seen_vl, active, max_decel)
             else:
-                out_v[lo:, k] = v
+                out_v[k, lo:] = v
                 seen = np.maximum(k - late_a, 0)
-                at = row_a + seen
+                at = seen * lanes + lane_a
                 seen_vl = vl.reshape(-1).take(seen * len(runs) + block_a)
                 acc = idm_accel(flat_s.take(at), flat_v.take(at), seen_vl, active, max_decel)
             # fmax maps a NaN (a candidate that broke down) to full braking without a pass of
@@ -313,7 +316,9 @@ def _aligned_runs(
             v = vn
     out = []
     for run, n, a, b in zip(runs, lengths, edges[:-1], edges[1:], strict=True):
-        sim, obs = out_s[a:b, :n], run.episode.gap[run.start : run.end]
+        # each lane's run contiguous again, so that its sum is a loop of its own's
+        sim = np.ascontiguousarray(out_s[:n, a:b].T)
+        obs = run.episode.gap[run.start : run.end]
         out.append(np.sqrt(((sim - obs) ** 2).sum(1) / (obs**2).sum()))
     return out
 

@@ -26,8 +26,10 @@ def idm_accel(
     """IDM acceleration exactly as the reference protocol computes it (numpy), clipped to
     [-max_decel, a]. Parameters may be scalars or arrays (one candidate per lane)."""
     v0, T, smin, a, b = p["v0"], p["T"], p["s0"], p["a"], p["b"]
+    # a closed loop over many lanes passes 2 sqrt(ab) computed once (the same value)
+    two_sqrt_ab = p["two_sqrt_ab"] if "two_sqrt_ab" in p else 2 * np.sqrt(a * b)
     dv = speed - leader_speed
-    sstar = smin + np.maximum(0.0, speed * T + speed * dv / (2 * np.sqrt(a * b)))
+    sstar = smin + np.maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
     # (v/v0)^4 as two squares: numpy's power is a libm pow per element, 15 times slower on a
     # calibration's thousand lanes than two squares (which differ from it by an ulp at most)
     acc = a * (1 - np.square(np.square(speed / v0)) - (sstar / np.maximum(gap, 0.1)) ** 2)
