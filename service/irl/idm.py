@@ -138,8 +138,9 @@ def idm_spacing_errors_by_delay(
     leader_motion: LeaderMotion = "ballistic",
 ) -> list[np.ndarray]:
     """:func:`idm_spacing_errors` of several populations, population i driving with reaction
-    time ``delays_s[i]``, all in one closed loop per episode (the loop's cost is per step, not
-    per lane: one loop for every delay and restart is several times cheaper than one each)."""
+    time ``delays_s[i]``, all in one closed loop (:class:`RunPlan`: the loop's cost is mostly
+    per step, so one loop for every delay, restart and episode is several times cheaper than
+    one each)."""
     plan = RunPlan([episodes] * len(populations), delays_s, restarts, restart_min_s)
     return plan.errors(populations, max_accel, max_decel, leader_motion)
 
@@ -162,7 +163,8 @@ MAX_LOOP_CELLS = 1 << 23
 class RunPlan:
     """Which closed-loop runs score population i on ``datasets[i]`` (acting ``delays_s[i]``
     late): every episode from its start and from its restarts. All runs are stepped in one
-    loop, aligned at their starts (the loop's cost is mostly per step, not per lane), so a
+    loop (several past :data:`MAX_LOOP_CELLS`), aligned at their starts (the loop's cost is
+    mostly per step, not per lane), so a
     search over many demonstrations, or many searches on prefixes of one demonstration (a
     population's samples and check), pay for one loop over the longest run instead of one per
     run; every error is bit for bit the one a loop of its own gives.
