@@ -520,13 +520,14 @@ def _samples_of(
 ) -> list[list[DriverSample]]:
     """Every driver's samples as a population job computes them (in batches, in lockstep); a
     benchmark's data must all be usable, so an unusable recording stops it."""
-    done = [0]
+    done = 0
 
     def step(upto: int) -> None:
+        nonlocal done
         if progress is not None:
-            for driver, _ in drivers[done[0] : upto]:
+            for driver, _ in drivers[done:upto]:
                 progress.step(f"population samples of {driver}")
-        done[0] = upto
+        done = upto
 
     out = []
     for got in batched_samples(drivers, idm, fraction, progress=step):

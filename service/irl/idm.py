@@ -187,6 +187,11 @@ class RunPlan:
             ]
             for episodes, delay in zip(datasets, delays_s, strict=True)
         ]
+        # (dataset, run) pairs, shortest run first, so the lanes of ended runs lead and drop out
+        self.order = sorted(
+            ((i, r) for i, runs in enumerate(self.runs) for r in range(len(runs))),
+            key=lambda ir: self.runs[ir[0]][ir[1]].end - self.runs[ir[0]][ir[1]].start,
+        )
 
     def errors(
         self,
@@ -199,13 +204,8 @@ class RunPlan:
         pops = [np.asarray(p, float) for p in populations]
         if len(pops) != len(self.runs):
             raise ValueError("one population per dataset")
-        # the runs shortest first, so the lanes of the runs that have ended lead and drop out
-        blocks = sorted(
-            ((i, r) for i, runs in enumerate(self.runs) for r in range(len(runs))),
-            key=lambda ir: self.runs[ir[0]][ir[1]].end - self.runs[ir[0]][ir[1]].start,
-        )
         run_errors: dict[tuple[int, int], np.ndarray] = {}
-        for chunk in _loops(blocks, [len(p) for p in pops], self.runs):
+        for chunk in _loops(self.order, [len(p) for p in pops], self.runs):
             found = _aligned_runs(
                 np.concatenate([pops[i] for i, _ in chunk]),
                 [(self.runs[i][r], len(pops[i])) for i, r in chunk],

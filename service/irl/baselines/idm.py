@@ -103,6 +103,13 @@ def textbook_prior(strength: float, per_s: float | None, episodes: Sequence[Epis
     return dataclasses.replace(TEXTBOOK_PRIOR, strength=strength)
 
 
+def config_prior(cfg: IDMConfig, episodes: Sequence[Episode]) -> IDMPrior | None:
+    """The prior ``cfg`` asks for on ``episodes`` (None: no prior)."""
+    if not cfg.prior_strength:
+        return None
+    return textbook_prior(cfg.prior_strength, cfg.prior_per_s, episodes)
+
+
 def calibrate_by_delay(
     episodes: Sequence[Episode],
     cfg: IDMConfig,
@@ -118,8 +125,8 @@ def calibrate_by_delay(
     ``prior`` (with its own strength) replaces the config's textbook prior: GBIRL's intent
     passes the textbook prior combined with a population model's prediction for this driver
     (:meth:`~service.irl.idm.IDMPrior.combined`)."""
-    if prior is None and cfg.prior_strength:
-        prior = textbook_prior(cfg.prior_strength, cfg.prior_per_s, episodes)
+    if prior is None:
+        prior = config_prior(cfg, episodes)
     return _lockstep_searches(
         [episodes] * len(delays_s), cfg, delays_s, [prior] * len(delays_s), progress
     )
@@ -142,14 +149,10 @@ def calibrate_each(
 ) -> list[tuple[dict[str, float], float, list[float]]]:
     """:func:`calibrate_by_delay` without a delay, once on each of ``datasets`` (under
     ``priors[i]``; by default the config's own prior), in lockstep: each search exactly as
-    alone, one closed loop for the datasets that are prefixes of one another (a population's
-    samples calibrate every prefix of a demonstration and all of it; its check, the first part
-    and its first seconds)."""
+    alone, one closed loop for all (a population's samples calibrate every prefix of many
+    demonstrations and all of each; its check, every first part and its first seconds)."""
     if priors is None:
-        priors = [
-            textbook_prior(cfg.prior_strength, cfg.prior_per_s, d) if cfg.prior_strength else None
-            for d in datasets
-        ]
+        priors = [config_prior(cfg, d) for d in datasets]
     if len(priors) != len(datasets):
         raise ValueError("one prior per dataset")
     return _lockstep_searches(datasets, cfg, [0.0] * len(datasets), priors, None)
