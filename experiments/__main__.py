@@ -1,6 +1,6 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
-length-check, short-holdout)"""
+length-check, short-holdout, ridge-check)"""
 
 from __future__ import annotations
 
@@ -71,6 +71,7 @@ for _name, _module, _doc in (
     ("crossrun", "crossrun", "What a fit on several runs should hold out for its choices."),
     ("length-check", "length_check", "The population's check choosing its prior per length."),
     ("short-holdout", "short_holdout", "GBIRL against its intent alone on 10 s and 30 s of data."),
+    ("ridge-check", "ridge_check", "The ridge's prior above 17.3 s, chosen by a nested check."),
 ):
     _command(_name, _module, _doc)
 
