@@ -83,6 +83,13 @@ def _features(samples: Sequence[DriverSample], part: Sequence[Episode]) -> tuple
     return sample.features, sample.seconds
 
 
+def choose(ratios: dict[int, list[float]]) -> int | None:
+    """The candidate with the lowest mean ratio to the textbook prior among those that lose at
+    no check length; ``None`` if every one loses somewhere."""
+    eligible = [c for c, r in ratios.items() if max(r) <= 1.0]
+    return min(eligible, key=lambda c: float(np.mean(ratios[c]))) if eligible else None
+
+
 def nested_check(
     train: Sequence[int],
     cals: Sequence[Episode],
@@ -129,8 +136,7 @@ def nested_check(
         c: [medians[(j, c)] / medians[(j, -1)] for j in range(len(CHECK_SECONDS))]
         for c in range(len(CANDIDATES))
     }
-    eligible = [c for c, r in ratios.items() if max(r) <= 1.0]
-    best = min(eligible, key=lambda c: float(np.mean(ratios[c]))) if eligible else None
+    best = choose(ratios)
     return {
         "chosen": None if best is None else list(CANDIDATES[best]),
         "textbook_medians": [medians[(j, -1)] for j in range(len(CHECK_SECONDS))],
