@@ -1,6 +1,6 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
-length-check, short-holdout, ridge-check)"""
+length-check, short-holdout, ridge-check, hierarchical-prior)"""
 
 from __future__ import annotations
 
@@ -72,6 +72,7 @@ for _name, _module, _doc in (
     ("length-check", "length_check", "The population's check choosing its prior per length."),
     ("short-holdout", "short_holdout", "GBIRL against its intent alone on 10 s and 30 s of data."),
     ("ridge-check", "ridge_check", "The ridge's prior above 17.3 s, chosen by a nested check."),
+    ("hierarchical-prior", "hierarchical_prior", "An empirical-Bayes prior over the IDM intent."),
 ):
     _command(_name, _module, _doc)
 
