@@ -37,7 +37,7 @@ from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior, parameter_rows
 from service.irl.population import MIN_SCALE
 
-from .length_check import FIRST, Unit, map_folds
+from .length_check import FIRST, Unit, length_table, map_folds
 
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 TEXTBOOK_STRENGTHS = (0.3, 1.0, 3.0, 10.0, 30.0)
@@ -117,23 +117,12 @@ def run(
     intent (``textbook@0.3``)."""
     del seed  # the benchmark's folds (seed 0), as its population uses
     by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
-    files = {}
+    files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
-        table = {}
-        for j, length in enumerate(SECONDS):
-            per = {c: np.array([e["scores"][c][j] for e in eps]) for c in eps[0]["scores"]}
-            base = float(np.median(per[BASELINE]))
-            table[str(length)] = {
-                c: {
-                    "median_spacing_rmspe": float(np.median(v)),
-                    "median_ratio_to_solo": float(np.median(v)) / base,
-                }
-                for c, v in per.items()
-            }
         files[name] = {
             "episodes": len(eps),
-            "lengths": table,
+            "lengths": length_table(eps, SECONDS, BASELINE, "solo"),
             "populations": {str(row["fold"]): row["population"] for row in rows},
         }
     return {

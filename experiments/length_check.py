@@ -81,6 +81,31 @@ def map_folds(
     )
 
 
+def length_table(
+    episodes: Sequence[dict[str, Any]],
+    seconds: Sequence[float | str],
+    reference: str,
+    label: str,
+) -> dict[str, dict[str, dict[str, float | int]]]:
+    """Per length (``episodes[i]["scores"][choice][j]`` for ``seconds[j]``) and choice: the
+    median held-out spacing RMSPE, its ratio to the ``reference`` choice's
+    (``median_ratio_to_{label}``) and on how many episodes it is better or worse."""
+    table = {}
+    for j, length in enumerate(seconds):
+        per = {c: np.array([e["scores"][c][j] for e in episodes]) for c in episodes[0]["scores"]}
+        ref = per[reference]
+        table[str(length)] = {
+            c: {
+                "median_spacing_rmspe": float(np.median(v)),
+                f"median_ratio_to_{label}": float(np.median(v) / np.median(ref)),
+                f"better_than_{label}": int(np.sum(v < ref - 1e-9)),
+                f"worse_than_{label}": int(np.sum(v > ref + 1e-9)),
+            }
+            for c, v in per.items()
+        }
+    return table
+
+
 def prior_of(choice: str, pooled: PooledCentre, seconds: float, textbook: IDMPrior) -> IDMPrior:
     """The intent's prior under ``choice`` for a driver with ``seconds`` of data."""
     if choice == "whole":
@@ -134,24 +159,12 @@ def run(
     """The table: per file and length, each choice's median and its ratio to ``whole``."""
     del seed  # the benchmark's folds (seed 0), as its population uses
     by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
-    files = {}
+    files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
-        table = {}
-        for j, length in enumerate(SECONDS):
-            per = {c: np.array([e["scores"][c][j] for e in eps]) for c in CHOICES}
-            table[str(length)] = {
-                c: {
-                    "median_spacing_rmspe": float(np.median(v)),
-                    "median_ratio_to_whole": float(np.median(v) / np.median(per["whole"])),
-                    "better_than_whole": int(np.sum(v < per["whole"] - 1e-9)),
-                    "worse_than_whole": int(np.sum(v > per["whole"] + 1e-9)),
-                }
-                for c, v in per.items()
-            }
         files[name] = {
             "episodes": len(eps),
-            "lengths": table,
+            "lengths": length_table(eps, SECONDS, "whole", "whole"),
             "checks": {str(row["fold"]): row["pooled"] for row in rows},
         }
     return {

@@ -64,7 +64,7 @@ from service.irl.population import (
     population_idm_config,
 )
 
-from .length_check import FIRST, Unit, map_folds
+from .length_check import FIRST, Unit, length_table, map_folds
 
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 CHECK_SECONDS: tuple[float | str, ...] = (30.0, "all")
@@ -213,24 +213,12 @@ def run(
     """The table: per file and length, each choice's median and its ratio to ``default``."""
     del seed  # the benchmark's folds (seed 0), as its population uses
     by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
-    files = {}
+    files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
-        table = {}
-        for j, length in enumerate(SECONDS):
-            per = {c: np.array([e["scores"][c][j] for e in eps]) for c in CHOICES}
-            table[str(length)] = {
-                c: {
-                    "median_spacing_rmspe": float(np.median(v)),
-                    "median_ratio_to_default": float(np.median(v) / np.median(per["default"])),
-                    "better_than_default": int(np.sum(v < per["default"] - 1e-9)),
-                    "worse_than_default": int(np.sum(v > per["default"] + 1e-9)),
-                }
-                for c, v in per.items()
-            }
         files[name] = {
             "episodes": len(eps),
-            "lengths": table,
+            "lengths": length_table(eps, SECONDS, "default", "default"),
             "checks": {str(row["fold"]): row["check"] for row in rows},
             "pooled_chosen": {str(row["fold"]): row["pooled_chosen"] for row in rows},
         }

@@ -35,3 +35,21 @@ def test_each_choice_gives_its_rules_prior():
     rows_10 = prior_of("rows_10", POOLED, 30.0, TEXTBOOK)
     np.testing.assert_array_equal(rows_10.centre, POOLED.centre)
     assert rows_10.strength == 0.3
+
+
+def test_the_length_table_compares_every_choice_with_the_reference():
+    from experiments.length_check import length_table
+
+    eps = [
+        {"scores": {"base": [1.0, 2.0], "other": [0.5, 2.0]}},
+        {"scores": {"base": [3.0, 2.0], "other": [3.0, 4.0]}},
+    ]
+    table = length_table(eps, (10.0, "all"), "base", "base")
+    assert table["10.0"]["other"] == {
+        "median_spacing_rmspe": 1.75,
+        "median_ratio_to_base": 1.75 / 2.0,
+        "better_than_base": 1,
+        "worse_than_base": 0,
+    }
+    assert table["all"]["other"]["worse_than_base"] == 1
+    assert table["all"]["base"]["median_ratio_to_base"] == 1.0
