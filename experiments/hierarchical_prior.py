@@ -25,7 +25,6 @@ one that wins is a candidate for a nested check.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,7 +36,7 @@ from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior, parameter_rows
 from service.irl.population import MIN_SCALE
 
-from .length_check import FIRST, Unit, length_table, map_folds
+from .length_check import FIRST, Unit, fold_experiment, length_table
 
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 TEXTBOOK_STRENGTHS = (0.3, 1.0, 3.0, 10.0, 30.0)
@@ -105,18 +104,9 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     }
 
 
-def run(
-    data: Sequence[str],
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """The table: per file and length, each candidate's median and its ratio to GBIRL solo's
     intent (``textbook@0.3``)."""
-    del seed  # the benchmark's folds (seed 0), as its population uses
-    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
@@ -131,3 +121,6 @@ def run(
         "baseline": BASELINE,
         "files": files,
     }
+
+
+run = fold_experiment(fold_rows, summarise)

@@ -81,6 +81,28 @@ def map_folds(
     )
 
 
+def fold_experiment(
+    fn: Callable[[Unit], dict[str, Any]],
+    summarise: Callable[[dict[str, list[dict[str, Any]]]], dict[str, Any]],
+) -> Callable[..., dict[str, Any]]:
+    """A fold experiment's ``run(data, limit=None, seed=0, workers=None, progress=None)``:
+    ``fn`` on every file's folds (the benchmark's, seed 0), then ``summarise`` of the rows by
+    file."""
+
+    def run(
+        data: Sequence[str],
+        *,
+        limit: int | None = None,
+        seed: int = 0,
+        workers: int | None = None,
+        progress: Callable[[str], None] | None = None,
+    ) -> dict[str, Any]:
+        del seed  # the benchmark's folds (seed 0), as its population uses
+        return summarise(map_folds(data, fn, limit=limit, workers=workers, progress=progress))
+
+    return run
+
+
 def length_table(
     episodes: Sequence[dict[str, Any]],
     seconds: Sequence[float | str],
@@ -148,17 +170,8 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     return {"episode": f"fold {k}", "fold": k, "pooled": pooled.to_dict(), "episodes": episodes}
 
 
-def run(
-    data: Sequence[str],
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """The table: per file and length, each choice's median and its ratio to ``whole``."""
-    del seed  # the benchmark's folds (seed 0), as its population uses
-    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
@@ -181,3 +194,6 @@ def run(
             for c in ("by_length", "rows_10")
         },
     }
+
+
+run = fold_experiment(fold_rows, summarise)

@@ -37,7 +37,7 @@ fold's training drivers only, so the held-out drivers judge a choice they had no
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -64,7 +64,7 @@ from service.irl.population import (
     population_idm_config,
 )
 
-from .length_check import FIRST, Unit, length_table, map_folds
+from .length_check import FIRST, Unit, fold_experiment, length_table
 
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 CHECK_SECONDS: tuple[float | str, ...] = (30.0, "all")
@@ -202,17 +202,8 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     }
 
 
-def run(
-    data: Sequence[str],
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """The table: per file and length, each choice's median and its ratio to ``default``."""
-    del seed  # the benchmark's folds (seed 0), as its population uses
-    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files: dict[str, dict[str, Any]] = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
@@ -238,3 +229,6 @@ def run(
         "adopt_checked": max(ratios["checked"]) <= 1.0 and min(ratios["checked"]) <= 0.99,
         "ratios": ratios,
     }
+
+
+run = fold_experiment(fold_rows, summarise)

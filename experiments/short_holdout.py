@@ -19,7 +19,6 @@ lengths it would apply to.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -30,7 +29,7 @@ from service.irl import closed_loop, fit, spacing_rmspe
 from service.irl.config import GBIRLConfig
 from service.irl.population import as_intent_prior, data_seconds, pooled_centre
 
-from .length_check import FIRST, Unit, map_folds
+from .length_check import FIRST, Unit, fold_experiment
 
 SECONDS = (10.0, 30.0)
 PRIORS = ("solo", "population")
@@ -69,17 +68,8 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     return {"episode": f"fold {k}", "fold": k, "episodes": episodes}
 
 
-def run(
-    data: Sequence[str],
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """Per file, prior and length: GBIRL's and the intent's medians, and how often each wins."""
-    del seed  # the benchmark's folds (seed 0)
-    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
     files = {}
     for name, rows in by_file.items():
         eps = [e for row in rows for e in row["episodes"]]
@@ -103,3 +93,6 @@ def run(
         "seconds": list(SECONDS),
         "files": files,
     }
+
+
+run = fold_experiment(fold_rows, summarise)
