@@ -158,6 +158,21 @@ def calibrate_each(
     return _lockstep_searches(datasets, cfg, [0.0] * len(datasets), priors, None)
 
 
+def calibrate_searches(
+    datasets: Sequence[Sequence[Episode]],
+    cfg: IDMConfig,
+    delays_s: Sequence[float],
+    priors: Sequence[IDMPrior | None],
+    progress: ProgressFn | None = None,
+) -> list[tuple[dict[str, float], float, list[float]]]:
+    """The general case of the calibrations above: one search per (dataset, reaction time,
+    prior), each exactly as alone, all in lockstep (GBIRL's intents per delay and per prior
+    strength)."""
+    if not len(datasets) == len(delays_s) == len(priors):
+        raise ValueError("one reaction time and one prior per dataset")
+    return _lockstep_searches(datasets, cfg, delays_s, priors, progress)
+
+
 def _lockstep_searches(
     datasets: Sequence[Sequence[Episode]],
     cfg: IDMConfig,

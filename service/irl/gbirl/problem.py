@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from ..adhdp import DTYPE, ValueIteration
-from ..baselines.idm import calibrate_by_delay, textbook_prior
+from ..baselines.idm import calibrate_searches, config_prior, textbook_prior
 from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
@@ -49,12 +49,29 @@ def fit_intents(
     cfg: GBIRLConfig,
     delays_s: Sequence[float],
     progress: ProgressFn | None = None,
+    strengths: Sequence[float] = (),
 ) -> list[dict[str, float]]:
-    """:func:`fit_intent` for each reaction time, the searches run together."""
-    found = calibrate_by_delay(
-        episodes, intent_idm_config(cfg), delays_s, progress, intent_prior(cfg, episodes)
+    """:func:`fit_intent` for each reaction time, then without a delay under each of the
+    textbook prior's further ``strengths``; every search exactly as alone, all in lockstep
+    (one closed loop: a search on its own is mostly the loop's fixed cost per step)."""
+    configs = [cfg] * len(delays_s) + [with_intent_prior_strength(cfg, s) for s in strengths]
+    priors = [own_or_config_prior(c, episodes) for c in configs]
+    found = calibrate_searches(
+        [episodes] * len(configs),
+        intent_idm_config(cfg),  # its prior aside, the same search for every strength
+        [*delays_s, *[0.0] * len(strengths)],
+        priors,
+        progress,
     )
     return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
+
+
+def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig:
+    """``cfg`` with the intent's textbook prior at ``strength``."""
+    if strength == cfg.reward.intent_prior_strength:
+        return cfg
+    reward = cfg.reward.model_copy(update={"intent_prior_strength": float(strength)})
+    return cfg.model_copy(update={"reward": reward})
 
 
 def intent_idm_config(cfg: GBIRLConfig) -> IDMConfig:
@@ -71,6 +88,13 @@ def intent_idm_config(cfg: GBIRLConfig) -> IDMConfig:
         restarts=2,
         leader_motion="ballistic",
     )
+
+
+def own_or_config_prior(cfg: GBIRLConfig, episodes: Sequence[Episode]) -> IDMPrior | None:
+    """The prior the intent's search runs under: :func:`intent_prior`, else the textbook prior
+    at the config's strength (None: none)."""
+    own = intent_prior(cfg, episodes)
+    return own if own is not None else config_prior(intent_idm_config(cfg), episodes)
 
 
 def intent_prior(cfg: GBIRLConfig, episodes: Sequence[Episode]) -> IDMPrior | None:

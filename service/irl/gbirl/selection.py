@@ -14,7 +14,7 @@ from ..episode import Episode, delay_steps
 from ..idm import idm_spacing_errors_by_delay, parameter_rows
 from ..types import FitResult, ProgressEvent, ProgressFn, scaled
 from .fit import fit_once
-from .problem import fit_intents
+from .problem import fit_intents, with_intent_prior_strength
 from .scoring import blend_policy, blended, policy_score
 
 
@@ -25,14 +25,6 @@ def prefer_simplest(scores: Sequence[float] | np.ndarray, margin: float) -> int:
     scores = np.asarray(scores, float)
     best = int(np.argmin(scores))  # the first among ties: the simpler one
     return best if scores[best] < scores[0] * (1.0 - margin) else 0
-
-
-def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig:
-    """``cfg`` with the intent's textbook prior at ``strength``."""
-    if strength == cfg.reward.intent_prior_strength:
-        return cfg
-    reward = cfg.reward.model_copy(update={"intent_prior_strength": float(strength)})
-    return cfg.model_copy(update={"reward": reward})
 
 
 IntentKey = tuple[float, float]  # (reaction time [s], the intent's textbook prior strength)
@@ -77,16 +69,10 @@ def delay_table(
     delays = cfg.selection.reaction_delays_s
     candidates = sorted({round(delay_steps(d, dt) * dt, 6) for d in delays} | {0.0})
     base = cfg.reward.intent_prior_strength
-    intents: dict[IntentKey, dict[str, float]] = {
-        (d, base): par
-        for d, par in zip(candidates, fit_intents(firsts, cfg, candidates, progress), strict=True)
-    }
-    for strength in further_strengths(rests, cfg, last_whole):
-        if (0.0, strength) not in intents:
-            (intents[(0.0, strength)],) = fit_intents(
-                firsts, with_intent_prior_strength(cfg, strength), [0.0]
-            )
-    keys = list(intents)
+    further = [s for s in dict.fromkeys(further_strengths(rests, cfg, last_whole)) if s != base]
+    found = fit_intents(firsts, cfg, candidates, progress, further)
+    keys: list[IntentKey] = [(d, base) for d in candidates] + [(0.0, s) for s in further]
+    intents = dict(zip(keys, found, strict=True))
     held = idm_spacing_errors_by_delay(
         [parameter_rows([intents[k]]) for k in keys],
         [d for d, _ in keys],

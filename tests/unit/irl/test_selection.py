@@ -5,6 +5,7 @@ import pytest
 
 from service.irl import fit, make_config
 from service.irl.gbirl import HoldoutSelection, prefer_simplest
+from service.irl.gbirl.problem import fit_intents, with_intent_prior_strength
 from service.irl.gbirl.selection import further_strengths
 from service.irl.idm import IDM_DEFAULT, NAMES, prior_penalty
 
@@ -241,6 +242,27 @@ def test_further_intent_prior_strengths_are_held_out_candidates(episode):
         for r in selection.delay_table
     }
     assert pen[1.0] <= pen[0.3] <= pen[0.0]
+
+
+def test_the_intents_per_delay_and_per_strength_are_each_their_search_alone(episode):
+    """The further strengths' searches run in the delays' lockstep: each as it would alone."""
+    cal, _ = episode.split()
+    cfg = make_config(
+        "gbirl",
+        {
+            **SMALL,
+            "reaction_delays_s": (0.0, 0.4),
+            "intent_prior_strengths": (0.0, 1.0),
+            "intent_prior_min_holdout_s": 0.0,
+        },
+    )
+    selection = HoldoutSelection.of([cal], cfg)
+    assert selection is not None
+    firsts = selection.firsts
+    for (delay_s, strength), par in selection.intents.items():
+        (alone,) = fit_intents(firsts, with_intent_prior_strength(cfg, strength), [delay_s])
+        assert par == alone, (delay_s, strength)
+    assert len(selection.intents) == 4  # (0, 0.3), (0.4, 0.3), (0, 0), (0, 1)
 
 
 @pytest.mark.slow
