@@ -241,6 +241,78 @@ def _loops(
     return loops
 
 
+# From how many lane-steps a loop is run compiled (service.irl.loop_kernel, about three times
+# faster per lane-step) rather than in numpy: numba's import and its cached code cost a process
+# about a second once, which the searches on a minute of data would not earn back (a
+# 5-minute demonstration's are 0.6-2 M lane-steps a loop, a minute's 0.1-0.3 M).
+COMPILED_LOOP_CELLS = 500_000
+
+
+def closed_loop_lanes_of(cells: int) -> Callable[..., None]:
+    """The closed loop for a loop of ``cells`` lane-steps: compiled for large loops, numpy's
+    for small ones; both the same arithmetic, bit for bit (tests/unit/irl/test_loop_kernel.py)."""
+    if cells < COMPILED_LOOP_CELLS:
+        return numpy_lanes
+    from .loop_kernel import closed_loop_lanes  # numba, imported on a large loop's first use
+
+    return closed_loop_lanes
+
+
+def numpy_lanes(
+    out_s: np.ndarray,
+    out_v: np.ndarray,
+    s_start: np.ndarray,
+    v_start: np.ndarray,
+    v0: np.ndarray,
+    T: np.ndarray,
+    s0: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    two_sqrt_ab: np.ndarray,
+    vl: np.ndarray,
+    vl_step: np.ndarray,
+    block: np.ndarray,
+    late: np.ndarray,
+    dt: np.ndarray,
+    first_lane: np.ndarray,
+    max_accel: float,
+    max_decel: float,
+) -> None:
+    """:func:`service.irl.loop_kernel.closed_loop_lanes` in numpy: each step over every lane
+    of the runs that have not ended, one array operation at a time."""
+    steps, lanes = out_s.shape
+    delayed = out_v.shape[0] > 0
+    par = {"v0": v0, "T": T, "s0": s0, "a": a, "b": b, "two_sqrt_ab": two_sqrt_ab}
+    flat_s, flat_v = out_s.reshape(-1), out_v.reshape(-1)
+    lane = np.arange(lanes)
+    s, v, lo = s_start, v_start, 0
+    active, lane_dt, late_a, lane_a, block_a = par, dt, late, lane, block
+    with np.errstate(all="ignore"):
+        for k in range(steps):
+            if first_lane[k] != lo:  # the lanes of runs that ended drop out
+                new_lo = int(first_lane[k])
+                s, v = s[new_lo - lo :], v[new_lo - lo :]
+                lo = new_lo
+                active = {key: x[lo:] for key, x in par.items()}
+                lane_dt, late_a, lane_a, block_a = dt[lo:], late[lo:], lane[lo:], block[lo:]
+            lead = vl_step[k].take(block_a)
+            out_s[k, lo:] = s
+            if not delayed:
+                acc = idm_accel(s, v, vl[k].take(block_a), active, max_decel)
+            else:
+                out_v[k, lo:] = v
+                seen = np.maximum(k - late_a, 0)
+                at = seen * lanes + lane_a
+                seen_vl = vl.reshape(-1).take(seen * vl.shape[1] + block_a)
+                acc = idm_accel(flat_s.take(at), flat_v.take(at), seen_vl, active, max_decel)
+            # fmax maps a NaN (a candidate that broke down) to full braking without a pass of
+            # its own, as the scoring loop does
+            acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
+            vn = np.maximum(0.0, v + acc * lane_dt)
+            s = s + (lead - 0.5 * (v + vn)) * lane_dt
+            v = vn
+
+
 def _aligned_runs(
     p: np.ndarray,
     blocks: Sequence[tuple[_Run, int]],
@@ -272,50 +344,21 @@ def _aligned_runs(
         dts.pop() if len(dts) == 1 else np.repeat([run.episode.dt for run in runs], sizes)
     )
     block = np.repeat(np.arange(len(runs)), sizes)
-    late = np.repeat([run.delay for run in runs], sizes)
-    par = {k: p[:, i] for i, k in enumerate(NAMES)}
-    par["two_sqrt_ab"] = 2 * np.sqrt(par["a"] * par["b"])  # per lane, not per step
-    s = np.repeat([run.episode.gap[run.start] for run in runs], sizes).astype(float)
-    v = np.repeat([run.episode.speed[run.start] for run in runs], sizes).astype(float)
-    # step-major, so that a step's states are written in one contiguous row
+    late = np.repeat([run.delay for run in runs], sizes).astype(np.int64)
+    lane_dt = np.broadcast_to(np.asarray(dt, float), (lanes,)).copy()
+    # where each step's lanes start: lanes of runs that ended are not stepped any more
+    ended_at = np.searchsorted(np.asarray(lengths), np.arange(steps), side="right")
+    first_lane = edges[ended_at].astype(np.int64)
+    s_start = np.repeat([run.episode.gap[run.start] for run in runs], sizes).astype(float)
+    v_start = np.repeat([run.episode.speed[run.start] for run in runs], sizes).astype(float)
+    # step-major, so that a step's states are one contiguous row
     out_s = np.empty((steps, lanes))
-    out_v = np.empty((steps, lanes)) if late.any() else None
-    flat_s, flat_v = out_s.reshape(-1), (out_s if out_v is None else out_v).reshape(-1)
-    lane = np.arange(lanes)
-    one_run = len(runs) == 1
-    # Only lanes lo.. are stepped: lo grows as the leading (shortest) runs end.
-    ends = set(lengths)
-    ended = lo = 0
-    active, lane_dt = par, dt
-    late_a, lane_a, block_a = late, lane, block
-    with np.errstate(all="ignore"):
-        for k in range(steps):
-            if k in ends:
-                while lengths[ended] <= k:
-                    ended += 1
-                new_lo = int(edges[ended])
-                s, v = s[new_lo - lo :], v[new_lo - lo :]
-                lo = new_lo
-                active = {key: x[lo:] for key, x in par.items()}
-                late_a, lane_a, block_a = late[lo:], lane[lo:], block[lo:]
-                lane_dt = dt if isinstance(dt, float) else dt[lo:]
-            lead = vl_step[k, 0] if one_run else vl_step[k].take(block_a)
-            out_s[k, lo:] = s
-            if out_v is None:
-                seen_vl = vl[k, 0] if one_run else vl[k].take(block_a)
-                acc = idm_accel(s, v, seen_vl, active, max_decel)
-            else:
-                out_v[k, lo:] = v
-                seen = np.maximum(k - late_a, 0)
-                at = seen * lanes + lane_a
-                seen_vl = vl.reshape(-1).take(seen * len(runs) + block_a)
-                acc = idm_accel(flat_s.take(at), flat_v.take(at), seen_vl, active, max_decel)
-            # fmax maps a NaN (a candidate that broke down) to full braking without a pass of
-            # its own, as the scoring loop does
-            acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
-            vn = np.maximum(0.0, v + acc * lane_dt)
-            s = s + (lead - 0.5 * (v + vn)) * lane_dt
-            v = vn
+    out_v = np.empty((steps, lanes)) if late.any() else np.empty((0, lanes))
+    v0, T, s0, a, b = (np.ascontiguousarray(p[:, i], dtype=float) for i in range(len(NAMES)))
+    closed_loop_lanes_of(lanes * steps)(
+        out_s, out_v, s_start, v_start, v0, T, s0, a, b, 2 * np.sqrt(a * b), vl, vl_step, block,
+        late, lane_dt, first_lane, float(max_accel), float(max_decel),
+    )  # fmt: skip
     out = []
     for run, n, a, b in zip(runs, lengths, edges[:-1], edges[1:], strict=True):
         # each lane's run contiguous again, so that its sum is a loop of its own's
