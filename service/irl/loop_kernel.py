@@ -38,31 +38,19 @@ def jit(fn: Any) -> Any:
 @jit
 def maximum(x: float, y: float) -> float:
     """np.maximum: a NaN on either side wins."""
-    if x != x:
-        return x
-    if y != y:
-        return y
-    return x if x >= y else y
+    return x if (x >= y) | (x != x) else y  # one select, no branch: the loop vectorises
 
 
 @jit
 def minimum(x: float, y: float) -> float:
     """np.minimum: a NaN on either side wins."""
-    if x != x:
-        return x
-    if y != y:
-        return y
-    return x if x <= y else y
+    return x if (x <= y) | (x != x) else y
 
 
 @jit
 def fmax(x: float, y: float) -> float:
     """np.fmax: a NaN on one side loses."""
-    if x != x:
-        return y
-    if y != y:
-        return x
-    return x if x >= y else y
+    return x if (x >= y) | (y != y) else y
 
 
 @jit
