@@ -7,6 +7,7 @@ functions, so the formula a controller is trained with is the one it is scored a
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -241,21 +242,40 @@ def _loops(
     return loops
 
 
-# From how many lane-steps a loop is run compiled (service.irl.loop_kernel, about three times
-# faster per lane-step) rather than in numpy: numba's import and its cached code cost a process
-# about a second once, which the searches on a minute of data would not earn back (a
+# From how many lane-steps a loop is run compiled (service.irl.loop_kernel) rather than in
+# numpy. Per lane-step the kernel costs about 12 ns, numpy's loop 120 ns on 200 lanes, 20 ns on
+# 3,000 and 13-25 ns on 20,000 (docs/benchmarks.md); numba's import and its cached code cost a
+# process about a second once, which the searches on a minute of data would not earn back (a
 # 5-minute demonstration's are 0.6-2 M lane-steps a loop, a minute's 0.1-0.3 M).
 COMPILED_LOOP_CELLS = 500_000
+log = logging.getLogger(__name__)
 
 
 def closed_loop_lanes_of(cells: int) -> Callable[..., None]:
     """The closed loop for a loop of ``cells`` lane-steps: compiled for large loops, numpy's
-    for small ones; both the same arithmetic, bit for bit (tests/unit/irl/test_loop_kernel.py)."""
-    if cells < COMPILED_LOOP_CELLS:
+    for small ones; both the same arithmetic, bit for bit (tests/unit/irl/test_loop_kernel.py).
+    Where the compiled loop cannot run (numba missing or refusing this numpy, a damaged cache)
+    numpy's serves, with a warning once: a fit must not fail for its speed."""
+    if cells < COMPILED_LOOP_CELLS or _compiled_failed:
         return numpy_lanes
-    from .loop_kernel import closed_loop_lanes  # numba, imported on a large loop's first use
+    return _compiled_or_numpy
 
-    return closed_loop_lanes
+
+_compiled_failed: list[str] = []  # the first failure's message, once it has happened
+
+
+def _compiled_or_numpy(*args: Any) -> None:
+    """The compiled loop, or :func:`numpy_lanes` on the same arguments if it fails (it writes
+    every output it reads, so a failed attempt leaves nothing behind)."""
+    try:
+        from .loop_kernel import closed_loop_lanes  # numba, imported on a large loop's first use
+
+        closed_loop_lanes(*args)
+    except Exception as exc:  # noqa: BLE001 - any failure of the compiler or its cache
+        if not _compiled_failed:
+            log.warning("the compiled IDM loop failed (%s); numpy's loop serves instead", exc)
+        _compiled_failed.append(str(exc))
+        numpy_lanes(*args)
 
 
 def numpy_lanes(

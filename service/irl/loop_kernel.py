@@ -27,30 +27,35 @@ from numba import njit
 def jit(fn: Any) -> Any:
     """numba's compilation with numpy's error model (a division by zero gives inf or NaN, as
     np.errstate("ignore") did), cached on disk (next to this file, or in numba's user cache
-    where that is read-only) so that a process compiles once per installation, not once per
-    start; where neither can be written, compiled in each process instead of failing."""
+    where that is read-only, e.g. a container's home) so that processes after the first load
+    it instead of compiling; where neither can be written, compiled in each process instead of
+    failing."""
     try:
         return njit(cache=True, error_model="numpy", nogil=True)(fn)
     except RuntimeError:  # numba: "cannot cache function ...: no locator available"
         return njit(cache=False, error_model="numpy", nogil=True)(fn)
 
 
+# One select each, no branch. Equal operands give the second, as numpy's array loops do
+# (np.maximum(0.0, -0.0) is -0.0), so even a zero's sign is numpy's.
+
+
 @jit
 def maximum(x: float, y: float) -> float:
     """np.maximum: a NaN on either side wins."""
-    return x if (x >= y) | (x != x) else y  # one select, no branch: the loop vectorises
+    return x if (x > y) | (x != x) else y
 
 
 @jit
 def minimum(x: float, y: float) -> float:
     """np.minimum: a NaN on either side wins."""
-    return x if (x <= y) | (x != x) else y
+    return x if (x < y) | (x != x) else y
 
 
 @jit
 def fmax(x: float, y: float) -> float:
-    """np.fmax: a NaN on one side loses."""
-    return x if (x >= y) | (y != y) else y
+    """np.fmax on arrays: a NaN on one side loses."""
+    return x if (x > y) | (y != y) else y
 
 
 @jit

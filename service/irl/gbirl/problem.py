@@ -52,8 +52,9 @@ def fit_intents(
     strengths: Sequence[float] = (),
 ) -> list[dict[str, float]]:
     """:func:`fit_intent` for each reaction time, then without a delay under each of the
-    textbook prior's further ``strengths``; every search exactly as alone, all in lockstep
-    (one closed loop: a search on its own is mostly the loop's fixed cost per step)."""
+    textbook prior's further ``strengths`` (the caller passes each once, the config's own not
+    among them); every search exactly as alone, all in lockstep (one closed loop: a search on
+    its own is mostly the loop's fixed cost per step)."""
     configs = [cfg] * len(delays_s) + [with_intent_prior_strength(cfg, s) for s in strengths]
     priors = [own_or_config_prior(c, episodes) for c in configs]
     found = calibrate_searches(

@@ -152,9 +152,73 @@ def test_the_loop_is_the_numpy_loop_before_it_bit_for_bit(loop, name: str, motio
 
 def test_small_loops_stay_in_numpy_and_large_ones_are_compiled():
     assert idm.closed_loop_lanes_of(idm.COMPILED_LOOP_CELLS - 1) is idm.numpy_lanes
+    assert idm.closed_loop_lanes_of(idm.COMPILED_LOOP_CELLS) is idm._compiled_or_numpy
+
+
+def _loop_inputs(delayed: bool) -> dict:
+    """A loop's inputs as _aligned_runs makes them: two runs of the same length and a longer
+    one, stop-and-go leaders that halt (speeds of exactly zero), candidates that break down."""
+    rng = np.random.default_rng(11)
+    steps, sizes, lengths = 400, (6, 5, 9), (250, 250, 400)
+    lanes, runs = sum(sizes), len(sizes)
+    p = _candidates(lanes, seed=12)
+    vl = np.maximum(0.0, 8.0 + rng.standard_normal((steps, runs)).cumsum(0) * 0.4)
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    ended_at = np.searchsorted(np.asarray(lengths), np.arange(steps), side="right")
+    late = rng.integers(0, 8, lanes) if delayed else np.zeros(lanes, np.int64)
+    return {
+        "out_s": np.empty((steps, lanes)),
+        "out_v": np.empty((steps, lanes)) if delayed else np.empty((0, lanes)),
+        "s_start": rng.uniform(2.0, 30.0, lanes),
+        "v_start": np.where(rng.random(lanes) < 0.3, 0.0, rng.uniform(0.0, 12.0, lanes)),
+        **{k: np.ascontiguousarray(p[:, i]) for i, k in enumerate(NAMES)},
+        "two_sqrt_ab": 2 * np.sqrt(p[:, 3] * p[:, 4]),
+        "vl": vl,
+        "vl_step": 0.5 * (vl + np.concatenate([vl[1:], vl[-1:]])),
+        "block": np.repeat(np.arange(runs), sizes).astype(np.int64),
+        "late": late.astype(np.int64),
+        "dt": np.full(lanes, 0.1),
+        "first_lane": edges[ended_at].astype(np.int64),
+        "max_accel": 3.0,
+        "max_decel": 9.0,
+    }
+
+
+@pytest.mark.parametrize("delayed", [False, True])
+def test_the_kernels_trajectories_are_numpys_to_the_sign_of_zero(delayed: bool):
     from service.irl.loop_kernel import closed_loop_lanes
 
-    assert idm.closed_loop_lanes_of(idm.COMPILED_LOOP_CELLS) is closed_loop_lanes
+    compiled, numpy = _loop_inputs(delayed), _loop_inputs(delayed)
+    closed_loop_lanes(*compiled.values())
+    idm.numpy_lanes(*numpy.values())
+    lengths = np.repeat((250, 250, 400), (6, 5, 9))
+    for key in ("out_s", "out_v") if delayed else ("out_s",):
+        for lane, n in enumerate(lengths):  # rows after a run's end are never written
+            got, want = compiled[key][:n, lane], numpy[key][:n, lane]
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_a_failing_compiled_loop_falls_back_to_numpys(monkeypatch, caplog):
+    import service.irl.loop_kernel as kernel
+
+    def broken(*args):
+        args[0][:] = np.nan  # a failed attempt's half-written output
+        raise EOFError("a damaged cache file")
+
+    monkeypatch.setattr(kernel, "closed_loop_lanes", broken)
+    monkeypatch.setattr(idm, "COMPILED_LOOP_CELLS", 0)
+    monkeypatch.setattr(idm, "_compiled_failed", [])
+    episodes = [make_episode(seconds=40.0, seed=3), make_episode(seconds=30.0, seed=4)]
+    blocks = _blocks(episodes, SPECS["delays"])
+    p = _candidates(sum(n for _, n in blocks), seed=1)
+    with caplog.at_level("WARNING", logger="service.irl.idm"):
+        got = _aligned_runs(p, blocks, 3.0, 9.0, "ballistic")
+    want = numpy_aligned_runs(p, blocks, 3.0, 9.0, "ballistic")
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    assert "numpy's loop serves instead" in caplog.text
+    assert idm.closed_loop_lanes_of(1 << 40) is idm.numpy_lanes  # not tried again
 
 
 def test_runs_with_different_steps_are_each_the_numpy_loop(loop):

@@ -263,6 +263,8 @@ def test_the_intents_per_delay_and_per_strength_are_each_their_search_alone(epis
         (alone,) = fit_intents(firsts, with_intent_prior_strength(cfg, strength), [delay_s])
         assert par == alone, (delay_s, strength)
     assert len(selection.intents) == 4  # (0, 0.3), (0.4, 0.3), (0, 0), (0, 1)
+    # each under its own prior and delay: four different intents
+    assert len({tuple(sorted(par.items())) for par in selection.intents.values()}) == 4
 
 
 @pytest.mark.slow
