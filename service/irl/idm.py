@@ -359,13 +359,9 @@ def _aligned_runs(
         vl[:n, j], vl[n:, j] = full[run.start : run.end], full[run.end - 1]
         ahead = leader_step_speeds(full, leader_motion)[run.start : run.end]
         vl_step[:n, j], vl_step[n:, j] = ahead, ahead[-1]
-    dts = {run.episode.dt for run in runs}
-    dt: float | np.ndarray = (
-        dts.pop() if len(dts) == 1 else np.repeat([run.episode.dt for run in runs], sizes)
-    )
     block = np.repeat(np.arange(len(runs)), sizes)
     late = np.repeat([run.delay for run in runs], sizes).astype(np.int64)
-    lane_dt = np.broadcast_to(np.asarray(dt, float), (lanes,)).copy()
+    lane_dt = np.repeat([float(run.episode.dt) for run in runs], sizes)
     # where each step's lanes start: lanes of runs that ended are not stepped any more
     ended_at = np.searchsorted(np.asarray(lengths), np.arange(steps), side="right")
     first_lane = edges[ended_at].astype(np.int64)
