@@ -64,9 +64,10 @@ class Services:
         )
 
     @contextmanager
-    def tx(self) -> Iterator[Session]:
-        """One transaction: committed when the block ends, rolled back on an error."""
-        with storage_db.transaction(self.factory) as session:
+    def tx(self, *, lock_wait_s: float | None = None) -> Iterator[Session]:
+        """One transaction: committed when the block ends, rolled back on an error.
+        ``lock_wait_s``: see :func:`service.storage.db.transaction`."""
+        with storage_db.transaction(self.factory, lock_wait_s=lock_wait_s) as session:
             yield session
 
     @contextmanager

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any, NamedTuple
 
-from sqlalchemy import ColumnElement, and_, func, select, update
+from sqlalchemy import ColumnElement, Select, and_, func, select, update
 from sqlalchemy.orm import Session
 
 from service.storage.models import Job, JobEvent
@@ -66,6 +66,36 @@ def _status_event(db: Session, job: Job, message: str = "") -> None:
     add_event(db, job.id, "status", data)
 
 
+def _claimable(
+    query: Select[Any], max_running_per_account: int | None, kinds: Sequence[str] | None
+) -> Select[Any]:
+    """``query`` narrowed to the jobs :func:`claim` may take."""
+    query = query.where(Job.status == QUEUED, Job.cancel_requested.is_(False))
+    if kinds:
+        query = query.where(Job.kind.in_(list(kinds)))
+    if max_running_per_account is not None:
+        busy = (
+            select(Job.account_id)
+            .where(Job.status == RUNNING)
+            .group_by(Job.account_id)
+            .having(func.count() >= max_running_per_account)
+        )
+        query = query.where(Job.account_id.not_in(busy))
+    return query
+
+
+def has_claimable(
+    db: Session,
+    *,
+    max_running_per_account: int | None = None,
+    kinds: Sequence[str] | None = None,
+) -> bool:
+    """Whether :func:`claim` would find a job (a read: the executor looks before it takes
+    the write lock, which a worker frozen inside a write transaction may hold)."""
+    query = _claimable(select(Job.id), max_running_per_account, kinds).limit(1)
+    return db.execute(query).first() is not None
+
+
 def claim(
     db: Session,
     owner_prefix: str,
@@ -84,17 +114,7 @@ def claim(
     Accounts already at their running quota are skipped, so one account's backlog cannot
     take every worker slot (their jobs stay queued, in order, until a slot of theirs frees).
     """
-    query = select(Job).where(Job.status == QUEUED, Job.cancel_requested.is_(False))
-    if kinds:
-        query = query.where(Job.kind.in_(list(kinds)))
-    if max_running_per_account is not None:
-        busy = (
-            select(Job.account_id)
-            .where(Job.status == RUNNING)
-            .group_by(Job.account_id)
-            .having(func.count() >= max_running_per_account)
-        )
-        query = query.where(Job.account_id.not_in(busy))
+    query = _claimable(select(Job), max_running_per_account, kinds)
     query = query.order_by(Job.created_at, Job.id).limit(1)
     # SKIP LOCKED lets concurrent claimers on PostgreSQL pass over each other's rows;
     # SQLite ignores it (its BEGIN IMMEDIATE already serializes writers).

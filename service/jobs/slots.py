@@ -25,6 +25,7 @@ from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from service.config import Settings
@@ -36,6 +37,7 @@ log = logging.getLogger("persona.jobs")
 
 TICK_S = 0.2
 CANCEL_POLL_S = 0.5
+CLAIM_LOCK_WAIT_S = 1.0
 
 
 class ExecutorHost(Protocol):
@@ -49,7 +51,7 @@ class ExecutorHost(Protocol):
         """The job kinds; every attempt receives them (see :class:`AttemptSpec`)."""
         ...
 
-    def tx(self) -> AbstractContextManager[Session]: ...
+    def tx(self, *, lock_wait_s: float | None = None) -> AbstractContextManager[Session]: ...
 
     def read(self) -> AbstractContextManager[Session]: ...
 
@@ -257,17 +259,32 @@ class SlotExecutor:
     def _fill(self) -> None:
         settings = self.settings
         while len(self.running) < self.workers and not self._stop.is_set():
-            with self.services.tx() as db:
-                job = queue.claim(
-                    db,
-                    self.prefix,
-                    lease_seconds=settings.lease_seconds,
-                    startup_seconds=settings.worker_startup_seconds,
-                    max_running_per_account=settings.max_running_jobs_per_account,
-                )
-                if job is None:
+            # A worker frozen inside a write transaction holds SQLite's write lock, and a
+            # claim that waited out the busy timeout (30 s) would stall the tick that kills
+            # that worker. So look first (a read), and wait for the lock only briefly: the
+            # next tick claims again.
+            with self.services.read() as db:
+                if not queue.has_claimable(
+                    db, max_running_per_account=settings.max_running_jobs_per_account
+                ):
                     return
-                job_id, owner = job.id, job.lease_owner
+            try:
+                with self.services.tx(lock_wait_s=CLAIM_LOCK_WAIT_S) as db:
+                    job = queue.claim(
+                        db,
+                        self.prefix,
+                        lease_seconds=settings.lease_seconds,
+                        startup_seconds=settings.worker_startup_seconds,
+                        max_running_per_account=settings.max_running_jobs_per_account,
+                    )
+                    if job is None:
+                        return
+                    job_id, owner = job.id, job.lease_owner
+            except OperationalError as exc:
+                if "locked" not in str(exc.orig):
+                    raise
+                log.info("executor.claim_deferred: the write lock is busy")
+                return
             assert owner is not None
             stale = self.running.pop(job_id, None)
             if stale is not None:

@@ -165,6 +165,14 @@ class Attempt:
             if loss != loss or loss in (float("inf"), float("-inf")):
                 loss = None
         with self._lock:
+            # Updates between writes are coalesced to the newest, but a loss is not thrown
+            # away for one that reports none (a fit's last loss, then "storing"): the loss
+            # curve would miss its points whenever a fit ends within one write interval.
+            pending = self._pending
+            keep_loss = loss is None and pending is not None and pending["loss"] is not None
+        if keep_loss:
+            self._flush(force=True)
+        with self._lock:
             self._pending = {
                 "phase": phase,
                 "fraction": float(fraction),

@@ -16,11 +16,15 @@ from sqlalchemy.orm import Session, sessionmaker
 
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
 READ_ONLY = "persona_read_only"
+LOCK_WAIT_MS = "persona_lock_wait_ms"
+BUSY_TIMEOUT_MS = 30_000
 
 
 def make_engine(url: str) -> Engine:
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        engine = create_engine(
+            url, connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_MS / 1000}
+        )
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_connection, _record):
@@ -28,7 +32,7 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA synchronous=NORMAL")
             cursor.execute("PRAGMA foreign_keys=ON")
-            cursor.execute("PRAGMA busy_timeout=30000")
+            cursor.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
             cursor.close()
             # Let SQLAlchemy, not pysqlite, decide when a transaction begins.
             dbapi_connection.isolation_level = None
@@ -38,10 +42,23 @@ def make_engine(url: str) -> Engine:
         # process wrote in between (the busy timeout does not help there);
         # IMMEDIATE waits its turn instead. Read-only transactions (see
         # ``read_only``) begin deferred: in WAL mode they never wait for a writer.
+        # A transaction given a lock wait (see ``transaction``) waits that long for the
+        # write lock instead of the whole busy timeout.
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn):
-            readonly = conn.get_execution_options().get(READ_ONLY)
-            conn.exec_driver_sql("BEGIN" if readonly else "BEGIN IMMEDIATE")
+            options = conn.get_execution_options()
+            if options.get(READ_ONLY):
+                conn.exec_driver_sql("BEGIN")
+                return
+            wait_ms = options.get(LOCK_WAIT_MS)
+            if wait_ms is None:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+                return
+            conn.exec_driver_sql(f"PRAGMA busy_timeout={int(wait_ms)}")
+            try:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+            finally:
+                conn.exec_driver_sql(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
 
         return engine
     return create_engine(url, pool_pre_ping=True)
@@ -63,8 +80,14 @@ def migrate(url: str) -> None:
 
 
 @contextmanager
-def transaction(factory: sessionmaker[Session]) -> Iterator[Session]:
+def transaction(
+    factory: sessionmaker[Session], *, lock_wait_s: float | None = None
+) -> Iterator[Session]:
+    """One transaction that may write. ``lock_wait_s`` bounds how long SQLite waits for its
+    write lock (``OperationalError`` "database is locked" after it); PostgreSQL ignores it."""
     with factory() as session, session.begin():
+        if lock_wait_s is not None:
+            session.connection(execution_options={LOCK_WAIT_MS: round(lock_wait_s * 1000)})
         yield session
 
 

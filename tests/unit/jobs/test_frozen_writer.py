@@ -10,13 +10,16 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from sqlalchemy import update
 
 from service.jobs import queue
+from service.jobs.slots import CLAIM_LOCK_WAIT_S
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
@@ -66,9 +69,12 @@ def stopped(pid: int) -> bool:
         return False
 
 
-def test_frozen_writer_is_killed_and_its_job_requeued(services: Services) -> None:
+# With a free slot the executor also looks for queued work every tick: that look must not
+# wait on the frozen writer's lock either.
+@pytest.mark.parametrize("workers", [1, 2])
+def test_frozen_writer_is_killed_and_its_job_requeued(services: Services, workers: int) -> None:
     job_id = add_job(services)
-    executor = TargetExecutor(services, freeze_inside_a_write, workers=1).start()
+    executor = TargetExecutor(services, freeze_inside_a_write, workers=workers).start()
     frozen_pid = None
     try:
 
@@ -95,3 +101,36 @@ def test_frozen_writer_is_killed_and_its_job_requeued(services: Services) -> Non
         if frozen_pid and stopped(frozen_pid):
             os.kill(frozen_pid, signal.SIGKILL)
         executor.stop()
+
+
+class RecordingExecutor(TargetExecutor):
+    """Launches nothing: records which jobs it would have started."""
+
+    def __init__(self, services: Services) -> None:
+        super().__init__(services, freeze_inside_a_write, workers=1)
+        self.launched: list[str] = []
+
+    def launch(self, spec: AttemptSpec) -> Any:
+        self.launched.append(spec.job_id)
+        return None
+
+
+def test_a_claim_waits_briefly_for_a_held_write_lock(services: Services) -> None:
+    """Queued work and a write lock held elsewhere (a frozen worker): the claim gives up
+    within about its lock wait, changes nothing, and claims once the lock is free."""
+    job_id = add_job(services)
+    executor = RecordingExecutor(services)
+    holder = services.engine.connect()
+    holder.begin()  # BEGIN IMMEDIATE: the write lock, as a frozen writer holds it
+    try:
+        began = time.monotonic()
+        executor._fill()
+        waited = time.monotonic() - began
+    finally:
+        holder.rollback()
+        holder.close()
+    assert waited < CLAIM_LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
+    assert executor.launched == [] and job_row(services, job_id).status == queue.QUEUED
+    executor._fill()
+    assert executor.launched == [job_id]
+    assert job_row(services, job_id).status == queue.RUNNING

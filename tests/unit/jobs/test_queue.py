@@ -15,11 +15,12 @@ from sqlalchemy import func, select
 
 from service.config import Settings
 from service.domain import accounts, controllers, drivers
+from service.domain.jobs import events as job_events
 from service.domain.jobs import request_hash
 from service.domain.kinds import KINDS
 from service.errors import InvalidInput
 from service.jobs import queue
-from service.jobs.worker import AttemptSpec, run_attempt
+from service.jobs.worker import Attempt, AttemptSpec, run_attempt
 from service.state import Services
 from service.storage.models import Controller, Job, JobEvent, new_id
 
@@ -327,3 +328,36 @@ def test_concurrent_claims_never_share_a_job(services: Services) -> None:
         results = list(pool.map(claimer, range(4)))
     claimed = [job_id for taken in results for job_id in taken]
     assert sorted(claimed) == sorted(job_ids)  # each exactly once
+
+
+def test_coalesced_progress_keeps_the_last_loss(services: Services) -> None:
+    """Updates within one write interval are coalesced to the newest, but a loss is not
+    dropped for a later update without one (a fast fit, then "storing")."""
+    job_id = add_job(services)
+    with services.tx() as db:
+        owner = queue.claim(db, "w", lease_seconds=10).lease_owner  # type: ignore[union-attr]
+    spec = AttemptSpec(
+        job_id=job_id,
+        owner=str(owner),
+        settings={
+            **services.settings.model_dump(mode="json"),
+            "database_url": services.settings.resolved_database_url,
+        },
+        kinds=services.kinds,
+    )
+    attempt = Attempt(spec, exit_on_lost=False)
+    try:
+        attempt.progress("loading", 0.0)  # written: the first update of the attempt
+        attempt.progress("calibrate", 0.4, 5, 2.0)  # within the interval: coalesced
+        attempt.progress("calibrate", 0.9, 10, 1.5)
+        attempt.progress("storing", 1.0)
+        attempt._flush(force=True)
+    finally:
+        attempt.engine.dispose()
+    with services.read() as db:
+        events = [e.data for e in job_events(db, job_id) if e.kind == "progress"]
+    assert [(e["phase"], e["loss"]) for e in events] == [
+        ("loading", None),
+        ("calibrate", 1.5),
+        ("storing", None),
+    ]
