@@ -11,6 +11,10 @@ fraction of a second:
 3. requeues jobs whose lease expired, whoever held them (another instance that died);
 4. claims queued jobs while it has free slots and launches one attempt per job.
 
+It reads before it writes, and its writes wait for SQLite's write lock briefly, keeping what
+they could not write for the next tick (:meth:`SlotExecutor._write`): a worker frozen inside
+a write transaction holds that lock until this loop kills it.
+
 On start, running jobs of a previous life of this service are released at once
 (:func:`service.jobs.queue.recover_orphans`). A graceful stop kills the running attempts
 and puts their jobs back in the queue without using up a retry.
@@ -18,9 +22,11 @@ and puts their jobs back in the queue without using up a retry.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -37,7 +43,7 @@ log = logging.getLogger("persona.jobs")
 
 TICK_S = 0.2
 CANCEL_POLL_S = 0.5
-CLAIM_LOCK_WAIT_S = 1.0
+LOCK_WAIT_S = 1.0
 
 
 class ExecutorHost(Protocol):
@@ -78,6 +84,10 @@ class SlotExecutor:
         self._thread: threading.Thread | None = None
         self._last_cancel_poll = 0.0
         self._last_supervise = 0.0
+        # Writes that found the write lock busy, tried again in order first thing each tick;
+        # once one did, the rest of the tick waits for the lock no more.
+        self._deferred: list[tuple[str, Callable[[Session], object]]] = []
+        self._lock_was_busy = False
 
     # To implement ------------------------------------------------------------------------
 
@@ -155,10 +165,16 @@ class SlotExecutor:
             except Exception:
                 log.exception("executor.shutdown_kill_failed id=%s", attempt.job_id)
         self.running.clear()
+        try:  # what the last ticks could not write (their jobs' leases are the backstop)
+            self._write_deferred()
+        except Exception:
+            log.exception("executor.shutdown_write_failed")
 
     # One tick ----------------------------------------------------------------------------
 
     def _tick(self) -> None:
+        self._lock_was_busy = False
+        self._write_deferred()
         self._reap()
         clock = time.monotonic()
         if clock - self._last_cancel_poll >= CANCEL_POLL_S:
@@ -172,9 +188,46 @@ class SlotExecutor:
                 expired = queue.has_expired_leases(db)
             if expired:
                 self._police()
-                with self.services.tx() as db:
-                    queue.requeue_expired(db)
+                self._write("requeue expired leases", queue.requeue_expired, keep=False)
         self._fill()
+
+    # Writes ------------------------------------------------------------------------------
+
+    def _write(self, what: str, change: Callable[[Session], object], *, keep: bool = True) -> None:
+        """``change`` in a transaction that waits for SQLite's write lock ``LOCK_WAIT_S``
+        at most. A worker frozen inside a write transaction holds that lock until the tick's
+        kill (in ``_police``) ends it; a tick that waited out the busy timeout (30 s) on each
+        write would get there late. A change that found the lock busy is kept (``keep``) and
+        made first thing next tick, in order; without ``keep`` the next pass repeats it."""
+        if keep:
+            self._deferred.append((what, change))
+            self._write_deferred()
+        elif not self._lock_was_busy:
+            self._try_write(what, change)
+
+    def _write_deferred(self) -> None:
+        while self._deferred and not self._lock_was_busy:
+            what, change = self._deferred[0]
+            try:
+                done = self._try_write(what, change)
+            except Exception:
+                self._deferred.pop(0)  # the job's lease is the backstop for what it did
+                raise
+            if done:
+                self._deferred.pop(0)
+
+    def _try_write(self, what: str, change: Callable[[Session], object]) -> bool:
+        """Whether ``change`` was made (False: the write lock was busy)."""
+        try:
+            with self.services.tx(lock_wait_s=LOCK_WAIT_S) as db:
+                change(db)
+        except OperationalError as exc:
+            if not _lock_busy(exc):
+                raise
+            self._lock_was_busy = True
+            log.info("executor.write_deferred what=%r: the write lock is busy", what)
+            return False
+        return True
 
     def _reap(self) -> None:
         ended_attempts: dict[str, tuple[RunningAttempt, str]] = {}
@@ -194,19 +247,19 @@ class SlotExecutor:
             lease = leases.get(job_id)
             if lease is None or lease.status != queue.RUNNING or lease.owner != attempt.owner:
                 continue  # finished by its attempt, or no longer this attempt's
-            with self.services.tx() as db:
-                # No-op when the attempt wrote its own final status (the lease is gone). An
-                # attempt that died while the service stops may have died of the stop (Ray
-                # tears its workers down): that costs the job no retry.
-                status = queue.release_owned(
-                    db,
-                    job_id,
-                    attempt.owner,
-                    ended or "worker ended without a result",
+            # No-op when the attempt wrote its own final status (the lease is gone). An
+            # attempt that died while the service stops may have died of the stop (Ray
+            # tears its workers down): that costs the job no retry.
+            self._write(
+                f"release {job_id}",
+                functools.partial(
+                    _release_lost,
+                    job_id=job_id,
+                    owner=attempt.owner,
+                    how=ended,
                     count_attempt=not self._stop.is_set(),
-                )
-            if status is not None:
-                log.warning("job.worker_lost id=%s how=%r now=%s", job_id, ended, status)
+                ),
+            )
 
     def _police(self) -> None:
         if not self.running:
@@ -234,58 +287,39 @@ class SlotExecutor:
                 log.warning("job.attempt_hung id=%s owner=%s", job_id, attempt.owner)
                 self.kill_hung(attempt.handle, lease)
                 del self.running[job_id]
-                with self.services.tx() as db:
-                    queue.release_owned(
-                        db, job_id, attempt.owner, "worker hung: lease expired without a heartbeat"
-                    )
+                self._write(
+                    f"release {job_id}",
+                    functools.partial(
+                        queue.release_owned,
+                        job_id=job_id,
+                        owner=attempt.owner,
+                        reason="worker hung: lease expired without a heartbeat",
+                    ),
+                )
                 continue
             overdue = time.monotonic() - attempt.started > limit
             if not cancel and not overdue:
                 continue
             self.kill(attempt.handle)
             del self.running[job_id]
-            with self.services.tx() as db:
-                if cancel:
-                    queue.finish(db, job_id, attempt.owner, queue.CANCELLED, error="cancelled")
-                else:
-                    queue.finish(
-                        db,
-                        job_id,
-                        attempt.owner,
-                        queue.FAILED,
-                        error=f"timed out after {limit:g} s (PERSONA_JOB_TIMEOUT_S)",
-                    )
+            status, error = (
+                (queue.CANCELLED, "cancelled")
+                if cancel
+                else (queue.FAILED, f"timed out after {limit:g} s (PERSONA_JOB_TIMEOUT_S)")
+            )
+            self._write(
+                f"finish {job_id}",
+                functools.partial(
+                    queue.finish, job_id=job_id, owner=attempt.owner, status=status, error=error
+                ),
+            )
 
     def _fill(self) -> None:
-        settings = self.settings
         while len(self.running) < self.workers and not self._stop.is_set():
-            # A worker frozen inside a write transaction holds SQLite's write lock, and a
-            # claim that waited out the busy timeout (30 s) would stall the tick that kills
-            # that worker. So look first (a read), and wait for the lock only briefly: the
-            # next tick claims again.
-            with self.services.read() as db:
-                if not queue.has_claimable(
-                    db, max_running_per_account=settings.max_running_jobs_per_account
-                ):
-                    return
-            try:
-                with self.services.tx(lock_wait_s=CLAIM_LOCK_WAIT_S) as db:
-                    job = queue.claim(
-                        db,
-                        self.prefix,
-                        lease_seconds=settings.lease_seconds,
-                        startup_seconds=settings.worker_startup_seconds,
-                        max_running_per_account=settings.max_running_jobs_per_account,
-                    )
-                    if job is None:
-                        return
-                    job_id, owner = job.id, job.lease_owner
-            except OperationalError as exc:
-                if "locked" not in str(exc.orig):
-                    raise
-                log.info("executor.claim_deferred: the write lock is busy")
+            claimed = self._claim()
+            if claimed is None:
                 return
-            assert owner is not None
+            job_id, owner = claimed
             stale = self.running.pop(job_id, None)
             if stale is not None:
                 # Our own earlier attempt of this job lost its lease (hung) and the job came
@@ -295,20 +329,66 @@ class SlotExecutor:
             spec = AttemptSpec(
                 job_id=job_id,
                 owner=owner,
-                settings=_settings_dump(settings),
+                settings=_settings_dump(self.settings),
                 kinds=self.services.kinds,
             )
             try:
                 handle = self.launch(spec)
             except Exception as exc:
                 log.exception("executor.launch_failed id=%s", job_id)
-                with self.services.tx() as db:
-                    first_line = (str(exc).strip().splitlines() or [""])[0][:300]
-                    queue.release_owned(
-                        db, job_id, owner, f"could not start a worker: {first_line}"
-                    )
+                first_line = (str(exc).strip().splitlines() or [""])[0][:300]
+                self._write(
+                    f"release {job_id}",
+                    functools.partial(
+                        queue.release_owned,
+                        job_id=job_id,
+                        owner=owner,
+                        reason=f"could not start a worker: {first_line}",
+                    ),
+                )
                 return
             self.running[job_id] = RunningAttempt(job_id=job_id, owner=owner, handle=handle)
+
+    def _claim(self) -> tuple[str, str] | None:
+        """The next queued job's id and its new lease owner; None when there is nothing to
+        claim or the write lock is busy (the next tick claims again). It looks first (a
+        read), so that a tick with nothing to claim takes no write lock at all."""
+        if self._lock_was_busy:
+            return None
+        settings = self.settings
+        quota = settings.max_running_jobs_per_account
+        with self.services.read() as db:
+            if not queue.has_claimable(db, max_running_per_account=quota):
+                return None
+        claimed: list[tuple[str, str]] = []
+
+        def claim(db: Session) -> None:
+            job = queue.claim(
+                db,
+                self.prefix,
+                lease_seconds=settings.lease_seconds,
+                startup_seconds=settings.worker_startup_seconds,
+                max_running_per_account=quota,
+            )
+            if job is not None:
+                assert job.lease_owner is not None
+                claimed.append((job.id, job.lease_owner))
+
+        self._try_write("claim", claim)
+        return claimed[0] if claimed else None
+
+
+def _lock_busy(exc: OperationalError) -> bool:
+    """SQLite's write lock was not free within the transaction's lock wait."""
+    return "database is locked" in str(exc.orig)
+
+
+def _release_lost(db: Session, *, job_id: str, owner: str, how: str, count_attempt: bool) -> None:
+    status = queue.release_owned(
+        db, job_id, owner, how or "worker ended without a result", count_attempt=count_attempt
+    )
+    if status is not None:
+        log.warning("job.worker_lost id=%s how=%r now=%s", job_id, how, status)
 
 
 def _settings_dump(settings: Any) -> dict[str, Any]:

@@ -11,7 +11,8 @@ import os
 import signal
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ import pytest
 from sqlalchemy import update
 
 from service.jobs import queue
-from service.jobs.slots import CLAIM_LOCK_WAIT_S
+from service.jobs.slots import LOCK_WAIT_S
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
@@ -104,15 +105,42 @@ def test_frozen_writer_is_killed_and_its_job_requeued(services: Services, worker
 
 
 class RecordingExecutor(TargetExecutor):
-    """Launches nothing: records which jobs it would have started."""
+    """Launches nothing: records which jobs it would have started and killed; its attempts
+    run until ``ended`` says how they ended."""
 
     def __init__(self, services: Services) -> None:
         super().__init__(services, freeze_inside_a_write, workers=1)
         self.launched: list[str] = []
+        self.killed = 0
+        self.ended: str | None = None
 
     def launch(self, spec: AttemptSpec) -> Any:
         self.launched.append(spec.job_id)
         return None
+
+    def poll(self, handle: Any) -> str | None:
+        return self.ended
+
+    def kill(self, handle: Any) -> None:
+        self.killed += 1
+
+
+@contextmanager
+def write_lock_held(services: Services) -> Iterator[None]:
+    """SQLite's write lock held by another connection, as a frozen writer holds it."""
+    holder = services.engine.connect()
+    holder.begin()  # BEGIN IMMEDIATE
+    try:
+        yield
+    finally:
+        holder.rollback()
+        holder.close()
+
+
+def timed(call: Callable[[], object]) -> float:
+    began = time.monotonic()
+    call()
+    return time.monotonic() - began
 
 
 def test_a_claim_waits_briefly_for_a_held_write_lock(services: Services) -> None:
@@ -120,17 +148,34 @@ def test_a_claim_waits_briefly_for_a_held_write_lock(services: Services) -> None
     within about its lock wait, changes nothing, and claims once the lock is free."""
     job_id = add_job(services)
     executor = RecordingExecutor(services)
-    holder = services.engine.connect()
-    holder.begin()  # BEGIN IMMEDIATE: the write lock, as a frozen writer holds it
-    try:
-        began = time.monotonic()
-        executor._fill()
-        waited = time.monotonic() - began
-    finally:
-        holder.rollback()
-        holder.close()
-    assert waited < CLAIM_LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
+    with write_lock_held(services):
+        waited = timed(executor._tick)
+    assert waited < LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
     assert executor.launched == [] and job_row(services, job_id).status == queue.QUEUED
-    executor._fill()
+    executor._tick()
     assert executor.launched == [job_id]
     assert job_row(services, job_id).status == queue.RUNNING
+
+
+@pytest.mark.parametrize("event", ["worker died", "cancel requested"])
+def test_a_tick_behind_a_held_write_lock_defers_its_writes(services: Services, event: str) -> None:
+    """What a tick decides while the write lock is held elsewhere (an attempt that died, a
+    cancel) is not lost and does not stall the tick: it is written on a later tick."""
+    job_id = add_job(services)
+    executor = RecordingExecutor(services)
+    executor._fill()
+    assert job_row(services, job_id).status == queue.RUNNING
+    if event == "worker died":
+        executor.ended = "killed by signal 9"
+    else:
+        with services.tx() as db:
+            db.execute(update(Job).where(Job.id == job_id).values(cancel_requested=True))
+    with write_lock_held(services):
+        waited = timed(executor._tick)
+    assert waited < 2 * LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
+    assert not executor.running and job_row(services, job_id).status == queue.RUNNING
+    assert executor.killed == (event == "cancel requested")
+    executor.workers = 0  # so that the next tick claims nothing: the job's row is seen as left
+    executor._tick()
+    expected = queue.QUEUED if event == "worker died" else queue.CANCELLED
+    assert job_row(services, job_id).status == expected and not executor._deferred
