@@ -165,10 +165,10 @@ class SlotExecutor:
             except Exception:
                 log.exception("executor.shutdown_kill_failed id=%s", attempt.job_id)
         self.running.clear()
-        try:  # what the last ticks could not write (their jobs' leases are the backstop)
-            self._write_deferred()
-        except Exception:
-            log.exception("executor.shutdown_write_failed")
+        # What the last ticks could not write; the attempts are dead now, so the lock is
+        # worth waiting for once more (their jobs' leases are the backstop).
+        self._lock_was_busy = False
+        self._write_deferred()
 
     # One tick ----------------------------------------------------------------------------
 
@@ -198,7 +198,8 @@ class SlotExecutor:
         at most. A worker frozen inside a write transaction holds that lock until the tick's
         kill (in ``_police``) ends it; a tick that waited out the busy timeout (30 s) on each
         write would get there late. A change that found the lock busy is kept (``keep``) and
-        made first thing next tick, in order; without ``keep`` the next pass repeats it."""
+        made first thing next tick, in order; without ``keep`` it is dropped (the requeue of
+        expired leases is decided again on the next supervise pass)."""
         if keep:
             self._deferred.append((what, change))
             self._write_deferred()
@@ -211,8 +212,10 @@ class SlotExecutor:
             try:
                 done = self._try_write(what, change)
             except Exception:
-                self._deferred.pop(0)  # the job's lease is the backstop for what it did
-                raise
+                # Dropped, so that the writes queued behind it still happen; the job's lease
+                # is the backstop for what this one would have done.
+                log.exception("executor.write_failed what=%r", what)
+                done = True
             if done:
                 self._deferred.pop(0)
 
@@ -374,13 +377,14 @@ class SlotExecutor:
                 assert job.lease_owner is not None
                 claimed.append((job.id, job.lease_owner))
 
-        self._try_write("claim", claim)
+        if not self._try_write("claim", claim):
+            return None  # rolled back: what ``claim`` saw is not ours
         return claimed[0] if claimed else None
 
 
 def _lock_busy(exc: OperationalError) -> bool:
     """SQLite's write lock was not free within the transaction's lock wait."""
-    return "database is locked" in str(exc.orig)
+    return getattr(exc.orig, "sqlite_errorname", "") == "SQLITE_BUSY"
 
 
 def _release_lost(db: Session, *, job_id: str, owner: str, how: str, count_attempt: bool) -> None:

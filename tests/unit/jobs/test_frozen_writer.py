@@ -172,10 +172,39 @@ def test_a_tick_behind_a_held_write_lock_defers_its_writes(services: Services, e
             db.execute(update(Job).where(Job.id == job_id).values(cancel_requested=True))
     with write_lock_held(services):
         waited = timed(executor._tick)
-    assert waited < 2 * LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
+    assert waited < LOCK_WAIT_S + 3, waited  # not the 30-s busy timeout
     assert not executor.running and job_row(services, job_id).status == queue.RUNNING
-    assert executor.killed == (event == "cancel requested")
-    executor.workers = 0  # so that the next tick claims nothing: the job's row is seen as left
+    assert executor.killed == (1 if event == "cancel requested" else 0)
+    executor.workers = 0  # so that the requeued job is not claimed again on the next tick
     executor._tick()
     expected = queue.QUEUED if event == "worker died" else queue.CANCELLED
     assert job_row(services, job_id).status == expected and not executor._deferred
+
+
+def test_one_busy_lock_costs_a_tick_one_wait(services: Services) -> None:
+    """Two attempts died while the lock is held elsewhere: the tick waits for the lock once,
+    not once per write, and both releases are made on a later tick."""
+    jobs = [add_job(services), add_job(services)]
+    executor = RecordingExecutor(services)
+    executor.workers = 2
+    executor._fill()
+    executor.ended = "killed by signal 9"
+    with write_lock_held(services):
+        waited = timed(executor._tick)
+    assert waited < 1.8 * LOCK_WAIT_S, waited
+    assert len(executor._deferred) == 2
+    executor.workers = 0
+    executor._tick()
+    assert [job_row(services, j).status for j in jobs] == [queue.QUEUED, queue.QUEUED]
+
+
+def test_what_a_tick_could_not_write_is_written_at_shutdown(services: Services) -> None:
+    job_id = add_job(services)
+    executor = RecordingExecutor(services)
+    executor._fill()
+    executor.ended = "killed by signal 9"
+    with write_lock_held(services):
+        executor._tick()
+    assert executor._deferred
+    executor._shutdown_attempts()
+    assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred

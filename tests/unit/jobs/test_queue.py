@@ -19,7 +19,7 @@ from service.domain.jobs import events as job_events
 from service.domain.jobs import request_hash
 from service.domain.kinds import KINDS
 from service.errors import InvalidInput
-from service.jobs import queue
+from service.jobs import queue, worker
 from service.jobs.worker import Attempt, AttemptSpec, run_attempt
 from service.state import Services
 from service.storage.models import Controller, Job, JobEvent, new_id
@@ -330,9 +330,13 @@ def test_concurrent_claims_never_share_a_job(services: Services) -> None:
     assert sorted(claimed) == sorted(job_ids)  # each exactly once
 
 
-def test_coalesced_progress_keeps_the_last_loss(services: Services) -> None:
+def test_coalesced_progress_keeps_the_last_loss(
+    services: Services, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Updates within one write interval are coalesced to the newest, but a loss is not
     dropped for a later update without one (a fast fit, then "storing")."""
+    # One interval for the whole test, however slow the machine (the first write is due).
+    monkeypatch.setattr(worker, "PROGRESS_INTERVAL_S", 60.0)
     job_id = add_job(services)
     with services.tx() as db:
         owner = queue.claim(db, "w", lease_seconds=10).lease_owner  # type: ignore[union-attr]
