@@ -8,9 +8,39 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import httpx
+
 from service.bench.local_service import free_port
 
-__all__ = ["free_port", "pid_alive", "process_tree", "wait_gone", "wait_until"]
+__all__ = ["AppTransport", "free_port", "pid_alive", "process_tree", "wait_gone", "wait_until"]
+
+
+class AppTransport(httpx.BaseTransport):
+    """The typed client's (httpx) requests into the app in-process, through its TestClient.
+
+    Starlette's TestClient is built on ``httpx2`` where that is installed (and on httpx
+    otherwise): its own transport cannot serve an ``httpx.Client``, so each request is
+    handed over as method, URL, headers and body, and the answer handed back the same way.
+    """
+
+    # Describe the bytes as sent; the body is handed back decoded and whole.
+    _DROPPED = frozenset({"content-encoding", "content-length", "transfer-encoding"})
+
+    def __init__(self, app_client: Any) -> None:
+        self.app_client = app_client
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        answer = self.app_client.request(
+            request.method,
+            str(request.url),
+            headers=list(request.headers.multi_items()),
+            content=request.read(),
+        )
+        kept = self._DROPPED
+        headers = [(k, v) for k, v in answer.headers.multi_items() if k.lower() not in kept]
+        return httpx.Response(
+            answer.status_code, headers=headers, content=answer.content, request=request
+        )
 
 
 def wait_until(predicate: Callable[[], Any], timeout: float, *, every: float = 0.2) -> Any:

@@ -17,6 +17,7 @@ from pydantic import ValidationError
 from service.domain import evaluations, personas, runs, schemas, training
 from service.sim.vtype import VTYPE_PARAMS
 from tests.conftest import ADMIN_KEY, idm_follower
+from tests.support import AppTransport
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -104,7 +105,7 @@ def test_bad_job_requests_are_refused_before_anything_is_sent() -> None:
 
 
 def test_typed_job_requests_against_the_app(app_client) -> None:  # type: ignore[no-untyped-def]
-    client = Client("http://test", api_key=ADMIN_KEY, transport=app_client._transport)
+    client = Client("http://test", api_key=ADMIN_KEY, transport=AppTransport(app_client))
     driver = client.create_driver("alice")
     demo = client.upload_demonstration(driver.id, idm_follower(100).to_csv(index=False).encode())
     job = client.train(driver.id, [demo.id, demo.id], algorithm="idm", train_fraction=0.7)

@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 from service.domain import populations
 from tests.conftest import ADMIN_KEY
+from tests.support import AppTransport
 from tests.unit.client.test_client import asgi_client
 from tests.unit.client.test_models import _sent_bodies
 
@@ -45,7 +46,7 @@ def test_sync_methods_against_the_app(
     app_client, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:  # type: ignore[no-untyped-def]
     monkeypatch.setattr(populations, "DEFAULT_FILE", tmp_path / "none.json")
-    client = Client("http://test", api_key=ADMIN_KEY, transport=app_client._transport)
+    client = Client("http://test", api_key=ADMIN_KEY, transport=AppTransport(app_client))
     assert client.populations().count == 0
     with pytest.raises(ClientValidationError, match="at least 5 drivers"):
         client.create_population("fleet")

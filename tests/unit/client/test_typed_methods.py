@@ -25,6 +25,7 @@ from persona_client import (
 from persona_client.models import JobPublic
 
 from tests.conftest import ADMIN_KEY, idm_follower
+from tests.support import AppTransport
 
 EXAMPLE_CSV = Path(__file__).resolve().parents[3] / "examples" / "cars.csv"
 
@@ -147,7 +148,7 @@ def test_async_wait_for_takes_an_async_callback() -> None:
 
 
 def test_typed_methods_against_the_app(app_client) -> None:  # type: ignore[no-untyped-def]
-    client = Client("http://test", api_key=ADMIN_KEY, transport=app_client._transport)
+    client = Client("http://test", api_key=ADMIN_KEY, transport=AppTransport(app_client))
     alice = client.create_driver("alice")
     with pytest.raises(ConflictError) as taken:
         client.create_driver("alice")
@@ -176,7 +177,7 @@ def test_typed_methods_against_the_app(app_client) -> None:  # type: ignore[no-u
 
 
 def test_a_run_needs_a_known_controller(app_client) -> None:  # type: ignore[no-untyped-def]
-    client = Client("http://test", api_key=ADMIN_KEY, transport=app_client._transport)
+    client = Client("http://test", api_key=ADMIN_KEY, transport=AppTransport(app_client))
     with pytest.raises(NotFoundError):
         client.create_run("ring_road", ["ctl_0123456789abcdef"], duration_s=5, count=1)
     assert json.loads(json.dumps(client.list_runs().model_dump(mode="json")))["count"] == 0
