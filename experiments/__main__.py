@@ -1,6 +1,6 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
-length-check, short-holdout, ridge-check, hierarchical-prior)"""
+length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior)"""
 
 from __future__ import annotations
 
@@ -73,6 +73,8 @@ for _name, _module, _doc in (
     ("short-holdout", "short_holdout", "GBIRL against its intent alone on 10 s and 30 s of data."),
     ("ridge-check", "ridge_check", "The ridge's prior above 17.3 s, chosen by a nested check."),
     ("hierarchical-prior", "hierarchical_prior", "An empirical-Bayes prior over the IDM intent."),
+    ("delay-prior", "delay_prior", "A population prior over the reaction delay."),
+    ("weight-prior", "weight_prior", "A population prior over GBIRL's policy weight."),
 ):
     _command(_name, _module, _doc)
 
