@@ -1,6 +1,7 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
-length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior)"""
+length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
+weight-prior-population)"""
 
 from __future__ import annotations
 
@@ -75,6 +76,11 @@ for _name, _module, _doc in (
     ("hierarchical-prior", "hierarchical_prior", "An empirical-Bayes prior over the IDM intent."),
     ("delay-prior", "delay_prior", "A population prior over the reaction delay."),
     ("weight-prior", "weight_prior", "A population prior over GBIRL's policy weight."),
+    (
+        "weight-prior-population",
+        "weight_prior_population",
+        "weight-prior with the population's intent.",
+    ),
 ):
     _command(_name, _module, _doc)
 

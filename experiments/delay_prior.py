@@ -82,24 +82,28 @@ def scores_by_delay(
     return [float(e[0]) for e in errors]
 
 
-Scores = Callable[[Sequence[Episode], Sequence[Episode]], list[float]]
+# each value's error on the later episodes after fitting on the data; the last argument: how
+# many seconds of data the driver has (the population's prior depends on it)
+Scores = Callable[[Sequence[Episode], Sequence[Episode], float], list[float]]
 
 
 def discrete_row(cal: Episode, values: Sequence[float], scores: Scores) -> dict[str, Any]:
     """Per length of the episode's data: every value's score on its later data (``later``),
     and every value's score in the driver's own holdout split of that data (``own``; None
-    when too little is held out for the selection to run). ``scores(data, later)``: each
-    value's error on ``later`` after fitting on ``data``."""
+    when too little is held out for the selection to run). ``scores(data, later, seconds)``:
+    each value's error on ``later`` after fitting on ``data``, for a driver with ``seconds`` of
+    data (the length's, also when ``data`` is its holdout split's first part)."""
     cfg = GBIRLConfig()
     first, rest = cal.split(FIRST)
     later: list[list[float]] = []
     own: list[list[float] | None] = []
     for length in SECONDS:
         part = part_of(first, length)
-        later.append(scores(part, [rest]))
+        seconds = seconds_of(part)
+        later.append(scores(part, [rest], seconds))
         split = holdout_split(part, cfg)
         if split is not None and seconds_of(split[1]) >= cfg.selection.min_holdout_s:
-            own.append(scores(split[0], split[1]))
+            own.append(scores(split[0], split[1], seconds))
         else:
             own.append(None)
     return {
@@ -115,7 +119,9 @@ def episode_row(cal: Episode) -> dict[str, Any]:
     """:func:`discrete_row` of the reaction delay."""
     cfg = GBIRLConfig()
     delays = candidates(cfg, float(cal.dt))
-    return discrete_row(cal, delays, lambda part, later: scores_by_delay(part, later, delays, cfg))
+    return discrete_row(
+        cal, delays, lambda part, later, _: scores_by_delay(part, later, delays, cfg)
+    )
 
 
 def population_modes(rows: Sequence[dict[str, Any]], margin: float = 0.0) -> list[int]:

@@ -51,7 +51,7 @@ def episode_row(cal: Episode) -> dict[str, Any]:
     cfg = GBIRLConfig()
     weights = np.sort(np.asarray(cfg.selection.shrinkage_weights, float))
     return discrete_row(
-        cal, weights.tolist(), lambda part, later: scores_by_weight(part, later, weights, cfg)
+        cal, weights.tolist(), lambda part, later, _: scores_by_weight(part, later, weights, cfg)
     )
 
 

@@ -64,3 +64,22 @@ def test_a_delay_row_holds_every_length_and_no_selection_on_ten_seconds(episode)
     assert r["own"][2] is not None
     # an IDM recorded without a delay is driven best without one, given all of its data
     assert int(np.argmin(r["later"][2])) == 0
+
+
+def test_the_population_intent_is_the_checks_choice_for_that_much_data():
+    from experiments.weight_prior_population import config_for
+    from service.irl.config import GBIRLConfig
+    from service.irl.population import LengthChoice, PooledCentre
+
+    pooled = PooledCentre(
+        centre=np.log([10.0, 1.2, 3.0, 0.7, 0.5]),
+        strength=0.3,
+        textbook_score=0.2,
+        pooled_score=0.3,  # not chosen on whole parts
+        by_length=(LengthChoice(10.0, 17.3, "pooled", 100.0, {}, 5),),
+    )
+    cfg = GBIRLConfig()
+    short = config_for(cfg, pooled, 10.0).reward.intent_prior
+    assert short is not None and short.combine == "replace"
+    assert abs(short.centre["v0"] - 10.0) < 1e-9 and short.strength == 100.0
+    assert config_for(cfg, pooled, 60.0) is cfg  # the textbook prior with more data
