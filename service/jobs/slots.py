@@ -149,26 +149,33 @@ class SlotExecutor:
         # Every job is given back first, then the attempts are killed: a kill can take
         # seconds (Ray's cancel on a loaded machine), and a stop that is cut short by a
         # SIGKILL must not have used up a retry of the jobs not yet released. A job given
-        # back is fenced from its old attempt by the lease, as after any requeue.
+        # back is fenced from its old attempt by the lease, as after any requeue. An attempt
+        # frozen inside a write holds SQLite's lock until it is killed, so a release that
+        # finds the lock busy waits LOCK_WAIT_S once (not the 30-s busy timeout per job) and
+        # is made after the kills, with the rest of what the ticks kept.
         attempts = list(self.running.values())
+        self._lock_was_busy = False
         for attempt in attempts:
-            try:
-                with self.services.tx() as db:
-                    queue.release_owned(
-                        db, attempt.job_id, attempt.owner, "service stopped", count_attempt=False
-                    )
-            except Exception:
-                log.exception("executor.shutdown_failed id=%s", attempt.job_id)
+            self._write(
+                f"release {attempt.job_id} at stop",
+                functools.partial(
+                    queue.release_owned,
+                    job_id=attempt.job_id,
+                    owner=attempt.owner,
+                    reason="service stopped",
+                    count_attempt=False,
+                ),
+            )
         for attempt in attempts:
             try:
                 self.kill(attempt.handle)
             except Exception:
                 log.exception("executor.shutdown_kill_failed id=%s", attempt.job_id)
         self.running.clear()
-        # What the last ticks could not write; the attempts are dead now, so the lock is
-        # worth waiting for once more (their jobs' leases are the backstop).
+        # The attempts are dead now: what is left is worth the busy timeout once more (their
+        # jobs' leases are the backstop).
         self._lock_was_busy = False
-        self._write_deferred()
+        self._write_deferred(lock_wait_s=None)
 
     # One tick ----------------------------------------------------------------------------
 
@@ -206,11 +213,13 @@ class SlotExecutor:
         elif not self._lock_was_busy:
             self._try_write(what, change)
 
-    def _write_deferred(self) -> None:
+    def _write_deferred(self, lock_wait_s: float | None = LOCK_WAIT_S) -> None:
+        """The kept writes, oldest first, until one finds the lock busy (``lock_wait_s``:
+        how long each waits for it; None, the busy timeout)."""
         while self._deferred and not self._lock_was_busy:
             what, change = self._deferred[0]
             try:
-                done = self._try_write(what, change)
+                done = self._try_write(what, change, lock_wait_s)
             except Exception:
                 # Dropped, so that the writes queued behind it still happen; the job's lease
                 # is the backstop for what this one would have done.
@@ -219,10 +228,15 @@ class SlotExecutor:
             if done:
                 self._deferred.pop(0)
 
-    def _try_write(self, what: str, change: Callable[[Session], object]) -> bool:
+    def _try_write(
+        self,
+        what: str,
+        change: Callable[[Session], object],
+        lock_wait_s: float | None = LOCK_WAIT_S,
+    ) -> bool:
         """Whether ``change`` was made (False: the write lock was busy)."""
         try:
-            with self.services.tx(lock_wait_s=LOCK_WAIT_S) as db:
+            with self.services.tx(lock_wait_s=lock_wait_s) as db:
                 change(db)
         except OperationalError as exc:
             if not _lock_busy(exc):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -208,3 +209,31 @@ def test_what_a_tick_could_not_write_is_written_at_shutdown(services: Services) 
     assert executor._deferred
     executor._shutdown_attempts()
     assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred
+
+
+def test_a_stop_behind_a_held_write_lock_kills_first_and_releases_after(
+    services: Services,
+) -> None:
+    """Stopping while the write lock is held (by an attempt frozen inside a write, which only
+    its kill frees): the releases wait for the lock once, briefly, the attempts are killed
+    while it is still held, and the jobs are given back once it is free."""
+    jobs = [add_job(services), add_job(services)]
+    executor = RecordingExecutor(services)
+    executor.workers = 2
+    executor._fill()
+    assert [job_row(services, j).status for j in jobs] == [queue.RUNNING] * 2
+    stopping = threading.Thread(target=executor._shutdown_attempts)
+    with write_lock_held(services):
+        began = time.monotonic()
+        stopping.start()
+        try:
+            wait_until(lambda: executor.killed == 2, 10, every=0.02)
+        except TimeoutError:
+            pytest.fail("the attempts were not killed while the lock was held")
+        assert time.monotonic() - began < 1.8 * LOCK_WAIT_S + 1  # one wait, not one per job
+    stopping.join(30)
+    assert not stopping.is_alive()
+    rows = [job_row(services, j) for j in jobs]
+    assert [r.status for r in rows] == [queue.QUEUED] * 2
+    assert [r.attempts for r in rows] == [0, 0]  # a stop uses up no retry
+    assert not executor._deferred
