@@ -43,8 +43,7 @@ from service.irl.gbirl.problem import intent_idm_config
 from service.irl.gbirl.selection import holdout_split, prefer_simplest, seconds_of
 from service.irl.idm import idm_spacing_errors_by_delay, parameter_rows
 
-from .length_check import FIRST, length_table
-from .nested import CALIBRATION_FRACTION, map_episodes
+from .length_check import FIRST, Unit, fold_experiment, length_table
 
 SECONDS: tuple[float | str, ...] = (10.0, 30.0, "all")
 RULES = (
@@ -215,35 +214,28 @@ def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     }
 
 
-def discrete_experiment(
-    row: Callable[[Episode], dict[str, Any]],
-) -> Callable[..., dict[str, Any]]:
-    """An experiment's ``run``: ``row`` (one calibration part's tables of a discrete
-    parameter: ``values``, ``later``, ``own``) on every episode in worker processes, then the
-    folds' rules (:func:`summarise`)."""
-
-    def run(
-        data: Sequence[str],
-        *,
-        limit: int | None = None,
-        seed: int = 0,
-        workers: int | None = None,
-        progress: Callable[[str], None] | None = None,
-    ) -> dict[str, Any]:
-        del seed  # the benchmark's folds (seed 0)
-        rows = map_episodes(
-            data,
-            row,
-            limit=limit,
-            seed=0,
-            workers=workers,
-            describe=lambda r: f"{len(r['values'])} values scored",
-            progress=progress,
-            units=lambda eps: [ep.split(CALIBRATION_FRACTION)[0] for ep in eps][:limit],
-        )
-        return summarise(rows)
-
-    return run
+def rows_of_fold(unit: Unit, row: Callable[[Episode], dict[str, Any]]) -> dict[str, Any]:
+    """``row`` (a calibration part's tables of a discrete parameter: ``values``, ``later``,
+    ``own``) of each of the fold's episodes."""
+    cals, fold_of, k = unit
+    return {"episode": f"fold {k}", "episodes": [row(c) for c in cals if fold_of[c.driver] == k]}
 
 
-run = discrete_experiment(episode_row)
+def summarise_folds(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """:func:`summarise` of the folds' episodes, with each fold's population check where it
+    has one (``pooled``)."""
+    out = summarise(
+        {f: [e for row in rows for e in row["episodes"]] for f, rows in by_file.items()}
+    )
+    for f, rows in by_file.items():
+        if any("pooled" in row for row in rows):
+            out["files"][f]["checks"] = {row["episode"]: row["pooled"] for row in rows}
+    return out
+
+
+def fold_rows(unit: Unit) -> dict[str, Any]:
+    """The reaction delay's tables of the fold's episodes."""
+    return rows_of_fold(unit, episode_row)
+
+
+run = fold_experiment(fold_rows, summarise_folds)

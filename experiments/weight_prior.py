@@ -26,7 +26,8 @@ from service.irl.config import GBIRLConfig
 from service.irl.gbirl.fit import fit_once
 from service.irl.gbirl.scoring import blend_policy, policy_score
 
-from .delay_prior import discrete_experiment, discrete_row
+from .delay_prior import discrete_row, rows_of_fold, summarise_folds
+from .length_check import Unit, fold_experiment
 
 
 def scores_by_weight(
@@ -55,4 +56,9 @@ def episode_row(cal: Episode) -> dict[str, Any]:
     )
 
 
-run = discrete_experiment(episode_row)
+def fold_rows(unit: Unit) -> dict[str, Any]:
+    """The policy weight's tables of the fold's episodes."""
+    return rows_of_fold(unit, episode_row)
+
+
+run = fold_experiment(fold_rows, summarise_folds)

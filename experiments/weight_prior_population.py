@@ -11,7 +11,7 @@ protocol and the table are :mod:`experiments.weight_prior`'s.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -20,8 +20,8 @@ from service.irl import Episode
 from service.irl.config import GBIRLConfig
 from service.irl.population import PooledCentre, as_intent_prior, pooled_centre
 
-from .delay_prior import discrete_row, summarise
-from .length_check import FIRST, Unit, map_folds
+from .delay_prior import discrete_row, summarise_folds
+from .length_check import FIRST, Unit, fold_experiment
 from .weight_prior import scores_by_weight
 
 
@@ -48,20 +48,4 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     return {"episode": f"fold {k}", "episodes": rows, "pooled": pooled.to_dict()}
 
 
-def run(
-    data: Sequence[str],
-    *,
-    limit: int | None = None,
-    seed: int = 0,
-    workers: int | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
-    """Every fold in worker processes, then the folds' rules (the benchmark's folds, seed 0)."""
-    del seed
-    by_file = map_folds(data, fold_rows, limit=limit, workers=workers, progress=progress)
-    out = summarise(
-        {f: [e for row in rows for e in row["episodes"]] for f, rows in by_file.items()}
-    )
-    for f, rows in by_file.items():
-        out["files"][f]["checks"] = {row["episode"]: row["pooled"] for row in rows}
-    return out
+run = fold_experiment(fold_rows, summarise_folds)
