@@ -156,16 +156,7 @@ class SlotExecutor:
         attempts = list(self.running.values())
         self._lock_was_busy = False
         for attempt in attempts:
-            self._write(
-                f"release {attempt.job_id} at stop",
-                functools.partial(
-                    queue.release_owned,
-                    job_id=attempt.job_id,
-                    owner=attempt.owner,
-                    reason="service stopped",
-                    count_attempt=False,
-                ),
-            )
+            self._release(attempt.job_id, attempt.owner, "service stopped", count_attempt=False)
         for attempt in attempts:
             try:
                 self.kill(attempt.handle)
@@ -212,6 +203,19 @@ class SlotExecutor:
             self._write_deferred()
         elif not self._lock_was_busy:
             self._try_write(what, change)
+
+    def _release(self, job_id: str, owner: str, reason: str, *, count_attempt: bool = True) -> None:
+        """Give ``job_id`` back to the queue if ``owner`` still holds it (a kept write)."""
+        self._write(
+            f"release {job_id}",
+            functools.partial(
+                queue.release_owned,
+                job_id=job_id,
+                owner=owner,
+                reason=reason,
+                count_attempt=count_attempt,
+            ),
+        )
 
     def _write_deferred(self, lock_wait_s: float | None = LOCK_WAIT_S) -> None:
         """The kept writes, oldest first, until one finds the lock busy (``lock_wait_s``:
@@ -304,14 +308,8 @@ class SlotExecutor:
                 log.warning("job.attempt_hung id=%s owner=%s", job_id, attempt.owner)
                 self.kill_hung(attempt.handle, lease)
                 del self.running[job_id]
-                self._write(
-                    f"release {job_id}",
-                    functools.partial(
-                        queue.release_owned,
-                        job_id=job_id,
-                        owner=attempt.owner,
-                        reason="worker hung: lease expired without a heartbeat",
-                    ),
+                self._release(
+                    job_id, attempt.owner, "worker hung: lease expired without a heartbeat"
                 )
                 continue
             overdue = time.monotonic() - attempt.started > limit
@@ -354,15 +352,7 @@ class SlotExecutor:
             except Exception as exc:
                 log.exception("executor.launch_failed id=%s", job_id)
                 first_line = (str(exc).strip().splitlines() or [""])[0][:300]
-                self._write(
-                    f"release {job_id}",
-                    functools.partial(
-                        queue.release_owned,
-                        job_id=job_id,
-                        owner=owner,
-                        reason=f"could not start a worker: {first_line}",
-                    ),
-                )
+                self._release(job_id, owner, f"could not start a worker: {first_line}")
                 return
             self.running[job_id] = RunningAttempt(job_id=job_id, owner=owner, handle=handle)
 
