@@ -74,6 +74,9 @@ class Attempt:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._pending: dict[str, Any] | None = None
+        # An update with a loss that a later one without a loss superseded before it was
+        # written: it goes out first, so a loss curve keeps its last point.
+        self._pending_loss: dict[str, Any] | None = None
         self._last_write = 0.0
         self._thread: threading.Thread | None = None
 
@@ -164,44 +167,61 @@ class Attempt:
             loss = float(loss)
             if loss != loss or loss in (float("inf"), float("-inf")):
                 loss = None
+        update = {
+            "phase": phase,
+            "fraction": float(fraction),
+            "iteration": int(iteration),
+            "loss": loss,
+            "message": message,
+        }
         with self._lock:
             # Updates between writes are coalesced to the newest, but a loss is not thrown
-            # away for one that reports none (a fit's last loss, then "storing"): the loss
-            # curve would miss its points whenever a fit ends within one write interval.
-            pending = self._pending
-            keep_loss = loss is None and pending is not None and pending["loss"] is not None
-        if keep_loss:
-            self._flush(force=True)
-        with self._lock:
-            self._pending = {
-                "phase": phase,
-                "fraction": float(fraction),
-                "iteration": int(iteration),
-                "loss": loss,
-                "message": message,
-            }
+            # away for an update that reports none (a fit's last loss, then "storing"): it
+            # is kept, and written before the newest, each in its own write interval.
+            superseded = self._pending
+            if loss is not None:
+                self._pending_loss = None
+            elif superseded is not None and superseded["loss"] is not None:
+                self._pending_loss = superseded
+            self._pending = update
         self._flush(force=False)
 
     def _flush(self, *, force: bool) -> None:
+        """Write the oldest pending update if a write interval has passed since the last.
+
+        ``force`` (an attempt's end) writes everything pending: the first update at once, a
+        second one an interval later, so a job's writes stay within the rate to its end."""
         from service.jobs import queue
 
-        with self._lock:
-            if self._pending is None:
-                return
-            if not force and time.monotonic() - self._last_write < PROGRESS_INTERVAL_S:
-                return
-            pending, self._pending = self._pending, None
-            self._last_write = time.monotonic()
-            with self.tx() as db:
-                owned = queue.progress(
-                    db,
-                    self.job_id,
-                    self.owner,
-                    lease_seconds=self._settings.lease_seconds,
-                    **pending,
-                )
-        if not owned:
-            self._lose()
+        written = 0
+        while True:
+            with self._lock:
+                update = self._pending_loss or self._pending
+                if update is None:
+                    return
+                wait = self._last_write + PROGRESS_INTERVAL_S - time.monotonic()
+                if wait <= 0 or (force and written == 0):
+                    if update is self._pending_loss:
+                        self._pending_loss = None
+                    else:
+                        self._pending = None
+                    self._last_write = time.monotonic()
+                    with self.tx() as db:
+                        owned = queue.progress(
+                            db,
+                            self.job_id,
+                            self.owner,
+                            lease_seconds=self._settings.lease_seconds,
+                            **update,
+                        )
+                    written += 1
+                    if not owned:
+                        break
+                    continue
+                if not force:
+                    return
+            time.sleep(wait)
+        self._lose()
 
     def log(self, message: str, level: str = "info") -> None:
         from service.jobs import queue

@@ -330,13 +330,28 @@ def test_concurrent_claims_never_share_a_job(services: Services) -> None:
     assert sorted(claimed) == sorted(job_ids)  # each exactly once
 
 
-def test_coalesced_progress_keeps_the_last_loss(
+class FakeClock:
+    """The worker's clock, moved by hand: write intervals without waiting for them."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.slept: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.now += seconds
+
+
+def progress_attempt(
     services: Services, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Updates within one write interval are coalesced to the newest, but a loss is not
-    dropped for a later update without one (a fast fit, then "storing")."""
-    # One interval for the whole test, however slow the machine (the first write is due).
-    monkeypatch.setattr(worker, "PROGRESS_INTERVAL_S", 60.0)
+) -> tuple[str, Attempt, FakeClock]:
+    """An attempt on a claimed job whose progress writes run on a fake clock (interval 1 s)."""
+    clock = FakeClock()
+    monkeypatch.setattr(worker, "time", clock)
+    monkeypatch.setattr(worker, "PROGRESS_INTERVAL_S", 1.0)
     job_id = add_job(services)
     with services.tx() as db:
         owner = queue.claim(db, "w", lease_seconds=10).lease_owner  # type: ignore[union-attr]
@@ -349,7 +364,20 @@ def test_coalesced_progress_keeps_the_last_loss(
         },
         kinds=services.kinds,
     )
-    attempt = Attempt(spec, exit_on_lost=False)
+    return job_id, Attempt(spec, exit_on_lost=False), clock
+
+
+def progress_events(services: Services, job_id: str) -> list[dict[str, object]]:
+    with services.read() as db:
+        return [e.data for e in job_events(db, job_id) if e.kind == "progress"]
+
+
+def test_coalesced_progress_keeps_the_last_loss(
+    services: Services, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Updates within one write interval are coalesced to the newest, but a loss is not
+    dropped for a later update without one (a fast fit, then "storing")."""
+    job_id, attempt, clock = progress_attempt(services, monkeypatch)
     try:
         attempt.progress("loading", 0.0)  # written: the first update of the attempt
         attempt.progress("calibrate", 0.4, 5, 2.0)  # within the interval: coalesced
@@ -358,10 +386,37 @@ def test_coalesced_progress_keeps_the_last_loss(
         attempt._flush(force=True)
     finally:
         attempt.engine.dispose()
-    with services.read() as db:
-        events = [e.data for e in job_events(db, job_id) if e.kind == "progress"]
+    events = progress_events(services, job_id)
     assert [(e["phase"], e["loss"]) for e in events] == [
         ("loading", None),
         ("calibrate", 1.5),
         ("storing", None),
+    ]
+    # The end's flush wrote the kept loss at once and "storing" one interval after it.
+    assert clock.slept == [1.0]
+
+
+def test_progress_alternating_with_and_without_a_loss_keeps_the_write_rate(
+    services: Services, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A kept loss takes a write interval like any other update: a fit that alternates
+    updates with and without a loss writes once per interval, not once per loss."""
+    job_id, attempt, clock = progress_attempt(services, monkeypatch)
+    try:
+        attempt.progress("loading", 0.0)
+        for i in range(50):  # all within one interval
+            attempt.progress("fit", i / 50, i, 10.0 - i / 10)
+            attempt.progress("fit", i / 50, i, message="checking")
+        assert len(progress_events(services, job_id)) == 1
+        clock.now += 1.0
+        attempt.progress("fit", 1.0, 50, message="checking")  # the kept loss goes first
+        clock.now += 1.0
+        attempt._flush(force=False)
+    finally:
+        attempt.engine.dispose()
+    events = progress_events(services, job_id)
+    assert [(e["phase"], e["iteration"], e["loss"]) for e in events] == [
+        ("loading", 0, None),
+        ("fit", 49, pytest.approx(5.1)),
+        ("fit", 50, None),
     ]
