@@ -1,7 +1,7 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
-weight-prior-population)"""
+weight-prior-population, ensemble)"""
 
 from __future__ import annotations
 
@@ -81,6 +81,7 @@ for _name, _module, _doc in (
         "weight_prior_population",
         "weight-prior with the population's intent.",
     ),
+    ("ensemble", "ensemble", "Intents bagged and averaged in the action against one intent."),
 ):
     _command(_name, _module, _doc)
 

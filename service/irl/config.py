@@ -161,6 +161,29 @@ class GBIRLReward(_Group):
         description="With intent='idm': a further prior on the intent, e.g. from a population "
         "model, added to the textbook one or replacing it (IntentPrior.combine).",
     )
+    intent_bags: int = Field(
+        default=5,
+        ge=0,
+        le=10,
+        description="With intent='idm' and 2 or more: the intent is the geometric mean of this "
+        "many calibrations, each on the data without one contiguous 1/intent_bags of every "
+        "episode (bagging against the variance of a fit on little data; chosen by grouped "
+        "cross-validation, docs/irl.md); 0 or 1: one calibration on all of it.",
+    )
+    intent_bag_seconds: tuple[float, float] = Field(
+        default=(25.0, 120.0),
+        description="The intent is bagged only for demonstrations lasting this many seconds "
+        "together (from, to): below, a left-out fifth is shorter than a held-out part may be "
+        "(selection.min_holdout_s); above, one fit varies little and the bags cost time.",
+    )
+
+    @model_validator(mode="after")
+    def _check_bag_seconds(self) -> GBIRLReward:
+        lo, hi = self.intent_bag_seconds
+        if not 0 <= lo <= hi <= 86400:
+            raise ValueError("intent_bag_seconds must be (from, to) with 0 <= from <= to <= 86400")
+        return self
+
     gap_form: Literal["linear", "ratio"] = Field(
         default="ratio", description="Gap error in the reward: s - s_des, or s_des (s_des/s - 1)."
     )

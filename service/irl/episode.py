@@ -159,6 +159,24 @@ def restart_points(n: int, dt: float, restarts: int, min_s: float) -> list[int]:
     return [0] + [q for q in inner if (n - q) * dt >= min_s]
 
 
+def without_block(
+    episodes: Sequence[Episode], j: int, blocks: int, min_piece_s: float = 2.0
+) -> list[Episode]:
+    """``episodes`` without the ``j``-th of ``blocks`` contiguous blocks of each: the pieces
+    before and after it, in order, each kept if at least ``min_piece_s`` long (a bag of
+    leave-one-block-out bagging, which keeps the drive's order inside every piece)."""
+    if not 0 <= j < blocks:
+        raise ValueError(f"block {j} of {blocks}")
+    pieces = []
+    for ep in episodes:
+        n = len(ep)
+        lo, hi = (j * n) // blocks, ((j + 1) * n) // blocks
+        for a, b, tag in ((0, lo, f"bag{j}a"), (hi, n, f"bag{j}b")):
+            if b - a >= 3 and (b - a) * ep.dt >= min_piece_s:
+                pieces.append(ep.slice(a, b, tag))
+    return pieces
+
+
 def spacing_rmspe(sim_gap: Any, obs_gap: Any) -> float:
     """sqrt(sum (s_sim - s_obs)^2 / sum s_obs^2): the calibration literature's spacing error."""
     s, o = np.asarray(sim_gap, float), np.asarray(obs_gap, float)

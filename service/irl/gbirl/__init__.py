@@ -31,6 +31,7 @@ from ..rewards import Reward
 from ..types import FitResult, ProgressEvent, ProgressFn
 from .data import PRIOR, delayed_pairs, make_windows, sample_patterns
 from .fit import fit_once
+from .problem import intent_bags, with_intent_bagging_for
 from .rollout import implicit_grad, torch_rollout
 from .scoring import blend_policy, blended, calibration_score, policy_score, qpolicy_batch
 from .selection import HoldoutSelection, fit_shrunk, prefer_simplest
@@ -44,15 +45,20 @@ def fit_gbirl(
     reward: Reward | None = None,
 ) -> FitResult:
     """Fit a personal car-following controller by GBIRL on the given (calibration) episodes."""
-    cfg = cfg or GBIRLConfig()
+    cfg = with_intent_bagging_for(cfg or GBIRLConfig(), episodes)
     # The tensors are small (thousands x dozens): intra-op threading only adds overhead, and
     # workers run one fit per core anyway.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         if cfg.selection.shrinkage == "none" or cfg.reward.intent != "idm" or reward is not None:
-            return fit_once(episodes, cfg, progress, reward)
-        return fit_shrunk(episodes, cfg, progress)
+            res = fit_once(episodes, cfg, progress, reward)
+        else:
+            res = fit_shrunk(episodes, cfg, progress)
+        if cfg.reward.intent == "idm" and reward is None:
+            # how many calibrations the intent is the mean of (1: one on all of the data)
+            res.metrics["intent_bags"] = float(len(intent_bags(episodes, cfg.reward.intent_bags)))
+        return res
     finally:
         torch.set_num_threads(threads)
 

@@ -15,7 +15,7 @@ from ..baselines.idm import calibrate_searches, config_prior, textbook_prior
 from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
-from ..episode import Episode, delay_steps, expert_arrays
+from ..episode import Episode, delay_steps, expert_arrays, without_block
 from ..idm import NAMES, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
@@ -56,15 +56,44 @@ def fit_intents(
     among them); every search exactly as alone, all in lockstep (one closed loop: a search on
     its own is mostly the loop's fixed cost per step)."""
     configs = [cfg] * len(delays_s) + [with_intent_prior_strength(cfg, s) for s in strengths]
-    priors = [own_or_config_prior(c, episodes) for c in configs]
+    delays = [*delays_s, *[0.0] * len(strengths)]
+    bags = intent_bags(episodes, cfg.reward.intent_bags)
+    datasets = [d for _ in configs for d in bags]
     found = calibrate_searches(
-        [episodes] * len(configs),
+        datasets,
         intent_idm_config(cfg),  # its prior aside, the same search for every strength
-        [*delays_s, *[0.0] * len(strengths)],
-        priors,
+        [d for d in delays for _ in bags],
+        [own_or_config_prior(c, d) for c in configs for d in bags],
         progress,
     )
-    return [{**par, "max_decel": float(cfg.max_decel)} for par, _, _ in found]
+    params = [par for par, _, _ in found]
+    if len(bags) > 1:  # each candidate's intent: the geometric mean of its bag's fits
+        params = [
+            {k: float(np.exp(np.mean([np.log(p[k]) for p in group]))) for k in NAMES}
+            for group in (params[i : i + len(bags)] for i in range(0, len(params), len(bags)))
+        ]
+    return [{**par, "max_decel": float(cfg.max_decel)} for par in params]
+
+
+def with_intent_bagging_for(cfg: GBIRLConfig, episodes: Sequence[Episode]) -> GBIRLConfig:
+    """``cfg`` for a fit on ``episodes``: bagging of the intent off where the demonstrations
+    last less or more than ``intent_bag_seconds`` together. The whole fit's data decide once,
+    so the holdout choices and the final intent are bagged alike."""
+    lo, hi = cfg.reward.intent_bag_seconds
+    seconds = sum(len(ep) * float(ep.dt) for ep in episodes)
+    if cfg.reward.intent_bags < 2 or lo <= seconds <= hi:
+        return cfg
+    return cfg.model_copy(update={"reward": cfg.reward.model_copy(update={"intent_bags": 0})})
+
+
+def intent_bags(episodes: Sequence[Episode], bags: int) -> list[list[Episode]]:
+    """The data each of an intent's calibrations sees: all of ``episodes`` (``bags`` < 2), or
+    each of ``bags`` leave-one-block-out bags of them (all of them where a bag would be empty:
+    too short a demonstration to cut)."""
+    if bags < 2:
+        return [list(episodes)]
+    out = [without_block(episodes, j, bags) for j in range(bags)]
+    return out if all(out) else [list(episodes)]
 
 
 def with_intent_prior_strength(cfg: GBIRLConfig, strength: float) -> GBIRLConfig:

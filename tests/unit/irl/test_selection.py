@@ -196,6 +196,7 @@ def test_gbirl_calibrates_its_intent_with_the_prior(episode):
         "refine": 1,
         "outer_steps": 1,
         "shrinkage": "none",
+        "intent_bags": 0,  # one calibration on all of it, as the baseline's
     }
     none = fit("gbirl", [cal], {**small, "intent_prior_strength": 0.0})
     strong = fit("gbirl", [cal], {**small, "intent_prior_strength": 10.0})
@@ -289,3 +290,65 @@ def test_the_fit_uses_and_reports_the_chosen_intent_prior(episode):
 def test_intent_prior_strengths_are_bounded(bad):
     with pytest.raises(ValueError):
         make_config("gbirl", {"intent_prior_strengths": bad})
+
+
+def test_a_bagged_intent_is_the_geometric_mean_of_its_leave_one_block_out_fits(episode):
+    """``intent_bags`` 5: each candidate's intent is the geometric mean of five searches, each
+    on the data without one fifth, under the prior a search on that bag would have."""
+    from service.irl.baselines.idm import calibrate_searches
+    from service.irl.episode import without_block
+    from service.irl.gbirl.problem import intent_idm_config, own_or_config_prior
+
+    cal, _ = episode.split()
+    cfg = make_config("gbirl", {"intent_bags": 5})
+    one = make_config("gbirl", {"intent_bags": 0})
+    (bagged, delayed) = fit_intents([cal], cfg, [0.0, 0.4])
+    bags = [without_block([cal], j, 5) for j in range(5)]
+    members = calibrate_searches(
+        bags, intent_idm_config(one), [0.0] * 5, [own_or_config_prior(one, b) for b in bags]
+    )
+    for k in NAMES:
+        expected = np.exp(np.mean([np.log(par[k]) for par, _, _ in members]))
+        assert bagged[k] == pytest.approx(expected, rel=1e-12)
+    assert bagged["max_decel"] == cfg.max_decel
+    # not the fit on all of it, and the delayed candidate is its own bag's mean
+    (whole,) = fit_intents([cal], one, [0.0])
+    assert bagged != whole and delayed != bagged
+
+
+def test_a_demonstration_too_short_to_bag_gets_the_one_fit():
+    from service.irl.gbirl.problem import intent_bags
+
+    short = make_episode(seconds=6.0)  # fifths of 1.2 s: every bag loses its first piece
+    assert intent_bags([short], 5) != [[short]]  # 4.8 s pieces: still bagged
+    tiny = make_episode(seconds=2.0)
+    assert intent_bags([tiny], 5) == [[tiny]]
+    assert intent_bags([tiny], 0) == [[tiny]] == intent_bags([tiny], 1)
+
+
+@pytest.mark.parametrize("bad", [-1, 11, 2.5, "5x"])
+def test_intent_bags_are_bounded(bad):
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"intent_bags": bad})
+
+
+def test_the_intent_is_bagged_only_for_demonstrations_within_the_bag_seconds():
+    from service.irl.gbirl.problem import with_intent_bagging_for
+
+    cfg = make_config("gbirl", {"intent_bags": 5, "intent_bag_seconds": (25.0, 120.0)})
+    for seconds, bags in ((10.0, 0), (30.0, 5), (100.0, 5), (200.0, 0)):
+        ep = make_episode(seconds=seconds)
+        assert with_intent_bagging_for(cfg, [ep]).reward.intent_bags == bags, seconds
+    # several runs count together: two 70-s runs are 140 s of data
+    runs = [make_episode(seconds=70.0, seed=s) for s in (1, 2)]
+    assert with_intent_bagging_for(cfg, runs).reward.intent_bags == 0
+    with pytest.raises(ValueError):
+        make_config("gbirl", {"intent_bag_seconds": (60.0, 30.0)})
+
+
+def test_a_fit_reports_how_many_calibrations_its_intent_is_the_mean_of():
+    short, long = make_episode(seconds=40.0, seed=3), make_episode(seconds=150.0, seed=3)
+    raw = {**SMALL, "intent_bags": 5}
+    assert fit("gbirl", [short], raw).metrics["intent_bags"] == 5.0
+    assert fit("gbirl", [long], raw).metrics["intent_bags"] == 1.0
+    assert fit("gbirl", [short], {**SMALL, "intent_bags": 0}).metrics["intent_bags"] == 1.0
