@@ -86,7 +86,10 @@ class SlotExecutor:
         self._last_supervise = 0.0
         # Writes that found the write lock busy, tried again in order first thing each tick;
         # once one did, the rest of the tick waits for the lock no more.
-        self._deferred: list[tuple[str, Callable[[Session], object]]] = []
+        # (what, the change, what to do once it is committed), oldest first
+        self._deferred: list[
+            tuple[str, Callable[[Session], object], Callable[[object], None] | None]
+        ] = []
         self._lock_was_busy = False
 
     # To implement ------------------------------------------------------------------------
@@ -191,18 +194,26 @@ class SlotExecutor:
 
     # Writes ------------------------------------------------------------------------------
 
-    def _write(self, what: str, change: Callable[[Session], object], *, keep: bool = True) -> None:
+    def _write(
+        self,
+        what: str,
+        change: Callable[[Session], object],
+        *,
+        keep: bool = True,
+        then: Callable[[object], None] | None = None,
+    ) -> None:
         """``change`` in a transaction that waits for SQLite's write lock ``LOCK_WAIT_S``
         at most. A worker frozen inside a write transaction holds that lock until the tick's
         kill (in ``_police``) ends it; a tick that waited out the busy timeout (30 s) on each
         write would get there late. A change that found the lock busy is kept (``keep``) and
         made first thing next tick, in order; without ``keep`` it is dropped (the requeue of
-        expired leases is decided again on the next supervise pass)."""
+        expired leases is decided again on the next supervise pass). ``then`` gets what
+        ``change`` returned once it is committed (a log line that says what happened)."""
         if keep:
-            self._deferred.append((what, change))
+            self._deferred.append((what, change, then))
             self._write_deferred()
         elif not self._lock_was_busy:
-            self._try_write(what, change)
+            self._try_write(what, change, then=then)
 
     def _release(self, job_id: str, owner: str, reason: str, *, count_attempt: bool = True) -> None:
         """Give ``job_id`` back to the queue if ``owner`` still holds it (a kept write)."""
@@ -221,9 +232,9 @@ class SlotExecutor:
         """The kept writes, oldest first, until one finds the lock busy (``lock_wait_s``:
         how long each waits for it; None, the busy timeout)."""
         while self._deferred and not self._lock_was_busy:
-            what, change = self._deferred[0]
+            what, change, then = self._deferred[0]
             try:
-                done = self._try_write(what, change, lock_wait_s)
+                done = self._try_write(what, change, lock_wait_s, then)
             except Exception:
                 # Dropped, so that the writes queued behind it still happen; the job's lease
                 # is the backstop for what this one would have done.
@@ -237,17 +248,20 @@ class SlotExecutor:
         what: str,
         change: Callable[[Session], object],
         lock_wait_s: float | None = LOCK_WAIT_S,
+        then: Callable[[object], None] | None = None,
     ) -> bool:
         """Whether ``change`` was made (False: the write lock was busy)."""
         try:
             with self.services.tx(lock_wait_s=lock_wait_s) as db:
-                change(db)
+                result = change(db)
         except OperationalError as exc:
             if not _lock_busy(exc):
                 raise
             self._lock_was_busy = True
             log.info("executor.write_deferred what=%r: the write lock is busy", what)
             return False
+        if then is not None:
+            then(result)
         return True
 
     def _reap(self) -> None:
@@ -271,15 +285,17 @@ class SlotExecutor:
             # No-op when the attempt wrote its own final status (the lease is gone). An
             # attempt that died while the service stops may have died of the stop (Ray
             # tears its workers down): that costs the job no retry.
+            how = ended or "worker ended without a result"
             self._write(
                 f"release {job_id}",
                 functools.partial(
-                    _release_lost,
+                    queue.release_owned,
                     job_id=job_id,
                     owner=attempt.owner,
-                    how=ended,
+                    reason=how,
                     count_attempt=not self._stop.is_set(),
                 ),
+                then=functools.partial(_log_lost, job_id, how),
             )
 
     def _police(self) -> None:
@@ -391,10 +407,9 @@ def _lock_busy(exc: OperationalError) -> bool:
     return getattr(exc.orig, "sqlite_errorname", "") == "SQLITE_BUSY"
 
 
-def _release_lost(db: Session, *, job_id: str, owner: str, how: str, count_attempt: bool) -> None:
-    status = queue.release_owned(
-        db, job_id, owner, how or "worker ended without a result", count_attempt=count_attempt
-    )
+def _log_lost(job_id: str, how: str, status: object) -> None:
+    """After a lost attempt's release is committed: what became of its job (None: the
+    attempt had written its own end)."""
     if status is not None:
         log.warning("job.worker_lost id=%s how=%r now=%s", job_id, how, status)
 

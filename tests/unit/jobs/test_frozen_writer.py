@@ -237,3 +237,38 @@ def test_a_stop_behind_a_held_write_lock_kills_first_and_releases_after(
     assert [r.status for r in rows] == [queue.QUEUED] * 2
     assert [r.attempts for r in rows] == [0, 0]  # a stop uses up no retry
     assert not executor._deferred
+
+
+def test_a_lost_attempts_release_is_logged_only_once_it_is_committed(
+    services: Services, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A release whose commit finds the lock busy is rolled back and kept: the log must not
+    say the job was requeued until a later tick's commit really did it."""
+    import sqlite3
+
+    from sqlalchemy.exc import OperationalError
+
+    job_id = add_job(services)
+    executor = RecordingExecutor(services)
+    executor._fill()
+    executor.ended = "killed by signal 9"
+    real_tx = services.tx
+
+    @contextmanager
+    def commit_finds_the_lock_busy(*, lock_wait_s: float | None = None) -> Iterator[Any]:
+        busy = sqlite3.OperationalError("database is locked")
+        busy.sqlite_errorname = "SQLITE_BUSY"  # type: ignore[attr-defined]
+        with real_tx(lock_wait_s=lock_wait_s) as db:
+            yield db
+            raise OperationalError("COMMIT", {}, busy)  # inside the real one: rolled back
+
+    monkeypatch.setattr(services, "tx", commit_finds_the_lock_busy)
+    with caplog.at_level("WARNING", logger="service.jobs.slots"):
+        executor._tick()
+        assert "job.worker_lost" not in caplog.text
+        assert job_row(services, job_id).status == queue.RUNNING and executor._deferred
+        monkeypatch.setattr(services, "tx", real_tx)
+        executor.workers = 0
+        executor._tick()
+    assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred
+    assert caplog.text.count("job.worker_lost") == 1
