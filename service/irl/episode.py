@@ -159,6 +159,11 @@ def restart_points(n: int, dt: float, restarts: int, min_s: float) -> list[int]:
     return [0] + [q for q in inner if (n - q) * dt >= min_s]
 
 
+def data_seconds(episodes: Sequence[Episode]) -> float:
+    """Seconds of data in ``episodes``."""
+    return float(sum(len(ep) * ep.dt for ep in episodes))
+
+
 def without_block(
     episodes: Sequence[Episode], j: int, blocks: int, min_piece_s: float = 2.0
 ) -> list[Episode]:

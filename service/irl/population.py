@@ -40,7 +40,7 @@ import numpy as np
 
 from .baselines.idm import calibrate_by_delay, calibrate_each
 from .config import INTENT_PRIOR_MAX_STRENGTH, GBIRLConfig, IDMConfig, IntentPrior
-from .episode import Episode
+from .episode import Episode, data_seconds
 from .gbirl.problem import intent_idm_config
 from .idm import HI, LO, NAMES, TEXTBOOK_PRIOR, IDMPrior, RunPlan, parameter_rows
 
@@ -199,11 +199,6 @@ def _features(episodes: Sequence[Episode], log_calibrated: np.ndarray) -> np.nda
 def driver_features(episodes: Sequence[Episode], idm: IDMConfig) -> np.ndarray:
     """:func:`_features` of one driver's data (one prior-free IDM calibration on them)."""
     return _features(episodes, _log_calibrated([episodes], idm)[0])
-
-
-def data_seconds(episodes: Sequence[Episode]) -> float:
-    """Seconds of data in ``episodes``."""
-    return float(sum(len(ep) * ep.dt for ep in episodes))
 
 
 def as_intent_prior(prior: IDMPrior, source: str = "", combine: str = "add") -> IntentPrior:

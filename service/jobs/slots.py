@@ -215,8 +215,17 @@ class SlotExecutor:
         elif not self._lock_was_busy:
             self._try_write(what, change, then=then)
 
-    def _release(self, job_id: str, owner: str, reason: str, *, count_attempt: bool = True) -> None:
-        """Give ``job_id`` back to the queue if ``owner`` still holds it (a kept write)."""
+    def _release(
+        self,
+        job_id: str,
+        owner: str,
+        reason: str,
+        *,
+        count_attempt: bool = True,
+        then: Callable[[object], None] | None = None,
+    ) -> None:
+        """Give ``job_id`` back to the queue if ``owner`` still holds it (a kept write;
+        ``then`` gets the job's new status, None if it was not ours, once committed)."""
         self._write(
             f"release {job_id}",
             functools.partial(
@@ -226,6 +235,7 @@ class SlotExecutor:
                 reason=reason,
                 count_attempt=count_attempt,
             ),
+            then=then,
         )
 
     def _write_deferred(self, lock_wait_s: float | None = LOCK_WAIT_S) -> None:
@@ -286,15 +296,11 @@ class SlotExecutor:
             # attempt that died while the service stops may have died of the stop (Ray
             # tears its workers down): that costs the job no retry.
             how = ended or "worker ended without a result"
-            self._write(
-                f"release {job_id}",
-                functools.partial(
-                    queue.release_owned,
-                    job_id=job_id,
-                    owner=attempt.owner,
-                    reason=how,
-                    count_attempt=not self._stop.is_set(),
-                ),
+            self._release(
+                job_id,
+                attempt.owner,
+                how,
+                count_attempt=not self._stop.is_set(),
                 then=functools.partial(_log_lost, job_id, how),
             )
 

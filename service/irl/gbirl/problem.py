@@ -15,7 +15,7 @@ from ..baselines.idm import calibrate_searches, config_prior, textbook_prior
 from ..basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig, IDMConfig
 from ..dynamics import make_car_dynamics
-from ..episode import Episode, delay_steps, expert_arrays, without_block
+from ..episode import Episode, data_seconds, delay_steps, expert_arrays, without_block
 from ..idm import NAMES, IDMPrior
 from ..rewards import CarTrackingReward, Reward
 from ..types import ProgressEvent, ProgressFn, Throttle
@@ -80,8 +80,7 @@ def with_intent_bagging_for(cfg: GBIRLConfig, episodes: Sequence[Episode]) -> GB
     last less or more than ``intent_bag_seconds`` together. The whole fit's data decide once,
     so the holdout choices and the final intent are bagged alike."""
     lo, hi = cfg.reward.intent_bag_seconds
-    seconds = sum(len(ep) * float(ep.dt) for ep in episodes)
-    if cfg.reward.intent_bags < 2 or lo <= seconds <= hi:
+    if cfg.reward.intent_bags < 2 or lo <= data_seconds(episodes) <= hi:
         return cfg
     return cfg.model_copy(update={"reward": cfg.reward.model_copy(update={"intent_bags": 0})})
 
