@@ -1,7 +1,7 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
-weight-prior-population, ensemble)"""
+weight-prior-population, ensemble, bagshape)"""
 
 from __future__ import annotations
 
@@ -82,6 +82,7 @@ for _name, _module, _doc in (
         "weight-prior with the population's intent.",
     ),
     ("ensemble", "ensemble", "Intents bagged and averaged in the action against one intent."),
+    ("bagshape", "bagshape", "How many blocks a bag of the intent has, and how many it leaves out."),
 ):
     _command(_name, _module, _doc)
 

@@ -346,9 +346,18 @@ def test_the_intent_is_bagged_only_for_demonstrations_within_the_bag_seconds():
         make_config("gbirl", {"intent_bag_seconds": (60.0, 30.0)})
 
 
+def test_by_default_the_intent_is_bagged_from_25_s_of_data_without_an_upper_bound():
+    from service.irl.gbirl.problem import with_intent_bagging_for
+
+    cfg = make_config("gbirl", {})
+    for seconds, bags in ((10.0, 0), (24.0, 0), (30.0, 5), (300.0, 5), (3600.0, 5)):
+        ep = make_episode(seconds=seconds)
+        assert with_intent_bagging_for(cfg, [ep]).reward.intent_bags == bags, seconds
+
+
 def test_a_fit_reports_how_many_calibrations_its_intent_is_the_mean_of():
     short, long = make_episode(seconds=40.0, seed=3), make_episode(seconds=150.0, seed=3)
-    raw = {**SMALL, "intent_bags": 5}
+    raw = {**SMALL, "intent_bags": 5, "intent_bag_seconds": (25.0, 120.0)}
     assert fit("gbirl", [short], raw).metrics["intent_bags"] == 5.0
     assert fit("gbirl", [long], raw).metrics["intent_bags"] == 1.0
     assert fit("gbirl", [short], {**SMALL, "intent_bags": 0}).metrics["intent_bags"] == 1.0
