@@ -82,7 +82,11 @@ for _name, _module, _doc in (
         "weight-prior with the population's intent.",
     ),
     ("ensemble", "ensemble", "Intents bagged and averaged in the action against one intent."),
-    ("bagshape", "bagshape", "How many blocks a bag of the intent has, and how many it leaves out."),
+    (
+        "bagshape",
+        "bagshape",
+        "How many blocks a bag of the intent has, and how many it leaves out.",
+    ),
 ):
     _command(_name, _module, _doc)
 

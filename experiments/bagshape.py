@@ -119,8 +119,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
         "episode": f"fold {k}",
         "fold": k,
         "episodes": [
-            {"episode": cals[i].name, "driver": cals[i].driver, "scores": scores[i]}
-            for i in test
+            {"episode": cals[i].name, "driver": cals[i].driver, "scores": scores[i]} for i in test
         ],
     }
 
