@@ -51,6 +51,7 @@ from experiments.nested import Row, compare, map_episodes
 from service.irl import Episode, fit
 from service.irl.config import GBIRLConfig
 from service.irl.gbirl import blended, prefer_simplest
+from service.irl.gbirl.problem import with_intent_bagging_for
 from service.irl.gbirl.selection import with_intent_prior_strength
 
 MARGINS = (0.1,)
@@ -149,7 +150,8 @@ def fold_scores(
     candidates, by name without the margin, besides the reference)."""
     t0 = time.perf_counter()
     driver, held, train, test = fold
-    cfg = GBIRLConfig.model_validate({"seed": 0, **(config or {})})
+    # the bagging a fit on the training runs would get (fit_gbirl decides it once, as here)
+    cfg = with_intent_bagging_for(GBIRLConfig.model_validate({"seed": 0, **(config or {})}), train)
     split = run_split(train)
     wanted = set(only) if only is not None else set(INTENTS) | set(KINDS)
     selections: dict[str, tuple[Kind, CachedSelection | None]] = {}
