@@ -11,9 +11,10 @@ fraction of a second:
 3. requeues jobs whose lease expired, whoever held them (another instance that died);
 4. claims queued jobs while it has free slots and launches one attempt per job.
 
-It reads before it writes, and its writes wait for SQLite's write lock briefly, keeping what
-they could not write for the next tick (:meth:`SlotExecutor._write`): a worker frozen inside
-a write transaction holds that lock until this loop kills it.
+It reads before it writes, and its writes wait for a lock briefly (SQLite's write lock, a
+PostgreSQL row lock), keeping what they could not write for the next tick
+(:meth:`SlotExecutor._write`): a worker frozen inside a write transaction holds that lock
+until this loop kills it.
 
 On start, running jobs of a previous life of this service are released at once
 (:func:`service.jobs.queue.recover_orphans`). A graceful stop kills the running attempts
@@ -38,6 +39,7 @@ from service.config import Settings
 from service.jobs import queue
 from service.jobs.kinds import KindRegistry
 from service.jobs.worker import AttemptSpec
+from service.storage.db import lock_was_busy
 
 log = logging.getLogger("persona.jobs")
 
@@ -202,13 +204,15 @@ class SlotExecutor:
         keep: bool = True,
         then: Callable[[object], None] | None = None,
     ) -> None:
-        """``change`` in a transaction that waits for SQLite's write lock ``LOCK_WAIT_S``
-        at most. A worker frozen inside a write transaction holds that lock until the tick's
-        kill (in ``_police``) ends it; a tick that waited out the busy timeout (30 s) on each
-        write would get there late. A change that found the lock busy is kept (``keep``) and
-        made first thing next tick, in order; without ``keep`` it is dropped (the requeue of
-        expired leases is decided again on the next supervise pass). ``then`` gets what
-        ``change`` returned once it is committed (a log line that says what happened)."""
+        """``change`` in a transaction that waits for a lock (SQLite's write lock, a
+        PostgreSQL row lock) ``LOCK_WAIT_S`` at most. A worker frozen inside a write
+        transaction holds that lock until the tick's kill (in ``_police``) ends it; a tick
+        that waited out SQLite's busy timeout (30 s) on each write, or PostgreSQL's unbounded
+        lock wait, would get there late or never. A change that found the lock busy is kept
+        (``keep``) and made first thing next tick, in order; without ``keep`` it is dropped
+        (the requeue of expired leases is decided again on the next supervise pass).
+        ``then`` gets what ``change`` returned once it is committed (a log line that says
+        what happened)."""
         if keep:
             self._deferred.append((what, change, then))
             self._write_deferred()
@@ -265,7 +269,7 @@ class SlotExecutor:
             with self.services.tx(lock_wait_s=lock_wait_s) as db:
                 result = change(db)
         except OperationalError as exc:
-            if not _lock_busy(exc):
+            if not lock_was_busy(exc):
                 raise
             self._lock_was_busy = True
             log.info("executor.write_deferred what=%r: the write lock is busy", what)
@@ -406,11 +410,6 @@ class SlotExecutor:
         if not self._try_write("claim", claim):
             return None  # rolled back: what ``claim`` saw is not ours
         return claimed[0] if claimed else None
-
-
-def _lock_busy(exc: OperationalError) -> bool:
-    """SQLite's write lock was not free within the transaction's lock wait."""
-    return getattr(exc.orig, "sqlite_errorname", "") == "SQLITE_BUSY"
 
 
 def _log_lost(job_id: str, how: str, status: object) -> None:

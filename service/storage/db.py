@@ -11,7 +11,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 MIGRATIONS_DIR = Path(__file__).with_name("migrations")
@@ -83,12 +84,30 @@ def migrate(url: str) -> None:
 def transaction(
     factory: sessionmaker[Session], *, lock_wait_s: float | None = None
 ) -> Iterator[Session]:
-    """One transaction that may write. ``lock_wait_s`` bounds how long SQLite waits for its
-    write lock (``OperationalError`` "database is locked" after it); PostgreSQL ignores it."""
+    """One transaction that may write. ``lock_wait_s`` bounds how long it waits for a lock:
+    SQLite's write lock (``OperationalError`` SQLITE_BUSY after it) or, on PostgreSQL, each row
+    or table lock (``lock_timeout`` for this transaction alone; ``OperationalError`` with
+    SQLSTATE 55P03 after it). :func:`lock_was_busy` tells either from other failures."""
     with factory() as session, session.begin():
         if lock_wait_s is not None:
-            session.connection(execution_options={LOCK_WAIT_MS: round(lock_wait_s * 1000)})
+            wait_ms = round(lock_wait_s * 1000)
+            conn = session.connection(execution_options={LOCK_WAIT_MS: wait_ms})
+            if conn.dialect.name == "postgresql":
+                # set_config(..., true) is SET LOCAL: it ends with the transaction
+                conn.execute(
+                    text("SELECT set_config('lock_timeout', :wait, true)"), {"wait": f"{wait_ms}ms"}
+                )
         yield session
+
+
+def lock_was_busy(exc: OperationalError) -> bool:
+    """Whether ``exc`` is a lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for:
+    SQLite's write lock or a PostgreSQL lock (SQLSTATE 55P03, lock_not_available)."""
+    orig = exc.orig
+    return (
+        getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY"
+        or getattr(orig, "sqlstate", "") == "55P03"
+    )
 
 
 @contextmanager

@@ -272,3 +272,41 @@ def test_a_lost_attempts_release_is_logged_only_once_it_is_committed(
         executor._tick()
     assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred
     assert caplog.text.count("job.worker_lost") == 1
+
+
+@pytest.mark.postgres
+def test_a_tick_behind_a_held_row_lock_on_postgresql_defers_its_writes(tmp_path: Path) -> None:
+    """PostgreSQL waits for a row lock without a bound: a worker frozen while it holds its
+    job's row (inside a write) would stall the executor's release of that job for good. The
+    release gives up within about its lock wait, changes nothing, and is made once the row
+    is free."""
+    from sqlalchemy import select
+
+    from tests.conftest import fresh_postgres_database
+
+    with (
+        fresh_postgres_database() as url,
+        leased_services(tmp_path, LEASE_S, database_url=url) as services,
+    ):
+        job_id = add_job(services)
+        executor = RecordingExecutor(services)
+        executor._fill()
+        executor.ended = "killed by signal 9"
+        holder = services.engine.connect()
+        holder.begin()
+        holder.execute(select(Job.id).where(Job.id == job_id).with_for_update())
+        ticking = threading.Thread(target=executor._tick, daemon=True)
+        try:
+            began = time.monotonic()
+            ticking.start()
+            ticking.join(LOCK_WAIT_S + 10)
+            waited = time.monotonic() - began
+        finally:
+            holder.rollback()  # frees the row: a stalled tick ends, and the test with it
+            holder.close()
+        ticking.join(30)
+        assert waited < LOCK_WAIT_S + 3, f"the tick waited {waited:.1f} s on the row lock"
+        assert job_row(services, job_id).status == queue.RUNNING and executor._deferred
+        executor.workers = 0
+        executor._tick()
+        assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred
