@@ -171,12 +171,11 @@ class GBIRLReward(_Group):
         "cross-validation, docs/irl.md); 0 or 1: one calibration on all of it.",
     )
     intent_bag_seconds: tuple[float, float] = Field(
-        default=(25.0, 86400.0),
+        default=(25.0, 120.0),
         description="The intent is bagged only for demonstrations lasting this many seconds "
-        "together (from, to): below 25 s a left-out fifth is shorter than a held-out part may "
-        "be (selection.min_holdout_s); no upper bound by default (grouped cross-validation "
-        "found the bag better with all of the data too; a lower one saves the bags' time on "
-        "long fits, about 1.6 x a 5-minute fit's CPU).",
+        "together (from, to): below, a left-out fifth is shorter than a held-out part may be "
+        "(selection.min_holdout_s); above, the bags cost time (about 1.6 x a 5-minute fit's "
+        "CPU) and, opened to every length, lost on the benchmark's 70/30 run (docs/irl.md).",
     )
 
     @model_validator(mode="after")

@@ -346,11 +346,11 @@ def test_the_intent_is_bagged_only_for_demonstrations_within_the_bag_seconds():
         make_config("gbirl", {"intent_bag_seconds": (60.0, 30.0)})
 
 
-def test_by_default_the_intent_is_bagged_from_25_s_of_data_without_an_upper_bound():
+def test_by_default_the_intent_is_bagged_for_25_to_120_s_of_data():
     from service.irl.gbirl.problem import with_intent_bagging_for
 
     cfg = make_config("gbirl", {})
-    for seconds, bags in ((10.0, 0), (24.0, 0), (30.0, 5), (300.0, 5), (3600.0, 5)):
+    for seconds, bags in ((10.0, 0), (24.0, 0), (30.0, 5), (119.0, 5), (121.0, 0), (300.0, 0)):
         ep = make_episode(seconds=seconds)
         assert with_intent_bagging_for(cfg, [ep]).reward.intent_bags == bags, seconds
 
