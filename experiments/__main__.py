@@ -1,7 +1,7 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
-weight-prior-population, ensemble, bagshape)"""
+weight-prior-population, ensemble, bagshape, bag-shrinkage)"""
 
 from __future__ import annotations
 
@@ -86,6 +86,11 @@ for _name, _module, _doc in (
         "bagshape",
         "bagshape",
         "How many blocks a bag of the intent has, and how many it leaves out.",
+    ),
+    (
+        "bag-shrinkage",
+        "bag_shrinkage",
+        "The bagged intent pulled towards the population by its own spread.",
     ),
 ):
     _command(_name, _module, _doc)
