@@ -20,7 +20,12 @@ population fits its intent under, and driven on its 20 % by
 - ``single``: no bag (the reference); ``b5``: the bagged intent (the default at 30 s);
 - ``js_prior@K``: ``b5`` pulled towards the centre of the prior it ran under (the fold's pooled
   centre where its check chose it, else the textbook IDM), ``kappa`` = K;
-- ``js_mean@K``: pulled towards the training drivers' mean fit instead.
+- ``js_textbook@K``: pulled towards the textbook IDM whatever the prior;
+- ``js_mean@K``: pulled towards the training drivers' mean fit instead;
+- ``nested``: ``js_textbook`` at the pull each fold's training drivers choose for that much
+  data (``b5`` where they choose none), by the median of their own solo bags' scores, each
+  shrunk with the spread of the drivers outside both folds (no held-out driver's data reach
+  a choice).
 
 No candidate is chosen here: one that wins on both files at both lengths is a candidate for a
 nested check and then a default.
@@ -49,12 +54,12 @@ from .length_check import FIRST, Unit, fold_experiment, length_table
 SECONDS: tuple[float | str, ...] = (30.0, "all")
 REFERENCE = "single"
 BAGS = 5
-KAPPAS = (0.5, 1.0, 2.0, 4.0)
+KAPPAS = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+CENTRES = ("prior", "textbook", "mean")
 CANDIDATES = (
     "single",
     "b5",
-    *(f"js_prior@{k:g}" for k in KAPPAS),
-    *(f"js_mean@{k:g}" for k in KAPPAS),
+    *(f"js_{c}@{k:g}" for c in CENTRES for k in KAPPAS),
 )
 
 
@@ -70,17 +75,26 @@ def shrunk(members: np.ndarray, centre: np.ndarray, tau: np.ndarray, kappa: floa
 
 
 def fold_rows(unit: Unit) -> dict[str, Any]:
-    """The held-out fold's episodes under every candidate (one row per fold)."""
+    """The held-out fold's episodes under every candidate (one row per fold), and, for the
+    nested choice of another fold ``m``, their solo bags shrunk with the spread of the drivers
+    in neither fold (``solo_for``): no score a fold's choice reads saw that fold's data."""
     cals, fold_of, k = unit
     intent = intent_idm_config(GBIRLConfig())
     train = [i for i, c in enumerate(cals) if fold_of[c.driver] != k]
     test = [i for i, c in enumerate(cals) if fold_of[c.driver] == k]
     pooled = pooled_centre([cals[i] for i in train], GBIRLConfig(), FIRST)
     grouped = GroupedPopulation(cals, fraction=FIRST, seed=0, centre="textbook")
-    targets: dict[str, list[np.ndarray]] = {}
-    for i in train:  # a driver's whole-data fit: the last sample's target
-        targets.setdefault(cals[i].driver, []).append(grouped.episode_samples[i][-1].target)
-    mean, tau = spread(targets)
+
+    def spread_without(folds: set[int]) -> tuple[np.ndarray, np.ndarray]:
+        targets: dict[str, list[np.ndarray]] = {}
+        for i, c in enumerate(cals):  # a driver's whole-data fit: the last sample's target
+            if fold_of[c.driver] not in folds:
+                targets.setdefault(c.driver, []).append(grouped.episode_samples[i][-1].target)
+        return spread(targets)
+
+    mean, tau = spread_without({k})
+    others = sorted(set(fold_of.values()) - {k})
+    tau_without = {m: spread_without({k, m})[1] for m in others}
 
     def prior_for(seconds: float, data: list[Episode]) -> IDMPrior | None:
         if pooled.choice_at(seconds)[0]:
@@ -97,9 +111,12 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             prior = prior_for(seconds, part)
             centres[(i, j)] = prior.centre if prior is not None else TEXTBOOK_PRIOR.centre
             searches.append((i, j, "single", part, prior))
+            pop = pooled.choice_at(seconds)[0]
             for b, data in enumerate(bags_of(part, BAGS, 1)):
                 if data:
                     searches.append((i, j, f"bag.{b}", data, prior_for(seconds, data)))
+                    if pop:  # the solo bag (textbook prior), for the nested choice
+                        searches.append((i, j, f"solo.{b}", data, config_prior(intent, data)))
     fitted = calibrate_each([s[3] for s in searches], intent, [s[4] for s in searches])
     rows: dict[tuple[int, int], dict[str, list[np.ndarray]]] = {}
     for (i, j, name, _, _), (par, _, _) in zip(searches, fitted, strict=True):
@@ -107,18 +124,30 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             parameter_rows([par])[0]
         )
     scores: dict[int, dict[str, list[float]]] = {}
+    solo_for: dict[int, dict[str, dict[str, list[float]]]] = {}
     for i in test:
         scores[i] = {c: [] for c in CANDIDATES}
+        solo_for[i] = {str(m): {f"{kappa:g}": [] for kappa in (0.0, *KAPPAS)} for m in others}
         rest = cals[i].split(FIRST)[1]
         for j in range(len(SECONDS)):
-            single = rows[(i, j)]["single"][0]
-            members = np.array(rows[(i, j)].get("bag") or [single])
+            r = rows[(i, j)]
+            single = r["single"][0]
+            members = np.array(r.get("bag") or [single])
+            solo = np.array(r.get("solo") or members)
             scores[i]["single"].append(_held_out(single, rest, intent))
             scores[i]["b5"].append(_held_out(np.exp(np.log(members).mean(0)), rest, intent))
             for kappa in KAPPAS:
-                for name, centre in (("js_prior", centres[(i, j)]), ("js_mean", mean)):
+                for name, centre in (
+                    ("prior", centres[(i, j)]),
+                    ("textbook", TEXTBOOK_PRIOR.centre),
+                    ("mean", mean),
+                ):
                     row = shrunk(members, centre, tau, kappa)
-                    scores[i][f"{name}@{kappa:g}"].append(_held_out(row, rest, intent))
+                    scores[i][f"js_{name}@{kappa:g}"].append(_held_out(row, rest, intent))
+            for m in others:
+                for kappa in (0.0, *KAPPAS):
+                    row = shrunk(solo, TEXTBOOK_PRIOR.centre, tau_without[m], kappa)
+                    solo_for[i][str(m)][f"{kappa:g}"].append(_held_out(row, rest, intent))
     return {
         "episode": f"fold {k}",
         "fold": k,
@@ -127,21 +156,56 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             "tau_log": dict(zip(NAMES, tau.tolist(), strict=True)),
         },
         "episodes": [
-            {"episode": cals[i].name, "driver": cals[i].driver, "scores": scores[i]} for i in test
+            {
+                "episode": cals[i].name,
+                "driver": cals[i].driver,
+                "scores": scores[i],
+                "solo_for": solo_for[i],
+            }
+            for i in test
         ],
     }
+
+
+def nested_kappa(rows: list[dict[str, Any]]) -> dict[int, list[float]]:
+    """Per fold and length, the pull (0: none) its training drivers' solo bags drive their
+    later data best with, by the median, each scored with the spread of the drivers in
+    neither fold."""
+    out = {}
+    for row in rows:
+        k = row["fold"]
+        train = [e for other in rows if other["fold"] != k for e in other["episodes"]]
+        choice = []
+        for j in range(len(SECONDS)):
+            medians = {
+                float(kappa): float(np.median([e["solo_for"][str(k)][kappa][j] for e in train]))
+                for kappa in train[0]["solo_for"][str(k)]
+            }
+            choice.append(min(medians, key=lambda kappa: (medians[kappa], kappa)))
+        out[k] = choice
+    return out
 
 
 def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """Per file and length, each candidate's median and its ratio to ``single``."""
     files = {}
     for name, rows in by_file.items():
+        choices = nested_kappa(rows)
+        for row in rows:
+            for e in row["episodes"]:
+                e["scores"]["nested"] = [
+                    e["scores"]["b5" if not kappa else f"js_textbook@{kappa:g}"][j]
+                    for j, kappa in enumerate(choices[row["fold"]])
+                ]
         eps = [e for row in rows for e in row["episodes"]]
         files[name] = {
             "episodes": len(eps),
             "lengths": length_table(eps, SECONDS, REFERENCE, "single"),
+            "nested_kappa": {str(k): v for k, v in sorted(choices.items())},
             "populations": [row["population"] for row in rows],
-            "per_episode": eps,
+            "per_episode": [
+                {"episode": e["episode"], "driver": e["driver"], "scores": e["scores"]} for e in eps
+            ],
         }
     return {
         "protocol": "grouped-kfold-driver, inside the calibration parts (80/20)",
