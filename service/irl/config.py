@@ -174,7 +174,7 @@ class GBIRLReward(_Group):
         default=(25.0, 120.0),
         description="The intent is bagged only for demonstrations lasting this many seconds "
         "together (from, to): below, a left-out fifth is shorter than a held-out part may be "
-        "(selection.min_holdout_s); above, the bags cost time (about 1.6 x a 5-minute fit's "
+        "(selection.min_holdout_s); above, the bags cost time (1.6-1.8 x a 5-minute fit's "
         "CPU) and, opened to every length, lost on the benchmark's 70/30 run (docs/irl.md).",
     )
 

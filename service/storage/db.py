@@ -2,11 +2,12 @@
 
 SQLite (the embedded default) runs in WAL mode with a busy timeout, so the API
 and the worker processes can read while one of them writes. PostgreSQL works by
-URL alone.
+URL alone, with a lock timeout as long as SQLite's busy timeout.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -62,7 +63,20 @@ def make_engine(url: str) -> Engine:
                 conn.exec_driver_sql(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url, pool_pre_ping=True)
+    if engine.dialect.name == "postgresql":
+        # PostgreSQL waits for a lock without a bound by default; SQLite gives up after its
+        # busy timeout. The same bound on both (a transaction's lock_wait_s lowers it). Set
+        # per connection rather than as a startup option, which poolers such as PgBouncer
+        # refuse.
+        @event.listens_for(engine, "connect")
+        def _postgres_lock_timeout(dbapi_connection, _record):
+            cursor = dbapi_connection.cursor()
+            cursor.execute(f"SET lock_timeout = {BUSY_TIMEOUT_MS}")
+            cursor.close()
+            dbapi_connection.commit()
+
+    return engine
 
 
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
@@ -90,7 +104,8 @@ def transaction(
     SQLSTATE 55P03 after it). :func:`lock_was_busy` tells either from other failures."""
     with factory() as session, session.begin():
         if lock_wait_s is not None:
-            wait_ms = round(lock_wait_s * 1000)
+            # at least 1 ms: PostgreSQL's lock_timeout 0 means no bound at all
+            wait_ms = max(1, math.ceil(lock_wait_s * 1000))
             conn = session.connection(execution_options={LOCK_WAIT_MS: wait_ms})
             if conn.dialect.name == "postgresql":
                 # set_config(..., true) is SET LOCAL: it ends with the transaction
@@ -104,10 +119,8 @@ def lock_was_busy(exc: OperationalError) -> bool:
     """Whether ``exc`` is a lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for:
     SQLite's write lock or a PostgreSQL lock (SQLSTATE 55P03, lock_not_available)."""
     orig = exc.orig
-    return (
-        getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY"
-        or getattr(orig, "sqlstate", "") == "55P03"
-    )
+    sqlstate = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)  # psycopg 3, 2
+    return getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY" or sqlstate == "55P03"
 
 
 @contextmanager

@@ -292,19 +292,19 @@ def test_a_tick_behind_a_held_row_lock_on_postgresql_defers_its_writes(tmp_path:
         executor = RecordingExecutor(services)
         executor._fill()
         executor.ended = "killed by signal 9"
-        holder = services.engine.connect()
-        holder.begin()
-        holder.execute(select(Job.id).where(Job.id == job_id).with_for_update())
         ticking = threading.Thread(target=executor._tick, daemon=True)
-        try:
-            began = time.monotonic()
-            ticking.start()
-            ticking.join(LOCK_WAIT_S + 10)
-            waited = time.monotonic() - began
-        finally:
-            holder.rollback()  # frees the row: a stalled tick ends, and the test with it
-            holder.close()
+        with services.engine.connect() as holder:
+            try:
+                holder.begin()
+                holder.execute(select(Job.id).where(Job.id == job_id).with_for_update())
+                began = time.monotonic()
+                ticking.start()
+                ticking.join(LOCK_WAIT_S + 10)
+                waited = time.monotonic() - began
+            finally:
+                holder.rollback()  # frees the row: a stalled tick ends, and the test with it
         ticking.join(30)
+        assert not ticking.is_alive(), "the tick did not end once the row was free"
         assert waited < LOCK_WAIT_S + 3, f"the tick waited {waited:.1f} s on the row lock"
         assert job_row(services, job_id).status == queue.RUNNING and executor._deferred
         executor.workers = 0
