@@ -40,14 +40,14 @@ from typing import Any
 import numpy as np
 
 from service.bench.population import GroupedPopulation, _held_out, part_of
-from service.irl.baselines.idm import calibrate_each, config_prior
+from service.irl.baselines.idm import config_prior
 from service.irl.config import GBIRLConfig
 from service.irl.episode import Episode
 from service.irl.gbirl.problem import intent_idm_config
-from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior, parameter_rows
+from service.irl.idm import NAMES, TEXTBOOK_PRIOR, IDMPrior
 from service.irl.population import data_seconds, pooled_centre
 
-from .bagshape import bags_of
+from .bagshape import Search, bags_of, fitted_members
 from .hierarchical_prior import spread
 from .length_check import FIRST, Unit, fold_experiment, length_table
 
@@ -101,7 +101,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             return pooled.prior(seconds)
         return config_prior(intent, data)
 
-    searches: list[tuple[int, int, str, list[Episode], IDMPrior | None]] = []
+    searches: list[Search] = []
     centres: dict[tuple[int, int], np.ndarray] = {}
     for i in test:
         first = cals[i].split(FIRST)[0]
@@ -117,12 +117,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
                     searches.append((i, j, f"bag.{b}", data, prior_for(seconds, data)))
                     if pop:  # the solo bag (textbook prior), for the nested choice
                         searches.append((i, j, f"solo.{b}", data, config_prior(intent, data)))
-    fitted = calibrate_each([s[3] for s in searches], intent, [s[4] for s in searches])
-    rows: dict[tuple[int, int], dict[str, list[np.ndarray]]] = {}
-    for (i, j, name, _, _), (par, _, _) in zip(searches, fitted, strict=True):
-        rows.setdefault((i, j), {}).setdefault(name.split(".")[0], []).append(
-            parameter_rows([par])[0]
-        )
+    rows = fitted_members(searches, intent)
     scores: dict[int, dict[str, list[float]]] = {}
     solo_for: dict[int, dict[str, dict[str, list[float]]]] = {}
     for i in test:
@@ -175,6 +170,9 @@ def nested_kappa(rows: list[dict[str, Any]]) -> dict[int, list[float]]:
     for row in rows:
         k = row["fold"]
         train = [e for other in rows if other["fold"] != k for e in other["episodes"]]
+        if not train:  # a single fold run (--limit 1): nothing to choose on, no pull
+            out[k] = [0.0] * len(SECONDS)
+            continue
         choice = []
         for j in range(len(SECONDS)):
             medians = {

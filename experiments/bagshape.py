@@ -31,7 +31,7 @@ import numpy as np
 
 from service.bench.population import _held_out, part_of
 from service.irl.baselines.idm import calibrate_each, config_prior
-from service.irl.config import GBIRLConfig
+from service.irl.config import GBIRLConfig, IDMConfig
 from service.irl.episode import Episode
 from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import IDMPrior, parameter_rows
@@ -74,13 +74,30 @@ def bags_of(part: list[Episode], blocks: int, left_out: int) -> list[list[Episod
     ]
 
 
+Search = tuple[int, int, str, list[Episode], IDMPrior | None]
+
+
+def fitted_members(
+    searches: Sequence[Search], intent: IDMConfig
+) -> dict[tuple[int, int], dict[str, list[np.ndarray]]]:
+    """Every search (episode, length, "name.member", data, prior) calibrated in lockstep: the
+    fitted rows by (episode, length) and name, members in order."""
+    fitted = calibrate_each([s[3] for s in searches], intent, [s[4] for s in searches])
+    rows: dict[tuple[int, int], dict[str, list[np.ndarray]]] = {}
+    for (i, j, name, _, _), (par, _, _) in zip(searches, fitted, strict=True):
+        rows.setdefault((i, j), {}).setdefault(name.split(".")[0], []).append(
+            parameter_rows([par])[0]
+        )
+    return rows
+
+
 def fold_rows(unit: Unit) -> dict[str, Any]:
     """The held-out fold's episodes under every candidate (one row per fold)."""
     cals, fold_of, k = unit
     intent = intent_idm_config(GBIRLConfig())
     test = [i for i, c in enumerate(cals) if fold_of[c.driver] == k]
     pooled = pooled_centre([c for c in cals if fold_of[c.driver] != k], GBIRLConfig(), FIRST)
-    searches: list[tuple[int, int, str, list[Episode], IDMPrior | None]] = []
+    searches: list[Search] = []
 
     def prior_for(seconds: float, data: list[Episode]) -> IDMPrior | None:
         if pooled.choice_at(seconds)[0]:
@@ -97,12 +114,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
                 for b, data in enumerate(bags_of(part, blocks, left_out)):
                     if data:
                         searches.append((i, j, f"{name}.{b}", data, prior_for(seconds, data)))
-    fitted = calibrate_each([s[3] for s in searches], intent, [s[4] for s in searches])
-    rows: dict[tuple[int, int], dict[str, list[np.ndarray]]] = {}
-    for (i, j, name, _, _), (par, _, _) in zip(searches, fitted, strict=True):
-        rows.setdefault((i, j), {}).setdefault(name.split(".")[0], []).append(
-            parameter_rows([par])[0]
-        )
+    rows = fitted_members(searches, intent)
     scores: dict[int, dict[str, list[float]]] = {}
     for i in test:
         scores[i] = {c: [] for c in CANDIDATES}
