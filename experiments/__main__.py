@@ -1,7 +1,7 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
-weight-prior-population, ensemble, bagshape, bag-shrinkage)"""
+weight-prior-population, ensemble, bagshape, bag-shrinkage, recency)"""
 
 from __future__ import annotations
 
@@ -92,6 +92,7 @@ for _name, _module, _doc in (
         "bag_shrinkage",
         "The bagged intent pulled towards the population by its own spread.",
     ),
+    ("recency", "recency", "The intent fitted on, or weighted towards, the end of the data."),
 ):
     _command(_name, _module, _doc)
 
