@@ -39,7 +39,7 @@ from service.config import Settings
 from service.jobs import queue
 from service.jobs.kinds import KindRegistry
 from service.jobs.worker import AttemptSpec
-from service.storage.db import lock_was_busy
+from service.storage.db import busy_lock
 
 log = logging.getLogger("persona.jobs")
 
@@ -64,6 +64,17 @@ class ExecutorHost(Protocol):
     def read(self) -> AbstractContextManager[Session]: ...
 
 
+@dataclass(frozen=True)
+class _KeptWrite:
+    """A write that found a lock busy: what it is (for the log), the change, what to do once
+    it is committed, and the one job whose row it writes (None: not one job's)."""
+
+    what: str
+    change: Callable[[Session], object]
+    then: Callable[[object], None] | None
+    job_id: str | None
+
+
 @dataclass
 class RunningAttempt:
     job_id: str
@@ -86,13 +97,13 @@ class SlotExecutor:
         self._thread: threading.Thread | None = None
         self._last_cancel_poll = 0.0
         self._last_supervise = 0.0
-        # Writes that found the write lock busy, tried again in order first thing each tick;
-        # once one did, the rest of the tick waits for the lock no more.
-        # (what, the change, what to do once it is committed), oldest first
-        self._deferred: list[
-            tuple[str, Callable[[Session], object], Callable[[object], None] | None]
-        ] = []
+        # Writes that found a lock busy, tried again in order first thing each tick, oldest
+        # first. Once SQLite's write lock was busy the rest of the tick waits for it no more
+        # (_lock_was_busy); a busy PostgreSQL row holds back only the later writes of its own
+        # job (_busy_jobs), so one frozen worker's row does not stall every other job.
+        self._deferred: list[_KeptWrite] = []
         self._lock_was_busy = False
+        self._busy_jobs: set[str] = set()
 
     # To implement ------------------------------------------------------------------------
 
@@ -159,7 +170,7 @@ class SlotExecutor:
         # finds the lock busy waits LOCK_WAIT_S once (not the 30-s busy timeout per job) and
         # is made after the kills, with the rest of what the ticks kept.
         attempts = list(self.running.values())
-        self._lock_was_busy = False
+        self._forget_busy_locks()
         for attempt in attempts:
             self._release(attempt.job_id, attempt.owner, "service stopped", count_attempt=False)
         for attempt in attempts:
@@ -170,13 +181,13 @@ class SlotExecutor:
         self.running.clear()
         # The attempts are dead now: what is left is worth the busy timeout once more (their
         # jobs' leases are the backstop).
-        self._lock_was_busy = False
+        self._forget_busy_locks()
         self._write_deferred(lock_wait_s=None)
 
     # One tick ----------------------------------------------------------------------------
 
     def _tick(self) -> None:
-        self._lock_was_busy = False
+        self._forget_busy_locks()
         self._write_deferred()
         self._reap()
         clock = time.monotonic()
@@ -196,11 +207,16 @@ class SlotExecutor:
 
     # Writes ------------------------------------------------------------------------------
 
+    def _forget_busy_locks(self) -> None:
+        self._lock_was_busy = False
+        self._busy_jobs.clear()
+
     def _write(
         self,
         what: str,
         change: Callable[[Session], object],
         *,
+        job_id: str | None = None,
         keep: bool = True,
         then: Callable[[object], None] | None = None,
     ) -> None:
@@ -211,13 +227,14 @@ class SlotExecutor:
         lock wait, would get there late or never. A change that found the lock busy is kept
         (``keep``) and made first thing next tick, in order; without ``keep`` it is dropped
         (the requeue of expired leases is decided again on the next supervise pass).
-        ``then`` gets what ``change`` returned once it is committed (a log line that says
-        what happened)."""
+        ``job_id``: the one job whose row the change writes, if it is one job's (on
+        PostgreSQL, a busy row then holds back only that job's later writes). ``then`` gets
+        what ``change`` returned once it is committed (a log line that says what happened)."""
         if keep:
-            self._deferred.append((what, change, then))
+            self._deferred.append(_KeptWrite(what, change, then, job_id))
             self._write_deferred()
-        elif not self._lock_was_busy:
-            self._try_write(what, change, then=then)
+        elif not self._lock_was_busy and job_id not in self._busy_jobs:
+            self._try_write(what, change, then=then, job_id=job_id)
 
     def _release(
         self,
@@ -239,23 +256,33 @@ class SlotExecutor:
                 reason=reason,
                 count_attempt=count_attempt,
             ),
+            job_id=job_id,
             then=then,
         )
 
     def _write_deferred(self, lock_wait_s: float | None = LOCK_WAIT_S) -> None:
-        """The kept writes, oldest first, until one finds the lock busy (``lock_wait_s``:
-        how long each waits for it; None, the busy timeout)."""
-        while self._deferred and not self._lock_was_busy:
-            what, change, then = self._deferred[0]
+        """The kept writes, oldest first, until one finds SQLite's write lock busy; past a
+        write that found a PostgreSQL row busy, only that job's later writes wait
+        (``lock_wait_s``: how long each waits for its lock; None, the busy timeout)."""
+        i = 0
+        while i < len(self._deferred) and not self._lock_was_busy:
+            kept = self._deferred[i]
+            if kept.job_id is not None and kept.job_id in self._busy_jobs:
+                i += 1  # behind its own job's busy row: in order, next tick
+                continue
             try:
-                done = self._try_write(what, change, lock_wait_s, then)
+                done = self._try_write(kept.what, kept.change, lock_wait_s, kept.then, kept.job_id)
             except Exception:
                 # Dropped, so that the writes queued behind it still happen; the job's lease
                 # is the backstop for what this one would have done.
-                log.exception("executor.write_failed what=%r", what)
+                log.exception("executor.write_failed what=%r", kept.what)
                 done = True
             if done:
-                self._deferred.pop(0)
+                self._deferred.pop(i)
+            elif kept.job_id is None:  # no one job's writes to hold back: as SQLite's lock
+                self._lock_was_busy = True
+            else:
+                i += 1
 
     def _try_write(
         self,
@@ -263,16 +290,23 @@ class SlotExecutor:
         change: Callable[[Session], object],
         lock_wait_s: float | None = LOCK_WAIT_S,
         then: Callable[[object], None] | None = None,
+        job_id: str | None = None,
     ) -> bool:
-        """Whether ``change`` was made (False: the write lock was busy)."""
+        """Whether ``change`` was made (False: a lock it needed was busy)."""
         try:
             with self.services.tx(lock_wait_s=lock_wait_s) as db:
                 result = change(db)
         except OperationalError as exc:
-            if not lock_was_busy(exc):
+            busy = busy_lock(exc)
+            if busy is None:
                 raise
-            self._lock_was_busy = True
-            log.info("executor.write_deferred what=%r: the write lock is busy", what)
+            if busy == "database":
+                self._lock_was_busy = True
+            elif job_id is not None:
+                self._busy_jobs.add(job_id)
+            # else a row of no one job's (a claim, the requeue of expired leases): this
+            # write alone gives up, the others go on
+            log.info("executor.write_deferred what=%r: a %s lock is busy", what, busy)
             return False
         if then is not None:
             then(result)
@@ -353,6 +387,7 @@ class SlotExecutor:
                 functools.partial(
                     queue.finish, job_id=job_id, owner=attempt.owner, status=status, error=error
                 ),
+                job_id=job_id,
             )
 
     def _fill(self) -> None:

@@ -11,6 +11,7 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Literal
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.exc import OperationalError
@@ -115,12 +116,22 @@ def transaction(
         yield session
 
 
-def lock_was_busy(exc: OperationalError) -> bool:
-    """Whether ``exc`` is a lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for:
-    SQLite's write lock or a PostgreSQL lock (SQLSTATE 55P03, lock_not_available)."""
+def busy_lock(exc: OperationalError) -> Literal["database", "row"] | None:
+    """Which lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for, if ``exc`` says
+    one: SQLite's write lock (``"database"``: no other write can be made until it is free) or
+    a PostgreSQL row or table lock (``"row"``: SQLSTATE 55P03, lock_not_available; writes
+    elsewhere can go on)."""
     orig = exc.orig
     sqlstate = getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)  # psycopg 3, 2
-    return getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY" or sqlstate == "55P03"
+    if getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY":
+        return "database"
+    return "row" if sqlstate == "55P03" else None
+
+
+def lock_was_busy(exc: OperationalError) -> bool:
+    """Whether ``exc`` is a lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for
+    (:func:`busy_lock`)."""
+    return busy_lock(exc) is not None
 
 
 @contextmanager

@@ -310,3 +310,43 @@ def test_a_tick_behind_a_held_row_lock_on_postgresql_defers_its_writes(tmp_path:
         executor.workers = 0
         executor._tick()
         assert job_row(services, job_id).status == queue.QUEUED and not executor._deferred
+
+
+@pytest.mark.postgres
+def test_a_busy_row_on_postgresql_holds_back_only_its_own_jobs_writes(tmp_path: Path) -> None:
+    """On PostgreSQL a worker frozen while it holds its job's row locks that row alone: the
+    release of that job waits for it, but the tick still releases the other jobs and claims
+    (a frozen Ray worker on another host, which the executor cannot kill, would otherwise
+    hold back every write and claim of the instance until it died)."""
+    from sqlalchemy import select
+
+    from tests.conftest import fresh_postgres_database
+
+    with (
+        fresh_postgres_database() as url,
+        leased_services(tmp_path, LEASE_S, database_url=url) as services,
+    ):
+        frozen, other = add_job(services), add_job(services)
+        executor = RecordingExecutor(services)
+        executor.workers = 2
+        executor._fill()
+        assert sorted(executor.launched) == sorted([frozen, other])
+        executor.ended = "killed by signal 9"  # both attempts died
+        executor.workers = 1
+        with services.engine.connect() as holder:
+            try:
+                holder.begin()
+                holder.execute(select(Job.id).where(Job.id == frozen).with_for_update())
+                waited = timed(executor._tick)
+                assert waited < LOCK_WAIT_S + 3, f"the tick waited {waited:.1f} s"
+                assert job_row(services, frozen).status == queue.RUNNING  # its row is busy
+                assert len(executor._deferred) == 1  # the frozen job's release alone
+                # the other job was given back and claimed again in the same tick
+                assert executor.launched[-1] == other
+                assert job_row(services, other).attempts == 2
+            finally:
+                holder.rollback()
+        executor.ended = None  # the new attempt of the other job runs on
+        executor._tick()
+        assert job_row(services, frozen).status == queue.QUEUED and not executor._deferred
+        assert job_row(services, other).status == queue.RUNNING

@@ -45,3 +45,12 @@ def test_a_busy_lock_is_told_from_other_failures() -> None:
     assert db.lock_was_busy(_error(SimpleNamespace(pgcode="55P03")))  # psycopg2
     assert not db.lock_was_busy(_error(SimpleNamespace(sqlstate="57014")))  # statement timeout
     assert not db.lock_was_busy(_error(sqlite3.OperationalError("disk I/O error")))
+
+
+def test_sqlites_busy_lock_is_the_databases_and_postgresqls_a_rows() -> None:
+    busy = sqlite3.OperationalError("database is locked")
+    busy.sqlite_errorname = "SQLITE_BUSY"  # type: ignore[attr-defined]
+    assert db.busy_lock(_error(busy)) == "database"
+    assert db.busy_lock(_error(SimpleNamespace(sqlstate="55P03"))) == "row"
+    assert db.busy_lock(_error(SimpleNamespace(pgcode="55P03"))) == "row"
+    assert db.busy_lock(_error(SimpleNamespace(sqlstate="57014"))) is None
