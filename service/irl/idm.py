@@ -243,10 +243,10 @@ def _loops(
 
 
 # From how many lane-steps a loop is run compiled (service.irl.loop_kernel) rather than in
-# numpy. Per lane-step the kernel costs about 12 ns, numpy's loop 120 ns on 200 lanes, 20 ns on
-# 3,000 and 13-25 ns on 20,000 (docs/benchmarks.md); numba's import and its cached code cost a
-# process about a second once, which the searches on a minute of data would not earn back (a
-# 5-minute demonstration's are 0.6-2 M lane-steps a loop, a minute's 0.1-0.3 M).
+# numpy. Per lane-step the kernel costs about 8 ns (10 with a delay), numpy's loop 120 ns on
+# 200 lanes, 20 ns on 3,000 and 13-25 ns on 20,000 (docs/benchmarks.md); numba's import and its
+# cached code cost a process about a second once, which the searches on a minute of data would
+# not earn back (a 5-minute demonstration's are 0.6-2 M lane-steps a loop, a minute's 0.1-0.3 M).
 COMPILED_LOOP_CELLS = 500_000
 log = logging.getLogger(__name__)
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from numba import njit
 
 
@@ -59,6 +60,97 @@ def fmax(x: float, y: float) -> float:
 
 
 @jit
+def _segments(block: Any, late: Any) -> Any:
+    """(start, end) of each run of consecutive lanes with the same run and delay: what one
+    step of the loop advances together (the lanes of a run share its leader and delay)."""
+    lanes = block.shape[0]
+    bounds = np.empty((lanes, 2), np.int64)
+    n = 0
+    for i in range(lanes):
+        if i == 0 or block[i] != block[i - 1] or late[i] != late[i - 1]:
+            bounds[n, 0] = i
+            n += 1
+        bounds[n - 1, 1] = i + 1
+    return bounds[:n]
+
+
+@njit(inline="always", error_model="numpy")
+def _lane_step(
+    si: float,
+    vi: float,
+    gap: float,
+    speed: float,
+    leader: float,
+    lead_step: float,
+    v0: float,
+    T: float,
+    s0: float,
+    a: float,
+    two_sqrt_ab: float,
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+) -> tuple[float, float]:
+    """One lane's next (gap, speed) from its state (si, vi), the state it perceives (gap,
+    speed, leader) and the leader's motion over the step: idm_accel and the step of
+    ``simulate``, operation by operation."""
+    dv = speed - leader
+    sstar = s0 + maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
+    ratio = speed / v0
+    square = ratio * ratio
+    quartic = square * square
+    gap_ratio = sstar / maximum(gap, 0.1)
+    acc = a * (1.0 - quartic - gap_ratio * gap_ratio)
+    acc = minimum(maximum(acc, -max_decel), a)
+    # the loop's own limits; fmax maps a NaN to full braking
+    acc = minimum(fmax(acc, -max_decel), max_accel)
+    vn = maximum(0.0, vi + acc * dt)
+    return si + (lead_step - 0.5 * (vi + vn)) * dt, vn
+
+
+# Why the step is two loops of this shape: the state is read from one pair of arrays and
+# written to another, every lane of a range shares its run's leader and delay, and neither loop
+# branches, so no lane's step reads what another writes, the loop has no gather, and LLVM steps
+# four lanes at once in AVX2 registers -- the same operations in the same order on each, so
+# every lane's digits stay numpy's. Read and written in place, numba's index arithmetic hides
+# that a lane only touches its own element; with a branch on a flag inside, LLVM does not
+# unswitch it; either way the loop stays scalar (docs/benchmarks.md, "The loop's lanes
+# vectorised").
+
+
+@jit
+def _step_present(
+    out_s_k: Any, s: Any, v: Any, s_next: Any, v_next: Any, leader: float, lead_step: float,
+    v0: Any, T: Any, s0: Any, a: Any, two_sqrt_ab: Any, dt: Any, lo: int, hi: int,
+    max_accel: float, max_decel: float,
+) -> None:  # fmt: skip
+    """One step of lanes ``lo`` to ``hi`` (one run), perceiving the present state."""
+    for i in range(lo, hi):
+        si, vi = s[i], v[i]
+        out_s_k[i] = si
+        s_next[i], v_next[i] = _lane_step(
+            si, vi, si, vi, leader, lead_step, v0[i], T[i], s0[i], a[i], two_sqrt_ab[i], dt[i],
+            max_accel, max_decel,
+        )  # fmt: skip
+
+
+@jit
+def _step_past(
+    s: Any, v: Any, s_next: Any, v_next: Any, seen_s: Any, seen_v: Any, leader: float,
+    lead_step: float, v0: Any, T: Any, s0: Any, a: Any, two_sqrt_ab: Any, dt: Any, lo: int,
+    hi: int, max_accel: float, max_decel: float,
+) -> None:  # fmt: skip
+    """One step of lanes ``lo`` to ``hi`` (one run, one delay), perceiving an earlier step's
+    state (``seen_s``, ``seen_v``). The caller records this step's state: two more arrays
+    written here would need more runtime overlap checks than LLVM vectorises with."""
+    for i in range(lo, hi):
+        s_next[i], v_next[i] = _lane_step(
+            s[i], v[i], seen_s[i], seen_v[i], leader, lead_step, v0[i], T[i], s0[i], a[i],
+            two_sqrt_ab[i], dt[i], max_accel, max_decel,
+        )  # fmt: skip
+
+
+@jit
 def closed_loop_lanes(
     out_s: Any,  # (steps, lanes): each lane's gap at each step, written here
     out_v: Any,  # (steps, lanes) where any lane is delayed, else (0, lanes)
@@ -79,35 +171,34 @@ def closed_loop_lanes(
     max_accel: float,
     max_decel: float,
 ) -> None:
-    """Every lane's closed loop, step by step (the lanes of runs that ended left out)."""
+    """Every lane's closed loop, step by step (the lanes of runs that ended left out): per
+    step, each range of lanes of one run and one delay at once (:func:`_step_present`,
+    :func:`_step_past`)."""
     steps, lanes = out_s.shape
     delayed = out_v.shape[0] > 0
-    s = s_start.copy()
-    v = v_start.copy()
+    segments = _segments(block, late)
+    s, v = s_start.copy(), v_start.copy()
+    s_next, v_next = np.empty_like(s), np.empty_like(v)
     for k in range(steps):
-        for i in range(first_lane[k], lanes):
-            j = block[i]
-            si, vi = s[i], v[i]
-            out_s[k, i] = si
-            if delayed:
-                out_v[k, i] = vi
-                seen = k - late[i]
-                if seen < 0:
-                    seen = 0
-                gap, speed, leader = out_s[seen, i], out_v[seen, i], vl[seen, j]
+        for g in range(segments.shape[0]):
+            lo, hi = max(segments[g, 0], first_lane[k]), segments[g, 1]
+            if hi <= lo:
+                continue
+            j = block[lo]
+            seen = max(k - late[lo], 0) if delayed else k
+            if seen == k:  # no delay, or not yet: the present state is perceived
+                if delayed:  # recorded for the lanes that will perceive it later
+                    out_v[k, lo:hi] = v[lo:hi]
+                _step_present(
+                    out_s[k], s, v, s_next, v_next, vl[k, j], vl_step[k, j], v0, T, s0, a,
+                    two_sqrt_ab, dt, lo, hi, max_accel, max_decel,
+                )  # fmt: skip
             else:
-                gap, speed, leader = si, vi, vl[k, j]
-            # idm_accel, operation by operation
-            dv = speed - leader
-            sstar = s0[i] + maximum(0.0, speed * T[i] + speed * dv / two_sqrt_ab[i])
-            ratio = speed / v0[i]
-            square = ratio * ratio
-            quartic = square * square
-            gap_ratio = sstar / maximum(gap, 0.1)
-            acc = a[i] * (1.0 - quartic - gap_ratio * gap_ratio)
-            acc = minimum(maximum(acc, -max_decel), a[i])
-            # the loop's own limits; fmax maps a NaN to full braking
-            acc = minimum(fmax(acc, -max_decel), max_accel)
-            vn = maximum(0.0, vi + acc * dt[i])
-            s[i] = si + (vl_step[k, j] - 0.5 * (vi + vn)) * dt[i]
-            v[i] = vn
+                out_s[k, lo:hi] = s[lo:hi]
+                out_v[k, lo:hi] = v[lo:hi]
+                _step_past(
+                    s, v, s_next, v_next, out_s[seen], out_v[seen], vl[seen, j], vl_step[k, j],
+                    v0, T, s0, a, two_sqrt_ab, dt, lo, hi, max_accel, max_decel,
+                )  # fmt: skip
+        s, s_next = s_next, s
+        v, v_next = v_next, v
