@@ -19,7 +19,15 @@ import numpy as np
 
 from service.bench.population import GroupedPopulation, part_of
 from service.bench.progress import BenchProgress
-from service.bench.realdata import REPORT_NAME, load_episodes, select, with_intent_prior
+from service.bench.realdata import (
+    PAIRED,
+    REFERENCE,
+    REPORT_NAME,
+    load_episodes,
+    paired_with_reference,
+    select,
+    with_intent_prior,
+)
 from service.irl import closed_loop, fit, spacing_rmspe
 
 ALGORITHMS = ("gbirl", "gbirl_solo", "idm")
@@ -96,6 +104,22 @@ def run(
             }
             for n in names
         },
+        PAIRED: paired_by_length(per, names, len(seconds)),
         "population": grouped.describe(),
         "per_episode": per,
     }
+
+
+def paired_by_length(
+    per: Sequence[dict[str, Any]], names: Sequence[str], lengths: int
+) -> dict[str, list[dict[str, Any]]]:
+    """Per algorithm, one episode-by-episode comparison with calibrated IDM per length
+    (:func:`~service.bench.realdata.paired_with_reference`), aligned with ``seconds``: a ratio
+    of two medians can move while no episode does."""
+    by_length = [
+        paired_with_reference(
+            [{n: {"spacing_rmspe": row[n][j]} for n in names} for row in per], names
+        )
+        for j in range(lengths)
+    ]
+    return {n: [table[n] for table in by_length] for n in names if n != REFERENCE}

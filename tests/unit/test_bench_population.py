@@ -143,6 +143,15 @@ def test_coldstart_curve_has_aligned_lists(tmp_path: Path) -> None:
         assert len(figures["median_spacing_rmspe"]) == 2
         assert all(np.isfinite(figures["median_spacing_rmspe"]))
     assert result["population"]["protocol"] == "grouped-kfold-driver"
+    paired = result["paired_with_idm_calibrated"]
+    assert set(paired) == {"gbirl", "gbirl_solo"}
+    for name, per_length in paired.items():
+        assert len(per_length) == 2
+        for j, figures in enumerate(per_length):
+            ours = np.array([row[name][j] for row in result["per_episode"]])
+            ref = np.array([row["idm_calibrated"][j] for row in result["per_episode"]])
+            assert figures["better"] == int(np.sum(ours < ref))
+            assert figures["median_log_ratio"] == pytest.approx(np.median(np.log(ours / ref)))
 
 
 def test_coldstart_lengths_are_checked() -> None:
