@@ -37,7 +37,7 @@ from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import IDMPrior, parameter_rows
 from service.irl.population import data_seconds, pooled_centre
 
-from .length_check import FIRST, Unit, fold_experiment, length_table
+from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
 SECONDS: tuple[float | str, ...] = (30.0, "all")
 REFERENCE = "single"
@@ -138,20 +138,12 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
 
 def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
     """Per file and length, each candidate's median and its ratio to ``single``."""
-    files = {}
-    for name, rows in by_file.items():
-        eps = [e for row in rows for e in row["episodes"]]
-        files[name] = {
-            "episodes": len(eps),
-            "lengths": length_table(eps, SECONDS, REFERENCE, "single"),
-            "per_episode": eps,
-        }
     return {
         "protocol": "grouped-kfold-driver, inside the calibration parts (80/20)",
         "seconds": list(SECONDS),
         "reference": REFERENCE,
         "shapes": {k: list(v) for k, v in SHAPES.items()},
-        "files": files,
+        "files": episode_tables(by_file, SECONDS, REFERENCE, "single"),
     }
 
 

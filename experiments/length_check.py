@@ -111,7 +111,9 @@ def length_table(
 ) -> dict[str, dict[str, dict[str, float | int]]]:
     """Per length (``episodes[i]["scores"][choice][j]`` for ``seconds[j]``) and choice: the
     median held-out spacing RMSPE, its ratio to the ``reference`` choice's
-    (``median_ratio_to_{label}``) and on how many episodes it is better or worse."""
+    (``median_ratio_to_{label}``), on how many episodes it is better or worse, and the median
+    and mean of its per-episode log ratios to the reference (paired: a median of many
+    episodes can move while no episode does)."""
     table = {}
     for j, length in enumerate(seconds):
         per = {c: np.array([e["scores"][c][j] for e in episodes]) for c in episodes[0]["scores"]}
@@ -122,10 +124,31 @@ def length_table(
                 f"median_ratio_to_{label}": float(np.median(v) / np.median(ref)),
                 f"better_than_{label}": int(np.sum(v < ref - 1e-9)),
                 f"worse_than_{label}": int(np.sum(v > ref + 1e-9)),
+                f"median_log_ratio_to_{label}": float(np.median(np.log(v / ref))),
+                f"mean_log_ratio_to_{label}": float(np.mean(np.log(v / ref))),
             }
             for c, v in per.items()
         }
     return table
+
+
+def episode_tables(
+    by_file: dict[str, list[dict[str, Any]]],
+    seconds: Sequence[float | str],
+    reference: str,
+    label: str,
+) -> dict[str, dict[str, Any]]:
+    """Per file, a fold experiment's episodes (its rows' ``episodes``), their
+    :func:`length_table` and the episodes themselves."""
+    files = {}
+    for name, rows in by_file.items():
+        eps = [e for row in rows for e in row["episodes"]]
+        files[name] = {
+            "episodes": len(eps),
+            "lengths": length_table(eps, seconds, reference, label),
+            "per_episode": eps,
+        }
+    return files
 
 
 def prior_of(choice: str, pooled: PooledCentre, seconds: float, textbook: IDMPrior) -> IDMPrior:

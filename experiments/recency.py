@@ -45,7 +45,7 @@ from service.irl.idm import IDMPrior
 from service.irl.population import data_seconds, pooled_centre
 
 from .bagshape import Search, fitted_members
-from .length_check import FIRST, Unit, fold_experiment, length_table
+from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
 SECONDS: tuple[float | str, ...] = ("all",)
 REFERENCE = "all"
@@ -136,31 +136,13 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
     return {"episode": f"fold {k}", "fold": k, "episodes": episodes}
 
 
-def paired(episodes: Sequence[dict[str, Any]], reference: str) -> dict[str, float]:
-    """Per candidate, the median over episodes of log(its error / the reference's)."""
-    ref = np.array([e["scores"][reference][0] for e in episodes])
-    return {
-        c: float(np.median(np.log(np.array([e["scores"][c][0] for e in episodes]) / ref)))
-        for c in episodes[0]["scores"]
-    }
-
-
 def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
-    """Per file, each candidate's median, its ratio to ``all`` and its paired log ratio."""
-    files = {}
-    for name, rows in by_file.items():
-        eps = [e for row in rows for e in row["episodes"]]
-        files[name] = {
-            "episodes": len(eps),
-            "lengths": length_table(eps, SECONDS, REFERENCE, REFERENCE),
-            "median_log_ratio_to_all": paired(eps, REFERENCE),
-            "per_episode": eps,
-        }
+    """Per file, each candidate's median, its ratio to ``all`` and its paired log ratios."""
     return {
         "protocol": "grouped-kfold-driver, inside the calibration parts (80/20)",
         "seconds": list(SECONDS),
         "reference": REFERENCE,
-        "files": files,
+        "files": episode_tables(by_file, SECONDS, REFERENCE, REFERENCE),
     }
 
 

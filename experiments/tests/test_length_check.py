@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from experiments.length_check import ROWS, prior_of
 from service.irl.idm import TEXTBOOK_PRIOR
@@ -50,6 +51,8 @@ def test_the_length_table_compares_every_choice_with_the_reference():
         "median_ratio_to_base": 1.75 / 2.0,
         "better_than_base": 1,
         "worse_than_base": 0,
+        "median_log_ratio_to_base": pytest.approx(np.log(0.5) / 2),
+        "mean_log_ratio_to_base": pytest.approx(np.log(0.5) / 2),
     }
     assert table["all"]["other"]["worse_than_base"] == 1
     assert table["all"]["base"]["median_ratio_to_base"] == 1.0
