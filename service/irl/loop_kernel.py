@@ -12,7 +12,11 @@ The arithmetic is numpy's, in numpy's order, operation by operation
 and without ``fastmath`` numba lets LLVM neither reorder nor fuse them, so every trajectory is
 the numpy loop's bit for bit (tests/unit/irl/test_loop_kernel.py keeps that loop as the
 reference). ``np.maximum`` and ``np.minimum`` propagate a NaN and ``np.fmax`` drops it; the
-helpers below do the same, so a candidate that breaks down does so as before. The module is
+helpers below do the same, so a candidate that breaks down does so as before. (Only a NaN's
+sign can differ: where two NaNs meet in one operation, x86 keeps the first operand's, and the
+vectorised loops may order such operands otherwise than numpy; it takes a NaN state meeting an
+infinite leader and a zero step, which no recorded episode gives, and the score is NaN either
+way.) The module is
 imported on a loop's first use (numba's import and the cached machine code cost about a
 second), not with the library.
 """
@@ -167,7 +171,9 @@ def closed_loop_lanes(
     block: Any,  # (lanes,) each lane's run
     late: Any,  # (lanes,) each lane's reaction delay [steps]
     dt: Any,  # (lanes,)
-    first_lane: Any,  # (steps,) lanes before it belong to runs that have ended
+    # (steps,) lanes before it belong to runs that have ended; non-decreasing (a lane left out
+    # once is never read again, so its state buffers may go stale)
+    first_lane: Any,
     max_accel: float,
     max_decel: float,
 ) -> None:

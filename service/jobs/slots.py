@@ -46,6 +46,13 @@ log = logging.getLogger("persona.jobs")
 TICK_S = 0.2
 CANCEL_POLL_S = 0.5
 LOCK_WAIT_S = 1.0
+# A write already kept once waits this long when it is tried again: its lock was busy a tick
+# ago (a frozen writer, most likely still frozen), and on PostgreSQL each of several such jobs
+# would otherwise cost the whole LOCK_WAIT_S every tick before the tick could police anything.
+RETRY_LOCK_WAIT_S = 0.1
+# How long a stop's last pass over the kept writes may take in all (Executor.stop joins the
+# loop's thread for 30 s); what is left after it is the jobs' leases' to recover.
+STOP_WRITES_S = 20.0
 
 
 class ExecutorHost(Protocol):
@@ -64,15 +71,17 @@ class ExecutorHost(Protocol):
     def read(self) -> AbstractContextManager[Session]: ...
 
 
-@dataclass(frozen=True)
+@dataclass
 class _KeptWrite:
-    """A write that found a lock busy: what it is (for the log), the change, what to do once
-    it is committed, and the one job whose row it writes (None: not one job's)."""
+    """A write to make: what it is (for the log), the change, what to do once it is
+    committed, the one job whose row it writes (None: not one job's), and whether it has
+    found its lock busy before."""
 
     what: str
     change: Callable[[Session], object]
     then: Callable[[object], None] | None
     job_id: str | None
+    deferred: bool = False
 
 
 @dataclass
@@ -182,7 +191,9 @@ class SlotExecutor:
         # The attempts are dead now: what is left is worth the busy timeout once more (their
         # jobs' leases are the backstop).
         self._forget_busy_locks()
-        self._write_deferred(lock_wait_s=None)
+        self._write_deferred(
+            lock_wait_s=None, retry_wait_s=None, until=time.monotonic() + STOP_WRITES_S
+        )
 
     # One tick ----------------------------------------------------------------------------
 
@@ -260,18 +271,34 @@ class SlotExecutor:
             then=then,
         )
 
-    def _write_deferred(self, lock_wait_s: float | None = LOCK_WAIT_S) -> None:
+    def _write_deferred(
+        self,
+        lock_wait_s: float | None = LOCK_WAIT_S,
+        retry_wait_s: float | None = RETRY_LOCK_WAIT_S,
+        until: float | None = None,
+    ) -> None:
         """The kept writes, oldest first, until one finds SQLite's write lock busy; past a
-        write that found a PostgreSQL row busy, only that job's later writes wait
-        (``lock_wait_s``: how long each waits for its lock; None, the busy timeout)."""
+        write that found a PostgreSQL row busy, only that job's later writes wait. Each waits
+        for its lock ``lock_wait_s`` the first time, ``retry_wait_s`` once it has found it busy
+        (None: the busy timeout), and none past the monotonic time ``until``."""
         i = 0
         while i < len(self._deferred) and not self._lock_was_busy:
             kept = self._deferred[i]
             if kept.job_id is not None and kept.job_id in self._busy_jobs:
                 i += 1  # behind its own job's busy row: in order, next tick
                 continue
+            wait = retry_wait_s if kept.deferred else lock_wait_s
+            if until is not None:
+                left = until - time.monotonic()
+                if left <= 0:
+                    log.warning(
+                        "executor.writes_left count=%d: their jobs' leases recover them",
+                        len(self._deferred) - i,
+                    )
+                    return
+                wait = left if wait is None else min(wait, left)
             try:
-                done = self._try_write(kept.what, kept.change, lock_wait_s, kept.then, kept.job_id)
+                done = self._try_write(kept.what, kept.change, wait, kept.then, kept.job_id)
             except Exception:
                 # Dropped, so that the writes queued behind it still happen; the job's lease
                 # is the backstop for what this one would have done.
@@ -279,7 +306,9 @@ class SlotExecutor:
                 done = True
             if done:
                 self._deferred.pop(i)
-            elif kept.job_id is None:  # no one job's writes to hold back: as SQLite's lock
+                continue
+            kept.deferred = True
+            if kept.job_id is None:  # no one job's writes to hold back: as SQLite's lock
                 self._lock_was_busy = True
             else:
                 i += 1

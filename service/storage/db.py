@@ -102,7 +102,7 @@ def transaction(
     """One transaction that may write. ``lock_wait_s`` bounds how long it waits for a lock:
     SQLite's write lock (``OperationalError`` SQLITE_BUSY after it) or, on PostgreSQL, each row
     or table lock (``lock_timeout`` for this transaction alone; ``OperationalError`` with
-    SQLSTATE 55P03 after it). :func:`lock_was_busy` tells either from other failures."""
+    SQLSTATE 55P03 after it). :func:`busy_lock` tells either from other failures."""
     with factory() as session, session.begin():
         if lock_wait_s is not None:
             # at least 1 ms: PostgreSQL's lock_timeout 0 means no bound at all
@@ -126,12 +126,6 @@ def busy_lock(exc: OperationalError) -> Literal["database", "row"] | None:
     if getattr(orig, "sqlite_errorname", "") == "SQLITE_BUSY":
         return "database"
     return "row" if sqlstate == "55P03" else None
-
-
-def lock_was_busy(exc: OperationalError) -> bool:
-    """Whether ``exc`` is a lock :func:`transaction`'s ``lock_wait_s`` gave up waiting for
-    (:func:`busy_lock`)."""
-    return busy_lock(exc) is not None
 
 
 @contextmanager

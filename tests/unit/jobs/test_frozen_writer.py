@@ -21,7 +21,7 @@ import pytest
 from sqlalchemy import update
 
 from service.jobs import queue
-from service.jobs.slots import LOCK_WAIT_S
+from service.jobs.slots import LOCK_WAIT_S, RETRY_LOCK_WAIT_S
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
@@ -239,6 +239,27 @@ def test_a_stop_behind_a_held_write_lock_kills_first_and_releases_after(
     assert not executor._deferred
 
 
+def test_a_stop_gives_its_last_writes_a_deadline(
+    services: Services, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A lock still busy after the kills (held by what the executor cannot kill) must not
+    keep a stop past its deadline: what it could not write is left to the jobs' leases."""
+    from service.jobs import slots
+
+    monkeypatch.setattr(slots, "STOP_WRITES_S", 1.0)
+    jobs = [add_job(services), add_job(services)]
+    executor = RecordingExecutor(services)
+    executor.workers = 2
+    executor._fill()
+    with write_lock_held(services):
+        waited = timed(executor._shutdown_attempts)
+    assert executor.killed == 2
+    # one brief wait before the kills, then the deadline: not the 30-s busy timeout
+    assert waited < LOCK_WAIT_S + 1.0 + 2, f"the stop took {waited:.1f} s"
+    assert [job_row(services, j).status for j in jobs] == [queue.RUNNING] * 2
+    assert len(executor._deferred) == 2
+
+
 def test_a_lost_attempts_release_is_logged_only_once_it_is_committed(
     services: Services, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -330,7 +351,8 @@ def test_a_busy_row_on_postgresql_holds_back_only_its_own_jobs_writes(tmp_path: 
         executor = RecordingExecutor(services)
         executor.workers = 2
         executor._fill()
-        assert sorted(executor.launched) == sorted([frozen, other])
+        # reaped in this order, so the other job's release comes after the busy one
+        assert list(executor.running) == [frozen, other]
         executor.ended = "killed by signal 9"  # both attempts died
         executor.workers = 1
         with services.engine.connect() as holder:
@@ -338,15 +360,20 @@ def test_a_busy_row_on_postgresql_holds_back_only_its_own_jobs_writes(tmp_path: 
                 holder.begin()
                 holder.execute(select(Job.id).where(Job.id == frozen).with_for_update())
                 waited = timed(executor._tick)
-                assert waited < LOCK_WAIT_S + 3, f"the tick waited {waited:.1f} s"
+                # one wait for the busy row, not one per write of the tick
+                assert waited < 2 * LOCK_WAIT_S, f"the tick waited {waited:.1f} s"
                 assert job_row(services, frozen).status == queue.RUNNING  # its row is busy
                 assert len(executor._deferred) == 1  # the frozen job's release alone
                 # the other job was given back and claimed again in the same tick
                 assert executor.launched[-1] == other
                 assert job_row(services, other).attempts == 2
+                # the row still busy a tick later: the kept release tries again briefly
+                executor.ended = None
+                waited = timed(executor._tick)
+                assert waited < RETRY_LOCK_WAIT_S + 0.5 < LOCK_WAIT_S, f"waited {waited:.1f} s"
+                assert len(executor._deferred) == 1
             finally:
                 holder.rollback()
-        executor.ended = None  # the new attempt of the other job runs on
-        executor._tick()
+        executor._tick()  # the new attempt of the other job runs on
         assert job_row(services, frozen).status == queue.QUEUED and not executor._deferred
         assert job_row(services, other).status == queue.RUNNING

@@ -37,20 +37,11 @@ def _error(orig: object) -> OperationalError:
     return OperationalError("UPDATE jobs", {}, orig)  # type: ignore[arg-type]
 
 
-def test_a_busy_lock_is_told_from_other_failures() -> None:
-    busy = sqlite3.OperationalError("database is locked")
-    busy.sqlite_errorname = "SQLITE_BUSY"  # type: ignore[attr-defined]
-    assert db.lock_was_busy(_error(busy))
-    assert db.lock_was_busy(_error(SimpleNamespace(sqlstate="55P03")))  # psycopg 3
-    assert db.lock_was_busy(_error(SimpleNamespace(pgcode="55P03")))  # psycopg2
-    assert not db.lock_was_busy(_error(SimpleNamespace(sqlstate="57014")))  # statement timeout
-    assert not db.lock_was_busy(_error(sqlite3.OperationalError("disk I/O error")))
-
-
 def test_sqlites_busy_lock_is_the_databases_and_postgresqls_a_rows() -> None:
     busy = sqlite3.OperationalError("database is locked")
     busy.sqlite_errorname = "SQLITE_BUSY"  # type: ignore[attr-defined]
     assert db.busy_lock(_error(busy)) == "database"
     assert db.busy_lock(_error(SimpleNamespace(sqlstate="55P03"))) == "row"
     assert db.busy_lock(_error(SimpleNamespace(pgcode="55P03"))) == "row"
-    assert db.busy_lock(_error(SimpleNamespace(sqlstate="57014"))) is None
+    assert db.busy_lock(_error(SimpleNamespace(sqlstate="57014"))) is None  # statement timeout
+    assert db.busy_lock(_error(sqlite3.OperationalError("disk I/O error"))) is None
