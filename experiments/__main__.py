@@ -1,7 +1,8 @@
 """``python -m experiments NAME --data A.csv [--data B.csv] ...`` (NAME: margin, intent-prior,
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
-weight-prior-population, ensemble, bagshape, bag-shrinkage, recency)"""
+weight-prior-population, ensemble, bagshape, bag-shrinkage, recency,
+blocked-choice)"""
 
 from __future__ import annotations
 
@@ -93,6 +94,11 @@ for _name, _module, _doc in (
         "The bagged intent pulled towards the population by its own spread.",
     ),
     ("recency", "recency", "The intent fitted on, or weighted towards, the end of the data."),
+    (
+        "blocked-choice",
+        "blocked_choice",
+        "The intent's prior strength chosen by the bag's own left-out blocks.",
+    ),
 ):
     _command(_name, _module, _doc)
 
