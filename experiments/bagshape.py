@@ -24,8 +24,8 @@ default, to be checked on the benchmark's own protocol.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterator, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from service.irl.config import GBIRLConfig, IDMConfig
 from service.irl.episode import Episode
 from service.irl.gbirl.problem import intent_idm_config
 from service.irl.idm import IDMPrior, parameter_rows
-from service.irl.population import data_seconds, pooled_centre
+from service.irl.population import PooledCentre, data_seconds, pooled_centre
 
 from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
@@ -77,6 +77,45 @@ def bags_of(part: list[Episode], blocks: int, left_out: int) -> list[list[Episod
 Search = tuple[int, int, str, list[Episode], IDMPrior | None]
 
 
+class HeldOutFold(NamedTuple):
+    """A fold experiment's unit, ready: every calibration part, the held-out fold's indices
+    into them, the population model of the other folds' drivers, and GBIRL's intent config."""
+
+    cals: list[Episode]
+    test: list[int]
+    pooled: PooledCentre
+    intent: IDMConfig
+
+    def parts(self, seconds: Sequence[float | str]) -> Iterator[tuple[int, int, list[Episode]]]:
+        """(episode, length's index, the first ``seconds[j]`` of its 80 %) for every held-out
+        episode and length."""
+        for i in self.test:
+            first = self.cals[i].split(FIRST)[0]
+            for j, length in enumerate(seconds):
+                yield i, j, part_of(first, length)
+
+
+def held_out_fold(unit: Unit) -> HeldOutFold:
+    cals, fold_of, k = unit
+    cfg = GBIRLConfig()
+    training = [c for c in cals if fold_of[c.driver] != k]
+    return HeldOutFold(
+        cals,
+        [i for i, c in enumerate(cals) if fold_of[c.driver] == k],
+        pooled_centre(training, cfg, FIRST),
+        intent_idm_config(cfg),
+    )
+
+
+def population_prior(fold: HeldOutFold, seconds: float, data: list[Episode]) -> IDMPrior | None:
+    """The prior GBIRL with the fold's population fits its intent under on ``data`` for a
+    driver with ``seconds`` of data: the pooled centre where the fold's check chose it for
+    that much data, else the textbook prior."""
+    if fold.pooled.choice_at(seconds)[0]:
+        return fold.pooled.prior(seconds)
+    return config_prior(fold.intent, data)
+
+
 def fitted_members(
     searches: Sequence[Search], intent: IDMConfig
 ) -> dict[tuple[int, int], dict[str, list[np.ndarray]]]:
@@ -93,27 +132,18 @@ def fitted_members(
 
 def fold_rows(unit: Unit) -> dict[str, Any]:
     """The held-out fold's episodes under every candidate (one row per fold)."""
-    cals, fold_of, k = unit
-    intent = intent_idm_config(GBIRLConfig())
-    test = [i for i, c in enumerate(cals) if fold_of[c.driver] == k]
-    pooled = pooled_centre([c for c in cals if fold_of[c.driver] != k], GBIRLConfig(), FIRST)
+    fold = held_out_fold(unit)
+    cals, test, intent = fold.cals, fold.test, fold.intent
     searches: list[Search] = []
-
-    def prior_for(seconds: float, data: list[Episode]) -> IDMPrior | None:
-        if pooled.choice_at(seconds)[0]:
-            return pooled.prior(seconds)
-        return config_prior(intent, data)
-
-    for i in test:
-        first = cals[i].split(FIRST)[0]
-        for j, length in enumerate(SECONDS):
-            part = part_of(first, length)
-            seconds = data_seconds(part)
-            searches.append((i, j, "single", part, prior_for(seconds, part)))
-            for name, (blocks, left_out) in SHAPES.items():
-                for b, data in enumerate(bags_of(part, blocks, left_out)):
-                    if data:
-                        searches.append((i, j, f"{name}.{b}", data, prior_for(seconds, data)))
+    for i, j, part in fold.parts(SECONDS):
+        seconds = data_seconds(part)
+        searches.append((i, j, "single", part, population_prior(fold, seconds, part)))
+        for name, (blocks, left_out) in SHAPES.items():
+            for b, data in enumerate(bags_of(part, blocks, left_out)):
+                if data:
+                    searches.append(
+                        (i, j, f"{name}.{b}", data, population_prior(fold, seconds, data))
+                    )
     rows = fitted_members(searches, intent)
     scores: dict[int, dict[str, list[float]]] = {}
     for i in test:
@@ -128,8 +158,8 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             median = np.exp(np.median(np.log(np.array(r.get("b5") or r["single"])), axis=0))
             scores[i]["b5_median"].append(_held_out(median, rest, intent))
     return {
-        "episode": f"fold {k}",
-        "fold": k,
+        "episode": f"fold {unit[2]}",
+        "fold": unit[2],
         "episodes": [
             {"episode": cals[i].name, "driver": cals[i].driver, "scores": scores[i]} for i in test
         ],

@@ -38,14 +38,10 @@ from typing import Any
 import numpy as np
 
 from service.bench.population import _held_out, part_of
-from service.irl.baselines.idm import config_prior
-from service.irl.config import GBIRLConfig
 from service.irl.episode import Episode, without_block
-from service.irl.gbirl.problem import intent_idm_config
-from service.irl.idm import IDMPrior
-from service.irl.population import data_seconds, pooled_centre
+from service.irl.population import data_seconds
 
-from .bagshape import Search, fitted_members
+from .bagshape import Search, fitted_members, held_out_fold, population_prior
 from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
 SECONDS: tuple[float | str, ...] = (30.0, 60.0)
@@ -85,25 +81,14 @@ def choose(blocked: dict[str, float], margin: float) -> str:
 
 def fold_rows(unit: Unit) -> dict[str, Any]:
     """The held-out fold's episodes under every candidate (one row per fold)."""
-    cals, fold_of, k = unit
-    cfg = GBIRLConfig()
-    intent = intent_idm_config(cfg)
-    test = [i for i, c in enumerate(cals) if fold_of[c.driver] == k]
-    pooled = pooled_centre([c for c in cals if fold_of[c.driver] != k], cfg, FIRST)
+    fold = held_out_fold(unit)
+    cals, test, intent = fold.cals, fold.test, fold.intent
     searches: list[Search] = []
-    for i in test:
-        first = cals[i].split(FIRST)[0]
-        for j, length in enumerate(SECONDS):
-            part = part_of(first, length)
-            seconds = data_seconds(part)
-            prior: IDMPrior | None = (
-                pooled.prior(seconds)
-                if pooled.choice_at(seconds)[0]
-                else config_prior(intent, part)
-            )
-            for name, p in (("prior", prior), ("none", None)):
-                for b in range(BAGS):
-                    searches.append((i, j, f"{name}.{b}", without_block(part, b, BAGS), p))
+    for i, j, part in fold.parts(SECONDS):
+        prior = population_prior(fold, data_seconds(part), part)
+        for name, p in (("prior", prior), ("none", None)):
+            for b in range(BAGS):
+                searches.append((i, j, f"{name}.{b}", without_block(part, b, BAGS), p))
     rows = fitted_members(searches, intent)
     episodes = []
     for i in test:
@@ -131,7 +116,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
                 "blocked": blocked_by_length,
             }
         )
-    return {"episode": f"fold {k}", "fold": k, "episodes": episodes}
+    return {"episode": f"fold {unit[2]}", "fold": unit[2], "episodes": episodes}
 
 
 def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:

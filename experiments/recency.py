@@ -37,14 +37,12 @@ from typing import Any
 import numpy as np
 
 from service.bench.population import _held_out
-from service.irl.baselines.idm import config_prior
 from service.irl.config import GBIRLConfig
 from service.irl.episode import Episode
-from service.irl.gbirl.problem import intent_bags, intent_idm_config
-from service.irl.idm import IDMPrior
-from service.irl.population import data_seconds, pooled_centre
+from service.irl.gbirl.problem import intent_bags
+from service.irl.population import data_seconds
 
-from .bagshape import Search, fitted_members
+from .bagshape import Search, fitted_members, held_out_fold, population_prior
 from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
 SECONDS: tuple[float | str, ...] = ("all",)
@@ -108,18 +106,12 @@ def members_of(part: list[Episode], name: str, cfg: GBIRLConfig) -> list[list[Ep
 
 def fold_rows(unit: Unit) -> dict[str, Any]:
     """The held-out fold's episodes under every candidate (one row per fold)."""
-    cals, fold_of, k = unit
-    cfg = GBIRLConfig()
-    intent = intent_idm_config(cfg)
-    test = [i for i, c in enumerate(cals) if fold_of[c.driver] == k]
-    pooled = pooled_centre([c for c in cals if fold_of[c.driver] != k], cfg, FIRST)
+    fold = held_out_fold(unit)
+    cals, test, intent, cfg = fold.cals, fold.test, fold.intent, GBIRLConfig()
     searches: list[Search] = []
     for i in test:
         part = [cals[i].split(FIRST)[0]]
-        seconds = data_seconds(part)
-        prior: IDMPrior | None = (
-            pooled.prior(seconds) if pooled.choice_at(seconds)[0] else config_prior(intent, part)
-        )
+        prior = population_prior(fold, data_seconds(part), part)
         for name in CANDIDATES:
             for b, data in enumerate(members_of(part, name, cfg)):
                 searches.append((i, 0, f"{name}.{b}", data, prior))
@@ -133,7 +125,7 @@ def fold_rows(unit: Unit) -> dict[str, Any]:
             for name in CANDIDATES
         }
         episodes.append({"episode": cals[i].name, "driver": cals[i].driver, "scores": scores})
-    return {"episode": f"fold {k}", "fold": k, "episodes": episodes}
+    return {"episode": f"fold {unit[2]}", "fold": unit[2], "episodes": episodes}
 
 
 def summarise(by_file: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
