@@ -50,6 +50,12 @@ LOCK_WAIT_S = 1.0
 # ago (a frozen writer, most likely still frozen), and on PostgreSQL each of several such jobs
 # would otherwise cost the whole LOCK_WAIT_S every tick before the tick could police anything.
 RETRY_LOCK_WAIT_S = 0.1
+# A job's kept write whose row has stayed busy this many tries (about a second of ticks) is
+# tried again only after a pause that doubles with each further try, up to RETRY_BACKOFF_MAX_S:
+# a row frozen for good (a Ray worker on another host that the executor cannot kill) then
+# costs the ticks RETRY_LOCK_WAIT_S every few seconds, not every tick, however many there are.
+RETRY_EVERY_TICK = 5
+RETRY_BACKOFF_MAX_S = 5.0
 # How long a stop's last pass over the kept writes may take in all (Executor.stop joins the
 # loop's thread for 30 s); what is left after it is the jobs' leases' to recover.
 STOP_WRITES_S = 20.0
@@ -82,6 +88,15 @@ class _KeptWrite:
     then: Callable[[object], None] | None
     job_id: str | None
     deferred: bool = False
+    busy_tries: int = 0  # how many times its job's row was busy
+    not_before: float = 0.0  # monotonic time of its next try, once it backs off
+
+    def found_row_busy(self, now: float) -> None:
+        """Count a try that found its job's row busy, and back off once it keeps doing so."""
+        self.busy_tries += 1
+        beyond = self.busy_tries - RETRY_EVERY_TICK
+        if beyond >= 0:
+            self.not_before = now + min(RETRY_BACKOFF_MAX_S, TICK_S * 2.0**beyond)
 
 
 @dataclass
@@ -287,6 +302,11 @@ class SlotExecutor:
             if kept.job_id is not None and kept.job_id in self._busy_jobs:
                 i += 1  # behind its own job's busy row: in order, next tick
                 continue
+            if until is None and kept.not_before > time.monotonic():
+                if kept.job_id is not None:  # backing off: its job's later writes wait too
+                    self._busy_jobs.add(kept.job_id)
+                i += 1
+                continue
             wait = retry_wait_s if kept.deferred else lock_wait_s
             if until is not None:
                 left = until - time.monotonic()
@@ -311,6 +331,8 @@ class SlotExecutor:
             if kept.job_id is None:  # no one job's writes to hold back: as SQLite's lock
                 self._lock_was_busy = True
             else:
+                if not self._lock_was_busy:  # its own row was busy, not SQLite's database
+                    kept.found_row_busy(time.monotonic())
                 i += 1
 
     def _try_write(

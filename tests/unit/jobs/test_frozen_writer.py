@@ -21,7 +21,12 @@ import pytest
 from sqlalchemy import update
 
 from service.jobs import queue
-from service.jobs.slots import LOCK_WAIT_S, RETRY_LOCK_WAIT_S
+from service.jobs.slots import (
+    LOCK_WAIT_S,
+    RETRY_BACKOFF_MAX_S,
+    RETRY_EVERY_TICK,
+    RETRY_LOCK_WAIT_S,
+)
 from service.jobs.worker import AttemptSpec
 from service.state import Services
 from service.storage import db as storage_db
@@ -377,3 +382,57 @@ def test_a_busy_row_on_postgresql_holds_back_only_its_own_jobs_writes(tmp_path: 
         executor._tick()  # the new attempt of the other job runs on
         assert job_row(services, frozen).status == queue.QUEUED and not executor._deferred
         assert job_row(services, other).status == queue.RUNNING
+
+
+@pytest.mark.postgres
+def test_a_row_busy_for_good_is_tried_again_ever_less_often(tmp_path: Path) -> None:
+    """A job's row that stays busy (a frozen Ray worker on another host, which the executor
+    cannot kill) costs its kept write's short retry every tick at first, then ever less often,
+    so that many such jobs do not slow every tick; once the row is free the write is made
+    within the longest pause, and the job's later writes still come after it."""
+    from sqlalchemy import select
+
+    from tests.conftest import fresh_postgres_database
+
+    with (
+        fresh_postgres_database() as url,
+        leased_services(tmp_path, LEASE_S, database_url=url) as services,
+    ):
+        job_id = add_job(services)
+        executor = RecordingExecutor(services)
+        executor._fill()
+        executor.ended = "killed by signal 9"
+        executor.workers = 0  # nothing claimed again: the tick's writes are the release alone
+        tries: list[float] = []
+        try_write = executor._try_write
+
+        def counted(*args: Any, **kwargs: Any) -> bool:
+            tries.append(time.monotonic())
+            return try_write(*args, **kwargs)
+
+        executor._try_write = counted  # type: ignore[method-assign]
+        with services.engine.connect() as holder:
+            try:
+                holder.begin()
+                holder.execute(select(Job.id).where(Job.id == job_id).with_for_update())
+                began = time.monotonic()
+                ticks = 0
+                while time.monotonic() - began < 4.0:
+                    executor._tick()
+                    ticks += 1
+                    time.sleep(0.02)
+                assert job_row(services, job_id).status == queue.RUNNING
+                assert len(executor._deferred) == 1
+                # every tick for the first tries, then pauses of 0.2, 0.4, 0.8, 1.6 s ...
+                assert RETRY_EVERY_TICK < len(tries) <= RETRY_EVERY_TICK + 5, (tries, ticks)
+                assert ticks > 2 * len(tries), f"{len(tries)} tries in {ticks} ticks"
+                gaps = [b - a for a, b in zip(tries, tries[1:], strict=False)]
+                assert max(gaps) <= RETRY_BACKOFF_MAX_S + 1.0
+            finally:
+                holder.rollback()
+        freed = time.monotonic()
+        while executor._deferred and time.monotonic() - freed < RETRY_BACKOFF_MAX_S + 2:
+            executor._tick()
+            time.sleep(0.05)
+        assert not executor._deferred, "the kept release was never made"
+        assert job_row(services, job_id).status == queue.QUEUED
