@@ -2,7 +2,7 @@
 prior-form, intent-choice, network, crossrun,
 length-check, short-holdout, ridge-check, hierarchical-prior, delay-prior, weight-prior,
 weight-prior-population, ensemble, bagshape, bag-shrinkage, recency,
-blocked-choice)"""
+blocked-choice, intent-family)"""
 
 from __future__ import annotations
 
@@ -98,6 +98,11 @@ for _name, _module, _doc in (
         "blocked-choice",
         "blocked_choice",
         "The intent's prior strength chosen by the bag's own left-out blocks.",
+    ),
+    (
+        "intent-family",
+        "intent_family",
+        "A Krauss- or Gipps-type intent beside IDM, and the family chosen per driver.",
     ),
 ):
     _command(_name, _module, _doc)

@@ -420,16 +420,20 @@ def cross_entropy_searches(
     population: int,
     elite: int,
     on_iteration: Callable[[int, list[float]], None] | None = None,
+    box: tuple[np.ndarray, np.ndarray] = (LO, HI),
 ) -> list[tuple[np.ndarray, float]]:
     """Independent :func:`cross_entropy_search` es in lockstep, search i drawing from
-    ``rngs[i]``: ``errors`` scores all their populations at once (one closed loop for all)."""
-    mus = [(LO + HI) / 2 for _ in rngs]
-    sds = [(HI - LO) / 3 for _ in rngs]
+    ``rngs[i]``: ``errors`` scores all their populations at once (one closed loop for all).
+    ``box`` (lower and upper bounds, one per parameter) is the IDM box unless another model's
+    parameters are searched."""
+    lo, hi = box
+    mus = [(lo + hi) / 2 for _ in rngs]
+    sds = [(hi - lo) / 3 for _ in rngs]
     ps = [mu[None, :] for mu in mus]
     errs = [np.full(1, np.inf) for _ in rngs]
     for it in range(iterations):
         ps = [
-            np.clip(mu + sd * rng.standard_normal((population, 5)), LO, HI)
+            np.clip(mu + sd * rng.standard_normal((population, len(lo))), lo, hi)
             for mu, sd, rng in zip(mus, sds, rngs, strict=True)
         ]
         errs = [np.where(np.isfinite(e), e, np.inf) for e in errors(ps)]

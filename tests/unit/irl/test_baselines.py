@@ -4,7 +4,15 @@ import pytest
 from service.irl import ALGORITHMS, closed_loop, fit, spacing_rmspe
 from service.irl.baselines.idm import calibrate_by_delay, calibrate_by_prior
 from service.irl.config import IDMConfig
-from service.irl.idm import IDM_DEFAULT, TEXTBOOK_PRIOR, IDMPrior, idm_spacing_errors
+from service.irl.idm import (
+    HI,
+    IDM_DEFAULT,
+    LO,
+    TEXTBOOK_PRIOR,
+    IDMPrior,
+    cross_entropy_searches,
+    idm_spacing_errors,
+)
 
 
 @pytest.mark.parametrize(
@@ -74,3 +82,27 @@ def test_searches_on_several_datasets_in_lockstep_are_each_as_alone(episode):
             assert together[i] == (par, err, hist)
     with pytest.raises(ValueError, match="one prior per dataset"):
         calibrate_each(datasets, cfg, [None])
+
+
+def test_the_search_takes_another_models_box():
+    """The cross-entropy search over a box of another size (another model's parameters) stays
+    inside it and finds the minimum of a smooth error there; the IDM box is the default."""
+    lo, hi = np.array([0.0, -1.0, 10.0]), np.array([1.0, 1.0, 20.0])
+    best = np.array([0.25, -0.5, 19.0])
+    seen: list[np.ndarray] = []
+
+    def errors(ps: list[np.ndarray]) -> list[np.ndarray]:
+        seen.append(ps[0])
+        return [(((ps[0] - best) / (hi - lo)) ** 2).sum(1)]
+
+    ((p, err),) = cross_entropy_searches(
+        errors, [np.random.default_rng(0)], iterations=15, population=64, elite=8, box=(lo, hi)
+    )
+    assert all(ps.shape == (64, 3) and (ps >= lo).all() and (ps <= hi).all() for ps in seen)
+    assert (np.abs(p - best) <= 0.05 * (hi - lo)).all(), p
+    assert err < 1e-3
+    ((q, _),) = cross_entropy_searches(
+        lambda ps: [np.zeros(len(ps[0]))], [np.random.default_rng(0)],
+        iterations=1, population=8, elite=2,
+    )  # fmt: skip
+    assert q.shape == (len(IDM_DEFAULT),) and (q >= LO).all() and (q <= HI).all()
