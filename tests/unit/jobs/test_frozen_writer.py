@@ -149,6 +149,26 @@ def timed(call: Callable[[], object]) -> float:
     return time.monotonic() - began
 
 
+@contextmanager
+def died_on_postgresql(
+    tmp_path: Path, jobs: int = 1
+) -> Iterator[tuple[Services, RecordingExecutor, list[str]]]:
+    """A fresh PostgreSQL database whose ``jobs`` jobs a recording executor has claimed, in
+    order, and whose attempts have all died (their releases are the next tick's writes)."""
+    from tests.conftest import fresh_postgres_database
+
+    with (
+        fresh_postgres_database() as url,
+        leased_services(tmp_path, LEASE_S, database_url=url) as services,
+    ):
+        ids = [add_job(services) for _ in range(jobs)]
+        executor = RecordingExecutor(services)
+        executor.workers = jobs
+        executor._fill()
+        executor.ended = "killed by signal 9"
+        yield services, executor, ids
+
+
 def test_a_claim_waits_briefly_for_a_held_write_lock(services: Services) -> None:
     """Queued work and a write lock held elsewhere (a frozen worker): the claim gives up
     within about its lock wait, changes nothing, and claims once the lock is free."""
@@ -308,16 +328,7 @@ def test_a_tick_behind_a_held_row_lock_on_postgresql_defers_its_writes(tmp_path:
     is free."""
     from sqlalchemy import select
 
-    from tests.conftest import fresh_postgres_database
-
-    with (
-        fresh_postgres_database() as url,
-        leased_services(tmp_path, LEASE_S, database_url=url) as services,
-    ):
-        job_id = add_job(services)
-        executor = RecordingExecutor(services)
-        executor._fill()
-        executor.ended = "killed by signal 9"
+    with died_on_postgresql(tmp_path) as (services, executor, (job_id,)):
         ticking = threading.Thread(target=executor._tick, daemon=True)
         with services.engine.connect() as holder:
             try:
@@ -346,19 +357,9 @@ def test_a_busy_row_on_postgresql_holds_back_only_its_own_jobs_writes(tmp_path: 
     hold back every write and claim of the instance until it died)."""
     from sqlalchemy import select
 
-    from tests.conftest import fresh_postgres_database
-
-    with (
-        fresh_postgres_database() as url,
-        leased_services(tmp_path, LEASE_S, database_url=url) as services,
-    ):
-        frozen, other = add_job(services), add_job(services)
-        executor = RecordingExecutor(services)
-        executor.workers = 2
-        executor._fill()
+    with died_on_postgresql(tmp_path, jobs=2) as (services, executor, (frozen, other)):
         # reaped in this order, so the other job's release comes after the busy one
         assert list(executor.running) == [frozen, other]
-        executor.ended = "killed by signal 9"  # both attempts died
         executor.workers = 1
         with services.engine.connect() as holder:
             try:
@@ -392,16 +393,7 @@ def test_a_row_busy_for_good_is_tried_again_ever_less_often(tmp_path: Path) -> N
     within the longest pause, and the job's later writes still come after it."""
     from sqlalchemy import select
 
-    from tests.conftest import fresh_postgres_database
-
-    with (
-        fresh_postgres_database() as url,
-        leased_services(tmp_path, LEASE_S, database_url=url) as services,
-    ):
-        job_id = add_job(services)
-        executor = RecordingExecutor(services)
-        executor._fill()
-        executor.ended = "killed by signal 9"
+    with died_on_postgresql(tmp_path) as (services, executor, (job_id,)):
         executor.workers = 0  # nothing claimed again: the tick's writes are the release alone
         tries: list[float] = []
         try_write = executor._try_write
