@@ -1,12 +1,12 @@
 """Whether an intent from another family of car-following models than IDM drives real drivers,
-or SUMO's non-IDM personas, better: a Krauss-type or a Gipps-type safe-speed model, calibrated
-exactly as IDM is, and the family chosen per driver by its calibration fit.
+or SUMO's non-IDM personas, better: SUMO's Krauss or Gipps's safe-speed model, calibrated exactly
+as IDM is, the family chosen per driver by its calibration fit, or IDM and Krauss averaged.
 
 Every lever on IDM's five parameters (priors, bags, recency, the prior's choice) has been
 measured without a gain on both files; the personas that are not IDMs (Krauss, ACC) are where
 IDM's fit is the limit (docs/benchmarks.md, "Personas that are not IDMs"). The two families
-here have IDM's five parameters in IDM's search box, so the search, its budget and its loop are
-the intent's own and only the acceleration differs:
+here have IDM's five parameters in IDM's search box (a sixth in their ``_bl`` variants), so
+the search, its budget and its loop are the intent's own and only the acceleration differs:
 
 - ``krauss``: SUMO's Krauss (sigma 0) as SUMO steps it under the ballistic update: the
   speed ``v1`` from which, reacting ``T`` late (Krauss's tau) and braking at ``b``, the
@@ -32,11 +32,11 @@ on its 20 % by
 - ``idm``: IDM calibrated with no prior (plain calibration, the families' like);
 - ``idm_prior``: IDM under the textbook prior at GBIRL's strength (GBIRL solo's intent,
   unbagged), the reference;
-- ``krauss``, ``gipps``: the two families, no prior;
-- ``chosen``: of ``idm``, ``krauss`` and ``gipps`` the one with the lowest calibration error
-  (five parameters each, so the fit compares like with like);
+- ``krauss``, ``gipps``, ``krauss_bl``, ``gipps_bl``: the families, no prior;
+- ``chosen``: of ``idm`` and the four families the one with the lowest calibration error;
 - ``prior_or_family``: ``idm_prior`` unless a family's calibration error is below its own
-  (unpenalised) error by GBIRL's selection margin.
+  (unpenalised) error by GBIRL's selection margin;
+- ``idm_krauss_mean``: ``idm`` and ``krauss`` as fitted, averaged in the action.
 
 No fold needs a population: nothing here is learned across drivers, so the folds only keep
 the rows comparable with the other experiments'.
