@@ -361,3 +361,35 @@ def persona_rows(models: Sequence[str] = ("Krauss", "ACC", "EIDM", "W99")) -> di
             }
         rows[name] = row
     return rows
+
+
+def calibration_ratios(
+    path: str, seconds: Sequence[float | str] = (30.0, "all")
+) -> list[dict[str, Any]]:
+    """How close a switch to another family "on overwhelming evidence" comes to firing on the
+    data GBIRL is actually fitted on in the benchmark: per episode of ``path`` and length, the
+    best family's calibration error over plain IDM's on the first ``seconds`` of its
+    calibration part (the benchmark's first 70 %; its test part is never read)."""
+    from service.bench.realdata import load_episodes
+
+    from .nested import CALIBRATION_FRACTION
+
+    intent = intent_idm_config(GBIRLConfig())
+    plain = intent.model_copy(update={"prior_strength": 0.0})
+    rows = []
+    for ep in load_episodes(path):
+        cal = ep.split(CALIBRATION_FRACTION)[0]
+        for length in seconds:
+            part = part_of(cal, length)
+            ((_, idm_fit, _),) = calibrate_each([part], plain, [None])
+            fits = {f: calibrate_family(f, part, intent)[1] for f in RIVALS}
+            best = min(fits, key=lambda f: fits[f])
+            rows.append(
+                {
+                    "episode": ep.name,
+                    "seconds": length,
+                    "family": best,
+                    "ratio_to_idm": float(fits[best] / idm_fit),
+                }
+            )
+    return rows

@@ -1,5 +1,7 @@
 """The intent-family experiment: its loop is the intent's, and each family fits its own data."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,21 @@ def test_the_mean_of_idm_and_krauss_drives_between_them(episode):
     np.testing.assert_allclose(TARGETS[MEAN](s, v, vl, par, 0.1), np.mean(alone, axis=0))
     row = np.concatenate([idm, krauss])[None]
     assert np.isfinite(family_errors(MEAN, row, [episode], cfg)).all()
+
+
+def test_the_switchs_ratios_read_only_the_calibration_part(episode, monkeypatch):
+    import service.bench.realdata as realdata
+    from experiments.intent_family import calibration_ratios
+    from experiments.nested import CALIBRATION_FRACTION
+
+    test_part = episode.split(CALIBRATION_FRACTION)[1]
+    gap = np.array(episode.gap)
+    gap[len(episode) - len(test_part) :] *= 3.0  # another test part: must change nothing
+    rows = []
+    for ep in (episode, dataclasses.replace(episode, gap=gap)):
+        monkeypatch.setattr(realdata, "load_episodes", lambda path, ep=ep: [ep])
+        rows.append(calibration_ratios("unused.csv", seconds=(20.0,)))
+    (row,) = rows[0]
+    assert rows[1] == rows[0]
+    assert row["family"] in ("krauss", "gipps", "krauss_bl", "gipps_bl")
+    assert np.isfinite(row["ratio_to_idm"]) and row["ratio_to_idm"] > 0
