@@ -46,14 +46,13 @@ the rows comparable with the other experiments'.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from service.bench.population import _held_out, part_of
-from service.irl.baselines.idm import calibrate_each
+from service.irl.baselines.idm import calibrate_each, config_prior
 from service.irl.config import GBIRLConfig, IDMConfig
 from service.irl.episode import Episode, leader_step_speeds, restart_points
 from service.irl.gbirl.problem import intent_idm_config
@@ -61,7 +60,6 @@ from service.irl.idm import (
     HI,
     LO,
     NAMES,
-    TEXTBOOK_PRIOR,
     cross_entropy_searches,
     idm_accel,
     idm_spacing_errors,
@@ -187,7 +185,7 @@ def run_errors(
     with np.errstate(all="ignore"):
         for k in range(len(obs)):
             sq += (s - obs[k]) ** 2
-            acc = (target(s, v, np.full(len(p), vl[k]), par, dt) - v) / dt
+            acc = (target(s, v, vl[k], par, dt) - v) / dt  # the leader's speed broadcasts
             acc = np.minimum(np.fmax(acc, -max_decel), max_accel)
             vn = np.maximum(0.0, v + acc * dt)
             s = s + (lead[k] - 0.5 * (v + vn)) * dt
@@ -229,19 +227,25 @@ def calibrate_family(
     return best, best_e
 
 
+def configs() -> tuple[IDMConfig, IDMConfig, IDMConfig]:
+    """GBIRL's intent calibration, the same without a prior (the families' like), and the
+    same scoring one run from the start (as the held-out score does)."""
+    intent = intent_idm_config(GBIRLConfig())
+    plain = intent.model_copy(update={"prior_strength": 0.0})
+    return intent, plain, intent.model_copy(update={"restarts": 0})
+
+
 def episode_scores(
     part: list[Episode], rest: Episode, cfg: GBIRLConfig
 ) -> tuple[dict[str, float], dict[str, Any]]:
     """One held-out episode at one length: every candidate's spacing RMSPE on ``rest``, and
     what the choices chose."""
-    intent = intent_idm_config(cfg)
-    plain = intent.model_copy(update={"prior_strength": 0.0})
-    textbook = dataclasses.replace(TEXTBOOK_PRIOR, strength=intent.prior_strength)
+    intent, plain, held_out = configs()
+    textbook = config_prior(intent, part)  # GBIRL solo's intent prior
     (idm, idm_fit, _), (with_prior, _, _) = calibrate_each([part, part], plain, [None, textbook])
     fits = {"idm": (parameter_rows([idm])[0], idm_fit)}
     for family in RIVALS:
         fits[family] = calibrate_family(family, part, intent)
-    held_out = intent.model_copy(update={"restarts": 0})  # one run from the start, as _held_out
     scores = {
         "idm": _held_out(fits["idm"][0], rest, intent),
         "idm_prior": _held_out(parameter_rows([with_prior])[0], rest, intent),
@@ -334,9 +338,7 @@ def persona_rows(models: Sequence[str] = ("Krauss", "ACC", "EIDM", "W99")) -> di
     from service.bench.personas import _record, persona_table, sumo_record
     from service.bench.synthetic import stop_and_go
 
-    cfg = intent_idm_config(GBIRLConfig())
-    plain = cfg.model_copy(update={"prior_strength": 0.0})
-    held_out = cfg.model_copy(update={"restarts": 0})
+    cfg, plain, held_out = configs()
     duration, dt, seed = 300.0, 0.1, 0
     leaders = stop_and_go(duration, dt, seed), stop_and_go(duration, dt, seed + 1000)
     rows = {}
@@ -374,8 +376,7 @@ def calibration_ratios(
 
     from .nested import CALIBRATION_FRACTION
 
-    intent = intent_idm_config(GBIRLConfig())
-    plain = intent.model_copy(update={"prior_strength": 0.0})
+    intent, plain, _ = configs()
     rows = []
     for ep in load_episodes(path):
         cal = ep.split(CALIBRATION_FRACTION)[0]

@@ -96,7 +96,8 @@ class _KeptWrite:
         self.busy_tries += 1
         beyond = self.busy_tries - RETRY_EVERY_TICK
         if beyond >= 0:
-            self.not_before = now + min(RETRY_BACKOFF_MAX_S, TICK_S * 2.0**beyond)
+            # the exponent capped: a row frozen for hours must not overflow the float
+            self.not_before = now + min(RETRY_BACKOFF_MAX_S, TICK_S * 2.0 ** min(beyond, 32))
 
 
 @dataclass

@@ -428,3 +428,15 @@ def test_a_row_busy_for_good_is_tried_again_ever_less_often(tmp_path: Path) -> N
             time.sleep(0.05)
         assert not executor._deferred, "the kept release was never made"
         assert job_row(services, job_id).status == queue.QUEUED
+
+
+def test_a_write_backs_off_at_most_the_longest_pause_however_long_its_row_stays_busy() -> None:
+    from service.jobs.slots import _KeptWrite
+
+    kept = _KeptWrite("release", lambda db: None, None, "job")
+    pauses = []
+    for _ in range(5000):  # hours of a frozen row at one try per pause
+        kept.found_row_busy(100.0)
+        pauses.append(kept.not_before - 100.0 if kept.not_before else 0.0)
+    assert pauses[: RETRY_EVERY_TICK - 1] == [0.0] * (RETRY_EVERY_TICK - 1)
+    assert max(pauses) == RETRY_BACKOFF_MAX_S == pauses[-1]
