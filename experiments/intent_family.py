@@ -50,6 +50,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from persona_client.runtime.krauss import krauss_accel
 
 from service.bench.population import _held_out, part_of
 from service.irl.baselines.idm import calibrate_each, config_prior
@@ -65,6 +66,7 @@ from service.irl.idm import (
     idm_spacing_errors,
     parameter_rows,
 )
+from service.irl.krauss import LEADER_BRAKING_BOX
 
 from .length_check import FIRST, Unit, episode_tables, fold_experiment
 
@@ -76,7 +78,6 @@ RIVALS = ("krauss", "gipps", "krauss_bl", "gipps_bl")
 FAMILIES = ("idm", *RIVALS)
 MEAN = "idm_krauss_mean"  # IDM and Krauss, each calibrated alone, averaged in the action
 CANDIDATES = ("idm", "idm_prior", *RIVALS, "chosen", "prior_or_family", MEAN)
-LEADER_BRAKING_BOX = (1.0, 10.0)  # m/s^2: from a gentle brake to an emergency stop
 
 # Each family's speed target for the next step: f(s, v, vl, par, dt) -> speed.
 Target = Callable[[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray], float], np.ndarray]
@@ -96,22 +97,9 @@ def safe_speed(s: np.ndarray, vl: np.ndarray, par: dict[str, np.ndarray]) -> np.
 def krauss_target(
     s: np.ndarray, v: np.ndarray, vl: np.ndarray, par: dict[str, np.ndarray], dt: float
 ) -> np.ndarray:
-    """SUMO's Krauss (sigma 0) under its ballistic update (``maximumSafeStopSpeedBallistic``):
-    the speed ``v1`` that stops within the room left plus the leader's braking distance,
-    reacting ``T`` late, is approached over ``T`` (so a step changes the speed by
-    ``(v1 - v) dt / T``); at most ``v + a dt`` and ``v0``."""
-    b, tau = par["b"], par["T"]
-    lead_b = np.maximum(b, par["bl"]) if "bl" in par else b  # SUMO: at least the follower's
-    room = np.maximum(s - par["s0"], 0.0) + vl * vl / (2.0 * lead_b)
-    v = np.maximum(v, 0.0)
-    half_bt = 0.5 * b * tau
-    v1 = -half_bt + np.sqrt(np.maximum(half_bt * half_bt + b * (2.0 * room - tau * v), 0.0))
-    safe = np.where(
-        room > 0.5 * v * tau,
-        v + (v1 - v) * dt / tau,
-        v - v * v / (2.0 * np.maximum(room, 1e-9)) * dt,  # too close: brake to stop in room
-    )
-    return np.minimum(np.minimum(par["v0"], v + par["a"] * dt), safe)
+    """SUMO's Krauss (sigma 0) under its ballistic update, as GBIRL's Krauss controller drives
+    (:func:`persona_client.runtime.krauss.krauss_accel`): the speed it reaches this step."""
+    return v + krauss_accel(s, v, vl, par, dt) * dt
 
 
 def gipps_target(

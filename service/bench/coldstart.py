@@ -23,6 +23,8 @@ from service.bench.realdata import (
     PAIRED,
     REFERENCE,
     REPORT_NAME,
+    family_fields,
+    family_summary,
     load_episodes,
     paired_with_reference,
     select,
@@ -69,6 +71,7 @@ def run(
     names = [REPORT_NAME.get(a, a) for a in ALGORITHMS]
     scores: dict[str, list[list[float]]] = {n: [[] for _ in seconds] for n in names}
     spent: dict[str, float] = dict.fromkeys(names, 0.0)
+    families: dict[str, list[list[dict[str, Any]]]] = {n: [[] for _ in seconds] for n in names}
     per = []
     for i, ep in enumerate(eps):
         cal, val = ep.split(0.7)
@@ -88,6 +91,7 @@ def run(
                 )
                 scores[name][j].append(spacing_rmspe(sim["gap"], val.gap))
                 row.setdefault(name, []).append(scores[name][j][-1])
+                families[name][j].append(family_fields(res))
             if report is not None:
                 report.step(f"{ep.name}, {length} s")
         per.append(row)
@@ -101,6 +105,8 @@ def run(
             n: {
                 "median_spacing_rmspe": [float(np.median(s)) for s in scores[n]],
                 "seconds_per_fit": spent[n] / max(len(eps) * len(seconds), 1),
+                # per length: how many controllers became Krauss, and the lowest ratio
+                "intent_family": [family_summary(f) for f in families[n]],
             }
             for n in names
         },

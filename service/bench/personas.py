@@ -307,13 +307,14 @@ def run(
     out_alg: dict[str, Any] = {}
     report = BenchProgress("fit", len(algorithms) * len(names)) if progress else None
     for alg in algorithms:
-        ctrls, secs, params = {}, {}, {}
+        ctrls, secs, params, kinds = {}, {}, {}, {}
         for n in names:
             t0 = time.perf_counter()
             res = fit(alg, [train[n]], {"seed": seed, **configs.get(alg, {})})
             secs[n] = time.perf_counter() - t0
             ctrls[n] = res.controller
             params[n] = {k: v["value"] for k, v in res.controller.parameters.items()}
+            kinds[n] = res.controller.kind  # GBIRL: a Q-policy, or Krauss on overwhelming evidence
             if report:
                 report.step(f"{alg} on {n} ({secs[n]:.1f} s)")
         mat, own, win_rate = _score(ctrls, test, names, dt)
@@ -323,6 +324,7 @@ def run(
             "seconds_per_driver": float(np.mean(list(secs.values()))),
             "per_persona": own,
             "parameters": params,
+            "controller_kind": kinds,
             "matrix": mat.tolist(),
             "personalisation_win_rate": win_rate,
         }

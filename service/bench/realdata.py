@@ -23,6 +23,7 @@ from service.bench.population import GroupedPopulation
 from service.bench.progress import BenchProgress
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 from service.irl.config import IntentPrior
+from service.irl.types import FitResult
 
 T = TypeVar("T")
 DEFAULT_ALGORITHMS = ("gbirl", "gbirl_solo", "idm", "idm_default", "bc")
@@ -97,6 +98,26 @@ def reference_protocol(episodes: Sequence[Episode], seed: int = 0) -> dict[str, 
     }
 
 
+def family_fields(res: FitResult) -> dict[str, Any]:
+    """What form a fit's controller took and, for GBIRL, how near it came to Krauss (its
+    calibration error over the IDM intent's; the switch is below the config's ratio)."""
+    out: dict[str, Any] = {"controller_kind": res.controller.kind}
+    if "krauss_to_intent" in res.metrics:
+        out["krauss_to_intent"] = float(res.metrics["krauss_to_intent"])
+    return out
+
+
+def family_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """How many of ``rows`` (:func:`family_fields`) became Krauss, and the lowest ratio."""
+    ratios = [r["krauss_to_intent"] for r in rows if "krauss_to_intent" in r]
+    if not ratios:
+        return {}
+    return {
+        "krauss_controllers": sum(r.get("controller_kind") == "krauss" for r in rows),
+        "lowest_krauss_to_intent": float(min(ratios)),
+    }
+
+
 def add_reference(result: dict[str, Any], episodes: Sequence[Episode]) -> None:
     """Add the reference protocol's figures and whether our calibrated IDM is at least as good."""
     reference = reference_protocol(episodes)
@@ -144,6 +165,7 @@ def run(
                 "speed_rmse": speed_rmse(sim["speed"], val.speed),
                 "calibration_spacing_rmspe": res.metrics.get("calibration_spacing_rmspe"),
                 "seconds": secs[alg][-1],
+                **family_fields(res),
             }
         per.append(row)
         if report:
@@ -163,6 +185,7 @@ def run(
             "mean_spacing_rmspe": float(np.mean(sp)),
             "median_speed_rmse": float(np.median([r[name]["speed_rmse"] for r in per])),
             "seconds_per_episode": float(np.mean(secs[alg])),
+            **family_summary([r[name] for r in per]),
         }
     out: dict[str, Any] = {
         "data": data.replace("\\", "/").rsplit("/", 1)[-1],

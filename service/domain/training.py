@@ -149,6 +149,8 @@ def _train_run(ctx: JobContext, request: dict[str, Any]) -> Commit:
     config = make_config(algorithm, dict(lineage["config"]))
     fitted = fit(algorithm, episodes, config, progress=_fit_progress(ctx))
     controller = fitted.controller
+    # which form the controller took (GBIRL's is a Q-policy, or Krauss on overwhelming evidence)
+    lineage = {**lineage, "controller_kind": controller.kind}
     blob = controller.to_bytes()
     metrics = jsonable(dict(fitted.metrics or {}))
     history = jsonable(dict(fitted.history or {}))

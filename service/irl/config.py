@@ -177,6 +177,15 @@ class GBIRLReward(_Group):
         "(selection.min_holdout_s); above, the bags cost time (1.6-1.8 x a 5-minute fit's "
         "CPU) and, opened to every length, lost on the benchmark's 70/30 run (docs/irl.md).",
     )
+    intent_family_switch_ratio: float = Field(
+        default=0.2,
+        ge=0,
+        le=1,
+        description="With intent='idm': the controller is SUMO's Krauss model, calibrated as "
+        "the intent is, when its calibration error is below this fraction of the IDM "
+        "intent's: a driver who drives as Krauss does, on overwhelming evidence (the lowest "
+        "ratio on the real files was 0.32, docs/irl.md); 0: never.",
+    )
 
     @model_validator(mode="after")
     def _check_bag_seconds(self) -> GBIRLReward:

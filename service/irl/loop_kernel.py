@@ -208,3 +208,49 @@ def closed_loop_lanes(
                 )  # fmt: skip
         s, s_next = s_next, s
         v, v_next = v_next, v
+
+
+@jit
+def krauss_lanes(
+    sq: Any,  # (lanes,) each lane's sum of squared spacing errors, added to here
+    v0: Any,  # (lanes,) Krauss's parameters per lane
+    T: Any,
+    s0: Any,
+    a: Any,
+    b: Any,
+    bl: Any,
+    gap: Any,  # (steps,) the observed gap (the first is every lane's start)
+    speed0: float,  # the observed speed at the start
+    vl: Any,  # (steps,) the leader's recorded speed (what a lane perceives)
+    vl_step: Any,  # (steps,) the leader's mean speed over each step (its motion)
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+) -> None:
+    """One run of SUMO's Krauss (sigma 0) over many lanes, undelayed:
+    :func:`persona_client.runtime.krauss.krauss_accel` and the step of ``simulate``,
+    operation by operation (service.irl.krauss keeps numpy's loop as the reference). Steps
+    outer and lanes inner, branch-free, so LLVM steps several lanes at once."""
+    lanes = v0.shape[0]
+    s = np.full(lanes, gap[0])
+    v = np.full(lanes, speed0)
+    for k in range(gap.shape[0]):
+        obs, lead, seen = gap[k], vl_step[k], vl[k]
+        for i in range(lanes):
+            si, vi = s[i], v[i]
+            err = si - obs
+            sq[i] += err * err
+            bi, tau = b[i], T[i]
+            lead_b = maximum(bi, bl[i])
+            vp = maximum(vi, 0.0)
+            room = maximum(si - s0[i], 0.0) + seen * seen / (2.0 * lead_b)
+            half_bt = 0.5 * bi * tau
+            v1 = -half_bt + np.sqrt(maximum(half_bt * half_bt + bi * (2.0 * room - tau * vp), 0.0))
+            follow = (v1 - vp) / tau
+            stop = -vp * vp / (2.0 * maximum(room, 1e-9))
+            safe = follow if room > 0.5 * vp * tau else stop
+            acc = minimum(minimum((v0[i] - vp) / dt, a[i]), safe)
+            acc = minimum(fmax(acc, -max_decel), max_accel)
+            vn = maximum(0.0, vi + acc * dt)
+            s[i] = si + (lead - 0.5 * (vi + vn)) * dt
+            v[i] = vn

@@ -11,6 +11,9 @@ Controller kinds:
                 optionally blended with the reward's IDM intent, u = w*u + (1-w)*a_IDM(x)
                 (meta "blend": {"policy_weight": w, "intent": {v0, T, s0, a, b}}).
   * "idm"     - Intelligent Driver Model with stored parameters.
+  * "krauss"  - SUMO's Krauss model (sigma 0) with stored parameters (v0, T, s0, a, b, bl) and
+                the step it was fitted at (meta "krauss": {"step_s": dt}): GBIRL's controller
+                for a driver whose data say overwhelmingly that they drive as Krauss does.
   * "mlp"     - behavioural cloning network (tanh MLP) exported as arrays.
 
 Any kind may carry a reaction delay (meta "reaction_delay_s"): the policy maps what the driver
@@ -32,6 +35,7 @@ import numpy as np
 from .basis import BasisSpec, BasisTables, Standardizer, argmin_u
 from .delay import ObservationDelay, delay_steps
 from .idm import idm_accel
+from .krauss import KRAUSS_NAMES, krauss_accel
 from .safety import safety_cap
 
 __all__ = [
@@ -48,7 +52,7 @@ FORMAT = "persona-controller"
 # A reader that ignored the delay would drive a different controller, hence the new version.
 VERSION = 3
 READABLE_VERSIONS = (1, 2, 3)
-KINDS = ("qpolicy", "idm", "mlp")
+KINDS = ("qpolicy", "idm", "mlp", "krauss")
 _HEADER_KEY = "__header__"
 
 
@@ -117,6 +121,13 @@ class Controller(_ActsOnOneState):
             )
         elif self.kind == "idm":
             self._idm = {k: float(self.parameters[k]["value"]) for k in ("v0", "T", "s0", "a", "b")}
+        elif self.kind == "krauss":
+            self._krauss = {k: float(self.parameters[k]["value"]) for k in KRAUSS_NAMES}
+            if not all(np.isfinite(x) and x > 0 for x in self._krauss.values()):
+                raise ValueError("Krauss parameters must be finite and positive")
+            self._krauss_step = float(self.meta["krauss"]["step_s"])
+            if not 0.0 < self._krauss_step <= 1.0:
+                raise ValueError("krauss step_s must lie in (0, 1] s")
         else:
             n = int(self.meta["layers"])
             self._layers = [
@@ -171,6 +182,8 @@ class Controller(_ActsOnOneState):
                 u = pw * u + (1 - pw) * idm_accel(s, v, vl, self._intent, self.limits["max_decel"])
         elif self.kind == "idm":
             u = idm_accel(s, v, vl, self._idm, self.limits["max_decel"])
+        elif self.kind == "krauss":
+            u = krauss_accel(s, v, vl, self._krauss, self._krauss_step)
         else:
             h = (np.stack([s, v, vl, ap], axis=-1) - self._in_mean) / self._in_scale
             for i, (w, b) in enumerate(self._layers):

@@ -30,6 +30,7 @@ from ..episode import Episode, expert_arrays
 from ..rewards import Reward
 from ..types import FitResult, ProgressEvent, ProgressFn
 from .data import PRIOR, delayed_pairs, make_windows, sample_patterns
+from .family import with_intent_family
 from .fit import fit_once
 from .problem import intent_bags, with_intent_bagging_for
 from .rollout import implicit_grad, torch_rollout
@@ -58,6 +59,7 @@ def fit_gbirl(
         if cfg.reward.intent == "idm" and reward is None:
             # how many calibrations the intent is the mean of (1: one on all of the data)
             res.metrics["intent_bags"] = float(len(intent_bags(episodes, cfg.reward.intent_bags)))
+            res = with_intent_family(res, episodes, cfg)
         return res
     finally:
         torch.set_num_threads(threads)
