@@ -186,6 +186,14 @@ class GBIRLReward(_Group):
         "intent's: a driver who drives as Krauss does, on overwhelming evidence (the lowest "
         "ratio on the real files was 0.32, docs/irl.md); 0: never.",
     )
+    intent_family_min_s: float = Field(
+        default=60.0,
+        ge=0,
+        le=3600,
+        description="Krauss is considered only for demonstrations lasting this many seconds "
+        "together: on less, a six-parameter fit's low error is no evidence (on 10 s of a "
+        "real drive it once fell to 0.16 of the intent's and drove the rest worse).",
+    )
 
     @model_validator(mode="after")
     def _check_bag_seconds(self) -> GBIRLReward:

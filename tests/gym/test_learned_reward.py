@@ -10,6 +10,7 @@ from persona_client.gym.reward import default_reward
 from persona_client.spaces import EgoLimits
 
 from service.irl import Controller
+from service.irl.krauss import krauss_controller
 from service.irl.rewards import CarTrackingReward
 from tests.unit.irl.conftest import make_episode
 
@@ -68,6 +69,13 @@ def test_controllers_without_a_learned_reward_and_junk_are_refused() -> None:
         LearnedReward.from_artifact(idm.to_bytes())
     with pytest.raises(ValueError, match="not a persona-controller artifact"):
         LearnedReward.from_artifact(b"not a zip")
+    krauss = krauss_controller(
+        {"v0": 30, "T": 1.6, "s0": 2.5, "a": 1.2, "b": 2.5, "bl": 4.5},
+        0.1,
+        {"max_accel": 3.0, "max_decel": 9.0},
+    )
+    with pytest.raises(ValueError, match="Krauss model .* no learned reward"):
+        LearnedReward.from_artifact(krauss.to_bytes())
 
 
 def test_default_reward_is_progress_comfort_and_no_crash() -> None:

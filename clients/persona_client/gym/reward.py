@@ -82,6 +82,11 @@ class LearnedReward:
         """The reward of a controller artifact (a GBIRL controller's ``.npz``)."""
         head = _header(artifact)
         form = (head.get("meta") or {}).get("reward") or {}
+        if head.get("kind") == "krauss":
+            raise ValueError(
+                "this controller is SUMO's Krauss model (GBIRL's choice where the driver's data "
+                "said overwhelmingly that they drive as Krauss does): it has no learned reward"
+            )
         if head.get("kind") != "qpolicy" or form.get("kind") != "car_tracking":
             raise ValueError(
                 f"this {head.get('algorithm')!r} controller has no learned reward (only GBIRL "

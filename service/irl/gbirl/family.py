@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from ..config import GBIRLConfig
-from ..episode import Episode
+from ..episode import Episode, data_seconds
 from ..idm import idm_spacing_errors, parameter_rows
 from ..krauss import calibrate_krauss, krauss_controller
 from ..types import FitResult
@@ -24,11 +24,12 @@ from .problem import intent_idm_config
 def with_intent_family(res: FitResult, episodes: Sequence[Episode], cfg: GBIRLConfig) -> FitResult:
     """``res``, or a Krauss controller where Krauss's calibration error is below
     ``cfg.reward.intent_family_switch_ratio`` times the IDM intent's (unpenalised, at the
-    controller's reaction time, in the loop the intent is calibrated in). The metrics say what
+    controller's reaction time, in the loop the intent is calibrated in), on demonstrations of
+    at least ``cfg.reward.intent_family_min_s`` seconds. The metrics say what
     was compared either way; the Krauss controller's meta names the controller it replaced."""
     ratio = cfg.reward.intent_family_switch_ratio
     intent = res.controller.meta.get("reward", {}).get("intent")
-    if not ratio or intent is None or not episodes:
+    if not ratio or intent is None or data_seconds(episodes) < cfg.reward.intent_family_min_s:
         return res
     icfg = intent_idm_config(cfg)
     (intent_err,) = idm_spacing_errors(

@@ -139,3 +139,12 @@ def test_gbirl_becomes_krauss_only_on_overwhelming_evidence() -> None:
     )
     res = fit_gbirl([driver], off)
     assert res.controller.kind == "qpolicy" and "krauss_to_intent" not in res.metrics
+
+
+@pytest.mark.slow
+def test_short_data_are_no_evidence_for_krauss() -> None:
+    cfg = GBIRLConfig.model_validate(FAST)
+    short = krauss_episode(CALM, cfg.reward.intent_family_min_s - 10.0, seed=4)
+    res = fit_gbirl([short], cfg)
+    assert res.controller.kind == "qpolicy"
+    assert "krauss_to_intent" not in res.metrics  # not even searched
