@@ -307,7 +307,7 @@ def run(
     out_alg: dict[str, Any] = {}
     report = BenchProgress("fit", len(algorithms) * len(names)) if progress else None
     for alg in algorithms:
-        ctrls, secs, params, kinds = {}, {}, {}, {}
+        ctrls, secs, params, kinds, to_intent = {}, {}, {}, {}, {}
         for n in names:
             t0 = time.perf_counter()
             res = fit(alg, [train[n]], {"seed": seed, **configs.get(alg, {})})
@@ -315,6 +315,8 @@ def run(
             ctrls[n] = res.controller
             params[n] = {k: v["value"] for k, v in res.controller.parameters.items()}
             kinds[n] = res.controller.kind  # GBIRL: a Q-policy, or Krauss on overwhelming evidence
+            if "krauss_to_intent" in res.metrics:  # how near it came (the switch: below 0.2)
+                to_intent[n] = float(res.metrics["krauss_to_intent"])
             if report:
                 report.step(f"{alg} on {n} ({secs[n]:.1f} s)")
         mat, own, win_rate = _score(ctrls, test, names, dt)
@@ -325,6 +327,7 @@ def run(
             "per_persona": own,
             "parameters": params,
             "controller_kind": kinds,
+            **({"krauss_to_intent": to_intent} if to_intent else {}),
             "matrix": mat.tolist(),
             "personalisation_win_rate": win_rate,
         }

@@ -849,6 +849,7 @@ async function openController(id) {
     const lineage = c.lineage || {};
     fillKv($("#controller-lineage"), [
       ["trained by job", lineage.job_id], ["algorithm", lineage.algorithm],
+      ["controller kind", lineage.controller_kind],
       ["demonstrations", lineage.demonstration_ids || []], ["train fraction", lineage.train_fraction],
       ["scenarios", lineage.scenarios || []], ["SUMO", lineage.sumo_version],
       ["config", lineage.config ? JSON.stringify(lineage.config) : null], ["created", c.created_at],

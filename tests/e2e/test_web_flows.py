@@ -8,6 +8,7 @@ there too (to look at them).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 from collections.abc import Iterator
@@ -351,6 +352,8 @@ def test_train_and_see_progress_reach_100(  # type: ignore[no-untyped-def]
     wait_for(lambda: "succeeded" in text(browser, "job-phase"), timeout=30)
     wait_for(lambda: by_id(browser, "controller-detail").is_displayed())
     assert "idm" in text(browser, "controller-title")
+    # the lineage says which form the controller took (a GBIRL fit may become Krauss)
+    assert re.search(r"controller kind\s+idm", text(browser, "controller-lineage"))
     assert len(browser.execute_script("return state.live.losses")) >= 1
     screenshot(browser, tmp_path, "train_done", show="#job-live")
 

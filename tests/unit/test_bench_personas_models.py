@@ -92,6 +92,10 @@ def test_run_asks_the_recorder_for_each_personas_model_and_reports_it() -> None:
     assert models["non_idm"]["personas"] == ["krauss-calm", "krauss-sporty"]
     assert models["non_idm"]["gbirl_below_idm_calibrated"] is None  # gbirl was not run
     assert len(out["algorithms"]["idm_calibrated"]["matrix"]) == 5
+    assert out["algorithms"]["idm_calibrated"]["controller_kind"] == dict.fromkeys(
+        out["order"], "idm"
+    )
+    assert "krauss_to_intent" not in out["algorithms"]["idm_calibrated"]  # GBIRL's alone
 
 
 def test_a_krauss_persona_recorded_in_sumo_drives_unlike_an_idm() -> None:

@@ -72,6 +72,11 @@ def test_realdata_reports_gbirl_with_and_without_a_population(tmp_path: Path) ->
     for row in result["per_episode"]:
         assert np.isfinite(row["gbirl"]["spacing_rmspe"])
         assert np.isfinite(row["gbirl_solo"]["spacing_rmspe"])
+        assert row["gbirl"]["controller_kind"] == "qpolicy"
+        assert row["idm_calibrated"]["controller_kind"] == "idm"
+        # under a minute of data: Krauss is not even searched, so nothing is reported
+        assert "krauss_to_intent" not in row["gbirl"]
+    assert "krauss_controllers" not in result["algorithms"]["gbirl"]
     paired = result["paired_with_idm_calibrated"]
     assert set(paired) == {"gbirl", "gbirl_solo"}
     assert paired["gbirl"]["episodes"] == result["episodes"]
