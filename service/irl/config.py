@@ -183,8 +183,8 @@ class GBIRLReward(_Group):
         le=1,
         description="With intent='idm': the controller is SUMO's Krauss model, calibrated as "
         "the intent is, when its calibration error is below this fraction of the IDM "
-        "intent's: a driver who drives as Krauss does, on overwhelming evidence (the lowest "
-        "ratio on the real files was 0.32, docs/irl.md); 0: never.",
+        "intent's: a driver who drives as Krauss does, on overwhelming evidence (on a minute "
+        "or more of a real drive the lowest ratio was 0.30, docs/irl.md); 0: never.",
     )
     intent_family_min_s: float = Field(
         default=60.0,

@@ -5,13 +5,17 @@ Why a switch on overwhelming evidence and not a choice: on the two real files Kr
 calibrated as the intent is forecasts drivers no better than IDM, and the family with the lower
 calibration error drives the later data worse as often as better; but SUMO's Krauss personas
 are fitted by Krauss about ten times better than by any IDM, and there the IRL on an IDM
-intent cannot catch up. The ratio of the two calibration errors separates the two: on the real
-files Krauss never came below 0.32 of plain IDM's error (docs/benchmarks.md).
+intent cannot catch up. The ratio of the two calibration errors separates the two where the
+data are long enough to be evidence: on 60 s or more of a real drive Krauss never came below
+0.30 of the intent's error, on SUMO's Krauss persona it is a tenth (docs/benchmarks.md, "Krauss
+on overwhelming evidence"); on 10 s it fell to 0.16 and drove the rest worse.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+
+import numpy as np
 
 from ..config import GBIRLConfig
 from ..episode import Episode, data_seconds
@@ -43,7 +47,9 @@ def with_intent_family(res: FitResult, episodes: Sequence[Episode], cfg: GBIRLCo
         leader_motion=icfg.leader_motion,
     )
     params, krauss_err = calibrate_krauss(episodes, icfg)
-    to_intent = krauss_err / intent_err if intent_err > 0 else float("inf")
+    if not (np.isfinite(intent_err) and intent_err > 0 and np.isfinite(krauss_err)):
+        return res  # nothing to compare: a broken-down fit is no evidence either way
+    to_intent = krauss_err / intent_err
     switched = bool(to_intent < ratio)
     res.metrics.update(
         {
