@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from service.bench.progress import BenchProgress
+from service.bench.realdata import family_fields
 from service.bench.synthetic import PERSONAS, idm_record, stop_and_go
 from service.irl import Episode, closed_loop, fit, spacing_rmspe, speed_rmse
 from service.irl.idm import equilibrium_gap
@@ -314,9 +315,10 @@ def run(
             secs[n] = time.perf_counter() - t0
             ctrls[n] = res.controller
             params[n] = {k: v["value"] for k, v in res.controller.parameters.items()}
-            kinds[n] = res.controller.kind  # GBIRL: a Q-policy, or Krauss on overwhelming evidence
-            if "krauss_to_intent" in res.metrics:  # how near it came (the switch: below 0.2)
-                to_intent[n] = float(res.metrics["krauss_to_intent"])
+            family = family_fields(res)  # GBIRL: a Q-policy, or Krauss on overwhelming evidence
+            kinds[n] = family["controller_kind"]
+            if "krauss_to_intent" in family:  # how near it came (the switch: below 0.2)
+                to_intent[n] = family["krauss_to_intent"]
             if report:
                 report.step(f"{alg} on {n} ({secs[n]:.1f} s)")
         mat, own, win_rate = _score(ctrls, test, names, dt)

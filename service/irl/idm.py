@@ -264,6 +264,20 @@ def closed_loop_lanes_of(cells: int) -> Callable[..., None]:
 _compiled_failed: list[str] = []  # the first failure's message, once it has happened
 
 
+def compiled_loops_failed() -> bool:
+    """Whether a compiled loop (any of service.irl.loop_kernel's) has failed in this process:
+    numba, its cache or this numpy would fail every kernel alike, so numpy's loops serve from
+    then on."""
+    return bool(_compiled_failed)
+
+
+def compiled_loop_failed(name: str, exc: Exception) -> None:
+    """Note that the compiled ``name`` loop failed (a warning the first time only)."""
+    if not _compiled_failed:
+        log.warning("the compiled %s loop failed (%s); numpy's loop serves instead", name, exc)
+    _compiled_failed.append(str(exc))
+
+
 def _compiled_or_numpy(*args: Any) -> None:
     """The compiled loop, or :func:`numpy_lanes` on the same arguments if it fails (it writes
     every output it reads, so a failed attempt leaves nothing behind)."""
@@ -272,9 +286,7 @@ def _compiled_or_numpy(*args: Any) -> None:
 
         closed_loop_lanes(*args)
     except Exception as exc:  # noqa: BLE001 - any failure of the compiler or its cache
-        if not _compiled_failed:
-            log.warning("the compiled IDM loop failed (%s); numpy's loop serves instead", exc)
-        _compiled_failed.append(str(exc))
+        compiled_loop_failed("IDM", exc)
         numpy_lanes(*args)
 
 

@@ -17,7 +17,6 @@ a sixth, the leader's assumed braking.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,9 +26,7 @@ from persona_client.runtime.krauss import KRAUSS_NAMES, krauss_accel
 from .artifact import Controller
 from .config import IDMConfig
 from .episode import Episode, leader_step_speeds, restart_points
-from .idm import HI, LO, cross_entropy_searches
-
-log = logging.getLogger(__name__)
+from .idm import HI, LO, compiled_loop_failed, compiled_loops_failed, cross_entropy_searches
 
 LEADER_BRAKING_BOX = (1.0, 10.0)  # m/s^2: from a gentle brake to an emergency stop
 KRAUSS_BOX = (np.append(LO, LEADER_BRAKING_BOX[0]), np.append(HI, LEADER_BRAKING_BOX[1]))
@@ -65,36 +62,42 @@ def numpy_run(
     return sq
 
 
-def _run(*args: Any) -> np.ndarray:
-    """:func:`numpy_run`, compiled where the run is large and numba serves."""
-    p = args[0]
-    if len(p) * len(args[1]) >= COMPILED_RUN_CELLS:
+def _run(
+    p: np.ndarray,
+    gap: np.ndarray,
+    speed0: float,
+    vl: np.ndarray,
+    vl_step: np.ndarray,
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+) -> np.ndarray:
+    """:func:`numpy_run`, compiled where the run is large and the compiled loops serve
+    (a failure of one makes numpy's serve from then on, as for IDM's loop)."""
+    if len(p) * len(gap) >= COMPILED_RUN_CELLS and not compiled_loops_failed():
         try:
             from .loop_kernel import krauss_lanes
 
             sq = np.zeros(len(p))
             cols = (np.ascontiguousarray(p[:, i], dtype=float) for i in range(len(KRAUSS_NAMES)))
-            krauss_lanes(sq, *cols, *args[1:])
+            krauss_lanes(sq, *cols, gap, speed0, vl, vl_step, dt, max_accel, max_decel)
             return sq
         except Exception as exc:  # noqa: BLE001 - any failure of the compiler or its cache
-            log.warning("the compiled Krauss loop failed (%s); numpy's loop serves instead", exc)
-    return numpy_run(*args)
+            compiled_loop_failed("Krauss", exc)
+    return numpy_run(p, gap, speed0, vl, vl_step, dt, max_accel, max_decel)
 
 
-def krauss_spacing_errors(
-    p: np.ndarray, episodes: Sequence[Episode], cfg: IDMConfig, restarts: int | None = None
-) -> np.ndarray:
+def krauss_spacing_errors(p: np.ndarray, episodes: Sequence[Episode], cfg: IDMConfig) -> np.ndarray:
     """Mean closed-loop spacing RMSPE of each candidate row of ``p`` (v0, T, s0, a, b, bl) over
     every run ``cfg``'s objective has (each episode from its start and its restarts), in the
     loop GBIRL's intent is calibrated in (the leader moving as ``cfg`` says, undelayed)."""
     p = np.asarray(p, float)
     err, runs = np.zeros(len(p)), 0
-    restarts = cfg.restarts if restarts is None else restarts
     for ep in episodes:
         gap, speed = np.asarray(ep.gap, float), np.asarray(ep.speed, float)
         vl = np.asarray(ep.leader_speed, float)
         lead = leader_step_speeds(vl, cfg.leader_motion)
-        for q in restart_points(len(ep), ep.dt, restarts, cfg.restart_min_s):
+        for q in restart_points(len(ep), ep.dt, cfg.restarts, cfg.restart_min_s):
             obs = np.ascontiguousarray(gap[q:])
             sq = _run(
                 p, obs, float(speed[q]), np.ascontiguousarray(vl[q:]),
