@@ -293,8 +293,7 @@ def simulate_runs(
         return np.repeat(np.array([getattr(r, key) for r in runs], float), population)
 
     vl = [np.asarray(r.leader_speed, float) for r in runs]
-    gaps, _, _ = _lanes_loop(
-        policy,
+    args = (
         per_lane(vl),
         per_lane([leader_step_speeds(x) for x in vl]),
         (start("gap"), start("speed"), start("prev_accel")),
@@ -303,6 +302,10 @@ def simulate_runs(
         max_decel,
         delay,
     )
+    # a policy that carries its numbers may run the whole loop compiled, digit for digit
+    compiled = getattr(policy, "closed_loop", None)
+    out = None if compiled is None else compiled(*args)
+    gaps, _, _ = _lanes_loop(policy, *args) if out is None else out
     return [
         np.ascontiguousarray(gaps[: len(x), i * population : (i + 1) * population].T)
         for i, x in enumerate(vl)

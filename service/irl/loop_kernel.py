@@ -254,3 +254,144 @@ def krauss_lanes(
             vn = maximum(0.0, vi + acc * dt)
             s[i] = si + (lead - 0.5 * (vi + vn)) * dt
             v[i] = vn
+
+
+@njit(inline="always", error_model="numpy")
+def _idm_accel(
+    gap: float, speed: float, leader: float, v0: float, T: float, s0: float, a: float,
+    two_sqrt_ab: float, max_decel: float,
+) -> float:  # fmt: skip
+    """:func:`persona_client.runtime.idm.idm_accel` of one lane, operation by operation."""
+    dv = speed - leader
+    sstar = s0 + maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
+    ratio = speed / v0
+    square = ratio * ratio
+    quartic = square * square
+    gap_ratio = sstar / maximum(gap, 0.1)
+    return minimum(maximum(a * (1.0 - quartic - gap_ratio * gap_ratio), -max_decel), a)
+
+
+@njit(inline="always", error_model="numpy")
+def _selected_sum(za: Any, idx: Any, w: Any, terms: Any, coef: Any) -> float:
+    """``selected_sums`` of one lane: each selected term's state monomial (its factors of
+    [1, z] multiplied in order), times its weight, times its selector, summed in order."""
+    acc = 0.0
+    for t in range(terms.shape[0]):
+        j = terms[t]
+        m = za[idx[j, 0]]
+        for d in range(1, idx.shape[1]):
+            m = m * za[idx[j, d]]
+        term = m * w[j] * coef[t]
+        acc = term if t == 0 else acc + term
+    return acc
+
+
+@jit
+def qpolicy_lanes(
+    out_s: Any,  # (steps, lanes) written here: each lane's gap, speed and acceleration
+    out_v: Any,
+    out_a: Any,
+    s_start: Any,  # (lanes,) each lane's start: gap, speed, the acceleration just before
+    v_start: Any,
+    a_start: Any,
+    leader: Any,  # (steps, lanes) the leader's recorded speed (what a lane perceives)
+    leader_step: Any,  # (steps, lanes) the leader's mean speed over each step (its motion)
+    dt: float,
+    max_accel: float,  # the loop's own limits
+    max_decel: float,
+    delay: int,  # the reaction delay [steps]: a lane perceives its state that long ago
+    feature: int,  # the state transform: 0 identity, 1 car_inv_gap, 2 car_idm_intent
+    intent: Any,  # (6,) car_idm_intent's v0, T, s0, a, 2 sqrt(ab), max_decel
+    x_mean: Any,  # (features,) the standardizer
+    x_scale: Any,
+    W: Any,  # (weights, p) Q's weights; lane i uses row w_row[i]
+    w_row: Any,
+    idx: Any,  # (p, D) each term's factors in [1, z]
+    terms_g: Any,  # the terms linear in the control, and their selectors
+    coef_g: Any,
+    terms_h: Any,  # the terms quadratic in it, and theirs
+    coef_h: Any,
+    box: Any,  # (6,) lo, hi, lo^2, hi^2 (standardized), the curvature floor, u_scale
+    safety: Any,  # () or (2,): the collision filter's min_gap and urgent_decel
+    act: Any,  # () or (5,): a controller's act_batch: free-road s0, T, speed; its limits
+    blend_w: Any,  # () or (lanes,): each lane's weight of the policy against an IDM
+    blend: Any,  # (6,) that IDM's v0, T, s0, a, 2 sqrt(ab), max_decel
+) -> None:
+    """GBIRL's Q-policy in closed loop behind recorded leaders, many lanes at once: the
+    numpy loop of :func:`service.irl.episode.simulate_runs` around the policy of
+    :func:`service.irl.gbirl.scoring.qpolicy_batch` (``act`` empty) or around a controller's
+    ``act_batch`` blended with an IDM (:func:`~service.irl.gbirl.scoring.blend_policy`),
+    operation by operation (tests/unit/irl/test_policy_kernel.py compares every lane with the
+    numpy loop bit for bit). One control; Q's coefficients are ``selected_sums``'s."""
+    steps, lanes = out_s.shape
+    nf = x_mean.shape[0]
+    za = np.empty(nf + 1)
+    za[0] = 1.0
+    f = np.empty(nf)
+    lo0, hi0, lo_sq, hi_sq, floor, u_scale = box[0], box[1], box[2], box[3], box[4], box[5]
+    s, v, ap = s_start.copy(), v_start.copy(), a_start.copy()
+    for k in range(steps):
+        seen = max(k - delay, 0)
+        for i in range(lanes):
+            si, vi, api = s[i], v[i], ap[i]
+            out_s[k, i], out_v[k, i], out_a[k, i] = si, vi, api  # out_a: ap until overwritten
+            if seen == k:
+                ps, pv, pap = si, vi, api
+            else:  # out_a[seen] holds that step's perceived previous acceleration
+                ps, pv, pap = out_s[seen, i], out_v[seen, i], out_a[seen, i]
+            pvl = leader[seen, i]
+            xs, xv, xvl = ps, pv, pvl
+            if act.shape[0] > 0:  # act_batch: no negative speed, a virtual leader if none
+                xv = maximum(pv, 0.0)
+                if not (np.isfinite(ps) and np.isfinite(pvl)):
+                    xs = act[0] + act[1] * xv
+                    xvl = act[2]
+            if feature == 0:
+                f[0], f[1], f[2], f[3] = xs, xv, xvl, pap
+            elif feature == 1:
+                f[0], f[1], f[2], f[3], f[4] = xs, 1.0 / maximum(xs, 1.5), xv, xvl - xv, pap
+            else:
+                f[0] = _idm_accel(
+                    xs, xv, xvl, intent[0], intent[1], intent[2], intent[3], intent[4], intent[5]
+                )
+                f[1], f[2], f[3] = xv, xvl - xv, pap
+            for c in range(nf):
+                za[c + 1] = (f[c] - x_mean[c]) / x_scale[c]
+            w = W[w_row[i]]
+            g0 = _selected_sum(za, idx, w, terms_g, coef_g)
+            a0 = _selected_sum(za, idx, w, terms_h, coef_h)
+            # argmin_one_control: the vertex clipped to the box, or the better bound
+            vertex = minimum(maximum(-g0 / maximum(a0, floor), lo0), hi0)
+            if a0 >= -floor:
+                vv = vertex
+            else:
+                q_lo = g0 * lo0 + 0.5 * a0 * lo_sq
+                q_hi = g0 * hi0 + 0.5 * a0 * hi_sq
+                vv = lo0 if q_lo <= q_hi else hi0
+            u = vv * u_scale
+            if safety.shape[0] > 0:  # safety_cap
+                closing = maximum(xv - xvl, 0.0)
+                room = maximum(xs - safety[0], 0.05)
+                need = closing * closing / (2 * room)
+                if need > safety[1]:
+                    u = minimum(u, -need)
+                if xs < safety[0]:
+                    u = minimum(u, -closing / 0.5)
+            if act.shape[0] > 0:
+                u = minimum(maximum(u, -act[3]), act[4])
+            if blend_w.shape[0] > 0:
+                wi = blend_w[i]
+                u = wi * u + (1.0 - wi) * _idm_accel(
+                    ps, pv, pvl, blend[0], blend[1], blend[2], blend[3], blend[4], blend[5]
+                )
+            acc = minimum(fmax(u, -max_decel), max_accel)
+            vn = maximum(0.0, vi + acc * dt)
+            acc = (vn - vi) / dt
+            s[i] = si + (leader_step[k, i] - 0.5 * (vi + vn)) * dt
+            v[i] = vn
+            ap[i] = acc
+    # out_a[k] held step k's previous acceleration (what a delayed lane perceives); the loop's
+    # own output is each step's acceleration: the next step's previous one
+    for k in range(steps - 1):
+        out_a[k] = out_a[k + 1]
+    out_a[steps - 1] = ap

@@ -45,6 +45,7 @@ __all__ = [
     "VERSION",
     "Controller",
     "DelayedController",
+    "QPolicyParts",
 ]
 
 FORMAT = "persona-controller"
@@ -75,6 +76,22 @@ class _ActsOnOneState:
         g = np.nan if gap is None else gap
         vl = np.nan if leader_speed is None else leader_speed
         return float(self.act_batch(g, speed, vl, prev_accel)[0])
+
+
+@dataclass(frozen=True)
+class QPolicyParts:
+    """The numbers a qpolicy controller's ``act_batch`` computes with, for code that computes
+    the same action elsewhere (the server's compiled closed loop). Bounds are in standardized
+    control units, as the policy's argmin takes them."""
+
+    tables: BasisTables
+    std: Standardizer
+    W: np.ndarray  # (p,)
+    v_lo: float
+    v_hi: float
+    safety: dict[str, float] | None
+    free_road: tuple[float, float, float]  # s0, T and speed of the virtual leader
+    blended: bool  # whether act_batch blends its output with an IDM intent itself
 
 
 @dataclass
@@ -150,6 +167,21 @@ class Controller(_ActsOnOneState):
         self._free_s0 = float(free.get("s0", 2.0))
         self._free_T = float(free.get("T", 1.5))
         self._free_v = float(free.get("v_free", 30.0))
+
+    def qpolicy_parts(self) -> QPolicyParts:
+        """What :meth:`act_batch` computes a qpolicy's action with."""
+        if self.kind != "qpolicy" or self._tables is None:
+            raise ValueError(f"a {self.kind} controller has no Q-policy")
+        return QPolicyParts(
+            self._tables,
+            self._std,
+            self._W,
+            float(self._v_lo[0]),
+            float(self._v_hi[0]),
+            self._safety,
+            (self._free_s0, self._free_T, self._free_v),
+            self._intent is not None,
+        )
 
     # ----------------------------------------------------------------- act
     def act_batch(

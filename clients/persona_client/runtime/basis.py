@@ -38,6 +38,7 @@ __all__ = [
     "features",
     "grad_u",
     "q_coefficients",
+    "selected_sums",
     "state_monomials",
     "state_transform",
 ]
@@ -295,17 +296,36 @@ def q_coefficients(tables: BasisTables, W: Any, z: Any, m: Any = None) -> tuple[
     """
     mw = (state_monomials(tables, z) if m is None else m) * W
     nu = tables.sel_g.shape[1]
-    sg: Any
-    sh: Any
     if _is_torch(mw):
         import torch
 
         sg = torch.as_tensor(tables.sel_g, dtype=mw.dtype)
         sh = torch.as_tensor(tables.sel_h.reshape(len(tables.sel_h), -1), dtype=mw.dtype)
-    else:
-        sg, sh = tables.sel_g, tables.sel_h.reshape(len(tables.sel_h), -1)
-    H = mw @ sh
-    return mw @ sg, H.reshape(*H.shape[:-1], nu, nu)
+        H = mw @ sh
+        return mw @ sg, H.reshape(*H.shape[:-1], nu, nu)
+    H = selected_sums(mw, tables.sel_h.reshape(len(tables.sel_h), -1))
+    return selected_sums(mw, tables.sel_g), H.reshape(*H.shape[:-1], nu, nu)
+
+
+def selected_sums(mw: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """``mw @ sel`` for a selection matrix, summed term by term in the terms' order (each
+    column: the first selected term, plus the next, ...).
+
+    A BLAS product sums a row in an order that depends on the rows around it (a kernel's
+    blocks of four rows, the rows left over and a lone row each have their own), so a lane's
+    action would change in its last digits with the lanes it is batched with; in this order it
+    is the same alone or in any batch, on any machine, and a compiled closed loop
+    (``service.irl.loop_kernel``) computes it digit for digit. Terms not selected (most of
+    them: Q's state-only terms) are skipped, not multiplied by zero.
+    """
+    cols = []
+    for c in range(sel.shape[1]):
+        acc: np.ndarray | None = None
+        for j in np.flatnonzero(sel[:, c]):
+            term = mw[..., j] * sel[j, c]
+            acc = term if acc is None else acc + term
+        cols.append(np.zeros(mw.shape[:-1]) if acc is None else acc)
+    return np.stack(cols, axis=-1)
 
 
 def argmin_u(

@@ -20,6 +20,7 @@ from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
 from .adjoint import CURVATURE_FLOOR
+from .policy_loop import LanePolicy, blend_numbers, policy_numbers
 
 
 def qpolicy_batch(
@@ -64,7 +65,17 @@ def qpolicy_batch(
         u = std.u(argmin(z))[:, 0]
         return u if not safety else safety_cap(s, v, vl, u, **safety)
 
-    return pol
+    numbers = policy_numbers(
+        tables,
+        std,
+        Ws,
+        np.arange(len(Ws)),
+        float(v_lo[0]),
+        float(v_hi[0]),
+        CURVATURE_FLOOR,
+        safety,
+    )
+    return LanePolicy(pol, numbers)
 
 
 # A batched policy for ``copies`` stacked copies of a population (one per closed-loop run).
@@ -192,6 +203,6 @@ def blend_policy(controller: Controller, weights: np.ndarray) -> RepeatedPolicy:
             u = np.concatenate([controller.act_batch(s[b], v[b], vl[b], ap[b]) for b in parts])
             return lanes * u + (1.0 - lanes) * idm_accel(s, v, vl, intent, max_decel)
 
-        return pol
+        return LanePolicy(pol, blend_numbers(controller, lanes, intent))
 
     return policy
