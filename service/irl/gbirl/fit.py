@@ -97,7 +97,7 @@ def refine(
     # The Adam paths do not depend on the scores: every iterate of every path is scored in
     # one call (one closed loop), then compared path by path as if scored after each.
     paths = _descend_together(problem, [candidates[ci] for ci in order], history, on_step)
-    scores_all = problem.score([it for path in paths for it in path], [len(p) for p in paths])
+    scores_all = problem.score([it for path in paths for it in path])
     first = 0
     for iterates in paths:
         sc = scores_all[first : first + len(iterates)]

@@ -221,16 +221,12 @@ class Problem:
         u = self.std.u(argmin_u(self.tables, W, self.std.z(xe), v_lo, v_hi))[:, 0]
         return total + cfg.outer.policy_weight * (((u - ue) ** 2).mean() / self.u_var)
 
-    def score(
-        self,
-        candidates: Sequence[tuple[torch.Tensor, torch.Tensor]],
-        groups: Sequence[int] | None = None,
-    ) -> np.ndarray:
-        """Selection score of (raw, W) candidates: calibration closed loop plus the prior
-        (``groups``: sizes of consecutive groups scored as if each alone)."""
+    def score(self, candidates: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> np.ndarray:
+        """Selection score of (raw, W) candidates, each as if scored alone: calibration closed
+        loop plus the prior."""
         Ws = np.stack([w.numpy() for _, w in candidates])
         sc = calibration_score(
-            self.tables, self.std, Ws, self.episodes, self.cfg, self.safety, self.delay, groups
+            self.tables, self.std, Ws, self.episodes, self.cfg, self.safety, self.delay
         )
         return sc + np.array([self.prior_penalty(r) for r, _ in candidates])
 

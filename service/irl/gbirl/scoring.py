@@ -11,10 +11,7 @@ from ..artifact import Controller
 from ..basis import (
     BasisTables,
     Standardizer,
-    argmin_one_control,
     argmin_u,
-    q_coefficients,
-    state_monomials,
 )
 from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
@@ -30,39 +27,21 @@ def qpolicy_batch(
     max_accel: float,
     max_decel: float,
     safety: dict[str, float] | None = None,
-    blocks: Sequence[int] | None = None,
-) -> PolicyFn:
-    """numpy policy for a population of weight vectors Ws (P, p), one per closed-loop lane.
+) -> LanePolicy:
+    """Batched policy for a population of weight vectors Ws (P, p), one per closed-loop lane;
+    it also carries its numbers for the compiled loop (:mod:`.policy_loop`).
 
-    ``blocks``: sizes of consecutive groups of lanes (summing to P) whose Q coefficients are
-    taken as one product each, as if each group were a population of its own. The product
-    is a BLAS matrix-vector product, whose sum for a row depends on where the row sits (rows in
-    a kernel's four-row blocks and the rows left over are summed in different orders; one
-    row alone is a dot product): per group, each lane's numbers are those of its own group.
+    Every lane's numbers are its own, whatever lanes are beside it: Q's coefficients are
+    summed term by term (``selected_sums``), not by a BLAS product whose row sums depend on
+    the rows around them, so candidates, copies of them and paths scored together each score
+    as alone.
     """
     v_lo = np.array([-max_decel]) / std.u_scale
     v_hi = np.array([max_accel]) / std.u_scale
-    groups = None
-    if blocks:
-        edges = np.cumsum([0, *blocks])
-        groups = [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-    nu = int(tables.ex_u.shape[1])
-
-    def argmin(z: np.ndarray) -> np.ndarray:
-        if groups is None:
-            return argmin_u(tables, Ws, z, v_lo, v_hi)
-        if nu > 1:
-            return np.concatenate([argmin_u(tables, Ws[g], z[g], v_lo, v_hi) for g in groups])
-        # one control: the Q coefficients per group, the vertex and its clip for all lanes
-        m = state_monomials(tables, z)
-        coefficients = [q_coefficients(tables, Ws[g], None, m[g]) for g in groups]
-        g0 = np.concatenate([g for g, _ in coefficients])
-        H = np.concatenate([h for _, h in coefficients])
-        return argmin_one_control(g0, H, v_lo, v_hi, CURVATURE_FLOOR)
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
-        u = std.u(argmin(z))[:, 0]
+        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi, curvature_floor=CURVATURE_FLOOR))[:, 0]
         return u if not safety else safety_cap(s, v, vl, u, **safety)
 
     numbers = policy_numbers(
@@ -90,7 +69,6 @@ def calibration_score(
     cfg: GBIRLConfig,
     safety: dict[str, float] | None = None,
     delay: int = 0,
-    groups: Sequence[int] | None = None,
 ) -> np.ndarray:
     """Mean closed-loop spacing RMSPE per candidate W over runs from observed states.
 
@@ -98,17 +76,13 @@ def calibration_score(
     1 - tail_fraction of it (rehearsing the evaluation protocol inside the calibration data:
     it prefers candidates that recover from a fresh start over ones that only fit the single
     long run), and at the ``selection_restarts`` points the IDM baseline's objective uses.
-    ``groups``: sizes of consecutive groups of ``Ws`` scored together and each exactly as if
-    scored alone (:func:`qpolicy_batch`'s ``blocks``; default: one group).
+    Each candidate scores as it would alone (:func:`qpolicy_batch`).
     """
     Ws = np.atleast_2d(Ws)
-    sizes = list(groups) if groups else [len(Ws)]
 
     def policy(copies: int) -> PolicyFn:
         lanes = np.tile(Ws, (copies, 1))
-        return qpolicy_batch(
-            tables, std, lanes, cfg.max_accel, cfg.max_decel, safety, sizes * copies
-        )
+        return qpolicy_batch(tables, std, lanes, cfg.max_accel, cfg.max_decel, safety)
 
     return policy_score(policy, len(Ws), episodes, cfg, delay=delay)
 
@@ -128,7 +102,7 @@ def policy_score(
     reaction time in steps).
 
     Every run of every episode (of one step length) is a group of lanes of one closed loop;
-    ``policy`` keeps each copy's numbers its own (:func:`qpolicy_batch`'s ``blocks``).
+    each lane's numbers are those of its own loop (:func:`qpolicy_batch`).
     """
     sel = cfg.selection
     tail = sel.tail_fraction if tail_fraction is None else tail_fraction
@@ -196,11 +170,9 @@ def blend_policy(controller: Controller, weights: np.ndarray) -> RepeatedPolicy:
 
     def policy(copies: int) -> PolicyFn:
         lanes = np.tile(weights, copies)
-        # one call per copy, each exactly as the population alone (qpolicy_batch's blocks)
-        parts = [slice(i * len(weights), (i + 1) * len(weights)) for i in range(copies)]
 
         def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
-            u = np.concatenate([controller.act_batch(s[b], v[b], vl[b], ap[b]) for b in parts])
+            u = controller.act_batch(s, v, vl, ap)  # each lane's action its own, as alone
             return lanes * u + (1.0 - lanes) * idm_accel(s, v, vl, intent, max_decel)
 
         return LanePolicy(pol, blend_numbers(controller, lanes, intent))

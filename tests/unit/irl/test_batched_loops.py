@@ -72,7 +72,7 @@ def test_runs_as_lanes_of_one_loop_equal_one_loop_per_run(delay, population) -> 
 
     def policy(copies):
         lanes = np.tile(Ws, (copies, 1))
-        return qpolicy_batch(tables, std, lanes, 3.0, 9.0, SAFETY, [len(Ws)] * copies)
+        return qpolicy_batch(tables, std, lanes, 3.0, 9.0, SAFETY)
 
     together = simulate_runs(policy(len(runs)), runs, len(Ws), dt=0.1, delay=delay)
     for q, gaps in zip(starts, together, strict=True):
@@ -100,13 +100,13 @@ def test_the_calibration_score_of_one_wide_loop_equals_one_loop_per_run(delay) -
 
 
 def test_groups_scored_together_equal_each_group_scored_alone() -> None:
-    """The refinement scores the iterates of all its paths in one call, each path as alone:
-    without groups a lane's last digit can depend on the lanes around it (BLAS)."""
+    """The refinement scores the iterates of all its paths in one call, each path as alone
+    (Q's coefficients are summed term by term, so no lane depends on the lanes around it)."""
     episodes = [make_episode(seconds=60.0, seed=7)]
     tables, std, Ws = _policy(episodes[0], 16, seed=2)
     cfg = GBIRLConfig.model_validate({"seed": 0})
     sizes = [11, 1, 4]
-    together = calibration_score(tables, std, Ws, episodes, cfg, SAFETY, 3, sizes)
+    together = calibration_score(tables, std, Ws, episodes, cfg, SAFETY, 3)
     cuts = np.cumsum(sizes)[:-1]
     alone = np.concatenate(
         [calibration_score(tables, std, W, episodes, cfg, SAFETY, 3) for W in np.split(Ws, cuts)]

@@ -85,7 +85,7 @@ def test_scoring_policy_compiled_equals_numpy(transform, safety, delay):
     episode, tables, std, Ws = _basis(transform, 1, 6)
     copies = 3
     lanes = np.tile(Ws, (copies, 1))
-    policy = qpolicy_batch(tables, std, lanes, 3.0, 9.0, safety, [len(Ws)] * copies)
+    policy = qpolicy_batch(tables, std, lanes, 3.0, 9.0, safety)
     gaps = _same(policy, _loop_args(episode, copies, len(Ws), delay))[0]
     assert np.isfinite(gaps).all() and gaps.std() > 0  # the lanes really drove
 
