@@ -79,6 +79,21 @@ def _segments(block: Any, late: Any) -> Any:
 
 
 @njit(inline="always", error_model="numpy")
+def _idm_accel(
+    gap: float, speed: float, leader: float, v0: float, T: float, s0: float, a: float,
+    two_sqrt_ab: float, max_decel: float,
+) -> float:  # fmt: skip
+    """:func:`persona_client.runtime.idm.idm_accel` of one lane, operation by operation."""
+    dv = speed - leader
+    sstar = s0 + maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
+    ratio = speed / v0
+    square = ratio * ratio
+    quartic = square * square
+    gap_ratio = sstar / maximum(gap, 0.1)
+    return minimum(maximum(a * (1.0 - quartic - gap_ratio * gap_ratio), -max_decel), a)
+
+
+@njit(inline="always", error_model="numpy")
 def _lane_step(
     si: float,
     vi: float,
@@ -98,14 +113,7 @@ def _lane_step(
     """One lane's next (gap, speed) from its state (si, vi), the state it perceives (gap,
     speed, leader) and the leader's motion over the step: idm_accel and the step of
     ``simulate``, operation by operation."""
-    dv = speed - leader
-    sstar = s0 + maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
-    ratio = speed / v0
-    square = ratio * ratio
-    quartic = square * square
-    gap_ratio = sstar / maximum(gap, 0.1)
-    acc = a * (1.0 - quartic - gap_ratio * gap_ratio)
-    acc = minimum(maximum(acc, -max_decel), a)
+    acc = _idm_accel(gap, speed, leader, v0, T, s0, a, two_sqrt_ab, max_decel)
     # the loop's own limits; fmax maps a NaN to full braking
     acc = minimum(fmax(acc, -max_decel), max_accel)
     vn = maximum(0.0, vi + acc * dt)
@@ -254,21 +262,6 @@ def krauss_lanes(
             vn = maximum(0.0, vi + acc * dt)
             s[i] = si + (lead - 0.5 * (vi + vn)) * dt
             v[i] = vn
-
-
-@njit(inline="always", error_model="numpy")
-def _idm_accel(
-    gap: float, speed: float, leader: float, v0: float, T: float, s0: float, a: float,
-    two_sqrt_ab: float, max_decel: float,
-) -> float:  # fmt: skip
-    """:func:`persona_client.runtime.idm.idm_accel` of one lane, operation by operation."""
-    dv = speed - leader
-    sstar = s0 + maximum(0.0, speed * T + speed * dv / two_sqrt_ab)
-    ratio = speed / v0
-    square = ratio * ratio
-    quartic = square * square
-    gap_ratio = sstar / maximum(gap, 0.1)
-    return minimum(maximum(a * (1.0 - quartic - gap_ratio * gap_ratio), -max_decel), a)
 
 
 @njit(inline="always", error_model="numpy")
