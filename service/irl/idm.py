@@ -8,6 +8,7 @@ functions, so the formula a controller is trained with is the one it is scored a
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -269,6 +270,12 @@ def compiled_loops_failed() -> bool:
     numba, its cache or this numpy would fail every kernel alike, so numpy's loops serve from
     then on."""
     return bool(_compiled_failed)
+
+
+def compiled_loops_loaded() -> bool:
+    """Whether this process has loaded the compiled loops (numba's import, about a second,
+    is paid): from then on even a loop too short to pay for that by itself runs compiled."""
+    return "service.irl.loop_kernel" in sys.modules
 
 
 def compiled_loop_failed(name: str, exc: Exception) -> None:

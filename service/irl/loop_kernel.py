@@ -388,3 +388,248 @@ def qpolicy_lanes(
     for k in range(steps - 1):
         out_a[k] = out_a[k + 1]
     out_a[steps - 1] = ap
+
+
+# GBIRL's outer loss: the policy's closed loop over windows and its reverse pass
+# (service.irl.gbirl.adjoint.RolloutSpacing), compiled. The reverse pass recomputes each step's
+# forward quantities from the recorded states instead of reading a tape: the same operations
+# on the same numbers give the same digits.
+
+
+@njit(inline="always", error_model="numpy")
+def _min_shares(x: float, y: float) -> tuple[float, float]:
+    """adjoint._min_grads of one lane: the gradient's shares of minimum(x, y) (halves at a
+    tie), as numpy computes them."""
+    gx = (1.0 if x < y else 0.0) + 0.5 * (1.0 if x == y else 0.0)
+    return gx, 1.0 - gx
+
+
+@njit(inline="always", error_model="numpy")
+def _spacing_policy(
+    xs: float, xv: float, xvl: float, xap: float, w: Any, feature: int, ip: Any, x_mean: Any,
+    x_scale: Any, idx: Any, terms_g: Any, coef_g: Any, terms_h: Any, coef_h: Any, box: Any,
+    safety: Any, max_accel: float, max_decel: float, f: Any, za: Any, M: Any,
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float,
+           float, float, float]:  # fmt: skip
+    """One lane's policy as RolloutSpacing's forward pass computes it, from the perceived
+    state: fills the features ``f``, ``za`` = [1, z] and the monomials ``M``; returns the
+    intent's intermediates (s_in, s*, the clamped gap, IDM's raw acceleration), g0, a0, the
+    floored curvature, the vertex, the unclipped and filtered actions, the filter's closing
+    speed, room and need, and the action after the loop's limits."""
+    lo, hi, lo_sq, hi_sq, floor, u_scale = box[0], box[1], box[2], box[3], box[4], box[5]
+    s_in = sstar = sc = raw = 0.0
+    if feature == 0:
+        f[0], f[1], f[2], f[3] = xs, xv, xvl, xap
+    elif feature == 1:
+        f[0], f[1], f[2], f[3], f[4] = xs, 1.0 / maximum(xs, 1.5), xv, xvl - xv, xap
+    else:
+        v0, T, s0, a, c, cap = ip[0], ip[1], ip[2], ip[3], ip[4], ip[5]
+        s_in = xv * T + xv * (xv - xvl) / c
+        sstar = s0 + maximum(s_in, 0.0)
+        sc = maximum(xs, 0.1)
+        ratio = sstar / sc
+        raw = a * (1.0 - (xv / v0) ** 4.0 - ratio * ratio)
+        f[0], f[1], f[2], f[3] = minimum(maximum(raw, -cap), a), xv, xvl - xv, xap
+    for c in range(x_mean.shape[0]):
+        za[c + 1] = (f[c] - x_mean[c]) / x_scale[c]
+    for t in range(idx.shape[0]):
+        m = za[idx[t, 0]]
+        if idx.shape[1] == 2:
+            m = m * za[idx[t, 1]]
+        M[t] = m
+    g0 = 0.0
+    for n in range(terms_g.shape[0]):
+        term = M[terms_g[n]] * w[terms_g[n]] * coef_g[n]
+        g0 = term if n == 0 else g0 + term
+    a0 = 0.0
+    for n in range(terms_h.shape[0]):
+        term = M[terms_h[n]] * w[terms_h[n]] * coef_h[n]
+        a0 = term if n == 0 else a0 + term
+    a_f = maximum(a0, floor)
+    r = -g0 / a_f
+    if a0 >= -floor:
+        v_star = minimum(maximum(r, lo), hi)
+    else:
+        v_star = lo if g0 * lo + 0.5 * a0 * lo_sq <= g0 * hi + 0.5 * a0 * hi_sq else hi
+    u_c = v_star * u_scale
+    u_s = u_c
+    closing = room = need = 0.0
+    if safety.shape[0] > 0:
+        closing = maximum(xv - xvl, 0.0)
+        room = maximum(xs - safety[0], 0.05)
+        need = closing * closing / (2 * room)
+        if need > safety[1]:
+            u_s = minimum(u_c, -need)
+        if xs < safety[0]:
+            u_s = minimum(u_s, -closing / 0.5)
+    u = minimum(maximum(u_s, -max_decel), max_accel)
+    return s_in, sstar, sc, raw, g0, a0, a_f, r, u_c, u_s, closing, room, need, u
+
+
+@jit
+def spacing_forward(
+    S: Any,  # (L + 1, lanes) each lane's gap, speed and acceleration; row 0 set by the caller
+    V: Any,
+    A: Any,
+    vl: Any,  # (lanes, L) the leader's recorded speed in each lane's window
+    vl_step: Any,  # (lanes, L) its mean over each step
+    W: Any,  # (lanes, p) each lane's weights
+    feature: int,
+    ip: Any,  # (6,) car_idm_intent's v0, T, s0, a, 2 sqrt(ab), max_decel
+    x_mean: Any,
+    x_scale: Any,
+    idx: Any,
+    terms_g: Any,
+    coef_g: Any,
+    terms_h: Any,
+    coef_h: Any,
+    box: Any,  # (6,) lo, hi, lo^2, hi^2, curvature floor, u_scale
+    safety: Any,  # () or (2,) min_gap, urgent_decel
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+    delay: int,
+) -> None:
+    """RolloutSpacing's forward pass over every lane's window."""
+    L, lanes = S.shape[0] - 1, S.shape[1]
+    nf = x_mean.shape[0]
+    f, za, M = np.empty(nf), np.empty(nf + 1), np.empty(idx.shape[0])
+    za[0] = 1.0
+    for k in range(L):
+        j = max(k - delay, 0)
+        for i in range(lanes):
+            out = _spacing_policy(
+                S[j, i], V[j, i], vl[i, j], A[j, i], W[i], feature, ip, x_mean, x_scale, idx,
+                terms_g, coef_g, terms_h, coef_h, box, safety, max_accel, max_decel, f, za, M,
+            )  # fmt: skip
+            vk = V[k, i]
+            vn = maximum(vk + out[13] * dt, 0.0)
+            A[k + 1, i] = (vn - vk) / dt
+            S[k + 1, i] = S[k, i] + (vl_step[i, k] - 0.5 * (vk + vn)) * dt
+            V[k + 1, i] = vn
+
+
+@jit
+def spacing_reverse(
+    gW: Any,  # (K, p) each W's gradient, written here
+    block: int,  # lanes per W (W k's lanes are k * block ... (k + 1) * block - 1)
+    Sb: Any,  # (L + 1, lanes) the loss's gradient in each gap (set by the caller), then the
+    Vb: Any,  # adjoints, accumulated here; Vb and Ab start at zero
+    Ab: Any,
+    S: Any,  # the forward pass's states
+    V: Any,
+    A: Any,
+    vl: Any,
+    W: Any,
+    feature: int,
+    ip: Any,
+    x_mean: Any,
+    x_scale: Any,
+    idx: Any,
+    sel_g: Any,  # (p,) every term's selectors (the reverse pass multiplies them all)
+    sel_h: Any,
+    terms_g: Any,
+    coef_g: Any,
+    terms_h: Any,
+    coef_h: Any,
+    col_start: Any,  # (features + 2,) CSR of the factors' slots t * D + d per coordinate of z
+    col_slot: Any,
+    box: Any,
+    safety: Any,
+    dt: float,
+    max_accel: float,
+    max_decel: float,
+    delay: int,
+) -> None:
+    """RolloutSpacing._reverse over every lane, operation by operation."""
+    L, lanes = S.shape[0] - 1, S.shape[1]
+    p, D = idx.shape
+    nf = x_mean.shape[0]
+    f, za, M = np.empty(nf), np.empty(nf + 1), np.empty(p)
+    za[0] = 1.0
+    total, mwb, flat, fb = np.empty(p), np.empty(p), np.empty(p * D), np.empty(nf)
+    lo, hi, floor, u_scale = box[0], box[1], box[4], box[5]
+    has_safety = safety.shape[0] > 0
+    for k in range(L - 1, -1, -1):
+        j = max(k - delay, 0)
+        for i in range(lanes):
+            xs, xv, xvl = S[j, i], V[j, i], vl[i, j]
+            w = W[i]
+            (s_in, sstar, sc, raw, g0, a0, a_f, r, u_c, u_s, closing, room, need, u) = (
+                _spacing_policy(
+                    xs, xv, xvl, A[j, i], w, feature, ip, x_mean, x_scale, idx, terms_g,
+                    coef_g, terms_h, coef_h, box, safety, max_accel, max_decel, f, za, M,
+                )
+            )  # fmt: skip
+            t = V[k, i] + u * dt
+            sb1, vb1, ab1 = Sb[k + 1, i], Vb[k + 1, i], Ab[k + 1, i]
+            Sb[k, i] = Sb[k, i] + sb1
+            vnb = -0.5 * dt * sb1 + vb1 + ab1 / dt
+            tb = vnb * (1.0 if t >= 0.0 else 0.0)
+            Vb[k, i] = Vb[k, i] + (-0.5 * dt * sb1 - ab1 / dt + tb)
+            inside_box = (u_s >= -max_decel) & (u_s <= max_accel)
+            usb = tb * dt * (1.0 if inside_box else 0.0)
+            xsb = 0.0
+            xvb = 0.0
+            if has_safety:
+                urgent = 1.0 if need > safety[1] else 0.0
+                inside = 1.0 if xs < safety[0] else 0.0
+                capped = minimum(u_c, -need) if urgent == 1.0 else u_c
+                to_capped, to_bound = _min_shares(capped, -closing / 0.5)
+                cappedb = usb * (to_capped if inside == 1.0 else 1.0)
+                closingb = -(usb * inside * to_bound) / 0.5
+                to_u, to_need = _min_shares(u_c, -need)
+                ucb = cappedb * (to_u if urgent == 1.0 else 1.0)
+                needb = -cappedb * urgent * to_need
+                closingb = closingb + needb * closing / room
+                roomb = -needb * (closing * closing) / (2 * (room * room))
+                xsb = xsb + roomb * (1.0 if xs - safety[0] >= 0.05 else 0.0)
+                xvb = xvb + closingb * (1.0 if xv - xvl >= 0.0 else 0.0)
+            else:
+                ucb = usb
+            lo_share = _min_shares(r, lo)[1]
+            hi_share = _min_shares(maximum(r, lo), hi)[0]
+            convex = 1.0 if a0 >= -floor else 0.0
+            rb = ucb * u_scale * convex * lo_share * hi_share
+            g0b = -rb / a_f
+            a0b = rb * g0 / (a_f * a_f) * (1.0 if a0 >= floor else 0.0)
+            first = i % block == 0
+            for q in range(p):
+                mwb[q] = g0b * sel_g[q] + a0b * sel_h[q]
+                part = mwb[q] * M[q]
+                total[q] = part if first else total[q] + part
+                mb = mwb[q] * w[q]
+                if D == 2:
+                    flat[q * 2] = mb * za[idx[q, 1]]
+                    flat[q * 2 + 1] = mb * za[idx[q, 0]]
+                else:
+                    flat[q] = mb * 1.0
+            if i % block == block - 1:
+                kw = i // block
+                for q in range(p):
+                    gW[kw, q] = gW[kw, q] + total[q]
+            for c in range(nf):
+                acc = 0.0
+                for n in range(col_start[c + 1], col_start[c + 2]):
+                    acc = flat[col_slot[n]] if n == col_start[c + 1] else acc + flat[col_slot[n]]
+                fb[c] = acc / x_scale[c]
+            if feature == 0:
+                sb, vb, apb = fb[0], fb[1], fb[3]
+            elif feature == 1:
+                m = maximum(xs, 1.5)
+                sb = fb[0] - fb[1] / (m * m) * (1.0 if xs >= 1.5 else 0.0)
+                vb, apb = fb[2] - fb[3], fb[4]
+            else:
+                v0, T, a, c, cap = ip[0], ip[1], ip[3], ip[4], ip[5]
+                rawb = fb[0] * (1.0 if (raw >= -cap) & (raw <= a) else 0.0)
+                vb = rawb * a * (-4.0 * (xv / v0) ** 3.0 / v0)
+                ratio = sstar / sc
+                sstarb = rawb * a * (-2.0 * ratio / sc)
+                scb = rawb * a * (2.0 * (ratio * ratio) / sc)
+                sb = scb * (1.0 if xs >= 0.1 else 0.0)
+                s_inb = sstarb * (1.0 if s_in >= 0.0 else 0.0)
+                vb = vb + s_inb * (T + (2 * xv - xvl) / c)
+                vb, apb = vb + fb[1] - fb[2], fb[3]
+            Sb[j, i] = Sb[j, i] + (sb + xsb)
+            Vb[j, i] = Vb[j, i] + (vb + xvb)
+            Ab[j, i] = Ab[j, i] + apb

@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..basis import BasisTables, Standardizer
+from ..basis import BasisTables, Standardizer, selected_sums
+from ..idm import compiled_loop_failed, compiled_loops_failed, compiled_loops_loaded
 
 CURVATURE_FLOOR = 1e-6  # argmin_u's default
 
@@ -122,8 +123,12 @@ class RolloutSpacing:
 
     def loss_and_grad_many(self, Ws: Sequence[np.ndarray]) -> list[tuple[float, np.ndarray]]:
         """Loss and gradient at each W, the windows of every W lanes of one loop. A lane's
-        arithmetic is the same as alone; the products and sums that mix lanes (BLAS products
-        of several rows, the loss's sum, the gradient's sum over windows) are taken per W."""
+        arithmetic is the same as alone (Q's coefficients and the factors' adjoints are summed
+        term by term, ``selected_sums``); the sums that mix lanes (the loss's, the gradient's
+        over windows) are taken per W."""
+        compiled = self._compiled(Ws)
+        if compiled is not None:
+            return compiled
         win, dt, delay = self.windows, self.dt, self.delay
         K = len(Ws)
         B, L = win["vl"].shape
@@ -147,9 +152,9 @@ class RolloutSpacing:
                 W_lane = np.empty_like(M)
                 W_lane[...] = np.repeat(np.stack(Ws), B, axis=0)
             mw = M * W_lane
-            # BLAS's row sums depend on the rows around a row: one product per W's block
-            g0 = np.concatenate([mw[b] @ self.sel_g for b in blocks])
-            a0 = np.concatenate([mw[b] @ self.sel_h for b in blocks])
+            # summed term by term, as the policy's own coefficients are (the same digits)
+            g0 = selected_sums(mw, self.tables.sel_g)[:, 0]
+            a0 = selected_sums(mw, self.tables.sel_h[:, 0, :])[:, 0]
             a = np.maximum(a0, CURVATURE_FLOOR)
             r = -g0 / a
             clipped = np.minimum(np.maximum(r, self.lo), self.hi)
@@ -175,16 +180,114 @@ class RolloutSpacing:
             S[k + 1] = S[k] + (vl_step[:, k] - 0.5 * (V[k] + vn)) * dt
             V[k + 1] = vn
             tape.append((j, xs, xv, xvl, saved, F, M, g0, a0, a, r, convex, u_c, u_s, cap, t))
-        out = []
-        errs = []
-        for i in range(K):
-            # each W's gaps as one contiguous (L + 1, B) block, so the loss sums as alone
-            err = np.ascontiguousarray(S[:, i * B : (i + 1) * B])[:L].T - win["obs"]
-            out.append(float((err**2).sum() / self.obs_sq))
-            errs.append(err)
+        out, errs = self._losses(S, K)
         assert W_lane is not None
         grads = self._reverse(W_lane, tape, errs, u_scale, blocks, L)
         return list(zip(out, grads, strict=True))
+
+    def _losses(self, S: np.ndarray, K: int) -> tuple[list[float], list[np.ndarray]]:
+        """Each W's loss and its windows' gap errors (B, L), from the gaps S (L + 1, K * B)."""
+        B, L = self.windows["vl"].shape
+        out, errs = [], []
+        for i in range(K):
+            # each W's gaps as one contiguous (L + 1, B) block, so the loss sums as alone
+            err = np.ascontiguousarray(S[:, i * B : (i + 1) * B])[:L].T - self.windows["obs"]
+            out.append(float((err**2).sum() / self.obs_sq))
+            errs.append(err)
+        return out, errs
+
+    def _adjoints_at_start(
+        self, errs: list[np.ndarray], lanes: int, L: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reverse pass's adjoints of gap, speed and acceleration before it runs: the
+        loss's gradient in each gap, zero in the rest."""
+        Sb, Vb, Ab = np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes))
+        Sb[:L] = np.concatenate([2.0 * err.T / self.obs_sq for err in errs], axis=1)
+        return Sb, Vb, Ab
+
+    # ---------------------------------------------------------------- compiled
+    def _kernel_numbers(self) -> dict[str, Any] | None:
+        """The compiled passes' arguments that do not change with W (None where they do not
+        cover this basis: monomials of degree over 2)."""
+        if self.idx.shape[1] > 2:
+            return None
+        name, p = self.std.transform, self.std.transform_params
+        ip = np.zeros(6)
+        if name == "car_idm_intent":
+            c = 2 * math.sqrt(p["a"] * p["b"])
+            ip = np.array([p["v0"], p["T"], p["s0"], p["a"], c, p["max_decel"]], float)
+        terms_g, terms_h = np.flatnonzero(self.sel_g), np.flatnonzero(self.sel_h)
+        return {
+            "feature": ("identity", "car_inv_gap", "car_idm_intent").index(name),
+            "ip": ip,
+            "x_mean": np.asarray(self.std.x_mean, float),
+            "x_scale": np.asarray(self.std.x_scale, float),
+            "idx": np.ascontiguousarray(self.idx, dtype=np.int64),
+            "terms_g": terms_g.astype(np.int64),
+            "coef_g": self.sel_g[terms_g].astype(float),
+            "terms_h": terms_h.astype(np.int64),
+            "coef_h": self.sel_h[terms_h].astype(float),
+            "box": np.array(
+                [self.lo, self.hi, self.lo**2, self.hi**2, CURVATURE_FLOOR, self.std.u_scale[0]],
+                float,
+            ),
+            "safety": np.empty(0)
+            if not self.safety
+            else np.array([self.safety["min_gap"], self.safety["urgent_decel"]], float),
+        }
+
+    def _compiled(self, Ws: Sequence[np.ndarray]) -> list[tuple[float, np.ndarray]] | None:
+        """:meth:`loss_and_grad_many` by ``loop_kernel.spacing_forward`` and
+        ``spacing_reverse``, digit for digit; None where numpy's passes serve: the compiled
+        loops not loaded in this process (a fit of short data never imports numba for these
+        few-lane loops alone), failed, or not covering the basis."""
+        numbers = self._kernel_numbers()
+        if numbers is None or not compiled_loops_loaded() or compiled_loops_failed():
+            return None
+        try:
+            from ..loop_kernel import spacing_forward, spacing_reverse
+
+            win, K = self.windows, len(Ws)
+            B, L = win["vl"].shape
+            lanes = K * B
+            W_lane = np.ascontiguousarray(np.repeat(np.stack(Ws), B, axis=0), dtype=float)
+            vl_lane = np.ascontiguousarray(np.tile(win["vl"], (K, 1)), dtype=float)
+            S, V, A = (np.empty((L + 1, lanes)) for _ in range(3))
+            S[0], V[0], A[0] = (np.tile(win[k], K) for k in ("s0", "v0", "a0"))
+            loop = {
+                "dt": float(self.dt),
+                "max_accel": float(self.max_accel),
+                "max_decel": float(self.max_decel),
+                "delay": int(self.delay),
+            }
+            vl_step = np.ascontiguousarray(np.tile(self.vl_step, (K, 1)), dtype=float)
+            spacing_forward(S, V, A, vl_lane, vl_step, W_lane, **numbers, **loop)
+            out, errs = self._losses(S, K)
+            Sb, Vb, Ab = self._adjoints_at_start(errs, lanes, L)
+            gW = np.zeros((K, W_lane.shape[1]))
+            slots = self.scatter.T  # (1 + features, p * D): each coordinate's factor slots
+            spacing_reverse(
+                gW,
+                B,
+                Sb,
+                Vb,
+                Ab,
+                S,
+                V,
+                A,
+                vl_lane,
+                W_lane,
+                sel_g=np.asarray(self.sel_g, float),
+                sel_h=np.asarray(self.sel_h, float),
+                col_start=np.concatenate([[0], np.cumsum((slots != 0).sum(1))]).astype(np.int64),
+                col_slot=np.concatenate([np.flatnonzero(row) for row in slots]).astype(np.int64),
+                **numbers,
+                **loop,
+            )
+            return [(out[i], gW[i].copy()) for i in range(K)]
+        except Exception as exc:  # noqa: BLE001 - any failure of the compiler or its cache
+            compiled_loop_failed("outer loss", exc)
+            return None
 
     def _reverse(
         self,
@@ -197,8 +300,7 @@ class RolloutSpacing:
     ) -> list[np.ndarray]:
         dt, scale = self.dt, self.std.x_scale
         lanes = len(W)
-        Sb, Vb, Ab = np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes)), np.zeros((L + 1, lanes))
-        Sb[:L] = np.concatenate([2.0 * err.T / self.obs_sq for err in errs], axis=1)
+        Sb, Vb, Ab = self._adjoints_at_start(errs, lanes, L)
         gW = [np.zeros(W.shape[1]) for _ in blocks]
         D = self.idx.shape[1]
         for k in range(L - 1, -1, -1):
@@ -246,7 +348,7 @@ class RolloutSpacing:
                     others = np.prod(np.delete(F, d, axis=-1), axis=-1) if D > 1 else 1.0
                     Fb[..., d] = Mb * others
             flat = Fb.reshape(lanes, -1)
-            fb = np.concatenate([flat[b] @ self.scatter for b in blocks])[:, 1:] / scale
+            fb = selected_sums(flat, self.scatter)[:, 1:] / scale
             sb, vb, apb = self._features_back(fb, xs, xv, xvl, saved)
             Sb[j] += sb + xsb
             Vb[j] += vb + xvb

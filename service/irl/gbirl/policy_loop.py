@@ -19,14 +19,15 @@ import numpy as np
 from ..artifact import Controller
 from ..basis import BasisTables, Standardizer
 from ..episode import PolicyFn
-from ..idm import compiled_loop_failed, compiled_loops_failed
+from ..idm import compiled_loop_failed, compiled_loops_failed, compiled_loops_loaded
 from .adjoint import CURVATURE_FLOOR  # argmin_u's default, which act_batch uses
 
 # The transforms the kernel knows, by its codes.
 FEATURES = {"identity": 0, "car_inv_gap": 1, "car_idm_intent": 2}
-# From how many steps a loop is run compiled: numpy's cost is per step (about 150 µs), the
-# compiled loop's per lane-step (tens of ns) plus, once per process, numba's import and its
-# cached code (about a second); a minute of data at 0.1 s pays for that within a fit.
+# From how many steps a loop is run compiled even before this process has loaded the compiled
+# loops: numpy's cost is per step (about 150 µs), the compiled loop's per lane-step (tens of ns)
+# plus, once per process, numba's import and its cached code (about a second); a minute of
+# data at 0.1 s pays for that within a fit. Once loaded, every loop runs compiled.
 COMPILED_POLICY_STEPS = 600
 _NONE = np.empty(0)
 
@@ -104,10 +105,12 @@ class LanePolicy:
         max_decel: float,
         delay: int,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The closed loop's (gap, speed, accel), each (steps, lanes), compiled; None where it
-        is short enough for numpy's, the kernel does not compute this policy, or a compiled
-        loop has failed in this process (numpy's serves, as for the IDM loops)."""
-        if self.numbers is None or len(leader) < COMPILED_POLICY_STEPS or compiled_loops_failed():
+        """The closed loop's (gap, speed, accel), each (steps, lanes), compiled; None where
+        numpy's serves: a short loop in a process that has not loaded the compiled loops, a
+        policy the kernel does not compute, or a compiled loop that failed in this process
+        (as for the IDM loops)."""
+        long = len(leader) >= COMPILED_POLICY_STEPS
+        if self.numbers is None or compiled_loops_failed() or not (long or compiled_loops_loaded()):
             return None
         try:
             from ..loop_kernel import qpolicy_lanes  # numba: imported on a long loop's first use

@@ -1,7 +1,8 @@
-"""The compiled Q-policy loop (loop_kernel.qpolicy_lanes) gives every lane numpy's numbers,
-bit for bit: scoring's batched Q-policy and a controller's act_batch blended with an IDM, on
-each state transform, with and without the collision filter, delayed and not, with convex,
-concave and broken (NaN) lanes."""
+"""GBIRL's compiled loops give every lane numpy's numbers, bit for bit: the Q-policy's closed
+loop (loop_kernel.qpolicy_lanes: scoring's batched Q-policy, and a controller's act_batch
+blended with an IDM) and the outer loss's forward and reverse passes (spacing_forward,
+spacing_reverse: RolloutSpacing's loss and gradient), on each state transform, with and
+without the collision filter, delayed and not, with convex, concave and broken (NaN) lanes."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import pytest
 from service.irl.artifact import Controller
 from service.irl.basis import BasisSpec, Standardizer
 from service.irl.episode import RunStart, _lanes_loop, expert_arrays, leader_step_speeds
-from service.irl.gbirl import policy_loop
+from service.irl.gbirl import adjoint, policy_loop
+from service.irl.gbirl.adjoint import RolloutSpacing
 from service.irl.gbirl.scoring import blend_policy, qpolicy_batch
 
 from .conftest import make_episode
@@ -127,8 +129,40 @@ def test_a_controller_that_blends_itself_stays_in_numpy():
     assert policy.closed_loop(*_loop_args(episode, 1, 1, 0)) is None
 
 
-def test_short_loops_stay_in_numpy(monkeypatch):
+def test_short_loops_stay_in_numpy_until_the_compiled_loops_are_loaded(monkeypatch):
     monkeypatch.setattr(policy_loop, "COMPILED_POLICY_STEPS", 10**9)
+    monkeypatch.setattr(policy_loop, "compiled_loops_loaded", lambda: False)
     episode, tables, std, Ws = _basis("car_idm_intent", 1, 3)
     policy = qpolicy_batch(tables, std, Ws, 3.0, 9.0)
     assert policy.closed_loop(*_loop_args(episode, 1, len(Ws), 0)) is None
+
+
+@pytest.mark.parametrize("transform", ["car_idm_intent", "car_inv_gap", "identity"])
+@pytest.mark.parametrize("safety", [None, SAFETY])
+@pytest.mark.parametrize("delay", [0, 4])
+def test_outer_loss_compiled_equals_numpy(monkeypatch, transform, safety, delay):
+    import service.irl.loop_kernel  # noqa: F401 - loaded, as in any fit that used a large loop
+
+    episode, tables, std, Ws = _basis(transform, 4, 4)  # convex, concave, NaN, convex
+    Ws[0, -1] = 0.02  # a lane clipped at the box's bounds most of the time
+    starts = np.linspace(0, len(episode) - 81, 6).astype(int)
+    win = {
+        "s0": episode.gap[starts],
+        "v0": episode.speed[starts],
+        "a0": episode.prev_accel()[starts],
+        "vl": np.stack([episode.leader_speed[a : a + 80] for a in starts]),
+        "obs": np.stack([episode.gap[a : a + 80] for a in starts]),
+    }
+    spacing = RolloutSpacing(
+        tables, std, win, 0.1, 3.0, 9.0, safety, delay, float((win["obs"] ** 2).sum())
+    )
+    compiled = spacing._compiled(list(Ws))
+    assert compiled is not None
+    monkeypatch.setattr(adjoint, "compiled_loops_loaded", lambda: False)
+    assert spacing._compiled(list(Ws)) is None
+    numpy_passes = spacing.loss_and_grad_many(list(Ws))
+    for (loss, grad), (want_loss, want_grad) in zip(compiled, numpy_passes, strict=True):
+        assert loss == want_loss or (np.isnan(loss) and np.isnan(want_loss))
+        np.testing.assert_array_equal(grad, want_grad)
+    ordinary = numpy_passes[3][1]  # the passes really ran: a gradient, finite and not zero
+    assert np.isfinite(ordinary).all() and np.abs(ordinary).max() > 0
