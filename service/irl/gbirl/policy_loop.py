@@ -139,8 +139,10 @@ def blend_numbers(
     controller: Controller, weights: np.ndarray, intent: dict[str, Any]
 ) -> dict[str, Any] | None:
     """qpolicy_lanes's arguments for a qpolicy ``controller``'s ``act_batch`` blended, lane
-    by lane at ``weights``, with IDM at ``intent`` (scoring's ``blend_policy``); None for a
-    controller that blends by itself."""
+    by lane at ``weights``, with IDM at ``intent`` (scoring's ``blend_policy``); None for
+    another kind of controller or one that blends by itself."""
+    if controller.kind != "qpolicy":
+        return None
     parts = controller.qpolicy_parts()
     if parts.blended:
         return None

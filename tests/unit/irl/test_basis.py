@@ -4,7 +4,17 @@ import numpy as np
 import pytest
 import torch
 
-from service.irl.basis import BasisSpec, argmin_u, features, grad_u
+from service.irl.artifact import Controller
+from service.irl.basis import (
+    BasisSpec,
+    argmin_u,
+    features,
+    grad_u,
+    q_coefficients,
+    state_monomials,
+)
+
+IDM_TEXTBOOK = {"v0": 30.0, "T": 1.5, "s0": 2.0, "a": 1.0, "b": 1.5}
 
 
 def test_spec_round_trip_and_size():
@@ -96,3 +106,30 @@ def test_single_control_clip_is_exact():
     assert u[0, 0] == -1.0
     u = argmin_u(t, W, np.zeros((1, 1)), np.array([-3.0]), np.array([1.0]))
     assert u[0, 0] == pytest.approx(-2.0)
+
+
+def test_an_action_is_the_same_alone_and_in_any_batch():
+    """Q's coefficients are summed term by term (selected_sums), so a lane's action does not
+    depend on the lanes beside it (a BLAS product's row sums do: blocks of four rows, the rows
+    left over and a lone row are each summed in their own order)."""
+    tables = BasisSpec(n_x=4, state_degree=2).tables()
+    rng = np.random.default_rng(3)
+    z = rng.normal(size=(41, 4)) * 10 ** rng.uniform(-3, 3, (41, 4))
+    W = rng.normal(size=(41, len(tables.ex_x))) * 10 ** rng.uniform(-3, 3, (41, len(tables.ex_x)))
+    whole = argmin_u(tables, W, z, [-3.0], [2.0])
+    for size in (1, 2, 3, 4, 5, 7, 17):
+        for start in range(0, 41 - size, 5):
+            part = slice(start, start + size)
+            np.testing.assert_array_equal(
+                argmin_u(tables, W[part], z[part], [-3.0], [2.0]), whole[part]
+            )
+    g, H = q_coefficients(tables, W, z)
+    mw = state_monomials(tables, z) * W
+    np.testing.assert_allclose(g, mw @ tables.sel_g, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(H[:, :, 0], mw @ tables.sel_h[:, 0, :], rtol=1e-12, atol=1e-300)
+
+
+def test_only_a_qpolicy_controller_has_q_policy_parts():
+    idm = Controller("idm", "idm", {k: {"value": v} for k, v in IDM_TEXTBOOK.items()})
+    with pytest.raises(ValueError, match="no Q-policy"):
+        idm.qpolicy_parts()
