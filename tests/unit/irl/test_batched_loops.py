@@ -11,12 +11,11 @@ from service.irl.basis import BasisSpec, Standardizer
 from service.irl.config import GBIRLConfig
 from service.irl.episode import RunStart, expert_arrays, simulate, simulate_runs
 from service.irl.gbirl import fit as gbirl_fit
-from service.irl.gbirl.adjoint import RolloutSpacing
 from service.irl.gbirl.problem import prepare
 from service.irl.gbirl.scoring import calibration_score, qpolicy_batch
 from service.irl.types import Throttle
 
-from .conftest import make_episode
+from .conftest import make_episode, window_spacing
 
 INTENT = {"v0": 20.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 1.8, "max_decel": 9.0}
 SAFETY = {"min_gap": 2.0, "urgent_decel": 3.0}
@@ -120,17 +119,7 @@ def test_losses_and_gradients_of_several_w_equal_each_alone(episode, delay, safe
     X, _ = expert_arrays([episode])
     std = Standardizer.fit(X, np.array([1.5]), "car_idm_intent", INTENT)
     tables = BasisSpec(n_x=4, state_degree=2).tables()
-    starts = np.linspace(0, len(episode) - 81, 6).astype(int)
-    win = {
-        "s0": episode.gap[starts],
-        "v0": episode.speed[starts],
-        "a0": episode.prev_accel()[starts],
-        "vl": np.stack([episode.leader_speed[a : a + 80] for a in starts]),
-        "obs": np.stack([episode.gap[a : a + 80] for a in starts]),
-    }
-    spacing = RolloutSpacing(
-        tables, std, win, 0.1, 3.0, 9.0, safety, delay, float((win["obs"] ** 2).sum())
-    )
+    spacing = window_spacing(episode, tables, std, safety, delay)
     _, _, Ws = _policy(episode, 3, seed=delay)
     alone = [spacing.loss_and_grad(W) for W in Ws]
     together = spacing.loss_and_grad_many(list(Ws))

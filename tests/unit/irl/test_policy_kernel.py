@@ -13,10 +13,9 @@ from service.irl.artifact import Controller
 from service.irl.basis import BasisSpec, Standardizer
 from service.irl.episode import RunStart, _lanes_loop, expert_arrays, leader_step_speeds
 from service.irl.gbirl import adjoint, policy_loop
-from service.irl.gbirl.adjoint import RolloutSpacing
 from service.irl.gbirl.scoring import blend_policy, qpolicy_batch
 
-from .conftest import make_episode
+from .conftest import make_episode, window_spacing
 
 INTENT = {"v0": 20.0, "T": 1.4, "s0": 2.0, "a": 1.2, "b": 1.8, "max_decel": 9.0}
 SAFETY = {"min_gap": 2.0, "urgent_decel": 3.0}
@@ -145,17 +144,7 @@ def test_outer_loss_compiled_equals_numpy(monkeypatch, transform, safety, delay)
 
     episode, tables, std, Ws = _basis(transform, 4, 4)  # convex, concave, NaN, convex
     Ws[0, -1] = 0.02  # a lane clipped at the box's bounds most of the time
-    starts = np.linspace(0, len(episode) - 81, 6).astype(int)
-    win = {
-        "s0": episode.gap[starts],
-        "v0": episode.speed[starts],
-        "a0": episode.prev_accel()[starts],
-        "vl": np.stack([episode.leader_speed[a : a + 80] for a in starts]),
-        "obs": np.stack([episode.gap[a : a + 80] for a in starts]),
-    }
-    spacing = RolloutSpacing(
-        tables, std, win, 0.1, 3.0, 9.0, safety, delay, float((win["obs"] ** 2).sum())
-    )
+    spacing = window_spacing(episode, tables, std, safety, delay)
     compiled = spacing._compiled(list(Ws))
     assert compiled is not None
     monkeypatch.setattr(adjoint, "compiled_loops_loaded", lambda: False)
