@@ -265,18 +265,56 @@ def krauss_lanes(
 
 
 @njit(inline="always", error_model="numpy")
-def _selected_sum(za: Any, idx: Any, w: Any, terms: Any, coef: Any) -> float:
-    """``selected_sums`` of one lane: each selected term's state monomial (its factors of
-    [1, z] multiplied in order), times its weight, times its selector, summed in order."""
+def _monomials(za: Any, idx: Any, M: Any) -> None:
+    """Each term's state monomial into ``M``: its factors of [1, z] multiplied in order (the
+    runtime's gather and product over at most two factors)."""
+    for t in range(idx.shape[0]):
+        m = za[idx[t, 0]]
+        if idx.shape[1] == 2:
+            m = m * za[idx[t, 1]]
+        M[t] = m
+
+
+@njit(inline="always", error_model="numpy")
+def _selected_sum(M: Any, w: Any, terms: Any, coef: Any) -> float:
+    """``selected_sums`` of one lane: each selected term's monomial times its weight times its
+    selector, summed in the terms' order."""
     acc = 0.0
-    for t in range(terms.shape[0]):
-        j = terms[t]
-        m = za[idx[j, 0]]
-        for d in range(1, idx.shape[1]):
-            m = m * za[idx[j, d]]
-        term = m * w[j] * coef[t]
-        acc = term if t == 0 else acc + term
+    for n in range(terms.shape[0]):
+        term = M[terms[n]] * w[terms[n]] * coef[n]
+        acc = term if n == 0 else acc + term
     return acc
+
+
+@njit(inline="always", error_model="numpy")
+def _vertex(g0: float, a0: float, box: Any) -> tuple[float, float, float]:
+    """argmin_one_control of one lane (box: lo, hi, lo^2, hi^2, floor, ...): the floored
+    curvature, the unclipped vertex and the minimiser (the vertex clipped to the box, or the
+    better bound of a concave parabola)."""
+    lo, hi, lo_sq, hi_sq, floor = box[0], box[1], box[2], box[3], box[4]
+    a_f = maximum(a0, floor)
+    r = -g0 / a_f
+    if a0 >= -floor:
+        return a_f, r, minimum(maximum(r, lo), hi)
+    return a_f, r, (lo if g0 * lo + 0.5 * a0 * lo_sq <= g0 * hi + 0.5 * a0 * hi_sq else hi)
+
+
+@njit(inline="always", error_model="numpy")
+def _collision_filter(
+    u: float, gap: float, speed: float, leader: float, safety: Any
+) -> tuple[float, float, float, float]:
+    """safety_cap of one lane (safety: min_gap, urgent_decel; empty: none): the filtered
+    action, and its closing speed, room and needed braking."""
+    closing = room = need = 0.0
+    if safety.shape[0] > 0:
+        closing = maximum(speed - leader, 0.0)
+        room = maximum(gap - safety[0], 0.05)
+        need = closing * closing / (2 * room)
+        if need > safety[1]:
+            u = minimum(u, -need)
+        if gap < safety[0]:
+            u = minimum(u, -closing / 0.5)
+    return u, closing, room, need
 
 
 @jit
@@ -320,8 +358,7 @@ def qpolicy_lanes(
     nf = x_mean.shape[0]
     za = np.empty(nf + 1)
     za[0] = 1.0
-    f = np.empty(nf)
-    lo0, hi0, lo_sq, hi_sq, floor, u_scale = box[0], box[1], box[2], box[3], box[4], box[5]
+    f, M = np.empty(nf), np.empty(idx.shape[0])
     s, v, ap = s_start.copy(), v_start.copy(), a_start.copy()
     for k in range(steps):
         seen = max(k - delay, 0)
@@ -351,25 +388,11 @@ def qpolicy_lanes(
             for c in range(nf):
                 za[c + 1] = (f[c] - x_mean[c]) / x_scale[c]
             w = W[w_row[i]]
-            g0 = _selected_sum(za, idx, w, terms_g, coef_g)
-            a0 = _selected_sum(za, idx, w, terms_h, coef_h)
-            # argmin_one_control: the vertex clipped to the box, or the better bound
-            vertex = minimum(maximum(-g0 / maximum(a0, floor), lo0), hi0)
-            if a0 >= -floor:
-                vv = vertex
-            else:
-                q_lo = g0 * lo0 + 0.5 * a0 * lo_sq
-                q_hi = g0 * hi0 + 0.5 * a0 * hi_sq
-                vv = lo0 if q_lo <= q_hi else hi0
-            u = vv * u_scale
-            if safety.shape[0] > 0:  # safety_cap
-                closing = maximum(xv - xvl, 0.0)
-                room = maximum(xs - safety[0], 0.05)
-                need = closing * closing / (2 * room)
-                if need > safety[1]:
-                    u = minimum(u, -need)
-                if xs < safety[0]:
-                    u = minimum(u, -closing / 0.5)
+            _monomials(za, idx, M)
+            g0 = _selected_sum(M, w, terms_g, coef_g)
+            a0 = _selected_sum(M, w, terms_h, coef_h)
+            u = _vertex(g0, a0, box)[2] * box[5]
+            u = _collision_filter(u, xs, xv, xvl, safety)[0]
             if act.shape[0] > 0:
                 u = minimum(maximum(u, -act[3]), act[4])
             if blend_w.shape[0] > 0:
@@ -406,7 +429,7 @@ def _min_shares(x: float, y: float) -> tuple[float, float]:
 
 @njit(inline="always", error_model="numpy")
 def _spacing_policy(
-    xs: float, xv: float, xvl: float, xap: float, w: Any, feature: int, ip: Any, x_mean: Any,
+    xs: float, xv: float, xvl: float, xap: float, w: Any, feature: int, intent: Any, x_mean: Any,
     x_scale: Any, idx: Any, terms_g: Any, coef_g: Any, terms_h: Any, coef_h: Any, box: Any,
     safety: Any, max_accel: float, max_decel: float, f: Any, za: Any, M: Any,
 ) -> tuple[float, float, float, float, float, float, float, float, float, float, float,
@@ -416,14 +439,13 @@ def _spacing_policy(
     intent's intermediates (s_in, s*, the clamped gap, IDM's raw acceleration), g0, a0, the
     floored curvature, the vertex, the unclipped and filtered actions, the filter's closing
     speed, room and need, and the action after the loop's limits."""
-    lo, hi, lo_sq, hi_sq, floor, u_scale = box[0], box[1], box[2], box[3], box[4], box[5]
     s_in = sstar = sc = raw = 0.0
     if feature == 0:
         f[0], f[1], f[2], f[3] = xs, xv, xvl, xap
     elif feature == 1:
         f[0], f[1], f[2], f[3], f[4] = xs, 1.0 / maximum(xs, 1.5), xv, xvl - xv, xap
     else:
-        v0, T, s0, a, c, cap = ip[0], ip[1], ip[2], ip[3], ip[4], ip[5]
+        v0, T, s0, a, c, cap = intent[0], intent[1], intent[2], intent[3], intent[4], intent[5]
         s_in = xv * T + xv * (xv - xvl) / c
         sstar = s0 + maximum(s_in, 0.0)
         sc = maximum(xs, 0.1)
@@ -432,36 +454,12 @@ def _spacing_policy(
         f[0], f[1], f[2], f[3] = minimum(maximum(raw, -cap), a), xv, xvl - xv, xap
     for c in range(x_mean.shape[0]):
         za[c + 1] = (f[c] - x_mean[c]) / x_scale[c]
-    for t in range(idx.shape[0]):
-        m = za[idx[t, 0]]
-        if idx.shape[1] == 2:
-            m = m * za[idx[t, 1]]
-        M[t] = m
-    g0 = 0.0
-    for n in range(terms_g.shape[0]):
-        term = M[terms_g[n]] * w[terms_g[n]] * coef_g[n]
-        g0 = term if n == 0 else g0 + term
-    a0 = 0.0
-    for n in range(terms_h.shape[0]):
-        term = M[terms_h[n]] * w[terms_h[n]] * coef_h[n]
-        a0 = term if n == 0 else a0 + term
-    a_f = maximum(a0, floor)
-    r = -g0 / a_f
-    if a0 >= -floor:
-        v_star = minimum(maximum(r, lo), hi)
-    else:
-        v_star = lo if g0 * lo + 0.5 * a0 * lo_sq <= g0 * hi + 0.5 * a0 * hi_sq else hi
-    u_c = v_star * u_scale
-    u_s = u_c
-    closing = room = need = 0.0
-    if safety.shape[0] > 0:
-        closing = maximum(xv - xvl, 0.0)
-        room = maximum(xs - safety[0], 0.05)
-        need = closing * closing / (2 * room)
-        if need > safety[1]:
-            u_s = minimum(u_c, -need)
-        if xs < safety[0]:
-            u_s = minimum(u_s, -closing / 0.5)
+    _monomials(za, idx, M)
+    g0 = _selected_sum(M, w, terms_g, coef_g)
+    a0 = _selected_sum(M, w, terms_h, coef_h)
+    a_f, r, v_star = _vertex(g0, a0, box)
+    u_c = v_star * box[5]
+    u_s, closing, room, need = _collision_filter(u_c, xs, xv, xvl, safety)
     u = minimum(maximum(u_s, -max_decel), max_accel)
     return s_in, sstar, sc, raw, g0, a0, a_f, r, u_c, u_s, closing, room, need, u
 
@@ -475,7 +473,7 @@ def spacing_forward(
     vl_step: Any,  # (lanes, L) its mean over each step
     W: Any,  # (lanes, p) each lane's weights
     feature: int,
-    ip: Any,  # (6,) car_idm_intent's v0, T, s0, a, 2 sqrt(ab), max_decel
+    intent: Any,  # (6,) car_idm_intent's v0, T, s0, a, 2 sqrt(ab), max_decel
     x_mean: Any,
     x_scale: Any,
     idx: Any,
@@ -499,7 +497,7 @@ def spacing_forward(
         j = max(k - delay, 0)
         for i in range(lanes):
             out = _spacing_policy(
-                S[j, i], V[j, i], vl[i, j], A[j, i], W[i], feature, ip, x_mean, x_scale, idx,
+                S[j, i], V[j, i], vl[i, j], A[j, i], W[i], feature, intent, x_mean, x_scale, idx,
                 terms_g, coef_g, terms_h, coef_h, box, safety, max_accel, max_decel, f, za, M,
             )  # fmt: skip
             vk = V[k, i]
@@ -522,7 +520,7 @@ def spacing_reverse(
     vl: Any,
     W: Any,
     feature: int,
-    ip: Any,
+    intent: Any,
     x_mean: Any,
     x_scale: Any,
     idx: Any,
@@ -557,7 +555,7 @@ def spacing_reverse(
             w = W[i]
             (s_in, sstar, sc, raw, g0, a0, a_f, r, u_c, u_s, closing, room, need, u) = (
                 _spacing_policy(
-                    xs, xv, xvl, A[j, i], w, feature, ip, x_mean, x_scale, idx, terms_g,
+                    xs, xv, xvl, A[j, i], w, feature, intent, x_mean, x_scale, idx, terms_g,
                     coef_g, terms_h, coef_h, box, safety, max_accel, max_decel, f, za, M,
                 )
             )  # fmt: skip
@@ -620,7 +618,7 @@ def spacing_reverse(
                 sb = fb[0] - fb[1] / (m * m) * (1.0 if xs >= 1.5 else 0.0)
                 vb, apb = fb[2] - fb[3], fb[4]
             else:
-                v0, T, a, c, cap = ip[0], ip[1], ip[3], ip[4], ip[5]
+                v0, T, a, c, cap = intent[0], intent[1], intent[3], intent[4], intent[5]
                 rawb = fb[0] * (1.0 if (raw >= -cap) & (raw <= a) else 0.0)
                 vb = rawb * a * (-4.0 * (xv / v0) ** 3.0 / v0)
                 ratio = sstar / sc

@@ -27,6 +27,7 @@ from .standardize import IDM_INTENT_KEYS, TRANSFORMS, Standardizer, state_transf
 
 __all__ = [
     "BOX_MODES",
+    "CURVATURE_FLOOR",
     "IDM_INTENT_KEYS",
     "TRANSFORMS",
     "BasisSpec",
@@ -44,6 +45,9 @@ __all__ = [
 ]
 
 BOX_MODES = ("clip", "projected")
+# The least curvature a control's parabola is taken to have (a flat or concave one is floored
+# to it, so the vertex stays defined): argmin_u's default, which a controller acts with.
+CURVATURE_FLOOR = 1e-6
 
 
 def _monomials(n: int, max_degree: int, min_degree: int = 0) -> list[tuple[int, ...]]:
@@ -336,7 +340,7 @@ def argmin_u(
     hi: Sequence[float] | np.ndarray,
     *,
     box: str = "clip",
-    curvature_floor: float = 1e-6,
+    curvature_floor: float = CURVATURE_FLOOR,
     m: Any = None,
 ) -> Any:
     """Minimiser of Q(z, .) over the box [lo, hi] (standardized control units), jointly.

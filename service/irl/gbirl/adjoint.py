@@ -17,15 +17,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 import torch
 
-from ..basis import BasisTables, Standardizer, selected_sums
+from ..basis import CURVATURE_FLOOR, BasisTables, Standardizer, selected_sums
 from ..idm import compiled_loop_failed, compiled_loops_failed, compiled_loops_loaded
-
-CURVATURE_FLOOR = 1e-6  # argmin_u's default
+from .policy_loop import basis_numbers
 
 
 def covers(tables: BasisTables, std: Standardizer) -> bool:
@@ -206,42 +206,30 @@ class RolloutSpacing:
         return Sb, Vb, Ab
 
     # ---------------------------------------------------------------- compiled
+    @cached_property
     def _kernel_numbers(self) -> dict[str, Any] | None:
-        """The compiled passes' arguments that do not change with W (None where they do not
-        cover this basis: monomials of degree over 2)."""
-        if self.idx.shape[1] > 2:
+        """The compiled passes' arguments that do not change with W, worked out once (None
+        where the kernels do not cover this basis)."""
+        numbers = basis_numbers(
+            self.tables, self.std, self.lo, self.hi, CURVATURE_FLOOR, self.safety
+        )
+        if numbers is None:
             return None
-        name, p = self.std.transform, self.std.transform_params
-        ip = np.zeros(6)
-        if name == "car_idm_intent":
-            c = 2 * math.sqrt(p["a"] * p["b"])
-            ip = np.array([p["v0"], p["T"], p["s0"], p["a"], c, p["max_decel"]], float)
-        terms_g, terms_h = np.flatnonzero(self.sel_g), np.flatnonzero(self.sel_h)
-        return {
-            "feature": ("identity", "car_inv_gap", "car_idm_intent").index(name),
-            "ip": ip,
-            "x_mean": np.asarray(self.std.x_mean, float),
-            "x_scale": np.asarray(self.std.x_scale, float),
-            "idx": np.ascontiguousarray(self.idx, dtype=np.int64),
-            "terms_g": terms_g.astype(np.int64),
-            "coef_g": self.sel_g[terms_g].astype(float),
-            "terms_h": terms_h.astype(np.int64),
-            "coef_h": self.sel_h[terms_h].astype(float),
-            "box": np.array(
-                [self.lo, self.hi, self.lo**2, self.hi**2, CURVATURE_FLOOR, self.std.u_scale[0]],
-                float,
-            ),
-            "safety": np.empty(0)
-            if not self.safety
-            else np.array([self.safety["min_gap"], self.safety["urgent_decel"]], float),
+        slots = self.scatter.T  # (1 + features, p * D): each coordinate's factor slots
+        reverse = {
+            "sel_g": np.asarray(self.sel_g, float),
+            "sel_h": np.asarray(self.sel_h, float),
+            "col_start": np.concatenate([[0], np.cumsum((slots != 0).sum(1))]).astype(np.int64),
+            "col_slot": np.concatenate([np.flatnonzero(row) for row in slots]).astype(np.int64),
         }
+        return {"both": numbers, "reverse": reverse}
 
     def _compiled(self, Ws: Sequence[np.ndarray]) -> list[tuple[float, np.ndarray]] | None:
         """:meth:`loss_and_grad_many` by ``loop_kernel.spacing_forward`` and
         ``spacing_reverse``, digit for digit; None where numpy's passes serve: the compiled
         loops not loaded in this process (a fit of short data never imports numba for these
         few-lane loops alone), failed, or not covering the basis."""
-        numbers = self._kernel_numbers()
+        numbers = self._kernel_numbers
         if numbers is None or not compiled_loops_loaded() or compiled_loops_failed():
             return None
         try:
@@ -261,29 +249,14 @@ class RolloutSpacing:
                 "delay": int(self.delay),
             }
             vl_step = np.ascontiguousarray(np.tile(self.vl_step, (K, 1)), dtype=float)
-            spacing_forward(S, V, A, vl_lane, vl_step, W_lane, **numbers, **loop)
+            spacing_forward(S, V, A, vl_lane, vl_step, W_lane, **numbers["both"], **loop)
             out, errs = self._losses(S, K)
             Sb, Vb, Ab = self._adjoints_at_start(errs, lanes, L)
             gW = np.zeros((K, W_lane.shape[1]))
-            slots = self.scatter.T  # (1 + features, p * D): each coordinate's factor slots
             spacing_reverse(
-                gW,
-                B,
-                Sb,
-                Vb,
-                Ab,
-                S,
-                V,
-                A,
-                vl_lane,
-                W_lane,
-                sel_g=np.asarray(self.sel_g, float),
-                sel_h=np.asarray(self.sel_h, float),
-                col_start=np.concatenate([[0], np.cumsum((slots != 0).sum(1))]).astype(np.int64),
-                col_slot=np.concatenate([np.flatnonzero(row) for row in slots]).astype(np.int64),
-                **numbers,
-                **loop,
-            )
+                gW, B, Sb, Vb, Ab, S, V, A, vl_lane, W_lane,
+                **numbers["both"], **numbers["reverse"], **loop,
+            )  # fmt: skip
             return [(out[i], gW[i].copy()) for i in range(K)]
         except Exception as exc:  # noqa: BLE001 - any failure of the compiler or its cache
             compiled_loop_failed("outer loss", exc)

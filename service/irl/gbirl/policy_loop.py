@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 
 from ..artifact import Controller
-from ..basis import BasisTables, Standardizer
+from ..basis import CURVATURE_FLOOR, BasisTables, Standardizer
 from ..episode import PolicyFn
 from ..idm import compiled_loop_failed, compiled_loops_failed, compiled_loops_loaded
-from .adjoint import CURVATURE_FLOOR  # argmin_u's default, which act_batch uses
 
 # The transforms the kernel knows, by its codes.
 FEATURES = {"identity": 0, "car_inv_gap": 1, "car_idm_intent": 2}
@@ -38,19 +37,18 @@ def _idm_numbers(p: dict[str, Any], max_decel: float) -> np.ndarray:
     return np.array([p["v0"], p["T"], p["s0"], p["a"], two_sqrt_ab, max_decel], float)
 
 
-def policy_numbers(
+def basis_numbers(
     tables: BasisTables,
     std: Standardizer,
-    W: np.ndarray,
-    w_row: np.ndarray,
     v_lo: float,
     v_hi: float,
     curvature_floor: float,
     safety: dict[str, float] | None,
 ) -> dict[str, Any] | None:
-    """qpolicy_lanes's policy arguments for the Q-policy of weights ``W`` (rows; lane i uses
-    ``w_row[i]``) under ``std`` on ``tables``'s basis, or None where the kernel does not
-    compute it (several controls, monomials of degree over 2, an unknown transform)."""
+    """The compiled loops' arguments for a Q-policy on ``tables``'s basis under ``std`` (its
+    transform, standardizer, terms, box and collision filter; the policy loop's and the outer
+    loss's alike), or None where the kernels do not compute it (several controls, monomials
+    of degree over 2, an unknown transform)."""
     idx = np.ascontiguousarray(tables.idx_x, dtype=np.int64)
     if tables.sel_g.shape[1] != 1 or idx.shape[1] > 2 or std.transform not in FEATURES:
         return None
@@ -67,8 +65,6 @@ def policy_numbers(
         "intent": intent,
         "x_mean": np.asarray(std.x_mean, float),
         "x_scale": np.asarray(std.x_scale, float),
-        "W": np.ascontiguousarray(np.atleast_2d(W), dtype=float),
-        "w_row": np.ascontiguousarray(w_row, dtype=np.int64),
         "idx": idx,
         "terms_g": terms_g.astype(np.int64),
         "coef_g": sel_g[terms_g].astype(float),
@@ -78,10 +74,30 @@ def policy_numbers(
         "safety": _NONE
         if not safety
         else np.array([safety["min_gap"], safety["urgent_decel"]], float),
-        "act": _NONE,
-        "blend_w": _NONE,
-        "blend": np.zeros(6),
     }
+
+
+def policy_numbers(
+    tables: BasisTables,
+    std: Standardizer,
+    W: np.ndarray,
+    w_row: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    curvature_floor: float,
+    safety: dict[str, float] | None,
+) -> dict[str, Any] | None:
+    """qpolicy_lanes's policy arguments for the Q-policy of weights ``W`` (rows; lane i uses
+    ``w_row[i]``): :func:`basis_numbers`, the weights, and no act_batch or blend."""
+    numbers = basis_numbers(tables, std, v_lo, v_hi, curvature_floor, safety)
+    if numbers is None:
+        return None
+    numbers["W"] = np.ascontiguousarray(np.atleast_2d(W), dtype=float)
+    numbers["w_row"] = np.ascontiguousarray(w_row, dtype=np.int64)
+    numbers["act"] = _NONE
+    numbers["blend_w"] = _NONE
+    numbers["blend"] = np.zeros(6)
+    return numbers
 
 
 @dataclass(frozen=True)

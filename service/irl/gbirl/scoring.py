@@ -8,15 +8,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..artifact import Controller
-from ..basis import (
-    BasisTables,
-    Standardizer,
-    argmin_u,
-)
+from ..basis import CURVATURE_FLOOR, BasisTables, Standardizer, argmin_u
 from ..config import GBIRLConfig
 from ..episode import Episode, PolicyFn, RunStart, restart_points, safety_cap, simulate_runs
 from ..idm import idm_accel
-from .adjoint import CURVATURE_FLOOR
 from .policy_loop import LanePolicy, blend_numbers, policy_numbers
 
 
@@ -41,7 +36,7 @@ def qpolicy_batch(
 
     def pol(s: np.ndarray, v: np.ndarray, vl: np.ndarray, ap: np.ndarray) -> np.ndarray:
         z = std.z(np.stack([s, v, vl, ap], axis=-1))
-        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi, curvature_floor=CURVATURE_FLOOR))[:, 0]
+        u = std.u(argmin_u(tables, Ws, z, v_lo, v_hi))[:, 0]
         return u if not safety else safety_cap(s, v, vl, u, **safety)
 
     numbers = policy_numbers(
